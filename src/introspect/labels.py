@@ -77,7 +77,9 @@ class LabelSet:
         known = {"names", "start", "end", "undesired"}
         extra = set(table) - known
         if extra:
-            raise ConfigError(f"unknown keys in [labels]: {sorted(extra)}; expected {sorted(known)}")
+            raise ConfigError(
+                f"unknown keys in [labels]: {sorted(extra)}; expected {sorted(known)}"
+            )
         if "names" not in table:
             raise ConfigError("[labels] needs 'names', the list of the observer's labels")
 

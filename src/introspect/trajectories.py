@@ -141,9 +141,7 @@ class Trajectories:
 
     def subset(self, ids: Sequence[str] | Sequence[int]) -> Trajectories:
         """The runs named (by id or position), in the order given."""
-        return Trajectories(
-            tuple(self[i] for i in ids), self.columns, self.label_set, self.rate_hz
-        )
+        return Trajectories(tuple(self[i] for i in ids), self.columns, self.label_set, self.rate_hz)
 
     def column(self, name: str) -> int:
         """Index of raw column ``name`` in ``Trajectory.raw``."""
