@@ -1,0 +1,275 @@
+"""The ``introspect`` command line: the only module that prints or exits.
+
+Every command catches the library's :class:`~introspect.errors.IntrospectError` and
+prints it as one line on stderr with exit code 2; warnings are shown as
+``warning: ...`` lines. Progress bars go to stderr, summaries to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from . import __version__
+from .errors import IntrospectError, IntrospectWarning
+
+__all__ = ["main"]
+
+EXIT_ERROR = 2
+
+
+class _Ui:
+    """Consoles and progress bars, honouring --quiet and --verbose."""
+
+    def __init__(self, quiet: bool, verbose: bool) -> None:
+        self.quiet = quiet
+        self.verbose = verbose
+        self.out = Console(highlight=False, soft_wrap=True)
+        self.err = Console(stderr=True, highlight=False, soft_wrap=True)
+
+    def info(self, message: str) -> None:
+        if not self.quiet:
+            self.out.print(message)
+
+    def detail(self, message: str) -> None:
+        if self.verbose:
+            self.err.print(f"[dim]{message}[/dim]")
+
+    def table(self, table: Table) -> None:
+        if not self.quiet:
+            self.out.print(table)
+
+    @contextmanager
+    def progress(self) -> Iterator[Callable[[str, int, int, dict[str, Any]], None]]:
+        """A ``progress(stage, done, total, info)`` callback drawing one bar per stage."""
+        bars = Progress(
+            TextColumn("{task.description:<10}"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total}"),
+            TextColumn("{task.fields[note]}"),
+            TimeElapsedColumn(),
+            console=self.err,
+            disable=self.quiet,
+            transient=False,
+        )
+        tasks: dict[str, Any] = {}
+
+        def update(stage: str, done: int, total: int, info: dict[str, Any]) -> None:
+            if stage not in tasks:
+                tasks[stage] = bars.add_task(stage, total=total, note="")
+            note = ""
+            if "log_likelihood" in info:
+                note = f"log L = {info['log_likelihood']:.2f}"
+            bars.update(tasks[stage], completed=done, total=total, note=note)
+
+        with bars:
+            yield update
+            for task_id in tasks.values():
+                task = bars.tasks[task_id]
+                bars.update(task_id, total=task.completed)
+
+
+# ---------------------------------------------------------------------------- commands
+
+
+def _cmd_simulate(args: argparse.Namespace, ui: _Ui) -> int:
+    from .logs import write_logs
+    from .simulate import SimConfig, simulate, summarise
+
+    config = SimConfig()
+    if args.failure_rate is not None:
+        config = config.with_failure_rate(args.failure_rate)
+    start = time.perf_counter()
+    with ui.progress() as progress:
+        runs = simulate(
+            n_runs=args.runs,
+            seed=args.seed,
+            config=config,
+            progress=lambda done, total: progress("simulate", done, total, {}),
+        )
+    write_logs(runs, args.out)
+    ui.table(_summary_table(summarise(runs)))
+    ui.info(f"wrote {len(runs)} runs to {args.out} in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _summary_table(summary: Any) -> Table:
+    """A two-column table of a simulation summary (a mapping or a one-row frame)."""
+    table = Table(title="simulated data", show_header=True)
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    items = summary.items() if hasattr(summary, "items") else []
+    for key, value in items:
+        table.add_row(str(key), _fmt(value))
+    return table
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.3g}"
+    if isinstance(value, dict):
+        return ", ".join(f"{k} {_fmt(v)}" for k, v in value.items())
+    return str(value)
+
+
+def _learn(logs: Path, config_path: Path | None, seed: int | None, ui: _Ui) -> Any:
+    from .config import load_config
+    from .logs import load_logs
+    from .model import BehaviourModel
+
+    config = load_config(config_path)
+    runs = load_logs(logs, label_set=config.label_set, rate_hz=config.rate_hz)
+    ui.detail(f"loaded {len(runs)} runs, {runs.n_samples} samples from {logs}")
+    params = dict(config.model)
+    if seed is not None:
+        params["random_state"] = seed
+    model = BehaviourModel(feature_spec=config.feature_spec, **params)
+    with ui.progress() as progress:
+        model.fit(runs, progress=progress)
+    return model, runs
+
+
+def _model_table(model: Any) -> Table:
+    space = model.state_space_
+    table = Table(title="learned model")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    table.add_row("evidence items |ξ|", str(model.map_.n_evidence))
+    table.add_row("states |Ψ| (with s_start, s_end)", str(space.n_states))
+    for label in space.label_set.all:
+        table.add_row(f"  substates of {label}", str(len(space.substates(label))))
+    table.add_row(
+        "EM iterations", f"{model.n_iter_} ({'converged' if model.converged_ else 'not converged'})"
+    )
+    table.add_row("final log-likelihood", f"{model.log_likelihoods_[-1]:.2f}")
+    table.add_row("windows", str(model.n_windows_))
+    for stage, seconds in model.timings_.items():
+        table.add_row(f"time: {stage}", f"{seconds:.2f} s")
+    return table
+
+
+def _cmd_learn(args: argparse.Namespace, ui: _Ui) -> int:
+    from .modelfile import save_model
+
+    model, _ = _learn(Path(args.logs), args.config, args.seed, ui)
+    save_model(model, args.out)
+    ui.table(_model_table(model))
+    ui.info(f"model written to {args.out}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace, ui: _Ui) -> int:
+    from .logs import write_logs
+    from .modelfile import save_model
+    from .simulate import simulate, summarise
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = out / "nav.parquet"
+    with ui.progress() as progress:
+        runs = simulate(
+            n_runs=args.runs,
+            seed=args.seed,
+            progress=lambda done, total: progress("simulate", done, total, {}),
+        )
+    write_logs(runs, data)
+    ui.table(_summary_table(summarise(runs)))
+    model, _ = _learn(data, None, args.seed, ui)
+    save_model(model, out / "model")
+    ui.table(_model_table(model))
+    ui.info(f"data: {data}\nmodel: {out / 'model'}")
+    return 0
+
+
+# ---------------------------------------------------------------------------- parser
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="introspect",
+        description="Learn behaviour HMMs from raw robot logs; explain and monitor runs.",
+        epilog="example: introspect demo --out out/demo",
+    )
+    parser.add_argument("--version", action="version", version=f"introspect {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    noise = common.add_mutually_exclusive_group()
+    noise.add_argument("-q", "--quiet", action="store_true", help="print errors only")
+    noise.add_argument("-v", "--verbose", action="store_true", help="print more detail")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser(
+        "simulate",
+        parents=[common],
+        help="simulate navigation runs with ground truth",
+        description="Simulate runs of the built-in navigation task and write them as logs.",
+        epilog="example: introspect simulate --runs 58 --seed 1 --out nav.parquet",
+    )
+    p.add_argument("--runs", type=int, default=58, help="number of runs (default 58)")
+    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    p.add_argument("--failure-rate", type=float, default=None, help="share of runs that fail")
+    p.add_argument("--out", type=Path, required=True, help="output .parquet or .csv")
+    p.set_defaults(run=_cmd_simulate)
+
+    p = sub.add_parser(
+        "learn",
+        parents=[common],
+        help="learn a behaviour model from logs",
+        description="Learn a behaviour HMM from logs (CSV, Parquet or a folder of them).",
+        epilog="example: introspect learn nav.parquet --out model --seed 1",
+    )
+    p.add_argument("logs", help="a CSV or Parquet file, or a folder of them")
+    p.add_argument("--out", type=Path, required=True, help="model folder to write")
+    p.add_argument("--config", type=Path, default=None, help="TOML configuration file")
+    p.add_argument("--seed", type=int, default=None, help="random seed")
+    p.set_defaults(run=_cmd_learn)
+
+    p = sub.add_parser(
+        "demo",
+        parents=[common],
+        help="simulate the default data set and learn a model from it",
+        description="The built-in example end to end: simulate, learn, summarise.",
+        epilog="example: introspect demo --out out/demo",
+    )
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    p.add_argument("--runs", type=int, default=58, help="number of runs (default 58)")
+    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    p.set_defaults(run=_cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code."""
+    args = _parser().parse_args(argv)
+    ui = _Ui(quiet=args.quiet, verbose=args.verbose)
+
+    def show(message: Any, category: Any, *_: Any, **__: Any) -> None:
+        if issubclass(category, IntrospectWarning) or ui.verbose:
+            ui.err.print(f"warning: {message}", markup=False)
+
+    previous = warnings.showwarning
+    warnings.showwarning = show
+    try:
+        code: int = args.run(args, ui)
+        return code
+    except IntrospectError as err:
+        ui.err.print(f"error: {err}", markup=False)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        ui.err.print("interrupted", markup=False)
+        return 130
+    finally:
+        warnings.showwarning = previous
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,404 @@
+"""``BehaviourModel``: the friendly layer over every stage, from trajectories to an explained HMM.
+
+``fit`` runs the paper's Fig. 4 end to end: feature vectors → Kohonen map → evidence
+items → code book → state splitting → λ0 → Baum–Welch. ``explain`` decodes a run with
+Viterbi and returns its states, their abstraction ab and the filtered and smoothed
+probabilities; ``score`` gives the held-out log-likelihood. Saving and loading live in
+:mod:`introspect.modelfile`; this module does no I/O.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from .codebook import (
+    SUPPLEMENTARY,
+    StateSpace,
+    build_state_space,
+    code_book_counts,
+    label_evidence_weights,
+    wrap_histories,
+)
+from .errors import ConfigError, NotFittedError
+from .features import FeatureExtractor, FeatureSpec, Ladders
+from .hmm import HMMParams, baum_welch, decode, posteriors
+from .labels import NOMARK, LabelSet
+from .som import EvidenceMap, KohonenMap
+from .trajectories import Trajectories
+
+__all__ = ["BehaviourModel", "Explanation", "Progress"]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+Progress = Callable[[str, int, int, dict[str, Any]], None]
+"""``progress(stage, done, total, info)``: called as a long stage advances (the CLI draws bars)."""
+
+
+@dataclass(frozen=True, eq=False)
+class Explanation:
+    """The model's account of one run, one entry per window.
+
+    Attributes
+    ----------
+    id : str
+        The run.
+    times : array of shape (T,)
+        Time of each window's last sample.
+    evidence : array of shape (T,) of int
+        The evidence item of each window.
+    states : array of shape (T,) of int
+        The Viterbi substate of each window (index into ``state_names``).
+    state_names : tuple of str
+    labels : array of shape (T,) of str
+        ab of each state: the explanation.
+    interpreted_labels : array of shape (T,) of str
+        ``labels`` with each ``nomark`` substate read as the label it stands for (design §7).
+    filtered_probability : array of shape (T,)
+        P(state_t | windows up to t) of the Viterbi state, the online belief.
+    smoothed_probability : array of shape (T,)
+        P(state_t | the whole run) of the Viterbi state.
+    log_probability : float
+        log P(best path, history) of the wrapped history.
+    log_likelihood : float
+        log P(history) of the wrapped history.
+    """
+
+    id: str
+    times: FloatArray
+    evidence: IntArray
+    states: IntArray
+    state_names: tuple[str, ...]
+    labels: npt.NDArray[np.str_]
+    interpreted_labels: npt.NDArray[np.str_]
+    filtered_probability: FloatArray
+    smoothed_probability: FloatArray
+    log_probability: float
+    log_likelihood: float
+
+    def __len__(self) -> int:
+        return int(self.states.shape[0])
+
+
+def interpret_states(space: StateSpace, characteristic_vectors: FloatArray) -> IntArray:
+    """The label each state stands for: ab, except for ``nomark`` substates (design §7).
+
+    A ``nomark`` substate is read as the label one of whose substates has the same
+    evidence set (the paper's shared sub-structure); failing that, as the label of the
+    labelled substate whose clique mean is closest in angle. Supplementary states keep -1.
+    """
+    nomark = space.label_set.index(NOMARK)
+    out = space.ab.copy()
+    labelled = [s for s in range(space.n_states) if space.ab[s] not in (nomark, SUPPLEMENTARY)]
+    if not labelled:
+        return out
+
+    def mean(s: int) -> FloatArray:
+        v = characteristic_vectors[list(space.ev[s])].mean(axis=0)
+        return v / max(float(np.linalg.norm(v)), 1e-12)
+
+    means = np.stack([mean(s) for s in labelled])
+    for s in range(space.n_states):
+        if space.ab[s] != nomark:
+            continue
+        same = [q for q in labelled if set(space.ev[q]) == set(space.ev[s])]
+        if same:
+            out[s] = space.ab[same[0]]
+        else:
+            out[s] = space.ab[labelled[int(np.argmax(means @ mean(s)))]]
+    return out
+
+
+class BehaviourModel:
+    """Learn a behaviour HMM from partially labelled trajectories (Fox et al. 2006).
+
+    Parameters
+    ----------
+    feature_spec : FeatureSpec, optional
+        Fields and window length; default the navigation spec.
+    map_dim : int
+        The Kohonen map is ``map_dim × map_dim`` (paper: 25–30 best).
+    map_passes : int
+        Passes over the training vectors.
+    min_angle : float or None
+        Minimum pairwise angle (degrees) of the initial cells; None lets the map choose.
+    shuffle_every : int
+        Reshuffle the training order once every this many passes.
+    peak_exponent : float
+        ν in the peak radius ⌈(H/C)^ν⌉ (1 = the paper).
+    rho : float
+        State-splitting angle threshold, degrees.
+    split : bool
+        Split labels into substates (the paper's method) or keep one state per label.
+    epsilon : float
+        Leak of the supplementary start/end structure.
+    emission_floor : float
+        Share of each state's emission spread over all evidence items, before and after
+        EM, so no history is impossible.
+    kappa : float
+        Weight of a state whose label disagrees with an observer label during EM
+        (1 = the paper's unsupervised EM; design §6).
+    max_iter, tol : int, float
+        Baum–Welch limits.
+    random_state : int or None
+        Seed of every random choice.
+
+    Attributes
+    ----------
+    features_ : FeatureExtractor
+    map_ : EvidenceMap
+    state_space_ : StateSpace
+        Ψ, ab, ev, the code book and λ0.
+    params_ : HMMParams
+        The learned λ.
+    interpretation_ : array of shape (n_states,) of int
+        The label each state stands for (see :func:`interpret_states`).
+    log_likelihoods_ : tuple of float
+        Training log-likelihood per EM iteration.
+    n_iter_ : int
+    converged_ : bool
+    timings_ : dict of str to float
+        Seconds per stage.
+    label_set_ : LabelSet
+    """
+
+    def __init__(
+        self,
+        *,
+        feature_spec: FeatureSpec | None = None,
+        map_dim: int = 30,
+        map_passes: int = 10,
+        min_angle: float | None = None,
+        shuffle_every: int = 5,
+        peak_exponent: float = 1.0,
+        rho: float = 40.0,
+        split: bool = True,
+        epsilon: float = 0.01,
+        emission_floor: float = 1e-3,
+        kappa: float = 0.1,
+        max_iter: int = 100,
+        tol: float = 1e-4,
+        random_state: int | None = None,
+    ) -> None:
+        self.feature_spec = feature_spec
+        self.map_dim = map_dim
+        self.map_passes = map_passes
+        self.min_angle = min_angle
+        self.shuffle_every = shuffle_every
+        self.peak_exponent = peak_exponent
+        self.rho = rho
+        self.split = split
+        self.epsilon = epsilon
+        self.emission_floor = emission_floor
+        self.kappa = kappa
+        self.max_iter = max_iter
+        self.tol = tol
+        self.random_state = random_state
+
+    def get_params(self) -> dict[str, Any]:
+        """The hyperparameters, as passed to ``__init__``."""
+        return {
+            "feature_spec": self.feature_spec,
+            "map_dim": self.map_dim,
+            "map_passes": self.map_passes,
+            "min_angle": self.min_angle,
+            "shuffle_every": self.shuffle_every,
+            "peak_exponent": self.peak_exponent,
+            "rho": self.rho,
+            "split": self.split,
+            "epsilon": self.epsilon,
+            "emission_floor": self.emission_floor,
+            "kappa": self.kappa,
+            "max_iter": self.max_iter,
+            "tol": self.tol,
+            "random_state": self.random_state,
+        }
+
+    # ------------------------------------------------------------------ fit
+
+    def fit(self, trajectories: Trajectories, progress: Progress | None = None) -> BehaviourModel:
+        """Learn λ from ``trajectories`` (their labels are the observer's partial labels)."""
+        if not 0 <= self.kappa <= 1:
+            raise ConfigError(f"kappa must be in [0, 1]; got {self.kappa}")
+        timings: dict[str, float] = {}
+        clock = time.perf_counter()
+
+        def lap(stage: str) -> None:
+            nonlocal clock
+            now = time.perf_counter()
+            timings[stage] = now - clock
+            clock = now
+
+        self.label_set_ = trajectories.label_set
+        self.features_ = FeatureExtractor(self.feature_spec).fit(trajectories)
+        ladders = self.features_.transform(trajectories)
+        lap("features")
+
+        som = KohonenMap(
+            dim=self.map_dim,
+            n_passes=self.map_passes,
+            min_angle=self.min_angle,
+            shuffle_every=self.shuffle_every,
+            peak_exponent=self.peak_exponent,
+            random_state=self.random_state,
+        )
+        map_progress = None
+        if progress is not None:
+            report = progress
+
+            def map_progress(done: int, total: int) -> None:
+                report("map", done, total, {})
+
+        som.fit(ladders.vectors, progress=map_progress)
+        self.map_ = som.map_
+        self.map_quality_ = {
+            "quantization_error": float(som.quantization_error_),
+            "topographic_error": float(som.topographic_error_),
+        }
+        evidence = self.map_.classify(ladders.vectors)
+        lap("map")
+
+        n_labels = len(self.label_set_.all)
+        counts = code_book_counts(evidence, ladders.labels, self.map_.n_evidence, n_labels)
+        self.state_space_ = build_state_space(
+            counts,
+            self.map_.characteristic_vectors,
+            self.label_set_,
+            rho=self.rho,
+            split=self.split,
+            epsilon=self.epsilon,
+            emission_floor=self.emission_floor,
+        )
+        self.interpretation_ = interpret_states(self.state_space_, self.map_.characteristic_vectors)
+        lap("code book")
+
+        X, lengths = wrap_histories(evidence, ladders.lengths, self.map_.n_evidence)
+        weights = None
+        if self.kappa < 1:
+            weights = label_evidence_weights(
+                ladders.labels,
+                ladders.lengths,
+                self.state_space_.ab,
+                self.kappa,
+                self.label_set_.index(NOMARK),
+            )
+        initial = HMMParams(
+            self.state_space_.startprob, self.state_space_.transmat, self.state_space_.emissionprob
+        )
+        em_progress = None
+        if progress is not None:
+            report = progress
+
+            def em_progress(iteration: int, log_likelihood: float) -> None:
+                report("em", iteration, self.max_iter, {"log_likelihood": log_likelihood})
+
+        result = baum_welch(
+            initial,
+            X,
+            lengths,
+            weights=weights,
+            max_iter=self.max_iter,
+            tol=self.tol,
+            progress=em_progress,
+        )
+        self.params_ = self._floored(result.params)
+        self.log_likelihoods_ = tuple(float(v) for v in result.log_likelihoods)
+        self.n_iter_ = int(result.n_iter)
+        self.converged_ = bool(result.converged)
+        self.empty_states_ = tuple(int(s) for s in result.empty_states)
+        self.n_windows_ = int(ladders.vectors.shape[0])
+        lap("em")
+        self.timings_ = timings
+        return self
+
+    def _floored(self, params: HMMParams) -> HMMParams:
+        """Mix the emission floor back into the real states after EM (design §5)."""
+        m = self.map_.n_evidence
+        emission = np.array(params.emissionprob, copy=True)
+        phi = self.emission_floor
+        emission[1:-1, :m] = (1.0 - phi) * emission[1:-1, :m] + phi / m
+        emission[1:-1, m:] = 0.0
+        emission[1:-1] /= emission[1:-1].sum(axis=1, keepdims=True)
+        return HMMParams(params.startprob, params.transmat, emission)
+
+    # ------------------------------------------------------------------ use
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "params_"):
+            raise NotFittedError("this BehaviourModel is not fitted; call fit or load a model")
+
+    @property
+    def state_names_(self) -> tuple[str, ...]:
+        self._check_fitted()
+        return self.state_space_.names
+
+    def ladders(self, trajectories: Trajectories) -> Ladders:
+        """The sequence vectors of ``trajectories`` under the fitted normalisation."""
+        self._check_fitted()
+        return self.features_.transform(trajectories)
+
+    def evidence(self, ladders: Ladders) -> IntArray:
+        """The evidence item of every window."""
+        return self.map_.classify(ladders.vectors)
+
+    def explain(self, trajectories: Trajectories) -> list[Explanation]:
+        """Viterbi explanation of every run (runs shorter than the window are left out)."""
+        self._check_fitted()
+        ladders = self.ladders(trajectories)
+        evidence = self.evidence(ladders)
+        X, lengths = wrap_histories(evidence, ladders.lengths, self.map_.n_evidence)
+        label_names = np.array(self.label_set_.all)
+        out = []
+        offsets = np.concatenate([[0], np.cumsum(lengths)])
+        decoded = decode(self.params_, X, lengths)
+        post = posteriors(self.params_, X, lengths)
+        for k, run_id in enumerate(ladders.ids):
+            sl = slice(int(offsets[k]) + 1, int(offsets[k + 1]) - 1)  # drop e_start, e_end
+            states = decoded.paths[k][1:-1]
+            rows = np.arange(states.shape[0])
+            filtered = post.filtered[sl][rows, states]
+            smoothed = post.smoothed[sl][rows, states]
+            ab = self.state_space_.ab[states]
+            interp = self.interpretation_[states]
+            out.append(
+                Explanation(
+                    id=run_id,
+                    times=ladders.times[ladders.run_slice(k)],
+                    evidence=evidence[ladders.run_slice(k)],
+                    states=states.astype(np.int64),
+                    state_names=self.state_space_.names,
+                    labels=np.where(ab >= 0, label_names[np.maximum(ab, 0)], "supplementary"),
+                    interpreted_labels=np.where(
+                        interp >= 0, label_names[np.maximum(interp, 0)], "supplementary"
+                    ),
+                    filtered_probability=filtered,
+                    smoothed_probability=smoothed,
+                    log_probability=float(decoded.log_probs[k]),
+                    log_likelihood=float(post.log_likelihoods[k]),
+                )
+            )
+        return out
+
+    def score(self, trajectories: Trajectories) -> float:
+        """Log-likelihood per window of ``trajectories`` (wrapped histories), for held-out runs."""
+        self._check_fitted()
+        ladders = self.ladders(trajectories)
+        X, lengths = wrap_histories(self.evidence(ladders), ladders.lengths, self.map_.n_evidence)
+        post = posteriors(self.params_, X, lengths)
+        return float(np.sum(post.log_likelihoods)) / max(int(ladders.lengths.sum()), 1)
+
+    @property
+    def label_set(self) -> LabelSet:
+        self._check_fitted()
+        return self.label_set_
+
+    @property
+    def evidence_map(self) -> EvidenceMap:
+        self._check_fitted()
+        return self.map_
