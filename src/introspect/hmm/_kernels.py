@@ -1,0 +1,646 @@
+"""Compiled HMM kernels: filter step, scaled forward/backward, E-step statistics, Viterbi.
+
+Pure numerical functions on arrays, compiled with numba (``cache=True``); they do no
+validation. Callers (:mod:`introspect.hmm.em`, :mod:`introspect.hmm.inference`, the
+monitor) check shapes and values first. Every per-sequence kernel takes the same three
+arrays, as hmmlearn's C++ core and dynamax do::
+
+    (startprob, transmat, frameprob)   # shapes (N,), (N, N), (T, N)
+
+where ``frameprob[t, s]`` is the likelihood of the evidence item seen at step ``t``
+under state ``s`` (the code book's emission probability, times the label evidence
+weight while learning). Viterbi takes the logarithms of the same three arrays.
+
+Scaling (Rabiner 1989, §V.A; the paper's §3.3.2). With ``n_t = Σ_j (α̂_{t-1} A)_j f_t(j)``
+the one-step predictive probability and ``c_t = 1 / n_t`` Rabiner's scaling factor:
+
+* ``α̂_t = normalise((α̂_{t-1} A) ∘ f_t)``: the filtered belief ``P(q_t | e_1..e_t)``;
+* ``β̂_{T-1} = c_{T-1}``, ``β̂_t = c_t · A (f_{t+1} ∘ β̂_{t+1})``;
+* ``log P(h) = Σ_t log n_t``;
+* ``γ_t = α̂_t ∘ β̂_t · n_t`` (note ``α̂_t β̂_t = c_t γ_t``, not ``γ_t``: the seed's
+  equation 3 divides by ``Σ α̂β̂``, which we replace by the standard ``Σ γ``);
+* ``ξ_t(i, j) = α̂_t(i) A(i, j) f_{t+1}(j) β̂_{t+1}(j)``, exactly, with no ``1/P`` term.
+
+A step whose predictive probability ``n_t`` is below the smallest normal double
+(:data:`TINY`, about 2.2e-308) counts as impossible: the sequence gets log-probability
+``-inf`` and the filter returns an all-zero belief. No kernel ever returns NaN for a
+finite, non-negative input.
+
+The online monitor must use :func:`filter_step`; :func:`forward` is built from the very
+same compiled step, so batch and streaming filtering cannot drift apart.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "TINY",
+    "backward",
+    "block_bounds",
+    "estep",
+    "filter_step",
+    "forward",
+    "log_likelihoods",
+    "posteriors",
+    "sufficient_statistics",
+    "viterbi",
+]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+TINY = float(np.finfo(np.float64).tiny)
+"""Predictive probabilities below this count as zero (hmmlearn's scaling pass does the same)."""
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _jit(fn: _F) -> _F:
+    """``numba.njit(cache=True)`` that keeps the function's type for mypy."""
+    return cast(_F, numba.njit(cache=True)(fn))
+
+
+def _jit_parallel(fn: _F) -> _F:
+    """``numba.njit(cache=True, parallel=True)`` that keeps the function's type for mypy."""
+    return cast(_F, numba.njit(cache=True, parallel=True)(fn))
+
+
+# --------------------------------------------------------------------------- filter step
+
+
+@_jit
+def _condition_into(predicted: FloatArray, frame: FloatArray, out: FloatArray) -> float:
+    """``out ← normalise(predicted ∘ frame)``; returns the norm (0.0 and zeros if impossible)."""
+    n = predicted.shape[0]
+    norm = 0.0
+    for j in range(n):
+        v = predicted[j] * frame[j]
+        out[j] = v
+        norm += v
+    if not norm >= TINY:  # also catches NaN
+        for j in range(n):
+            out[j] = 0.0
+        return 0.0
+    inv = 1.0 / norm
+    for j in range(n):
+        out[j] *= inv
+    return norm
+
+
+@_jit
+def _step_into(
+    belief: FloatArray, transmat: FloatArray, frame: FloatArray, out: FloatArray
+) -> float:
+    """One filter step, ``out ← normalise((belief @ transmat) ∘ frame)``; returns the norm.
+
+    ``out`` must not alias ``belief``. The loop order keeps the inner loop contiguous
+    in ``transmat`` so it vectorises; zero belief entries are skipped (exact: they add
+    ``0.0``).
+    """
+    n = transmat.shape[0]
+    for j in range(n):
+        out[j] = 0.0
+    for i in range(n):
+        b = belief[i]
+        if b != 0.0:
+            for j in range(n):
+                out[j] += b * transmat[i, j]
+    return _condition_into(out, frame, out)
+
+
+@_jit
+def _filter_step_1d(
+    belief: FloatArray, transmat: FloatArray, frame: FloatArray
+) -> tuple[FloatArray, float]:
+    out = np.empty(transmat.shape[0])
+    norm = _step_into(belief, transmat, frame, out)
+    return out, np.log(norm) if norm > 0.0 else -np.inf
+
+
+@_jit
+def _filter_step_2d(
+    belief: FloatArray, transmat: FloatArray, frame: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    n_runs = belief.shape[0]
+    out = np.empty((n_runs, transmat.shape[0]))
+    log_norm = np.empty(n_runs)
+    for r in range(n_runs):
+        norm = _step_into(belief[r], transmat, frame[r], out[r])
+        log_norm[r] = np.log(norm) if norm > 0.0 else -np.inf
+    return out, log_norm
+
+
+def filter_step(
+    belief: FloatArray, transmat: FloatArray, frame: FloatArray
+) -> tuple[FloatArray, Any]:
+    """One step of the normalised forward filter.
+
+    ``new_belief = normalise((belief @ transmat) ∘ frame)``, for one run or for ``R``
+    runs at once (the online monitor watching several robots).
+
+    Parameters
+    ----------
+    belief : array of shape (N,) or (R, N)
+        The filtered state distribution after the previous evidence item.
+    transmat : array of shape (N, N)
+    frame : array of shape (N,) or (R, N)
+        Likelihood of the new evidence item under each state.
+
+    Returns
+    -------
+    new_belief : array of shape (N,) or (R, N)
+        All zeros where the new evidence item is impossible.
+    log_norm : float or array of shape (R,)
+        ``log P(e_t | e_1..e_{t-1})``: the log of the normaliser, ``-inf`` where the
+        evidence item is impossible.
+    """
+    belief = np.ascontiguousarray(belief, dtype=np.float64)
+    transmat = np.ascontiguousarray(transmat, dtype=np.float64)
+    frame = np.ascontiguousarray(frame, dtype=np.float64)
+    if belief.ndim == 1:
+        out, log_norm = _filter_step_1d(belief, transmat, frame)
+        return out, float(log_norm)
+    return _filter_step_2d(belief, transmat, frame)
+
+
+# --------------------------------------------------------------------------- forward / backward
+
+
+@_jit
+def _forward_into(
+    startprob: FloatArray,
+    transmat: FloatArray,
+    frameprob: FloatArray,
+    alpha: FloatArray,
+    scaling: FloatArray,
+) -> float:
+    """Scaled forward pass into ``alpha`` (T, N) and ``scaling`` (T,); returns log P.
+
+    Built from :func:`_step_into`, the online filter's step. Stops at the first
+    impossible step, returning ``-inf`` (later rows are left unset).
+    """
+    n_steps = frameprob.shape[0]
+    norm = _condition_into(startprob, frameprob[0], alpha[0])
+    if norm == 0.0:
+        return -np.inf
+    scaling[0] = 1.0 / norm
+    log_prob = np.log(norm)
+    for t in range(1, n_steps):
+        norm = _step_into(alpha[t - 1], transmat, frameprob[t], alpha[t])
+        if norm == 0.0:
+            return -np.inf
+        scaling[t] = 1.0 / norm
+        log_prob += np.log(norm)
+    return log_prob
+
+
+@_jit
+def forward(
+    startprob: FloatArray, transmat: FloatArray, frameprob: FloatArray
+) -> tuple[float, FloatArray, FloatArray]:
+    """Scaled forward pass of one sequence (Rabiner scaling).
+
+    Parameters
+    ----------
+    startprob : array of shape (N,)
+    transmat : array of shape (N, N)
+    frameprob : array of shape (T, N)
+
+    Returns
+    -------
+    log_prob : float
+        ``log P(e_1..e_T)``; ``-inf`` if the sequence is impossible.
+    alpha : array of shape (T, N)
+        Scaled forward lattice ``α̂_t``, i.e. the filtered beliefs (rows sum to 1).
+        Rows from the first impossible step on are zero.
+    scaling : array of shape (T,)
+        Rabiner's ``c_t = 1 / P(e_t | e_1..e_{t-1})`` (``inf`` from the first
+        impossible step on).
+    """
+    n_steps, n_states = frameprob.shape
+    alpha = np.zeros((n_steps, n_states))
+    scaling = np.full(n_steps, np.inf)
+    log_prob = _forward_into(startprob, transmat, frameprob, alpha, scaling)
+    return log_prob, alpha, scaling
+
+
+@_jit
+def _backward_step_into(
+    transmat_t: FloatArray, frame: FloatArray, beta_next: FloatArray, g: FloatArray, out: FloatArray
+) -> None:
+    """``g ← frame ∘ beta_next``; ``out ← transmat @ g`` (unscaled). ``transmat_t`` = Aᵀ."""
+    n = transmat_t.shape[0]
+    for i in range(n):
+        out[i] = 0.0
+    for j in range(n):
+        gj = frame[j] * beta_next[j]
+        g[j] = gj
+        if gj != 0.0:
+            for i in range(n):
+                out[i] += transmat_t[j, i] * gj
+
+
+@_jit
+def backward(transmat: FloatArray, frameprob: FloatArray, scaling: FloatArray) -> FloatArray:
+    """Scaled backward pass of one sequence, using the forward pass's scaling factors.
+
+    The start probabilities play no part in the backward recursion, so unlike the
+    other kernels this one does not take them.
+
+    Parameters
+    ----------
+    transmat : array of shape (N, N)
+    frameprob : array of shape (T, N)
+    scaling : array of shape (T,)
+        ``c_t`` from :func:`forward` (the sequence must be possible).
+
+    Returns
+    -------
+    beta : array of shape (T, N)
+        ``β̂_{T-1} = c_{T-1}``, ``β̂_t = c_t · A (f_{t+1} ∘ β̂_{t+1})``; hmmlearn's
+        ``backward_scaling`` convention, so ``α̂_t ∘ β̂_t = c_t γ_t``.
+    """
+    n_steps, n_states = frameprob.shape
+    transmat_t = np.ascontiguousarray(transmat.T)
+    beta = np.empty((n_steps, n_states))
+    g = np.empty(n_states)
+    beta[n_steps - 1, :] = scaling[n_steps - 1]
+    for t in range(n_steps - 2, -1, -1):
+        _backward_step_into(transmat_t, frameprob[t + 1], beta[t + 1], g, beta[t])
+        c = scaling[t]
+        for i in range(n_states):
+            beta[t, i] *= c
+    return beta
+
+
+# --------------------------------------------------------------------------- posteriors
+
+
+@_jit
+def posteriors(
+    startprob: FloatArray, transmat: FloatArray, frameprob: FloatArray
+) -> tuple[float, FloatArray, FloatArray]:
+    """Filtered and smoothed state probabilities of one sequence.
+
+    Parameters
+    ----------
+    startprob : array of shape (N,)
+    transmat : array of shape (N, N)
+    frameprob : array of shape (T, N)
+
+    Returns
+    -------
+    log_prob : float
+        ``-inf`` if the sequence is impossible; then both lattices are zero from the
+        first impossible step on (``smoothed`` entirely).
+    filtered : array of shape (T, N)
+        ``P(q_t | e_1..e_t)``, the online monitor's belief (``α̂_t``).
+    smoothed : array of shape (T, N)
+        ``P(q_t | e_1..e_T)``, Rabiner's ``γ_t``.
+    """
+    n_steps, n_states = frameprob.shape
+    log_prob, alpha, scaling = forward(startprob, transmat, frameprob)
+    smoothed = np.zeros((n_steps, n_states))
+    if log_prob == -np.inf:
+        return log_prob, alpha, smoothed
+    transmat_t = np.ascontiguousarray(transmat.T)
+    beta = np.empty(n_states)
+    beta_prev = np.empty(n_states)
+    g = np.empty(n_states)
+    ag = np.empty(n_states)
+    beta[:] = scaling[n_steps - 1]
+    smoothed[n_steps - 1, :] = alpha[n_steps - 1]
+    for t in range(n_steps - 2, -1, -1):
+        _backward_step_into(transmat_t, frameprob[t + 1], beta, g, ag)
+        c = scaling[t]
+        for i in range(n_states):
+            smoothed[t, i] = alpha[t, i] * ag[i]
+            beta_prev[i] = ag[i] * c
+        beta, beta_prev = beta_prev, beta
+    return log_prob, alpha, smoothed
+
+
+# --------------------------------------------------------------------------- E-step
+
+
+@_jit
+def _accumulate_into(
+    startprob: FloatArray,
+    transmat: FloatArray,
+    transmat_t: FloatArray,
+    frameprob: FloatArray,
+    symbols: IntArray,
+    alpha: FloatArray,
+    scaling: FloatArray,
+    trans_t_acc: FloatArray,
+    obs_t_acc: FloatArray,
+    gamma: FloatArray,
+    store_gamma: bool,
+) -> float:
+    """Forward pass, then a fused backward pass that accumulates the E-step statistics.
+
+    Adds ``Σ_t α̂_t(i) f_{t+1}(j) β̂_{t+1}(j)`` to ``trans_t_acc[j, i]`` (transposed, not
+    yet multiplied by ``A(i, j)``) and ``γ_t(s)`` to ``obs_t_acc[symbols[t], s]``.
+    Returns log P; an impossible sequence adds nothing and returns ``-inf``.
+    """
+    n_steps, n_states = frameprob.shape
+    log_prob = _forward_into(startprob, transmat, frameprob, alpha, scaling)
+    if log_prob == -np.inf:
+        return log_prob
+    beta = np.empty(n_states)
+    beta_prev = np.empty(n_states)
+    g = np.empty(n_states)
+    ag = np.empty(n_states)
+    last = n_steps - 1
+    beta[:] = scaling[last]
+    row = obs_t_acc[symbols[last]]
+    for i in range(n_states):
+        row[i] += alpha[last, i]
+        if store_gamma:
+            gamma[last, i] = alpha[last, i]
+    for t in range(n_steps - 2, -1, -1):
+        _backward_step_into(transmat_t, frameprob[t + 1], beta, g, ag)
+        a_t = alpha[t]
+        for j in range(n_states):
+            gj = g[j]
+            if gj != 0.0:
+                acc = trans_t_acc[j]
+                for i in range(n_states):
+                    acc[i] += a_t[i] * gj
+        c = scaling[t]
+        row = obs_t_acc[symbols[t]]
+        for i in range(n_states):
+            gam = a_t[i] * ag[i]
+            row[i] += gam
+            if store_gamma:
+                gamma[t, i] = gam
+            beta_prev[i] = ag[i] * c
+        beta, beta_prev = beta_prev, beta
+    return log_prob
+
+
+@_jit
+def sufficient_statistics(
+    startprob: FloatArray,
+    transmat: FloatArray,
+    frameprob: FloatArray,
+    symbols: IntArray,
+    n_symbols: int,
+) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+    """E-step statistics of one sequence.
+
+    Parameters
+    ----------
+    startprob : array of shape (N,)
+    transmat : array of shape (N, N)
+    frameprob : array of shape (T, N)
+    symbols : int array of shape (T,)
+        The evidence item seen at each step, in ``[0, n_symbols)``.
+    n_symbols : int
+
+    Returns
+    -------
+    log_prob : float
+        ``-inf`` if impossible (then all statistics are zero).
+    trans_counts : array of shape (N, N)
+        Expected transition counts ``Σ_t ξ_t(i, j)``.
+    obs_counts : array of shape (N, n_symbols)
+        Expected emission counts ``Σ_{t: e_t = k} γ_t(j)``.
+    gamma : array of shape (T, N)
+        State posteriors ``γ_t``.
+    """
+    n_steps, n_states = frameprob.shape
+    alpha = np.zeros((n_steps, n_states))
+    scaling = np.full(n_steps, np.inf)
+    trans_t = np.zeros((n_states, n_states))
+    obs_t = np.zeros((n_symbols, n_states))
+    gamma = np.zeros((n_steps, n_states))
+    transmat_t = np.ascontiguousarray(transmat.T)
+    log_prob = _accumulate_into(
+        startprob, transmat, transmat_t, frameprob, symbols, alpha, scaling, trans_t, obs_t,
+        gamma, True,
+    )  # fmt: skip
+    trans_counts = transmat * trans_t.T
+    return log_prob, trans_counts, np.ascontiguousarray(obs_t.T), gamma
+
+
+def block_bounds(offsets: IntArray, n_blocks: int) -> IntArray:
+    """Split histories into at most ``n_blocks`` contiguous blocks of similar total length.
+
+    The split depends only on the lengths, never on the number of threads, so the
+    per-block sums (added in block order) are the same bit for bit on any machine
+    setting.
+
+    Parameters
+    ----------
+    offsets : int array of shape (K + 1,)
+        History ``k`` is ``[offsets[k], offsets[k + 1])``.
+    n_blocks : int
+
+    Returns
+    -------
+    int array of shape (B + 1,)
+        Block ``b`` holds histories ``[bounds[b], bounds[b + 1])``.
+    """
+    n_hist = offsets.shape[0] - 1
+    n_blocks = max(1, min(n_blocks, n_hist))
+    total = offsets[-1] - offsets[0]
+    targets = offsets[0] + (total * np.arange(1, n_blocks)) // n_blocks
+    cuts = np.searchsorted(offsets[1:-1], targets, side="left") + 1
+    bounds = np.unique(np.concatenate([[0], cuts, [n_hist]]))
+    return bounds.astype(np.int64)
+
+
+@_jit_parallel
+def estep(
+    startprob: FloatArray,
+    transmat: FloatArray,
+    frameprob: FloatArray,
+    symbols: IntArray,
+    offsets: IntArray,
+    bounds: IntArray,
+    n_symbols: int,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """E-step statistics of many histories, in parallel over blocks of histories.
+
+    Each block (see :func:`block_bounds`) accumulates its histories in order into its
+    own buffers; the blocks are then added in block order. The result is therefore
+    bit-for-bit the same whatever the number of threads.
+
+    Parameters
+    ----------
+    startprob : array of shape (N,)
+    transmat : array of shape (N, N)
+    frameprob : array of shape (sum(lengths), N)
+        All histories concatenated.
+    symbols : int array of shape (sum(lengths),)
+    offsets : int array of shape (K + 1,)
+        History ``k`` is rows ``[offsets[k], offsets[k + 1])``; lengths at least 1.
+    bounds : int array of shape (B + 1,)
+        From :func:`block_bounds`.
+    n_symbols : int
+
+    Returns
+    -------
+    log_probs : array of shape (K,)
+        Per-history log-likelihood; ``-inf`` for an impossible history (which then
+        contributes no statistics).
+    trans_counts : array of shape (N, N)
+    obs_counts : array of shape (N, n_symbols)
+    """
+    n_states = transmat.shape[0]
+    n_hist = offsets.shape[0] - 1
+    n_blocks = bounds.shape[0] - 1
+    transmat_t = np.ascontiguousarray(transmat.T)
+    log_probs = np.empty(n_hist)
+    trans_blocks = np.zeros((n_blocks, n_states, n_states))
+    obs_blocks = np.zeros((n_blocks, n_symbols, n_states))
+    dummy = np.zeros((1, n_states))
+    for b in numba.prange(n_blocks):
+        longest = 0
+        for k in range(bounds[b], bounds[b + 1]):
+            longest = max(longest, offsets[k + 1] - offsets[k])
+        alpha = np.empty((longest, n_states))
+        scaling = np.empty(longest)
+        for k in range(bounds[b], bounds[b + 1]):
+            lo = offsets[k]
+            hi = offsets[k + 1]
+            log_probs[k] = _accumulate_into(
+                startprob, transmat, transmat_t, frameprob[lo:hi], symbols[lo:hi],
+                alpha[: hi - lo], scaling[: hi - lo], trans_blocks[b], obs_blocks[b],
+                dummy, False,
+            )  # fmt: skip
+    trans_t = np.zeros((n_states, n_states))
+    obs_t = np.zeros((n_symbols, n_states))
+    for b in range(n_blocks):
+        for j in range(n_states):
+            for i in range(n_states):
+                trans_t[j, i] += trans_blocks[b, j, i]
+        for k in range(n_symbols):
+            for i in range(n_states):
+                obs_t[k, i] += obs_blocks[b, k, i]
+    trans_counts = np.empty((n_states, n_states))
+    for i in range(n_states):
+        for j in range(n_states):
+            trans_counts[i, j] = transmat[i, j] * trans_t[j, i]
+    obs_counts = np.empty((n_states, n_symbols))
+    for i in range(n_states):
+        for k in range(n_symbols):
+            obs_counts[i, k] = obs_t[k, i]
+    return log_probs, trans_counts, obs_counts
+
+
+@_jit
+def _log_prob_into(
+    startprob: FloatArray,
+    transmat: FloatArray,
+    frameprob: FloatArray,
+    belief: FloatArray,
+    spare: FloatArray,
+) -> float:
+    """Forward filter of one sequence keeping only the current belief; returns log P."""
+    norm = _condition_into(startprob, frameprob[0], belief)
+    if norm == 0.0:
+        return -np.inf
+    log_prob = np.log(norm)
+    for t in range(1, frameprob.shape[0]):
+        norm = _step_into(belief, transmat, frameprob[t], spare)
+        if norm == 0.0:
+            return -np.inf
+        log_prob += np.log(norm)
+        belief, spare = spare, belief
+    return log_prob
+
+
+@_jit_parallel
+def log_likelihoods(
+    startprob: FloatArray, transmat: FloatArray, frameprob: FloatArray, offsets: IntArray
+) -> FloatArray:
+    """Log-likelihood of each of many concatenated histories (parallel over histories).
+
+    Parameters
+    ----------
+    startprob : array of shape (N,)
+    transmat : array of shape (N, N)
+    frameprob : array of shape (sum(lengths), N)
+    offsets : int array of shape (K + 1,)
+
+    Returns
+    -------
+    array of shape (K,)
+        ``-inf`` for an impossible history. Each value is computed by one thread from
+        its own history only, so it does not depend on the number of threads.
+    """
+    n_states = transmat.shape[0]
+    n_hist = offsets.shape[0] - 1
+    out = np.empty(n_hist)
+    for k in numba.prange(n_hist):
+        belief = np.empty(n_states)
+        spare = np.empty(n_states)
+        out[k] = _log_prob_into(
+            startprob, transmat, frameprob[offsets[k] : offsets[k + 1]], belief, spare
+        )
+    return out
+
+
+# --------------------------------------------------------------------------- Viterbi
+
+
+@_jit
+def viterbi(
+    log_startprob: FloatArray, log_transmat: FloatArray, log_frameprob: FloatArray
+) -> tuple[float, IntArray]:
+    """Most probable state path of one sequence, in log space.
+
+    Parameters
+    ----------
+    log_startprob : array of shape (N,)
+    log_transmat : array of shape (N, N)
+    log_frameprob : array of shape (T, N)
+        ``-inf`` marks impossible entries.
+
+    Returns
+    -------
+    log_prob : float
+        ``max_q log P(q, e_1..e_T)``; ``-inf`` if the sequence is impossible (the path
+        is then meaningless).
+    path : int array of shape (T,)
+        Ties go to the lowest state index (as ``numpy.argmax``).
+    """
+    n_steps, n_states = log_frameprob.shape
+    log_transmat_t = np.ascontiguousarray(log_transmat.T)
+    backptr = np.zeros((n_steps, n_states), dtype=np.int64)
+    delta = np.empty(n_states)
+    new = np.empty(n_states)
+    for j in range(n_states):
+        delta[j] = log_startprob[j] + log_frameprob[0, j]
+    for t in range(1, n_steps):
+        for j in range(n_states):
+            best = -np.inf
+            arg = 0
+            col = log_transmat_t[j]
+            for i in range(n_states):
+                v = delta[i] + col[i]
+                if v > best:
+                    best = v
+                    arg = i
+            new[j] = best + log_frameprob[t, j]
+            backptr[t, j] = arg
+        delta, new = new, delta
+    path = np.empty(n_steps, dtype=np.int64)
+    best = -np.inf
+    arg = 0
+    for j in range(n_states):
+        if delta[j] > best:
+            best = delta[j]
+            arg = j
+    path[n_steps - 1] = arg
+    for t in range(n_steps - 1, 0, -1):
+        path[t - 1] = backptr[t, path[t]]
+    return best, path
