@@ -36,6 +36,7 @@ from introspect.labels import NOMARK
 from introspect.rosbag import (
     BAG_VARIABLES,
     CMD_VARIABLES,
+    POSE_VARIABLES,
     BagTopics,
     covered,
     find_bags,
@@ -44,6 +45,7 @@ from introspect.rosbag import (
     read_bag,
     wrap_angle,
 )
+from introspect.rosbag import write_bag as write_bag_from_arrays
 
 EPOCH = 1_700_000_000  # seconds: the bags' clock starts here
 NS = 1_000_000_000
@@ -658,3 +660,57 @@ def test_kernels_against_brute_force() -> None:
         before, after = t[t <= g], t[t >= g]
         ok = before.size > 0 and after.size > 0 and (after[0] - before[-1] <= 0.4)
         assert c == ok
+
+
+# ---------------------------------------------------------------------- the simulator
+
+
+def test_simulated_run_round_trips_through_a_bag(tmp_path: Path) -> None:
+    """A simulated run written with write_bag reads back as the simulator recorded it.
+
+    This pins the conventions shared with the simulator: x, y, theta in the start frame
+    (theta wrapped), vx, vy in the start frame, dist between consecutive samples,
+    goal_bearing relative to the heading, labels on their samples.
+    """
+    from introspect.scan import summarise_scan
+    from introspect.simulate import RobotConfig, generate_run
+    from introspect.simulate.robot import beam_angles
+    from introspect.simulate.world import cast_rays
+
+    run = generate_run(0, seed=1)
+    rec = run.trajectory
+    robot = RobotConfig()
+    angles = beam_angles(robot)
+    world = run.world
+    scans = np.array(
+        [
+            cast_rays(p[:2], angles + p[2], world.discs, world.segments, robot.max_range)
+            for p in run.path
+        ]
+    )
+    goal = rec.raw[0, 7] * np.array([math.cos(rec.raw[0, 8]), math.sin(rec.raw[0, 8])])
+    bag = write_bag_from_arrays(
+        tmp_path / "sim",
+        t=rec.t,
+        pose=rec.raw[:, :3],
+        velocity=rec.raw[:, 3:6],
+        ranges=scans,
+        angles=angles,
+        max_range=robot.max_range,
+        labels=rec.labels,
+    )
+    back = read_bag(bag, goal=(float(goal[0]), float(goal[1])), label_topic="/observer")
+    assert back.ids == ("sim",)
+    got = back[0]
+    np.testing.assert_allclose(got.t, rec.t, atol=1e-9)
+    for name in POSE_VARIABLES:
+        j = BAG_VARIABLES.index(name)
+        np.testing.assert_allclose(got.raw[:, j], rec.raw[:, j], atol=1e-9, err_msg=name)
+    np.testing.assert_array_equal(got.labels, rec.labels)
+    # The laser variables that do not depend on sector boundaries match the summary of
+    # the ranges written (as float32, like a LaserScan). The simulator's beams lie on
+    # the ±15° boundaries, which float32 beam angles move by ~5e-8 rad.
+    ref = summarise_scan(scans.astype(np.float32), angles, max_range=robot.max_range)
+    for name in ("laser_min", "laser_mean", "obstacles_near"):
+        j = BAG_VARIABLES.index(name)
+        np.testing.assert_allclose(got.raw[:, j], ref[name], atol=1e-6, err_msg=name)

@@ -3,10 +3,11 @@
 What lives here: :func:`read_bag` (one bag, a list of bags or a folder of bags → one
 :class:`~introspect.trajectories.Trajectories` of the navigation task's raw variables
 :data:`BAG_VARIABLES`), :func:`is_bag` and :func:`find_bags` (which paths are bags), the
-:class:`BagTopics` value (the ``[bag]`` table of a config file), and the pure alignment
-kernels (:func:`wrap_angle`, :func:`yaw_from_quaternion`, :func:`clean_order`,
-:func:`find_gaps`, :func:`covered`, :func:`nearest`, :func:`cumulative_path`,
-:func:`runs_of`), which take arrays and validate nothing.
+:class:`BagTopics` value (the ``[bag]`` table of a config file), :func:`write_bag`
+(arrays → a new bag, for examples and tests), and the pure alignment kernels
+(:func:`wrap_angle`, :func:`yaw_from_quaternion`, :func:`clean_order`, :func:`find_gaps`,
+:func:`covered`, :func:`nearest`, :func:`cumulative_path`, :func:`runs_of`), which take
+arrays and validate nothing.
 
 Bags are read with ``rosbags`` (no ROS installation): ROS 1 ``.bag`` files, ROS 2 bag
 folders (sqlite3 or MCAP storage) and bare ``.mcap`` / ``.db3`` files. The alignment
@@ -64,6 +65,7 @@ __all__ = [
     "read_bag",
     "runs_of",
     "wrap_angle",
+    "write_bag",
     "yaw_from_quaternion",
 ]
 
@@ -1375,3 +1377,198 @@ def read_bag(
             "nothing is left to learn from"
         )
     return Trajectories(tuple(runs), columns, label_set, float(options.rate_hz))
+
+
+# ---------------------------------------------------------------------------------------
+# Writing a bag from arrays (examples, tests, converting simulated runs).
+# ---------------------------------------------------------------------------------------
+
+
+def _as_float(value: npt.ArrayLike, name: str, shape: tuple[int | None, ...]) -> FloatArray:
+    array = np.asarray(value, dtype=np.float64)
+    if array.ndim != len(shape) or any(
+        want is not None and got != want for got, want in zip(array.shape, shape, strict=True)
+    ):
+        wanted = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
+        raise ConfigError(f"write_bag: {name} must have shape {wanted}; got {array.shape}")
+    return array
+
+
+def write_bag(
+    path: PathLike,
+    *,
+    t: npt.ArrayLike,
+    pose: npt.ArrayLike,
+    velocity: npt.ArrayLike,
+    ranges: npt.ArrayLike,
+    angles: npt.ArrayLike,
+    max_range: float,
+    scan_t: npt.ArrayLike | None = None,
+    labels: npt.ArrayLike | None = None,
+    storage: str = "mcap",
+    odom: str = "/odom",
+    scan: str = "/scan",
+    label_topic: str = "/observer",
+    start: float = 1.7e9,
+) -> Path:
+    """Write odometry, laser scans and label marks as a new bag.
+
+    A path ending in ``.bag`` gives a ROS 1 bag; any other path a ROS 2 bag folder with
+    ``storage`` ``"mcap"`` or ``"sqlite3"``. Every message has its header stamp equal to
+    its log time. Reading the bag back with :func:`read_bag` at the same rate returns
+    the pose and velocity columns given here (``dist`` is then the chord between
+    consecutive poses).
+
+    Parameters
+    ----------
+    path : path-like
+        Must not exist.
+    t : array_like of shape (n,)
+        Odometry times, seconds since the bag start, strictly increasing.
+    pose : array_like of shape (n, 3)
+        x, y (metres) and heading (radians) in the odometry frame.
+    velocity : array_like of shape (n, 3)
+        vx, vy in the odometry frame (m/s) and the yaw rate (rad/s); written as an
+        ``Odometry`` twist, i.e. rotated into the robot frame.
+    ranges : array_like of shape (n_scans, n_beams)
+        Laser ranges, metres; ``inf`` for no return.
+    angles : array_like of shape (n_beams,)
+        Evenly spaced, increasing beam angles, radians, 0 ahead.
+    max_range : float
+        The scanner's range, metres.
+    scan_t : array_like of shape (n_scans,), optional
+        Scan times; default ``t``.
+    labels : array_like of shape (n,) of str, optional
+        A ``std_msgs/String`` mark on ``label_topic`` at each ``t`` whose label is not
+        ``nomark``.
+    storage : {"mcap", "sqlite3"}
+        ROS 2 storage plugin (ignored for ``.bag``).
+    odom, scan, label_topic : str
+        Topic names.
+    start : float
+        Unix time of ``t = 0``, seconds.
+
+    Returns
+    -------
+    Path
+        The bag written.
+
+    Raises
+    ------
+    ConfigError
+        Arrays of the wrong shape, uneven beam angles, an unknown storage, or an
+        existing ``path``.
+    """
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+
+    target = Path(path)
+    if target.exists():
+        raise ConfigError(f"{target}: exists already; write_bag only writes new bags")
+    times = _as_float(t, "t", (None,))
+    n = times.shape[0]
+    poses = _as_float(pose, "pose", (n, 3))
+    vel = _as_float(velocity, "velocity", (n, 3))
+    beams = _as_float(angles, "angles", (None,))
+    scans = _as_float(ranges, "ranges", (None, beams.shape[0]))
+    scan_times = times if scan_t is None else _as_float(scan_t, "scan_t", (scans.shape[0],))
+    if scan_t is None and scans.shape[0] != n:
+        raise ConfigError(
+            f"write_bag: ranges has {scans.shape[0]} scans for {n} times; pass scan_t"
+        )
+    increment = float(beams[-1] - beams[0]) / max(beams.shape[0] - 1, 1)
+    if beams.shape[0] < 2 or not np.allclose(np.diff(beams), increment, atol=1e-9):
+        raise ConfigError("write_bag: angles must be at least two evenly spaced beam angles")
+    marks = None if labels is None else np.asarray(labels, dtype=np.str_).reshape(n)
+    ros1 = target.suffix.lower() == ".bag"
+    if not ros1 and storage not in ("mcap", "sqlite3"):
+        raise ConfigError(f"write_bag: storage must be 'mcap' or 'sqlite3'; got {storage!r}")
+    typestore = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    types = typestore.types
+    serialize = typestore.serialize_ros1 if ros1 else typestore.serialize_cdr
+    base_ns = round(start * 1e9)
+
+    def stamp(seconds: float) -> tuple[int, Any]:
+        ns = base_ns + round(seconds * 1e9)
+        return ns, types["builtin_interfaces/msg/Time"](
+            sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000
+        )
+
+    def header(time: Any, frame: str) -> Any:
+        extra = {"seq": 0} if ros1 else {}
+        return types["std_msgs/msg/Header"](stamp=time, frame_id=frame, **extra)
+
+    vector, point = types["geometry_msgs/msg/Vector3"], types["geometry_msgs/msg/Point"]
+    quaternion, twist = types["geometry_msgs/msg/Quaternion"], types["geometry_msgs/msg/Twist"]
+    pose_type = types["geometry_msgs/msg/Pose"]
+    odometry = types["nav_msgs/msg/Odometry"]
+    laser = types["sensor_msgs/msg/LaserScan"]
+    string = types["std_msgs/msg/String"]
+    covariance = np.zeros(36)
+    records: list[tuple[int, int, str, Any]] = []  # (log ns, order, topic, message)
+    for i in range(n):
+        ns, time = stamp(float(times[i]))
+        x, y, heading = (float(v) for v in poses[i])
+        c, s = math.cos(heading), math.sin(heading)
+        vx, vy, omega = (float(v) for v in vel[i])
+        body = (c * vx + s * vy, -s * vx + c * vy)
+        msg = odometry(
+            header=header(time, "odom"),
+            child_frame_id="base_link",
+            pose=types["geometry_msgs/msg/PoseWithCovariance"](
+                pose=pose_type(
+                    position=point(x=x, y=y, z=0.0),
+                    orientation=quaternion(
+                        x=0.0, y=0.0, z=math.sin(heading / 2), w=math.cos(heading / 2)
+                    ),
+                ),
+                covariance=covariance,
+            ),
+            twist=types["geometry_msgs/msg/TwistWithCovariance"](
+                twist=twist(
+                    linear=vector(x=body[0], y=body[1], z=0.0),
+                    angular=vector(x=0.0, y=0.0, z=omega),
+                ),
+                covariance=covariance,
+            ),
+        )
+        records.append((ns, 0, odom, msg))
+        if marks is not None and marks[i] != NOMARK and marks[i] != "":
+            records.append((ns, 2, label_topic, string(data=str(marks[i]))))
+    for i in range(scans.shape[0]):
+        ns, time = stamp(float(scan_times[i]))
+        msg = laser(
+            header=header(time, "laser"),
+            angle_min=float(beams[0]),
+            angle_max=float(beams[-1]),
+            angle_increment=increment,
+            time_increment=0.0,
+            scan_time=0.0,
+            range_min=0.0,
+            range_max=float(max_range),
+            ranges=scans[i].astype(np.float32),
+            intensities=np.zeros(0, dtype=np.float32),
+        )
+        records.append((ns, 1, scan, msg))
+    records.sort(key=lambda r: (r[0], r[1]))
+    msgtypes = {
+        odom: "nav_msgs/msg/Odometry",
+        scan: "sensor_msgs/msg/LaserScan",
+        label_topic: "std_msgs/msg/String",
+    }
+    writer: Any
+    if ros1:
+        writer = Writer1(target)
+    else:
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        writer = Writer2(target, version=9, storage_plugin=plugin)
+    with writer:
+        connections: dict[str, Any] = {}
+        for ns, _, topic, msg in records:
+            if topic not in connections:
+                connections[topic] = writer.add_connection(
+                    topic, msgtypes[topic], typestore=typestore
+                )
+            writer.write(connections[topic], ns, serialize(msg, msgtypes[topic]))
+    return target
