@@ -714,3 +714,51 @@ def test_simulated_run_round_trips_through_a_bag(tmp_path: Path) -> None:
     for name in ("laser_min", "laser_mean", "obstacles_near"):
         j = BAG_VARIABLES.index(name)
         np.testing.assert_allclose(got.raw[:, j], ref[name], atol=1e-6, err_msg=name)
+
+
+# ---------------------------------------------------------------------- inputs
+
+
+def test_bare_mcap_file_and_lists_of_bags(tmp_path: Path) -> None:
+    folder = write_bag(tmp_path / "r2", "mcap", reference_messages())
+    bare = next(folder.glob("*.mcap"))
+    expected = read_bag(folder)[0].raw
+    np.testing.assert_array_equal(read_bag(bare)[0].raw, expected)
+    runs = read_bag([folder, bare], trajectory_id=["first", "second"])
+    assert runs.ids == ("first", "second")
+    with pytest.raises(InputError, match=r"would both be trajectory 'r2'"):
+        read_bag([folder, bare])
+    with pytest.raises(ConfigError, match=r"either as a CSV of intervals .* not both"):
+        read_bag(folder, labels=tmp_path / "x.csv", label_topic="/observer")
+
+
+def test_some_zero_header_stamps_are_dropped(tmp_path: Path) -> None:
+    messages = reference_messages()
+    messages[50] = odom_message(ODOM_T[50], stamp=-1.0)  # header stamp 0 at 2.5 s
+    messages[90] = odom_message(ODOM_T[90], stamp=-1.0)
+    bag = write_bag(tmp_path / "run", "sqlite3", messages)
+    with pytest.warns(
+        DataWarning,
+        match=r"'/odom' \(header stamps\): dropped 2 messages of 300 "
+        r"\(2 with a zero header stamp\)",
+    ):
+        run = read_bag(bag)[0]
+    assert_table(run, BAG_VARIABLES, expected_table(GRID, reference_scans()))
+
+
+def test_write_bag_refuses_bad_input(tmp_path: Path) -> None:
+    kwargs: dict[str, Any] = {
+        "t": [0.0, 0.2],
+        "pose": np.zeros((2, 3)),
+        "velocity": np.zeros((2, 3)),
+        "ranges": np.ones((2, 3)),
+        "angles": [-0.1, 0.0, 0.1],
+        "max_range": 5.0,
+    }
+    write_bag_from_arrays(tmp_path / "ok", **kwargs)
+    with pytest.raises(ConfigError, match=r"exists already"):
+        write_bag_from_arrays(tmp_path / "ok", **kwargs)
+    with pytest.raises(ConfigError, match=r"pose must have shape \(2, 3\)"):
+        write_bag_from_arrays(tmp_path / "bad", **{**kwargs, "pose": np.zeros((3, 3))})
+    with pytest.raises(ConfigError, match=r"evenly spaced"):
+        write_bag_from_arrays(tmp_path / "bad", **{**kwargs, "angles": [-0.1, 0.0, 0.2]})
