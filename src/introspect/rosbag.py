@@ -637,11 +637,11 @@ def _extract(msg: Any, msgtype: str, out: dict[str, list[Any]]) -> None:
 
 
 def _read_messages(
-    bag: Path, wanted: Mapping[str, tuple[str, str, str, Sequence[str]]]
+    bag: Path, wanted: Mapping[str, tuple[str, str, Sequence[str]]]
 ) -> tuple[dict[str, str], dict[str, dict[str, list[Any]]]]:
     """Read the wanted topics of one bag; every rosbags failure becomes an InputError.
 
-    ``wanted`` maps a topic to (role, option, what-it-is, accepted types). Returns the
+    ``wanted`` maps a topic to (role, option, accepted types). Returns the
     message type of each topic and, per topic, lists of log times and message fields.
     """
     typestore = get_typestore(Stores.ROS2_HUMBLE)  # used only by bags without definitions
@@ -651,7 +651,7 @@ def _read_messages(
             topics = reader.topics
             msgtypes = {
                 topic: _check_topic(bag, topics, topic, role, option, types)
-                for topic, (role, option, _, types) in wanted.items()
+                for topic, (role, option, types) in wanted.items()
             }
             fields: dict[str, dict[str, list[Any]]] = {
                 topic: {
@@ -1102,19 +1102,14 @@ def _align(
 def _read_one(
     bag: Path, bag_id: str, options: BagTopics, labels: _LabelFile | None, label_set: LabelSet
 ) -> pd.DataFrame:
-    wanted: dict[str, tuple[str, str, str, Sequence[str]]] = {
-        options.odom: ("odometry", "odom=... (--odom)", "odom", ODOM_TYPES),
-        options.scan: ("laser", "scan=... (--scan)", "scan", SCAN_TYPES),
+    wanted: dict[str, tuple[str, str, Sequence[str]]] = {
+        options.odom: ("odometry", "odom=... (--odom)", ODOM_TYPES),
+        options.scan: ("laser", "scan=... (--scan)", SCAN_TYPES),
     }
     if options.cmd is not None:
-        wanted[options.cmd] = ("velocity command", "cmd=... (--cmd)", "cmd", CMD_TYPES)
+        wanted[options.cmd] = ("velocity command", "cmd=... (--cmd)", CMD_TYPES)
     if options.label_topic is not None:
-        wanted[options.label_topic] = (
-            "label",
-            "label_topic=... (--label-topic)",
-            "labels",
-            LABEL_TYPES,
-        )
+        wanted[options.label_topic] = ("label", "label_topic=... (--label-topic)", LABEL_TYPES)
     msgtypes, fields = _read_messages(bag, wanted)
     notes: list[str] = []
     streams = {
