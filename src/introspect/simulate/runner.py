@@ -1,0 +1,434 @@
+"""Running the navigation simulation: one run, a set of runs, and their summary.
+
+What lives here: the :class:`SimConfig` value (world, robot, controller and observer
+settings plus the failure rate), :func:`generate_run` (one run, with its world and true
+path, for inspection and figures), :func:`simulate` (a set of runs as
+:class:`~introspect.trajectories.Trajectories`) and :func:`summarise` (a
+:class:`SimSummary` of a simulated set).
+
+Randomness: run ``i`` of seed ``s`` uses ``numpy.random.SeedSequence(s).spawn(n)[i]``,
+and from it four independent streams (hazard, world, sensors and controller, observer),
+so a run does not depend on how many runs are generated, nor on their order or
+parallelism.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from ..errors import ConfigError, InputError
+from ..labels import NAVIGATION_LABELS, NOMARK
+from ..scan import SCAN_VARIABLES, summarise_scan
+from ..trajectories import Trajectories, Trajectory
+from .controller import Controller, ControllerConfig
+from .observer import ObserverConfig, observe
+from .robot import Odometry, RobotConfig, beam_angles, limit_command, measure_scan
+from .world import Crowd, World, WorldConfig, clearance, generate_world
+
+__all__ = [
+    "BEHAVIOURS",
+    "RAW_COLUMNS",
+    "SimConfig",
+    "SimRun",
+    "SimSummary",
+    "generate_run",
+    "simulate",
+    "summarise",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+RAW_COLUMNS: tuple[str, ...] = (
+    "x",
+    "y",
+    "theta",
+    "vx",
+    "vy",
+    "omega",
+    "dist",
+    "goal_dist",
+    "goal_bearing",
+    *SCAN_VARIABLES,
+)
+"""The 16 raw variables the simulator records, in order."""
+
+BEHAVIOURS: tuple[str, ...] = (
+    "starting",
+    "progress",
+    "obstacle_avoidance",
+    "hesitation",
+    "search",
+    "finishing",
+)
+"""The six behaviours of a run (the failures ``collision`` and ``stuck`` come last)."""
+
+OUTCOMES: tuple[str, ...] = ("success", "collision", "stuck")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that shapes a simulated data set.
+
+    Parameters
+    ----------
+    world : WorldConfig
+    robot : RobotConfig
+    controller : ControllerConfig
+    observer : ObserverConfig
+    failure_rate : float
+        Probability that a run carries a failure hazard (a hurried walker who runs into
+        the robot from behind, or a barrier that closes the way); such runs nearly
+        always end in ``collision`` or ``stuck``. Ordinary runs fail only rarely.
+    collision_share : float
+        Share of the hazards that are collision hazards (the rest are stuck hazards).
+    dt : float
+        Control and physics step, seconds; ``1 / (rate_hz * dt)`` must be a whole number.
+    rate_hz : float
+        Recording rate (paper: 5 Hz).
+    failure_window : float
+        Seconds before a failure whose samples take the failure as their truth.
+    """
+
+    world: WorldConfig = field(default_factory=WorldConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    observer: ObserverConfig = field(default_factory=ObserverConfig)
+    failure_rate: float = 0.1
+    collision_share: float = 0.6
+    dt: float = 0.1
+    rate_hz: float = 5.0
+    failure_window: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("failure_rate", "collision_share"):
+            p = getattr(self, name)
+            if not 0.0 <= p <= 1.0:
+                raise ConfigError(f"{name} must be a probability in [0, 1]; got {p}")
+        if not (self.dt > 0 and self.rate_hz > 0):
+            raise ConfigError(f"dt and rate_hz must be positive; got {self.dt}, {self.rate_hz}")
+        ratio = 1.0 / (self.rate_hz * self.dt)
+        if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+            raise ConfigError(
+                f"1 / (rate_hz * dt) must be a whole number of steps per sample; got "
+                f"rate_hz={self.rate_hz}, dt={self.dt} (ratio {ratio:.4g}); e.g. dt=0.1 at 5 Hz"
+            )
+        if self.failure_window < 0:
+            raise ConfigError(f"failure_window must be >= 0; got {self.failure_window}")
+
+    @property
+    def steps_per_sample(self) -> int:
+        return round(1.0 / (self.rate_hz * self.dt))
+
+
+@dataclass(frozen=True, eq=False)
+class SimRun:
+    """One simulated run with what only a simulator knows.
+
+    Attributes
+    ----------
+    trajectory : Trajectory
+        The recorded run (16 raw variables, observer labels, truth).
+    world : World
+        Its layout.
+    path : array of shape (n, 3)
+        True pose (x, y, heading) at each sample, world frame.
+    outcome : str
+        ``"success"``, ``"collision"`` or ``"stuck"``.
+    memory : array of shape (n_dead_ends, 3)
+        Every dead end the controller marked, ``(x, y, r)`` in the odometry frame.
+    """
+
+    trajectory: Trajectory
+    world: World
+    path: FloatArray
+    outcome: str
+    memory: FloatArray
+
+
+def _streams(seed_seq: np.random.SeedSequence) -> list[np.random.Generator]:
+    keys = tuple(seed_seq.spawn_key)
+    return [
+        np.random.default_rng(np.random.SeedSequence(seed_seq.entropy, spawn_key=(*keys, k)))
+        for k in range(4)
+    ]
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> SimRun:
+    """Simulate run ``index`` (kernel of :func:`simulate`)."""
+    hazard_rng, world_rng, robot_rng, observer_rng = _streams(seed_seq)
+    rcfg, ccfg = config.robot, config.controller
+    hazard = "none"
+    if hazard_rng.random() < config.failure_rate:
+        hazard = "walker" if hazard_rng.random() < config.collision_share else "barrier"
+    world = generate_world(world_rng, config.world, hazard=hazard, robot_radius=rcfg.radius)
+    crowd = Crowd(world, config.world.people_radius, config.world.walker_speed)
+    angles = beam_angles(rcfg)
+    odometry = Odometry(robot_rng, rcfg)
+    controller = Controller(ccfg, rcfg.radius, rcfg.max_speed, rcfg.max_range, robot_rng)
+
+    # goal in the odometry (start) frame
+    h0 = world.start_heading
+    c0, s0 = math.cos(h0), math.sin(h0)
+    g = world.goal - world.start
+    goal_odo = np.array([c0 * g[0] + s0 * g[1], -s0 * g[0] + c0 * g[1]])
+
+    pose = np.array([world.start[0], world.start[1], h0])
+    vel = np.zeros(3)  # world-frame (vx, vy, omega)
+    odo_pose = np.zeros(3)
+    odo_vel = np.zeros(3)
+    crumbs: list[FloatArray] = [pose[:2].copy()]
+    sps = config.steps_per_sample
+    dt = config.dt
+    rows: list[list[float]] = []
+    modes: list[str] = []
+    path: list[FloatArray] = []
+    scans: list[FloatArray] = []
+    outcome: str | None = None
+    last_odo = np.zeros(2)
+    step = 0
+    while True:
+        t = step * dt
+        people = crowd.discs()
+        obstacles = np.vstack((world.discs, people)) if people.shape[0] else world.discs
+        scan = measure_scan(robot_rng, rcfg, pose, angles, obstacles, world.segments)
+        if outcome is None:
+            cmd = controller.step(
+                t, odo_pose, float(np.hypot(*odo_vel[:2])), scan, angles, goal_odo
+            )
+            mode = cmd.mode
+            if cmd.done:
+                outcome = "stuck" if cmd.mode == "stuck" else "success"
+                wanted = np.zeros(3)
+            else:
+                ch, sh = math.cos(pose[2]), math.sin(pose[2])
+                wanted = np.array([ch * cmd.vx - sh * cmd.vy, sh * cmd.vx + ch * cmd.vy,
+                                   cmd.omega])
+        else:
+            wanted = np.zeros(3)
+        if step % sps == 0:
+            dist = float(np.hypot(*(odo_pose[:2] - last_odo))) if rows else 0.0
+            last_odo = odo_pose[:2].copy()
+            rel = goal_odo - odo_pose[:2]
+            rows.append([
+                float(odo_pose[0]), float(odo_pose[1]), _wrap(float(odo_pose[2])),
+                float(odo_vel[0]), float(odo_vel[1]), float(odo_vel[2]), dist,
+                float(np.hypot(*rel)),
+                _wrap(math.atan2(rel[1], rel[0]) - float(odo_pose[2])),
+            ])
+            modes.append(mode)
+            path.append(pose.copy())
+            scans.append(scan)
+            if outcome is not None:
+                break
+        vel = limit_command(rcfg, vel, wanted, dt)
+        if outcome is not None:
+            vel = np.zeros(3)
+        new_pose = pose + vel * dt
+        new_odo = odometry.update(pose, new_pose).copy()
+        odo_vel = (new_odo - odo_pose) / dt
+        odo_pose = new_odo
+        pose = new_pose
+        crumbs.append(pose[:2].copy())
+        crowd.step(t, dt, pose[:2], rcfg.radius, crumbs)
+        if outcome is None:
+            people = crowd.discs()
+            obstacles = np.vstack((world.discs, people)) if people.shape[0] else world.discs
+            if clearance(pose[:2], obstacles, world.segments) < rcfg.radius:
+                outcome = "collision"
+                mode = "collision"
+        step += 1
+
+    assert outcome is not None
+    summary = summarise_scan(np.array(scans), angles, max_range=rcfg.max_range)
+    raw = np.column_stack([np.array(rows), *(summary[k] for k in SCAN_VARIABLES)])
+    truth = np.array(modes, dtype="<U18")
+    if outcome in ("collision", "stuck"):
+        n_fail = max(1, round(config.failure_window * config.rate_hz))
+        truth[-n_fail:] = outcome
+    labels = observe(truth, observer_rng, config.observer, config.rate_hz)
+    t_axis = np.arange(raw.shape[0]) / config.rate_hz
+    trajectory = Trajectory(f"run{index:03d}", t_axis, raw, labels, truth)
+    return SimRun(
+        trajectory=trajectory,
+        world=world,
+        path=np.array(path),
+        outcome=outcome,
+        memory=np.array(controller.dead_ends, dtype=np.float64).reshape(-1, 3),
+    )
+
+
+def generate_run(index: int, seed: int = 1, config: SimConfig | None = None) -> SimRun:
+    """Run ``index`` of the set :func:`simulate` makes with ``seed``, with its world.
+
+    Parameters
+    ----------
+    index : int
+        Position of the run in the set (0-based); the same run as in any set of
+        ``seed`` with more than ``index`` runs.
+    seed : int
+    config : SimConfig, optional
+
+    Returns
+    -------
+    SimRun
+    """
+    if index < 0:
+        raise ConfigError(f"run index must be >= 0; got {index}")
+    cfg = SimConfig() if config is None else config
+    return _run(index, np.random.SeedSequence(seed, spawn_key=(index,)), cfg)
+
+
+def simulate(
+    n_runs: int = 58,
+    seed: int = 1,
+    config: SimConfig | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    *,
+    n_jobs: int = 1,
+) -> Trajectories:
+    """Simulate ``n_runs`` navigation runs of the paper's robot task.
+
+    Parameters
+    ----------
+    n_runs : int
+        Number of runs (the paper recorded 58).
+    seed : int
+        Seed of the whole set; the same seed gives identical arrays.
+    config : SimConfig, optional
+        World, robot, controller and observer settings and the failure rate.
+    progress : callable (done_runs, total_runs) -> None, optional
+        Called after each run.
+    n_jobs : int
+        Worker processes (joblib); the result does not depend on it.
+
+    Returns
+    -------
+    Trajectories
+        Columns :data:`RAW_COLUMNS`, label set
+        :data:`~introspect.labels.NAVIGATION_LABELS`, observer labels (``"nomark"``
+        where unmarked) and the controller's modes as truth; ids ``run000``, ...
+    """
+    if n_runs < 1:
+        raise ConfigError(f"n_runs must be at least 1; got {n_runs}")
+    if n_jobs < 1:
+        raise ConfigError(f"n_jobs must be at least 1; got {n_jobs}")
+    cfg = SimConfig() if config is None else config
+    seeds = np.random.SeedSequence(seed).spawn(n_runs)
+    runs: list[Trajectory] = []
+    if n_jobs == 1:
+        for i, ss in enumerate(seeds):
+            runs.append(_run(i, ss, cfg).trajectory)
+            if progress is not None:
+                progress(i + 1, n_runs)
+    else:
+        from joblib import Parallel, delayed
+
+        parallel = Parallel(n_jobs=n_jobs, return_as="generator")
+        results = parallel(delayed(_run)(i, ss, cfg) for i, ss in enumerate(seeds))
+        for i, run in enumerate(results):
+            runs.append(run.trajectory)
+            if progress is not None:
+                progress(i + 1, n_runs)
+    return Trajectories(tuple(runs), RAW_COLUMNS, NAVIGATION_LABELS, cfg.rate_hz)
+
+
+@dataclass(frozen=True)
+class SimSummary:
+    """What a simulated set looks like.
+
+    Attributes
+    ----------
+    runs, samples : int
+    duration_min, duration_median, duration_max : float
+        Run durations, seconds.
+    outcomes : tuple of (str, int)
+        Runs per outcome: success, collision, stuck.
+    truth_shares : tuple of (str, float)
+        Share of samples per truth label, in the label set's order.
+    label_coverage : float
+        Share of samples the observer marked.
+    """
+
+    runs: int
+    samples: int
+    duration_min: float
+    duration_median: float
+    duration_max: float
+    outcomes: tuple[tuple[str, int], ...]
+    truth_shares: tuple[tuple[str, float], ...]
+    label_coverage: float
+
+    def rows(self) -> list[tuple[str, str]]:
+        """(quantity, value) pairs, ready to print as a two-column table."""
+        out = [
+            ("runs", str(self.runs)),
+            ("samples", str(self.samples)),
+            ("duration min / median / max (s)",
+             f"{self.duration_min:.1f} / {self.duration_median:.1f} / {self.duration_max:.1f}"),
+        ]
+        out += [(f"outcome {name}", str(count)) for name, count in self.outcomes]
+        out += [(f"truth {name}", f"{share:.1%}") for name, share in self.truth_shares]
+        out.append(("observer label coverage", f"{self.label_coverage:.1%}"))
+        return out
+
+    def to_frame(self) -> pd.DataFrame:
+        """The rows as a DataFrame with columns ``quantity`` and ``value``."""
+        return pd.DataFrame(self.rows(), columns=["quantity", "value"])
+
+
+def summarise(trajectories: Trajectories) -> SimSummary:
+    """Summarise a simulated set: durations, outcomes, truth shares, label coverage.
+
+    Parameters
+    ----------
+    trajectories : Trajectories
+        Runs with truth (e.g. from :func:`simulate`).
+
+    Returns
+    -------
+    SimSummary
+
+    Raises
+    ------
+    InputError
+        If the set is empty or a run has no truth.
+    """
+    if len(trajectories) == 0:
+        raise InputError("cannot summarise an empty set of trajectories; simulate some runs")
+    if not trajectories.has_truth:
+        missing = [r.id for r in trajectories if r.truth is None]
+        raise InputError(
+            f"summarise needs the truth of every run; trajectories {missing[:5]} have none"
+        )
+    durations = np.array([r.duration for r in trajectories])
+    truth = np.concatenate([np.asarray(r.truth) for r in trajectories])
+    labels = np.concatenate([r.labels for r in trajectories])
+    outcomes = {name: 0 for name in OUTCOMES}
+    for run in trajectories:
+        assert run.truth is not None
+        last = str(run.truth[-1])
+        outcomes[last if last in ("collision", "stuck") else "success"] += 1
+    names = [n for n in trajectories.label_set.names]
+    extra = sorted(set(truth.tolist()) - set(names))
+    shares = tuple((n, float(np.mean(truth == n))) for n in [*names, *extra])
+    return SimSummary(
+        runs=len(trajectories),
+        samples=int(truth.shape[0]),
+        duration_min=float(durations.min()),
+        duration_median=float(np.median(durations)),
+        duration_max=float(durations.max()),
+        outcomes=tuple(outcomes.items()),
+        truth_shares=shares,
+        label_coverage=float(np.mean(labels != NOMARK)),
+    )
+
