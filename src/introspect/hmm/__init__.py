@@ -8,13 +8,13 @@ Parts (design §5-6, the paper's §3.3):
 * :mod:`~introspect.hmm.em`: Baum–Welch over many histories (:func:`baum_welch`);
 * :mod:`~introspect.hmm.inference`: :func:`score`, :func:`decode`, :func:`posteriors`.
 
-:func:`filter_step` is re-exported for the online monitor: the batch forward pass is
-built from the same compiled step.
+:func:`filter_start` and :func:`filter_step` are re-exported for the online monitor:
+the batch forward pass is built from the same compiled steps.
 """
 
 from __future__ import annotations
 
-from ._kernels import filter_step
+from ._kernels import filter_start, filter_step
 from .em import EMResult, baum_welch
 from .inference import Decoding, Posteriors, Score, decode, posteriors, score
 from .params import HMMParams
@@ -27,6 +27,7 @@ __all__ = [
     "Score",
     "baum_welch",
     "decode",
+    "filter_start",
     "filter_step",
     "posteriors",
     "score",

@@ -26,8 +26,9 @@ A step whose predictive probability ``n_t`` is below the smallest normal double
 ``-inf`` and the filter returns an all-zero belief. No kernel ever returns NaN for a
 finite, non-negative input.
 
-The online monitor must use :func:`filter_step`; :func:`forward` is built from the very
-same compiled step, so batch and streaming filtering cannot drift apart.
+The online monitor must use :func:`filter_start` and :func:`filter_step`; :func:`forward`
+is built from the very same compiled steps, so batch and streaming filtering cannot
+drift apart.
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ __all__ = [
     "TINY",
     "backward",
     "block_bounds",
-    "estep",
+    "estep_block",
+    "filter_start",
     "filter_step",
     "forward",
     "log_likelihoods",
@@ -66,23 +68,79 @@ def _jit(fn: _F) -> _F:
     return cast(_F, numba.njit(cache=True)(fn))
 
 
-def _jit_parallel(fn: _F) -> _F:
-    """``numba.njit(cache=True, parallel=True)`` that keeps the function's type for mypy."""
-    return cast(_F, numba.njit(cache=True, parallel=True)(fn))
+def _jit_nogil(fn: _F) -> _F:
+    """``numba.njit(cache=True, nogil=True)`` that keeps the function's type for mypy."""
+    return cast(_F, numba.njit(cache=True, nogil=True)(fn))
 
 
 # --------------------------------------------------------------------------- filter step
 
 
 @_jit
-def _condition_into(predicted: FloatArray, frame: FloatArray, out: FloatArray) -> float:
-    """``out ← normalise(predicted ∘ frame)``; returns the norm (0.0 and zeros if impossible)."""
-    n = predicted.shape[0]
-    norm = 0.0
+def _vecmat_into(vector: FloatArray, matrix: FloatArray, out: FloatArray) -> None:
+    """``out ← vector @ matrix`` for a square matrix; ``out`` must not alias ``vector``.
+
+    Four rows at a time, inner loop contiguous, so it vectorises and ``out`` is loaded
+    and stored a quarter as often. The order of the additions is fixed by the code (no
+    fast-math), so the result does not depend on where the function is called from.
+    """
+    n = matrix.shape[0]
     for j in range(n):
+        out[j] = 0.0
+    i = 0
+    while i + 4 <= n:
+        v0 = vector[i]
+        v1 = vector[i + 1]
+        v2 = vector[i + 2]
+        v3 = vector[i + 3]
+        r0 = matrix[i]
+        r1 = matrix[i + 1]
+        r2 = matrix[i + 2]
+        r3 = matrix[i + 3]
+        for j in range(n):
+            out[j] += (v0 * r0[j] + v1 * r1[j]) + (v2 * r2[j] + v3 * r3[j])
+        i += 4
+    while i < n:
+        v = vector[i]
+        row = matrix[i]
+        for j in range(n):
+            out[j] += v * row[j]
+        i += 1
+
+
+@_jit
+def _condition_into(predicted: FloatArray, frame: FloatArray, out: FloatArray) -> float:
+    """``out ← normalise(predicted ∘ frame)``; returns the norm (0.0 and zeros if impossible).
+
+    ``out`` may alias ``predicted``. The norm is summed in four interleaved partial sums
+    (a fixed order) to shorten the chain of dependent additions.
+    """
+    n = predicted.shape[0]
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    s3 = 0.0
+    j = 0
+    while j + 4 <= n:
+        v0 = predicted[j] * frame[j]
+        v1 = predicted[j + 1] * frame[j + 1]
+        v2 = predicted[j + 2] * frame[j + 2]
+        v3 = predicted[j + 3] * frame[j + 3]
+        out[j] = v0
+        out[j + 1] = v1
+        out[j + 2] = v2
+        out[j + 3] = v3
+        s0 += v0
+        s1 += v1
+        s2 += v2
+        s3 += v3
+        j += 4
+    while j < n:
         v = predicted[j] * frame[j]
         out[j] = v
-        norm += v
+        s0 += v
+        j += 1
+    norm = (s0 + s1) + (s2 + s3)
     if not norm >= TINY:  # also catches NaN
         for j in range(n):
             out[j] = 0.0
@@ -99,18 +157,9 @@ def _step_into(
 ) -> float:
     """One filter step, ``out ← normalise((belief @ transmat) ∘ frame)``; returns the norm.
 
-    ``out`` must not alias ``belief``. The loop order keeps the inner loop contiguous
-    in ``transmat`` so it vectorises; zero belief entries are skipped (exact: they add
-    ``0.0``).
+    ``out`` must not alias ``belief``.
     """
-    n = transmat.shape[0]
-    for j in range(n):
-        out[j] = 0.0
-    for i in range(n):
-        b = belief[i]
-        if b != 0.0:
-            for j in range(n):
-                out[j] += b * transmat[i, j]
+    _vecmat_into(belief, transmat, out)
     return _condition_into(out, frame, out)
 
 
@@ -134,6 +183,48 @@ def _filter_step_2d(
         norm = _step_into(belief[r], transmat, frame[r], out[r])
         log_norm[r] = np.log(norm) if norm > 0.0 else -np.inf
     return out, log_norm
+
+
+@_jit
+def _filter_start_1d(startprob: FloatArray, frame: FloatArray) -> tuple[FloatArray, float]:
+    out = np.empty(startprob.shape[0])
+    norm = _condition_into(startprob, frame, out)
+    return out, np.log(norm) if norm > 0.0 else -np.inf
+
+
+@_jit
+def _filter_start_2d(startprob: FloatArray, frame: FloatArray) -> tuple[FloatArray, FloatArray]:
+    n_runs = frame.shape[0]
+    out = np.empty((n_runs, startprob.shape[0]))
+    log_norm = np.empty(n_runs)
+    for r in range(n_runs):
+        norm = _condition_into(startprob, frame[r], out[r])
+        log_norm[r] = np.log(norm) if norm > 0.0 else -np.inf
+    return out, log_norm
+
+
+def filter_start(startprob: FloatArray, frame: FloatArray) -> tuple[FloatArray, Any]:
+    """The filter's first belief, ``normalise(startprob ∘ frame)``, before any transition.
+
+    Parameters
+    ----------
+    startprob : array of shape (N,)
+    frame : array of shape (N,) or (R, N)
+        Likelihood of the first evidence item under each state, for one run or ``R``.
+
+    Returns
+    -------
+    belief : array of shape (N,) or (R, N)
+        All zeros where the first evidence item is impossible.
+    log_norm : float or array of shape (R,)
+        ``log P(e_1)``; ``-inf`` where impossible.
+    """
+    startprob = np.ascontiguousarray(startprob, dtype=np.float64)
+    frame = np.ascontiguousarray(frame, dtype=np.float64)
+    if frame.ndim == 1:
+        out, log_norm = _filter_start_1d(startprob, frame)
+        return out, float(log_norm)
+    return _filter_start_2d(startprob, frame)
 
 
 def filter_step(
@@ -235,15 +326,9 @@ def _backward_step_into(
     transmat_t: FloatArray, frame: FloatArray, beta_next: FloatArray, g: FloatArray, out: FloatArray
 ) -> None:
     """``g ← frame ∘ beta_next``; ``out ← transmat @ g`` (unscaled). ``transmat_t`` = Aᵀ."""
-    n = transmat_t.shape[0]
-    for i in range(n):
-        out[i] = 0.0
-    for j in range(n):
-        gj = frame[j] * beta_next[j]
-        g[j] = gj
-        if gj != 0.0:
-            for i in range(n):
-                out[i] += transmat_t[j, i] * gj
+    for j in range(g.shape[0]):
+        g[j] = frame[j] * beta_next[j]
+    _vecmat_into(g, transmat_t, out)
 
 
 @_jit
@@ -311,7 +396,6 @@ def posteriors(
         return log_prob, alpha, smoothed
     transmat_t = np.ascontiguousarray(transmat.T)
     beta = np.empty(n_states)
-    beta_prev = np.empty(n_states)
     g = np.empty(n_states)
     ag = np.empty(n_states)
     beta[:] = scaling[n_steps - 1]
@@ -321,12 +405,44 @@ def posteriors(
         c = scaling[t]
         for i in range(n_states):
             smoothed[t, i] = alpha[t, i] * ag[i]
-            beta_prev[i] = ag[i] * c
-        beta, beta_prev = beta_prev, beta
+            beta[i] = ag[i] * c
     return log_prob, alpha, smoothed
 
 
 # --------------------------------------------------------------------------- E-step
+
+
+@_jit
+def _add_outer_sum_into(g_lattice: FloatArray, alpha: FloatArray, acc: FloatArray) -> None:
+    """``acc[j, i] += Σ_{t < T-1} g_lattice[t + 1, j] · alpha[t, i]`` (a GEMM, ``gᵀ α``).
+
+    Four time steps at a time, so ``acc`` is loaded and stored a quarter as often;
+    the order of the additions is fixed.
+    """
+    n_steps, n_states = alpha.shape
+    t = 0
+    while t + 5 <= n_steps:
+        a0 = alpha[t]
+        a1 = alpha[t + 1]
+        a2 = alpha[t + 2]
+        a3 = alpha[t + 3]
+        for j in range(n_states):
+            g0 = g_lattice[t + 1, j]
+            g1 = g_lattice[t + 2, j]
+            g2 = g_lattice[t + 3, j]
+            g3 = g_lattice[t + 4, j]
+            row = acc[j]
+            for i in range(n_states):
+                row[i] += (g0 * a0[i] + g1 * a1[i]) + (g2 * a2[i] + g3 * a3[i])
+        t += 4
+    while t + 1 < n_steps:
+        a0 = alpha[t]
+        for j in range(n_states):
+            g0 = g_lattice[t + 1, j]
+            row = acc[j]
+            for i in range(n_states):
+                row[i] += g0 * a0[i]
+        t += 1
 
 
 @_jit
@@ -338,24 +454,25 @@ def _accumulate_into(
     symbols: IntArray,
     alpha: FloatArray,
     scaling: FloatArray,
+    g_lattice: FloatArray,
     trans_t_acc: FloatArray,
     obs_t_acc: FloatArray,
     gamma: FloatArray,
     store_gamma: bool,
 ) -> float:
-    """Forward pass, then a fused backward pass that accumulates the E-step statistics.
+    """Forward pass, then a backward pass that accumulates the E-step statistics.
 
     Adds ``Σ_t α̂_t(i) f_{t+1}(j) β̂_{t+1}(j)`` to ``trans_t_acc[j, i]`` (transposed, not
     yet multiplied by ``A(i, j)``) and ``γ_t(s)`` to ``obs_t_acc[symbols[t], s]``.
-    Returns log P; an impossible sequence adds nothing and returns ``-inf``.
+    ``alpha``, ``scaling`` and ``g_lattice`` (rows ``f_t ∘ β̂_t``) are work space of
+    the sequence's length. Returns log P; an impossible sequence adds nothing and
+    returns ``-inf``.
     """
     n_steps, n_states = frameprob.shape
     log_prob = _forward_into(startprob, transmat, frameprob, alpha, scaling)
     if log_prob == -np.inf:
         return log_prob
     beta = np.empty(n_states)
-    beta_prev = np.empty(n_states)
-    g = np.empty(n_states)
     ag = np.empty(n_states)
     last = n_steps - 1
     beta[:] = scaling[last]
@@ -365,23 +482,17 @@ def _accumulate_into(
         if store_gamma:
             gamma[last, i] = alpha[last, i]
     for t in range(n_steps - 2, -1, -1):
-        _backward_step_into(transmat_t, frameprob[t + 1], beta, g, ag)
-        a_t = alpha[t]
-        for j in range(n_states):
-            gj = g[j]
-            if gj != 0.0:
-                acc = trans_t_acc[j]
-                for i in range(n_states):
-                    acc[i] += a_t[i] * gj
+        # g_{t+1} = f_{t+1} ∘ β̂_{t+1};  ag = A g_{t+1};  β̂_t = c_t · ag;  γ_t = α̂_t ∘ ag
+        _backward_step_into(transmat_t, frameprob[t + 1], beta, g_lattice[t + 1], ag)
         c = scaling[t]
         row = obs_t_acc[symbols[t]]
         for i in range(n_states):
-            gam = a_t[i] * ag[i]
+            gam = alpha[t, i] * ag[i]
             row[i] += gam
             if store_gamma:
                 gamma[t, i] = gam
-            beta_prev[i] = ag[i] * c
-        beta, beta_prev = beta_prev, beta
+            beta[i] = ag[i] * c
+    _add_outer_sum_into(g_lattice, alpha, trans_t_acc)
     return log_prob
 
 
@@ -418,13 +529,14 @@ def sufficient_statistics(
     n_steps, n_states = frameprob.shape
     alpha = np.zeros((n_steps, n_states))
     scaling = np.full(n_steps, np.inf)
+    g_lattice = np.zeros((n_steps, n_states))
     trans_t = np.zeros((n_states, n_states))
     obs_t = np.zeros((n_symbols, n_states))
     gamma = np.zeros((n_steps, n_states))
     transmat_t = np.ascontiguousarray(transmat.T)
     log_prob = _accumulate_into(
-        startprob, transmat, transmat_t, frameprob, symbols, alpha, scaling, trans_t, obs_t,
-        gamma, True,
+        startprob, transmat, transmat_t, frameprob, symbols, alpha, scaling, g_lattice,
+        trans_t, obs_t, gamma, True,
     )  # fmt: skip
     trans_counts = transmat * trans_t.T
     return log_prob, trans_counts, np.ascontiguousarray(obs_t.T), gamma
@@ -432,6 +544,10 @@ def sufficient_statistics(
 
 def block_bounds(offsets: IntArray, n_blocks: int) -> IntArray:
     """Split histories into at most ``n_blocks`` contiguous blocks of similar total length.
+
+    History ``k`` goes to block ``floor(n_blocks · m_k / T)`` where ``m_k`` is its middle
+    position, so blocks cover about ``T / n_blocks`` steps each (fewer blocks when one
+    history is longer than that).
 
     The split depends only on the lengths, never on the number of threads, so the
     per-block sums (added in block order) are the same bit for bit on any machine
@@ -450,28 +566,32 @@ def block_bounds(offsets: IntArray, n_blocks: int) -> IntArray:
     """
     n_hist = offsets.shape[0] - 1
     n_blocks = max(1, min(n_blocks, n_hist))
-    total = offsets[-1] - offsets[0]
-    targets = offsets[0] + (total * np.arange(1, n_blocks)) // n_blocks
-    cuts = np.searchsorted(offsets[1:-1], targets, side="left") + 1
-    bounds = np.unique(np.concatenate([[0], cuts, [n_hist]]))
-    return bounds.astype(np.int64)
+    start = offsets[0]
+    total = max(int(offsets[-1] - start), 1)
+    middles = (offsets[:-1] + offsets[1:] - 2 * start) / 2.0
+    block_of = np.minimum((middles * n_blocks / total).astype(np.int64), n_blocks - 1)
+    firsts = np.flatnonzero(np.diff(block_of)) + 1
+    return np.concatenate([[0], firsts, [n_hist]]).astype(np.int64)
 
 
-@_jit_parallel
-def estep(
+@_jit_nogil
+def estep_block(
     startprob: FloatArray,
     transmat: FloatArray,
     frameprob: FloatArray,
     symbols: IntArray,
     offsets: IntArray,
-    bounds: IntArray,
-    n_symbols: int,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """E-step statistics of many histories, in parallel over blocks of histories.
+    first: int,
+    stop: int,
+    log_probs: FloatArray,
+    trans_t_acc: FloatArray,
+    obs_t_acc: FloatArray,
+) -> None:
+    """Add the E-step statistics of histories ``first .. stop-1`` to the accumulators.
 
-    Each block (see :func:`block_bounds`) accumulates its histories in order into its
-    own buffers; the blocks are then added in block order. The result is therefore
-    bit-for-bit the same whatever the number of threads.
+    Runs without the GIL, so blocks of histories can run on several Python threads at
+    once; give each block its own accumulators and add them in block order afterwards
+    to get the same sums, bit for bit, whatever the number of threads.
 
     Parameters
     ----------
@@ -482,58 +602,36 @@ def estep(
     symbols : int array of shape (sum(lengths),)
     offsets : int array of shape (K + 1,)
         History ``k`` is rows ``[offsets[k], offsets[k + 1])``; lengths at least 1.
-    bounds : int array of shape (B + 1,)
-        From :func:`block_bounds`.
-    n_symbols : int
-
-    Returns
-    -------
+    first, stop : int
+        The histories of this block.
     log_probs : array of shape (K,)
-        Per-history log-likelihood; ``-inf`` for an impossible history (which then
-        contributes no statistics).
-    trans_counts : array of shape (N, N)
-    obs_counts : array of shape (N, n_symbols)
+        Output: ``log P(h_k)`` for the block's histories (``-inf`` if impossible; an
+        impossible history adds no statistics).
+    trans_t_acc : array of shape (N, N)
+        Accumulator of the expected transition counts, *transposed* and not yet
+        multiplied by ``A``: entry ``[j, i]`` gets ``Σ_t α̂_t(i) f_{t+1}(j) β̂_{t+1}(j)``.
+        Turn it into ``Σ_t ξ_t(i, j)`` with ``transmat * trans_t_acc.T``.
+    obs_t_acc : array of shape (n_symbols, N)
+        Accumulator of the expected emission counts, transposed: ``[k, s]`` gets
+        ``Σ_{t: e_t = k} γ_t(s)``.
     """
     n_states = transmat.shape[0]
-    n_hist = offsets.shape[0] - 1
-    n_blocks = bounds.shape[0] - 1
     transmat_t = np.ascontiguousarray(transmat.T)
-    log_probs = np.empty(n_hist)
-    trans_blocks = np.zeros((n_blocks, n_states, n_states))
-    obs_blocks = np.zeros((n_blocks, n_symbols, n_states))
+    longest = 0
+    for k in range(first, stop):
+        longest = max(longest, offsets[k + 1] - offsets[k])
+    alpha = np.empty((longest, n_states))
+    scaling = np.empty(longest)
+    g_lattice = np.empty((longest, n_states))
     dummy = np.zeros((1, n_states))
-    for b in numba.prange(n_blocks):
-        longest = 0
-        for k in range(bounds[b], bounds[b + 1]):
-            longest = max(longest, offsets[k + 1] - offsets[k])
-        alpha = np.empty((longest, n_states))
-        scaling = np.empty(longest)
-        for k in range(bounds[b], bounds[b + 1]):
-            lo = offsets[k]
-            hi = offsets[k + 1]
-            log_probs[k] = _accumulate_into(
-                startprob, transmat, transmat_t, frameprob[lo:hi], symbols[lo:hi],
-                alpha[: hi - lo], scaling[: hi - lo], trans_blocks[b], obs_blocks[b],
-                dummy, False,
-            )  # fmt: skip
-    trans_t = np.zeros((n_states, n_states))
-    obs_t = np.zeros((n_symbols, n_states))
-    for b in range(n_blocks):
-        for j in range(n_states):
-            for i in range(n_states):
-                trans_t[j, i] += trans_blocks[b, j, i]
-        for k in range(n_symbols):
-            for i in range(n_states):
-                obs_t[k, i] += obs_blocks[b, k, i]
-    trans_counts = np.empty((n_states, n_states))
-    for i in range(n_states):
-        for j in range(n_states):
-            trans_counts[i, j] = transmat[i, j] * trans_t[j, i]
-    obs_counts = np.empty((n_states, n_symbols))
-    for i in range(n_states):
-        for k in range(n_symbols):
-            obs_counts[i, k] = obs_t[k, i]
-    return log_probs, trans_counts, obs_counts
+    for k in range(first, stop):
+        lo = offsets[k]
+        hi = offsets[k + 1]
+        log_probs[k] = _accumulate_into(
+            startprob, transmat, transmat_t, frameprob[lo:hi], symbols[lo:hi],
+            alpha[: hi - lo], scaling[: hi - lo], g_lattice[: hi - lo], trans_t_acc,
+            obs_t_acc, dummy, False,
+        )  # fmt: skip
 
 
 @_jit
@@ -558,11 +656,11 @@ def _log_prob_into(
     return log_prob
 
 
-@_jit_parallel
+@_jit
 def log_likelihoods(
     startprob: FloatArray, transmat: FloatArray, frameprob: FloatArray, offsets: IntArray
 ) -> FloatArray:
-    """Log-likelihood of each of many concatenated histories (parallel over histories).
+    """Log-likelihood of each of many concatenated histories (forward filter only).
 
     Parameters
     ----------
@@ -574,15 +672,14 @@ def log_likelihoods(
     Returns
     -------
     array of shape (K,)
-        ``-inf`` for an impossible history. Each value is computed by one thread from
-        its own history only, so it does not depend on the number of threads.
+        ``-inf`` for an impossible history.
     """
     n_states = transmat.shape[0]
     n_hist = offsets.shape[0] - 1
     out = np.empty(n_hist)
-    for k in numba.prange(n_hist):
-        belief = np.empty(n_states)
-        spare = np.empty(n_states)
+    belief = np.empty(n_states)
+    spare = np.empty(n_states)
+    for k in range(n_hist):
         out[k] = _log_prob_into(
             startprob, transmat, frameprob[offsets[k] : offsets[k + 1]], belief, spare
         )

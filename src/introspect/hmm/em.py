@@ -6,15 +6,18 @@ see design §6 and :mod:`introspect.hmm._kernels`), π fixed, structural zeros k
 Optional label-evidence weights (κ, design §6) multiply the emission likelihoods, so
 the posteriors, and hence the M-step, see the observer's labels.
 
-The E-step runs in parallel over blocks of histories whose split depends only on the
-lengths, and sums the blocks in a fixed order: the result is the same bit for bit
-whatever the number of threads (``numba.set_num_threads``).
+The E-step runs blocks of histories on several threads (the compiled block kernel
+releases the GIL). The split into blocks depends only on the lengths, and the blocks'
+sums are added in block order, so the result is the same bit for bit whatever the
+number of threads.
 """
 
 from __future__ import annotations
 
+import os
 import warnings
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -22,7 +25,7 @@ import numpy.typing as npt
 
 from ..errors import ConfigError, ConvergenceWarning
 from . import _kernels
-from .inference import impossible_history_error, prepare
+from .inference import Histories, impossible_history_error, prepare
 from .params import HMMParams
 
 __all__ = ["N_BLOCKS", "EMResult", "baum_welch"]
@@ -30,7 +33,15 @@ __all__ = ["N_BLOCKS", "EMResult", "baum_welch"]
 FloatArray = npt.NDArray[np.float64]
 
 N_BLOCKS = 16
-"""Blocks of histories the parallel E-step works on (fixed, so results never depend on threads)."""
+"""Blocks of histories the E-step splits the work into (fixed: results never depend on threads)."""
+
+
+def default_threads() -> int:
+    """The number of CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,6 +70,51 @@ class EMResult:
     n_iter: int
     converged: bool
     empty_states: tuple[int, ...]
+
+
+def _expected_counts(
+    params: HMMParams,
+    frameprob: FloatArray,
+    data: Histories,
+    bounds: npt.NDArray[np.int64],
+    pool: ThreadPoolExecutor | None,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """E-step over all histories: per-history log P, ``Σ ξ`` (N, N), emission counts (N, M).
+
+    Each block of histories accumulates into its own buffers (on the pool's threads if
+    given); the blocks are then added in block order.
+    """
+    n_blocks = bounds.shape[0] - 1
+    n_states, n_symbols = params.n_states, params.n_symbols
+    log_probs = np.empty(data.n_histories)
+    trans_blocks = np.zeros((n_blocks, n_states, n_states))
+    obs_blocks = np.zeros((n_blocks, n_symbols, n_states))
+
+    def run(block: int) -> None:
+        _kernels.estep_block(
+            params.startprob,
+            params.transmat,
+            frameprob,
+            data.symbols,
+            data.offsets,
+            int(bounds[block]),
+            int(bounds[block + 1]),
+            log_probs,
+            trans_blocks[block],
+            obs_blocks[block],
+        )
+
+    if pool is None:
+        for block in range(n_blocks):
+            run(block)
+    else:
+        list(pool.map(run, range(n_blocks)))
+    trans_t = trans_blocks[0]
+    obs_t = obs_blocks[0]
+    for block in range(1, n_blocks):  # fixed order: bit-identical for any thread count
+        trans_t += trans_blocks[block]
+        obs_t += obs_blocks[block]
+    return log_probs, params.transmat * trans_t.T, np.ascontiguousarray(obs_t.T)
 
 
 def _normalise_rows(counts: FloatArray, previous: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -94,6 +150,7 @@ def baum_welch(
     max_iter: int = 100,
     tol: float = 1e-4,
     progress: Callable[[int, float], object] | None = None,
+    n_threads: int | None = None,
 ) -> EMResult:
     """Re-estimate δ and θ from many histories by expectation maximisation.
 
@@ -117,6 +174,9 @@ def baum_welch(
     progress : callable ``(iteration, log_likelihood)``, optional
         Called after each E-step with the 1-based iteration number and that
         iteration's log-likelihood (for a progress bar).
+    n_threads : int, optional
+        Threads for the E-step; default: every CPU this process may use. The result
+        does not depend on it.
 
     Returns
     -------
@@ -128,7 +188,7 @@ def baum_welch(
         If a history has zero probability under the current model (the message names
         the history and its first impossible step).
     ConfigError
-        If ``max_iter`` < 1 or ``tol`` is negative or not finite.
+        If ``max_iter`` < 1, ``tol`` is negative or not finite, or ``n_threads`` < 1.
     InputError
         If the histories or weights are malformed.
 
@@ -160,44 +220,46 @@ def baum_welch(
         raise ConfigError(f"max_iter must be an integer >= 1; got {max_iter!r}")
     if not np.isfinite(tol) or tol < 0:
         raise ConfigError(f"tol must be a finite number >= 0; got {tol!r}")
+    threads = default_threads() if n_threads is None else n_threads
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ConfigError(f"n_threads must be an integer >= 1 or None; got {n_threads!r}")
     data = prepare(params, X, lengths, weights)
     bounds = _kernels.block_bounds(data.offsets, N_BLOCKS)
     weight_array = None if weights is None else np.asarray(weights, dtype=np.float64)
     log_likelihoods: list[float] = []
     empty: set[int] = set()
     converged = False
-    for iteration in range(1, int(max_iter) + 1):
-        if iteration == 1:
-            frameprob = data.frameprob
-        else:  # the same product as frame_probabilities, without re-checking the weights
-            frameprob = np.ascontiguousarray(params.emissionprob.T[data.symbols])
-            if weight_array is not None:
-                frameprob *= weight_array
-        log_probs, trans_counts, obs_counts = _kernels.estep(
-            params.startprob,
-            params.transmat,
-            frameprob,
-            data.symbols,
-            data.offsets,
-            bounds,
-            params.n_symbols,
-        )
-        if not np.all(np.isfinite(log_probs)):
-            current = replace(data, frameprob=frameprob)
-            raise impossible_history_error(
-                params, current, log_probs, f"Baum-Welch iteration {iteration}"
+    pool = ThreadPoolExecutor(threads) if threads > 1 and bounds.shape[0] > 2 else None
+    try:
+        for iteration in range(1, int(max_iter) + 1):
+            if iteration == 1:
+                frameprob = data.frameprob
+            else:  # the same product as frame_probabilities, without re-checking the weights
+                frameprob = np.ascontiguousarray(params.emissionprob.T[data.symbols])
+                if weight_array is not None:
+                    frameprob *= weight_array
+            log_probs, trans_counts, obs_counts = _expected_counts(
+                params, frameprob, data, bounds, pool
             )
-        log_likelihood = float(np.sum(log_probs))
-        log_likelihoods.append(log_likelihood)
-        if progress is not None:
-            progress(iteration, log_likelihood)
-        params, occupancy = _m_step(params, trans_counts, obs_counts)
-        empty.update(int(s) for s in np.flatnonzero(occupancy < _kernels.TINY))
-        if len(log_likelihoods) >= 2:
-            previous = log_likelihoods[-2]
-            if log_likelihood - previous <= tol * abs(previous):
-                converged = True
-                break
+            if not np.all(np.isfinite(log_probs)):
+                current = replace(data, frameprob=frameprob)
+                raise impossible_history_error(
+                    params, current, log_probs, f"Baum-Welch iteration {iteration}"
+                )
+            log_likelihood = float(np.sum(log_probs))
+            log_likelihoods.append(log_likelihood)
+            if progress is not None:
+                progress(iteration, log_likelihood)
+            params, occupancy = _m_step(params, trans_counts, obs_counts)
+            empty.update(int(s) for s in np.flatnonzero(occupancy < _kernels.TINY))
+            if len(log_likelihoods) >= 2:
+                previous = log_likelihoods[-2]
+                if log_likelihood - previous <= tol * abs(previous):
+                    converged = True
+                    break
+    finally:
+        if pool is not None:
+            pool.shutdown()
     if not converged:
         warnings.warn(
             f"Baum-Welch stopped at max_iter={max_iter} before the relative log-likelihood "

@@ -35,8 +35,8 @@ def _frozen(array: _A) -> _A:
 
 
 @dataclass(frozen=True)
-class _Data:
-    """Checked histories ready for the kernels."""
+class Histories:
+    """Checked histories ready for the kernels: evidence items, boundaries, frame likelihoods."""
 
     symbols: IntArray  # (T,)
     offsets: IntArray  # (K + 1,)
@@ -154,14 +154,14 @@ def prepare(
     X: npt.ArrayLike,
     lengths: npt.ArrayLike | None,
     weights: npt.ArrayLike | None = None,
-) -> _Data:
+) -> Histories:
     """Check the histories and build ``frameprob`` (see :func:`check_histories`)."""
     symbols, offsets = check_histories(params.n_symbols, X, lengths)
-    return _Data(symbols, offsets, frame_probabilities(params, symbols, weights))
+    return Histories(symbols, offsets, frame_probabilities(params, symbols, weights))
 
 
 def impossible_history_error(
-    params: HMMParams, data: _Data, log_probs: FloatArray, what: str
+    params: HMMParams, data: Histories, log_probs: FloatArray, what: str
 ) -> ModelError:
     """The error for histories of zero probability, naming the first one and its step."""
     bad = np.flatnonzero(~np.isfinite(log_probs))

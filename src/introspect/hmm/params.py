@@ -32,6 +32,11 @@ def _checked(name: str, value: object, ndim: int) -> FloatArray:
             f"{name} must be a {ndim}-D array; got shape {array.shape}. "
             "Pass startprob as (N,), transmat as (N, N) and emissionprob as (N, M)."
         )
+    if array.size == 0:
+        raise ModelError(
+            f"{name} is empty (shape {array.shape}); an HMM needs at least one state and "
+            "one evidence item"
+        )
     if not np.all(np.isfinite(array)):
         raise ModelError(f"{name} must be finite; it holds NaN or inf")
     if np.any(array < 0):
@@ -84,16 +89,14 @@ class HMMParams:
         transmat = _checked("transmat", self.transmat, 2)
         emissionprob = _checked("emissionprob", self.emissionprob, 2)
         n = startprob.shape[0]
-        if n == 0:
-            raise ModelError("an HMM needs at least one state; startprob is empty")
         if transmat.shape != (n, n):
             raise ModelError(
                 f"transmat must have shape ({n}, {n}) to match startprob's {n} states; "
                 f"got {transmat.shape}"
             )
-        if emissionprob.shape[0] != n or emissionprob.shape[1] == 0:
+        if emissionprob.shape[0] != n:
             raise ModelError(
-                f"emissionprob must have shape ({n}, n_symbols) with n_symbols >= 1 to match "
+                f"emissionprob must have shape ({n}, n_symbols) to match "
                 f"startprob's {n} states; got {emissionprob.shape}"
             )
         object.__setattr__(self, "startprob", startprob)

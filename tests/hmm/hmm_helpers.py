@@ -1,0 +1,118 @@
+"""Shared test helpers for the HMM tests: random models, sampled histories, brute force.
+
+The brute-force oracle enumerates every one of the N^T state paths of a tiny problem
+(dynamax's ``inference_test.py`` does the same), so it shares no code or recursion with
+the kernels it checks.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from introspect.hmm import HMMParams
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+
+def random_stochastic(
+    rng: np.random.Generator, shape: tuple[int, int], zero_frac: float
+) -> FloatArray:
+    """Random rows summing to 1, with about ``zero_frac`` structural zeros (never a zero row)."""
+    values = rng.random(shape) + 0.05
+    mask = rng.random(shape) < zero_frac
+    keep = rng.integers(0, shape[1], size=shape[0])
+    mask[np.arange(shape[0]), keep] = False
+    values[mask] = 0.0
+    return values / values.sum(axis=1, keepdims=True)
+
+
+def random_params(
+    rng: np.random.Generator, n_states: int, n_symbols: int, zero_frac: float = 0.3
+) -> HMMParams:
+    """A random model with structural zeros in δ and θ (π dense)."""
+    startprob = rng.random(n_states) + 0.05
+    return HMMParams(
+        startprob / startprob.sum(),
+        random_stochastic(rng, (n_states, n_states), zero_frac),
+        random_stochastic(rng, (n_states, n_symbols), zero_frac),
+    )
+
+
+def sample(rng: np.random.Generator, params: HMMParams, lengths: IntArray) -> IntArray:
+    """Histories drawn from the model (so each has positive probability), concatenated."""
+    out = []
+    for length in lengths:
+        state = rng.choice(params.n_states, p=params.startprob)
+        for _ in range(int(length)):
+            out.append(rng.choice(params.n_symbols, p=params.emissionprob[state]))
+            state = rng.choice(params.n_states, p=params.transmat[state])
+    return np.array(out, dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class BruteForce:
+    """Exact quantities of one sequence by enumerating all paths."""
+
+    likelihood: float
+    gamma: FloatArray  # (T, N)
+    xi: FloatArray  # (T-1, N, N)
+    filtered: FloatArray  # (T, N)
+    best_prob: float
+    best_path: tuple[int, ...]
+
+
+def brute_force(startprob: FloatArray, transmat: FloatArray, frameprob: FloatArray) -> BruteForce:
+    """Enumerate all N^T paths of ``P(q, e) = π(q_0) f_0(q_0) Π_t A(q_{t-1}, q_t) f_t(q_t)``."""
+    n_steps, n_states = frameprob.shape
+    gamma = np.zeros((n_steps, n_states))
+    xi = np.zeros((max(n_steps - 1, 0), n_states, n_states))
+    prefix = np.zeros((n_steps, n_states))  # Σ over paths of P(q_0..q_t, e_0..e_t), by q_t
+    total = 0.0
+    best_prob, best_path = -1.0, ()
+    for path in itertools.product(range(n_states), repeat=n_steps):
+        p = startprob[path[0]] * frameprob[0, path[0]]
+        joint_prefix = [p]
+        for t in range(1, n_steps):
+            p *= transmat[path[t - 1], path[t]] * frameprob[t, path[t]]
+            joint_prefix.append(p)
+        total += p
+        if p > best_prob:
+            best_prob, best_path = p, path
+        for t in range(n_steps):
+            gamma[t, path[t]] += p
+            # each prefix is counted once per completion; divide it out below
+            prefix[t, path[t]] += joint_prefix[t]
+        for t in range(n_steps - 1):
+            xi[t, path[t], path[t + 1]] += p
+    completions = np.array([n_states ** (n_steps - 1 - t) for t in range(n_steps)], dtype=float)
+    prefix /= completions[:, None]
+    filtered = prefix / prefix.sum(axis=1, keepdims=True)
+    return BruteForce(total, gamma / total, xi / total, filtered, best_prob, best_path)
+
+
+def hmmlearn_model(params: HMMParams, n_iter: int = 1, tol: float = 1e-2):  # type: ignore[no-untyped-def]
+    """hmmlearn's CategoricalHMM with π fixed and the given parameters set by hand.
+
+    (hmmlearn 0.3 raises no Python warnings on these calls; it only logs, so the tests
+    need no warning filter around them.)
+    """
+    from hmmlearn.hmm import CategoricalHMM
+
+    model = CategoricalHMM(
+        n_components=params.n_states,
+        n_features=params.n_symbols,
+        implementation="scaling",
+        params="te",
+        init_params="",
+        n_iter=n_iter,
+        tol=tol,
+    )
+    model.startprob_ = np.array(params.startprob)
+    model.transmat_ = np.array(params.transmat)
+    model.emissionprob_ = np.array(params.emissionprob)
+    return model

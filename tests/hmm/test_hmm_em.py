@@ -1,0 +1,277 @@
+"""Baum–Welch against hmmlearn and brute force, and its guarantees as properties."""
+
+from __future__ import annotations
+
+import itertools
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+from hmm_helpers import brute_force, hmmlearn_model, random_params, sample
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from introspect.errors import ConfigError, ConvergenceWarning, ModelError
+from introspect.hmm import HMMParams, baum_welch, score
+
+
+def round_off(log_likelihood: float, n_steps: int) -> float:
+    """Round-off of a computed log-likelihood: a few ulps per step's log term and of the total.
+
+    EM cannot lower the likelihood; near a fixed point the computed value may still move
+    by this much between iterations. Nothing more is allowed.
+    """
+    return 1e-12 * (abs(log_likelihood) + n_steps)
+
+
+@contextmanager
+def expect_max_iter() -> Iterator[None]:
+    with pytest.warns(ConvergenceWarning, match="stopped at max_iter"):
+        yield
+
+
+def _problem(seed: int, n_states: int, n_symbols: int, n_hist: int, max_len: int = 60):
+    rng = np.random.default_rng(seed)
+    params = random_params(rng, n_states, n_symbols, zero_frac=0.3)
+    lengths = rng.integers(1, max_len, size=n_hist)
+    return params, sample(rng, params, lengths), lengths
+
+
+# --------------------------------------------------------------------------- hmmlearn
+
+
+HMMLEARN_CASES = [(seed, n, m) for seed in range(3) for n, m in ((2, 3), (4, 5), (7, 6))]
+
+
+@pytest.mark.parametrize(("seed", "n_states", "n_symbols"), HMMLEARN_CASES)
+def test_one_em_step_equals_hmmlearn(seed: int, n_states: int, n_symbols: int) -> None:
+    params, X, lengths = _problem(seed, n_states, n_symbols, n_hist=6)
+    reference = hmmlearn_model(params, n_iter=1)
+    reference.fit(X[:, None], lengths)
+    # precondition: every state had transitions out (else hmmlearn leaves a zero row)
+    np.testing.assert_allclose(reference.transmat_.sum(axis=1), 1.0)
+    with expect_max_iter():
+        result = baum_welch(params, X, lengths, max_iter=1)
+    assert result.n_iter == 1
+    assert not result.converged
+    np.testing.assert_allclose(result.params.transmat, reference.transmat_, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(
+        result.params.emissionprob, reference.emissionprob_, rtol=0, atol=1e-8
+    )
+    np.testing.assert_array_equal(result.params.startprob, params.startprob)
+    np.testing.assert_allclose(result.log_likelihoods, reference.monitor_.history, rtol=1e-10)
+    # structural zeros of the initial model stay exactly zero
+    assert np.all(result.params.transmat[params.transmat == 0] == 0)
+    assert np.all(result.params.emissionprob[params.emissionprob == 0] == 0)
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_several_em_steps_equal_hmmlearn(seed: int) -> None:
+    params, X, lengths = _problem(seed, 5, 6, n_hist=8)
+    reference = hmmlearn_model(params, n_iter=6, tol=-np.inf)
+    reference.fit(X[:, None], lengths)
+    with expect_max_iter():
+        result = baum_welch(params, X, lengths, max_iter=6, tol=0.0)
+    np.testing.assert_allclose(result.params.transmat, reference.transmat_, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(
+        result.params.emissionprob, reference.emissionprob_, rtol=0, atol=1e-8
+    )
+    np.testing.assert_allclose(result.log_likelihoods, reference.monitor_.history, rtol=1e-10)
+
+
+# --------------------------------------------------------------------------- brute force
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_weighted_em_step_equals_brute_force(seed: int) -> None:
+    """One update with label-evidence weights, from expected counts over all paths."""
+    rng = np.random.default_rng(100 + seed)
+    n_states, n_symbols = int(rng.integers(2, 4)), 3
+    params = random_params(rng, n_states, n_symbols, zero_frac=0.2)
+    lengths = rng.integers(1, 6, size=3)
+    X = sample(rng, params, lengths)
+    weights = np.where(rng.random((X.shape[0], n_states)) < 0.3, 0.1, 1.0)
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    trans = np.zeros((n_states, n_states))
+    obs = np.zeros((n_states, n_symbols))
+    log_likelihood = 0.0
+    for a, b in itertools.pairwise(offsets):
+        frameprob = params.emissionprob.T[X[a:b]] * weights[a:b]
+        exact = brute_force(params.startprob, params.transmat, frameprob)
+        log_likelihood += np.log(exact.likelihood)
+        trans += exact.xi.sum(axis=0)
+        for t in range(b - a):
+            obs[:, X[a + t]] += exact.gamma[t]
+    with expect_max_iter():
+        result = baum_welch(params, X, lengths, weights=weights, max_iter=1)
+    np.testing.assert_allclose(result.log_likelihoods[0], log_likelihood, rtol=1e-12)
+    has_exit = trans.sum(axis=1) > 0
+    expected_trans = np.where(
+        has_exit[:, None], trans / np.maximum(trans.sum(axis=1, keepdims=True), 1e-300),
+        params.transmat,
+    )  # fmt: skip
+    occupied = obs.sum(axis=1) > 0
+    expected_obs = np.where(
+        occupied[:, None], obs / np.maximum(obs.sum(axis=1, keepdims=True), 1e-300),
+        params.emissionprob,
+    )  # fmt: skip
+    np.testing.assert_allclose(result.params.transmat, expected_trans, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(result.params.emissionprob, expected_obs, rtol=1e-10, atol=1e-14)
+
+
+def test_hard_label_weights_forbid_states() -> None:
+    """κ = 0 at a labelled step: the update gives the forbidden state nothing from it."""
+    params = HMMParams(
+        np.array([0.5, 0.5]), np.full((2, 2), 0.5), np.array([[0.5, 0.5], [0.5, 0.5]])
+    )
+    X = np.array([0, 1, 1, 0])
+    weights = np.ones((4, 2))
+    weights[:, 1] = [0.0, 1.0, 1.0, 0.0]  # state 1 may not explain steps 0 and 3
+    weights[1:3, 0] = 0.0  # state 0 may not explain steps 1 and 2
+    with expect_max_iter():
+        result = baum_welch(params, X, weights=weights, max_iter=1)
+    np.testing.assert_allclose(result.params.emissionprob, [[1.0, 0.0], [0.0, 1.0]], atol=1e-15)
+    np.testing.assert_allclose(result.params.transmat, [[0.0, 1.0], [0.5, 0.5]], atol=1e-15)
+    np.testing.assert_allclose(result.log_likelihoods[0], np.log(0.5**8))
+
+
+# --------------------------------------------------------------------------- guarantees
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n_states=st.integers(1, 5),
+    n_symbols=st.integers(1, 5),
+    n_hist=st.integers(1, 4),
+    use_weights=st.booleans(),
+)
+def test_em_properties(
+    seed: int, n_states: int, n_symbols: int, n_hist: int, use_weights: bool
+) -> None:
+    params, X, lengths = _problem(seed, n_states, n_symbols, n_hist, max_len=25)
+    rng = np.random.default_rng(seed + 1)
+    weights = rng.uniform(0.05, 1.0, (X.shape[0], n_states)) if use_weights else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)  # we only look at the path taken
+        result = baum_welch(params, X, lengths, weights=weights, max_iter=15, tol=1e-9)
+    lls = result.log_likelihoods
+    assert lls.shape == (result.n_iter,)
+    assert np.all(np.isfinite(lls))
+    for before, after in itertools.pairwise(lls):
+        assert after >= before - round_off(before, X.shape[0])
+    final = score(result.params, X, lengths, weights).log_likelihood
+    assert final >= lls[-1] - round_off(lls[-1], X.shape[0])
+    new = result.params
+    np.testing.assert_allclose(new.transmat.sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(new.emissionprob.sum(axis=1), 1.0, atol=1e-12)
+    assert np.all(new.transmat[params.transmat == 0] == 0)
+    assert np.all(new.emissionprob[params.emissionprob == 0] == 0)
+    np.testing.assert_array_equal(new.startprob, params.startprob)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n_states=st.integers(1, 5))
+def test_all_ones_weights_equal_no_weights(seed: int, n_states: int) -> None:
+    params, X, lengths = _problem(seed, n_states, 4, n_hist=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        plain = baum_welch(params, X, lengths, max_iter=4)
+        ones = baum_welch(params, X, lengths, weights=np.ones((X.shape[0], n_states)), max_iter=4)
+    assert plain.params.equals(ones.params)
+    np.testing.assert_array_equal(plain.log_likelihoods, ones.log_likelihoods)
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_results_are_bit_identical_whatever_the_threads(seed: int) -> None:
+    params, X, lengths = _problem(seed, 4, 5, n_hist=40, max_len=40)
+    runs = []
+    for threads in (1, 2, 3, 1):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            runs.append(baum_welch(params, X, lengths, max_iter=5, n_threads=threads))
+    for other in runs[1:]:
+        assert other.params.equals(runs[0].params)
+        np.testing.assert_array_equal(other.log_likelihoods, runs[0].log_likelihoods)
+
+
+# --------------------------------------------------------------------------- edge cases
+
+
+def test_zero_probability_history_names_it() -> None:
+    params = HMMParams(
+        np.array([1.0, 0.0]),
+        np.array([[0.5, 0.5], [0.0, 1.0]]),
+        np.array([[1.0, 0.0], [0.0, 1.0]]),
+    )
+    X = np.array([0, 0, 1, 0, 1, 1, 0, 1, 0])  # history 2 = [0, 1, 0]: 1 cannot go back
+    lengths = np.array([3, 3, 3])
+    with pytest.raises(ModelError, match=r"history 2 has zero probability.*at step 2"):
+        baum_welch(params, X, lengths)
+    X = np.array([0, 0, 1, 1, 1, 1, 0, 1, 0])  # history 1 starts in state 1 (π = 0), 2 too
+    with pytest.raises(ModelError, match=r"history 1 has zero probability.*in all: \[1, 2\]"):
+        baum_welch(params, X, lengths)
+
+
+def test_unreached_state_keeps_its_rows_and_is_reported() -> None:
+    transmat = np.array([[0.6, 0.4, 0.0], [0.3, 0.7, 0.0], [0.2, 0.2, 0.6]])
+    emissionprob = np.array([[0.7, 0.3], [0.2, 0.8], [0.5, 0.5]])
+    params = HMMParams(np.array([0.5, 0.5, 0.0]), transmat, emissionprob)
+    rng = np.random.default_rng(0)
+    X = rng.integers(0, 2, 40)
+    with expect_max_iter():
+        result = baum_welch(params, X, np.array([20, 20]), max_iter=2)
+    assert result.empty_states == (2,)
+    np.testing.assert_array_equal(result.params.transmat[2], transmat[2])
+    np.testing.assert_array_equal(result.params.emissionprob[2], emissionprob[2])
+    assert not np.array_equal(result.params.transmat[0], transmat[0])
+
+
+def test_absorbing_end_state_seen_only_last_keeps_its_row() -> None:
+    """s_end emits e_end at the last step only: no transitions out, row stays [0, .., 1]."""
+    transmat = np.array([[0.0, 0.9, 0.1], [0.0, 0.8, 0.2], [0.0, 0.0, 1.0]])
+    emissionprob = np.array([[1.0, 0.0, 0.0], [0.0, 0.95, 0.05], [0.0, 0.0, 1.0]])
+    params = HMMParams(np.array([1.0, 0.0, 0.0]), transmat, emissionprob)
+    X = np.array([0, 1, 1, 2, 0, 1, 2])
+    with expect_max_iter():
+        result = baum_welch(params, X, np.array([4, 3]), max_iter=3)
+    np.testing.assert_array_equal(result.params.transmat[2], [0.0, 0.0, 1.0])
+    assert result.empty_states == ()
+    assert result.params.transmat[0, 0] == 0.0
+    assert result.params.transmat[1, 0] == 0.0
+
+
+def test_convergence_progress_and_result() -> None:
+    params, X, lengths = _problem(4, 3, 4, n_hist=5)
+    seen: list[tuple[int, float]] = []
+    result = baum_welch(
+        params, X, lengths, max_iter=500, tol=1e-6, progress=lambda i, ll: seen.append((i, ll))
+    )
+    assert result.converged
+    assert 2 <= result.n_iter < 500
+    assert [i for i, _ in seen] == list(range(1, result.n_iter + 1))
+    np.testing.assert_array_equal([ll for _, ll in seen], result.log_likelihoods)
+    gains = np.diff(result.log_likelihoods) / np.abs(result.log_likelihoods[:-1])
+    assert gains[-1] <= 1e-6
+    assert np.all(gains[:-1] > 1e-6)
+    assert not result.log_likelihoods.flags.writeable
+    assert score(params, X, lengths).log_likelihood == result.log_likelihoods[0]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"max_iter": 0}, "max_iter must be an integer >= 1; got 0"),
+        ({"max_iter": 2.5}, "max_iter must be an integer"),
+        ({"tol": -1.0}, "tol must be a finite number >= 0; got -1.0"),
+        ({"tol": float("nan")}, "tol must be a finite number"),
+        ({"n_threads": 0}, "n_threads must be an integer >= 1 or None; got 0"),
+    ],
+)
+def test_bad_settings_raise_config_error(kwargs: dict[str, float], match: str) -> None:
+    params, X, lengths = _problem(0, 2, 2, n_hist=2)
+    with pytest.raises(ConfigError, match=match):
+        baum_welch(params, X, lengths, **kwargs)  # type: ignore[arg-type]

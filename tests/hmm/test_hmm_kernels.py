@@ -1,0 +1,234 @@
+"""The compiled kernels against brute force, published examples and each other."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hmm_helpers import brute_force, random_params, random_stochastic
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from introspect.hmm import _kernels as k
+from introspect.hmm import filter_start, filter_step
+
+
+def _log(a: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore"):
+        return np.log(a)
+
+
+def _tiny_problem(seed: int, n_states: int, n_steps: int, zero_frac: float = 0.3):
+    """A tiny model and an arbitrary non-negative frameprob (weights included), possibly zero."""
+    rng = np.random.default_rng(seed)
+    params = random_params(rng, n_states, 4, zero_frac)
+    frameprob = rng.random((n_steps, n_states))
+    frameprob[rng.random(frameprob.shape) < zero_frac] = 0.0
+    frameprob[np.arange(n_steps), rng.integers(0, n_states, n_steps)] += 0.1  # never a zero row
+    return params.startprob, params.transmat, frameprob
+
+
+# --------------------------------------------------------------------------- brute force
+
+TINY = [(seed, n, t) for seed in range(4) for n in (2, 3) for t in (1, 2, 4, 6)]
+
+
+@pytest.mark.parametrize(("seed", "n_states", "n_steps"), TINY)
+def test_forward_backward_equal_brute_force(seed: int, n_states: int, n_steps: int) -> None:
+    startprob, transmat, frameprob = _tiny_problem(seed, n_states, n_steps)
+    exact = brute_force(startprob, transmat, frameprob)
+    if exact.likelihood == 0.0:
+        pytest.skip("impossible draw")  # covered by the zero-probability tests
+    symbols = np.arange(n_steps, dtype=np.int64) % 3
+    log_prob, trans, obs, gamma = k.sufficient_statistics(
+        startprob, transmat, frameprob, symbols, 3
+    )
+    np.testing.assert_allclose(log_prob, np.log(exact.likelihood), rtol=1e-12)
+    np.testing.assert_allclose(gamma, exact.gamma, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(trans, exact.xi.sum(axis=0), rtol=1e-10, atol=1e-14)
+    expected_obs = np.zeros((n_states, 3))
+    for t in range(n_steps):
+        expected_obs[:, symbols[t]] += exact.gamma[t]
+    np.testing.assert_allclose(obs, expected_obs, rtol=1e-10, atol=1e-14)
+    lp2, filtered, smoothed = k.posteriors(startprob, transmat, frameprob)
+    assert lp2 == log_prob
+    np.testing.assert_allclose(filtered, exact.filtered, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(smoothed, exact.gamma, rtol=1e-10, atol=1e-14)
+    # ξ_t itself, from the lattices: α̂_t(i) A(i, j) f_{t+1}(j) β̂_{t+1}(j)
+    _, alpha, scaling = k.forward(startprob, transmat, frameprob)
+    beta = k.backward(transmat, frameprob, scaling)
+    for t in range(n_steps - 1):
+        xi_t = alpha[t][:, None] * transmat * (frameprob[t + 1] * beta[t + 1])[None, :]
+        np.testing.assert_allclose(xi_t, exact.xi[t], rtol=1e-10, atol=1e-14)
+    # the seed's eq. 3 remark: α̂_t β̂_t = c_t γ_t
+    np.testing.assert_allclose(alpha * beta, scaling[:, None] * exact.gamma, rtol=1e-10, atol=1e-14)
+
+
+@pytest.mark.parametrize(("seed", "n_states", "n_steps"), TINY)
+def test_viterbi_equals_brute_force(seed: int, n_states: int, n_steps: int) -> None:
+    startprob, transmat, frameprob = _tiny_problem(seed, n_states, n_steps)
+    exact = brute_force(startprob, transmat, frameprob)
+    log_prob, path = k.viterbi(_log(startprob), _log(transmat), _log(frameprob))
+    if exact.best_prob == 0.0:
+        assert log_prob == -np.inf
+        return
+    np.testing.assert_allclose(log_prob, np.log(exact.best_prob), rtol=1e-12)
+    assert tuple(path) == exact.best_path
+
+
+def test_impossible_sequence_gives_minus_inf_not_nan() -> None:
+    startprob = np.array([1.0, 0.0])
+    transmat = np.array([[1.0, 0.0], [0.0, 1.0]])
+    frameprob = np.array([[0.5, 0.5], [0.0, 1.0], [0.5, 0.5]])  # state 0 cannot see step 1
+    log_prob, alpha, scaling = k.forward(startprob, transmat, frameprob)
+    assert log_prob == -np.inf
+    assert not np.any(np.isnan(alpha))
+    assert np.all(alpha[1:] == 0.0)
+    assert np.isinf(scaling[1])
+    lp, trans, obs, gamma = k.sufficient_statistics(
+        startprob, transmat, frameprob, np.zeros(3, dtype=np.int64), 1
+    )
+    assert lp == -np.inf
+    assert not np.any(trans)
+    assert not np.any(obs)
+    assert not np.any(gamma)
+    assert k.viterbi(_log(startprob), _log(transmat), _log(frameprob))[0] == -np.inf
+
+
+# --------------------------------------------------------------------------- published examples
+
+
+def test_viterbi_wikipedia_healthy_fever() -> None:
+    # Wikipedia, "Viterbi algorithm", example: states Healthy, Fever; observations
+    # normal, cold, dizzy. "The most likely sequence ... is Healthy, Healthy, Fever"
+    # with probability 0.01512 (= 0.6·0.5 · 0.7·0.4 · 0.3·0.6).
+    startprob = np.array([0.6, 0.4])
+    transmat = np.array([[0.7, 0.3], [0.4, 0.6]])
+    emissionprob = np.array([[0.5, 0.4, 0.1], [0.1, 0.3, 0.6]])
+    observations = np.array([0, 1, 2])
+    log_prob, path = k.viterbi(
+        np.log(startprob), np.log(transmat), np.log(emissionprob.T[observations])
+    )
+    assert np.exp(log_prob) == pytest.approx(0.01512, rel=1e-12)
+    assert path.tolist() == [0, 0, 1]
+
+
+def test_viterbi_hmmlearn_rainy_sunny() -> None:
+    # hmmlearn tests/test_categorical_hmm.py, TestCategoricalAgainstWikipedia (from
+    # Wikipedia "Viterbi algorithm"): observations walk, shop, clean "were most likely
+    # generated by states ['Sunny', 'Rainy', 'Rainy'], with probability 0.01344."
+    startprob = np.array([0.6, 0.4])  # Rainy, Sunny
+    transmat = np.array([[0.7, 0.3], [0.4, 0.6]])
+    emissionprob = np.array([[0.1, 0.4, 0.5], [0.6, 0.3, 0.1]])  # walk, shop, clean
+    observations = np.array([0, 1, 2])
+    log_prob, path = k.viterbi(
+        np.log(startprob), np.log(transmat), np.log(emissionprob.T[observations])
+    )
+    assert np.exp(log_prob) == pytest.approx(0.01344, rel=1e-12)
+    assert path.tolist() == [1, 0, 0]
+
+
+# --------------------------------------------------------------------------- filter step
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_forward_is_filter_start_then_filter_steps(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    params = random_params(rng, 6, 5)
+    frameprob = rng.random((50, 6))
+    log_prob, alpha, scaling = k.forward(params.startprob, params.transmat, frameprob)
+    belief, total = filter_start(params.startprob, frameprob[0])
+    np.testing.assert_array_equal(belief, alpha[0])
+    for t in range(1, 50):
+        belief, log_norm = filter_step(belief, params.transmat, frameprob[t])
+        np.testing.assert_allclose(belief, alpha[t], rtol=1e-12, atol=0)
+        np.testing.assert_allclose(log_norm, -np.log(scaling[t]), rtol=1e-12)
+        total += log_norm
+    np.testing.assert_allclose(total, log_prob, rtol=1e-12)
+
+
+def test_filter_step_many_robots_equals_one_at_a_time() -> None:
+    rng = np.random.default_rng(7)
+    n_runs, n_states = 5, 6
+    transmat = random_stochastic(rng, (n_states, n_states), 0.3)
+    belief = rng.random((n_runs, n_states))
+    belief /= belief.sum(axis=1, keepdims=True)
+    frame = rng.random((n_runs, n_states))
+    frame[2] = 0.0  # robot 2 sees something impossible
+    new, log_norm = filter_step(belief, transmat, frame)
+    assert new.shape == (n_runs, n_states)
+    assert log_norm.shape == (n_runs,)
+    for r in range(n_runs):
+        one, one_norm = filter_step(belief[r], transmat, frame[r])
+        np.testing.assert_array_equal(new[r], one)
+        assert log_norm[r] == one_norm
+    assert log_norm[2] == -np.inf
+    assert np.all(new[2] == 0.0)
+    expected = belief[0] @ transmat * frame[0]
+    np.testing.assert_allclose(new[0], expected / expected.sum(), rtol=1e-13)
+    np.testing.assert_allclose(log_norm[0], np.log(expected.sum()), rtol=1e-13)
+    starts, start_norms = filter_start(belief[0], frame)
+    for r in range(n_runs):
+        one, one_norm = filter_start(belief[0], frame[r])
+        np.testing.assert_array_equal(starts[r], one)
+        assert start_norms[r] == one_norm
+
+
+# --------------------------------------------------------------------------- long histories
+
+
+def test_long_history_does_not_underflow() -> None:
+    rng = np.random.default_rng(3)
+    n_steps = 100_000
+    params = random_params(rng, 5, 7)
+    symbols = rng.integers(0, 7, n_steps)
+    frameprob = np.ascontiguousarray(params.emissionprob.T[symbols])
+    frameprob += 1e-3  # every step possible; per-step probability ~ 1/7 ⇒ P ~ 1e-84000
+    log_prob, alpha, scaling = k.forward(params.startprob, params.transmat, frameprob)
+    assert np.isfinite(log_prob)
+    assert log_prob < -50_000
+    np.testing.assert_allclose(log_prob, np.log(1.0 / scaling).sum(), rtol=1e-12)
+    np.testing.assert_allclose(alpha.sum(axis=1), 1.0, rtol=1e-12)
+    _, _, smoothed = k.posteriors(params.startprob, params.transmat, frameprob)
+    assert np.all(np.isfinite(smoothed))
+    np.testing.assert_allclose(smoothed.sum(axis=1), 1.0, rtol=1e-10)
+    vit, _ = k.viterbi(_log(params.startprob), _log(params.transmat), _log(frameprob))
+    assert np.isfinite(vit)
+    assert vit <= log_prob
+
+
+# --------------------------------------------------------------------------- properties
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n_states=st.integers(1, 5),
+    n_steps=st.integers(1, 30),
+)
+def test_posteriors_sum_to_one(seed: int, n_states: int, n_steps: int) -> None:
+    rng = np.random.default_rng(seed)
+    params = random_params(rng, n_states, 3)
+    frameprob = rng.random((n_steps, n_states)) + 1e-3
+    log_prob, filtered, smoothed = k.posteriors(params.startprob, params.transmat, frameprob)
+    assert np.isfinite(log_prob)
+    np.testing.assert_allclose(filtered.sum(axis=1), 1.0, rtol=1e-12)
+    np.testing.assert_allclose(smoothed.sum(axis=1), 1.0, rtol=1e-10)
+    assert np.all(filtered >= 0)
+    assert np.all(smoothed >= 0)
+
+
+def test_block_bounds_split_by_length_not_threads() -> None:
+    equal = np.arange(0, 34, 3, dtype=np.int64)  # 11 histories of 3 steps
+    assert k.block_bounds(equal, 11).tolist() == list(range(12))
+    assert k.block_bounds(equal, 100).tolist() == list(range(12))
+    assert k.block_bounds(equal, 1).tolist() == [0, 11]
+    lengths = [5, 1, 1, 30, 2, 2, 2, 40]
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    bounds = k.block_bounds(offsets, 4)
+    assert bounds[0] == 0
+    assert bounds[-1] == 8
+    assert np.all(np.diff(bounds) > 0)
+    assert len(bounds) - 1 <= 4
+    steps = np.diff(offsets[bounds])
+    assert steps.max() <= 83 / 4 + 40  # a block is at most its share plus one history
+    assert k.block_bounds(offsets[:2], 16).tolist() == [0, 1]
