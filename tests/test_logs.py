@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -258,6 +260,16 @@ def test_unsupported_suffix(tmp_path: Path) -> None:
         load_logs(path)
 
 
+def test_no_suffix(tmp_path: Path) -> None:
+    path = write(tmp_path / "log", HEADER + GOOD)
+    message = (
+        f"{path}: unsupported file type (no suffix); expected a .csv or .parquet log file, "
+        "or a folder of them"
+    )
+    with pytest.raises(InputError, match=exact(message)):
+        load_logs(path)
+
+
 def test_folder_without_logs(tmp_path: Path) -> None:
     write(tmp_path / "notes.txt", "")
     message = (
@@ -296,6 +308,13 @@ def test_empty_parquet(tmp_path: Path) -> None:
         "expected one row per sample"
     )
     with pytest.raises(InputError, match=exact(message)):
+        load_logs(path)
+
+
+def test_parquet_without_columns(tmp_path: Path) -> None:
+    path = tmp_path / "log.parquet"
+    pd.DataFrame().to_parquet(path)
+    with pytest.raises(InputError, match=exact(f"{path}: the file is empty (no columns, no rows)")):
         load_logs(path)
 
 
@@ -428,6 +447,30 @@ def test_bad_raw_value_in_a_numeric_frame() -> None:
         trajectories_from_frame(df)
 
 
+def test_rows_of_a_frame_count_by_position_not_index() -> None:
+    df = frame(ids=("a",)).set_axis(np.arange(100, 112)[::-1])
+    df.loc[df.index[4], "a"] = np.nan
+    message = (
+        "<frame>: trajectory 'a', row 5, column 'a': missing value (empty or NaN); raw "
+        "feature values must be finite numbers"
+    )
+    with pytest.raises(InputError, match=exact(message)):
+        trajectories_from_frame(df)
+
+
+def test_huge_cells_and_names_are_cut_in_messages(tmp_path: Path) -> None:
+    text = "trajectory,t," + "w" * 500 + "\n" + "r,0," + "9x" * 500 + "\nr,0.2,1\n"
+    path = write(tmp_path / "log.csv", text)
+    column = "'" + "w" * 40 + "'…"
+    value = "'" + "9x" * 30 + "'…"
+    message = (
+        f"{path}: trajectory 'r', row 1, column {column}: non-numeric value {value}; raw "
+        "feature values must be finite numbers"
+    )
+    with pytest.raises(InputError, match=exact(message)):
+        load_logs(path, min_length=1)
+
+
 @pytest.mark.parametrize(
     ("cell", "problem"),
     [("soon", "non-numeric value 'soon'"), ("", "missing value (empty or NaN)")],
@@ -517,6 +560,35 @@ def test_garbage_parquet(tmp_path: Path) -> None:
         load_logs(path)
 
 
+def test_parquet_with_damaged_pandas_metadata(tmp_path: Path) -> None:
+    # Found by the damaged-file property: a flipped byte in the schema's pandas metadata.
+    table = pa.Table.from_pandas(frame(), preserve_index=False)
+    meta = dict(table.schema.metadata)
+    meta[b"pandas"] = meta[b"pandas"].replace(b'"float64"', b'"float?t"')
+    path = tmp_path / "log.parquet"
+    pq.write_table(table.replace_schema_metadata(meta), path)
+    message = (
+        f"{path}: cannot read as a Parquet file: its pandas metadata is damaged (TypeError: "
+        "data type 'float?t' not understood)"
+    )
+    with pytest.raises(InputError, match=exact(message)):
+        load_logs(path)
+
+
+def test_parquet_with_invalid_utf8(tmp_path: Path) -> None:
+    # Found by the damaged-file property: pyarrow reads it lazily, then fails later.
+    bad = pa.array([b"\xffstarting"] * 12, type=pa.binary()).view(pa.string())
+    table = pa.table(
+        {"trajectory": ["a"] * 12, "t": np.arange(12) / 5, "x": [1.0] * 12, "label": bad}
+    )
+    path = tmp_path / "log.parquet"
+    pq.write_table(table, path)
+    with pytest.raises(
+        InputError, match="^" + re.escape(f"{path}: cannot read as a Parquet file (")
+    ):
+        load_logs(path)
+
+
 def test_binary_file_named_csv(tmp_path: Path) -> None:
     path = tmp_path / "log.csv"
     path.write_bytes(bytes(range(256)) * 4)
@@ -541,8 +613,11 @@ def test_row_with_too_many_fields(tmp_path: Path) -> None:
 
 def test_first_row_with_too_many_fields(tmp_path: Path) -> None:
     path = write(tmp_path / "log.csv", "trajectory,t,x\nr,0,1,2\n")
-    prefix = f"{path}: a row has more fields than the header's 3 column names ("
-    with pytest.raises(InputError, match="^" + re.escape(prefix)):
+    message = (
+        f"{path}: row 1 has more fields than the header's 3 column names; check the "
+        "delimiter and the quoting, or name every column in the header"
+    )
+    with pytest.raises(InputError, match=exact(message)):
         load_logs(path)
 
 

@@ -244,10 +244,25 @@ class _Parsed:
     longest: tuple[str, int]
 
 
+def _short(value: object, limit: int = 60) -> str:
+    """``repr(value)``, a long string cut to ``limit`` characters (binary files make huge cells)."""
+    if isinstance(value, str):
+        return repr(value) if len(value) <= limit else repr(value[:limit]) + "…"
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "…"
+
+
+def _show(names: Sequence[str], limit: int = 30) -> str:
+    """A list of names as ``['a', 'b']``, each and the list cut to a readable size."""
+    shown = [_short(n, 40) for n in names[:limit]]
+    more = f", … {len(names) - limit} more" if len(names) > limit else ""
+    return "[" + ", ".join(shown) + more + "]"
+
+
 def _where(source: str, row: int, column: str, trajectory: str | None = None) -> str:
-    place = f"row {row}, column {column!r}"
+    place = f"row {row}, column {_short(column, 40)}"
     if trajectory is not None:
-        place = f"trajectory {trajectory!r}, {place}"
+        place = f"trajectory {_short(trajectory, 40)}, {place}"
     return f"{source}: {place}"
 
 
@@ -278,10 +293,10 @@ def _describe_bad(value: Any, number: float, missing: bool) -> str:
     if isinstance(value, float | np.floating):
         return f"infinite value {float(value)!r}"
     if math.isinf(number):
-        return f"infinite value {value!r}"
+        return f"infinite value {_short(value)}"
     if isinstance(value, str) and value.strip().lower() in {"nan", "+nan", "-nan"}:
-        return f"NaN value {value!r}"
-    return f"non-numeric value {value!r}"
+        return f"NaN value {_short(value)}"
+    return f"non-numeric value {_short(value)}"
 
 
 def _numeric(series: pd.Series[Any]) -> tuple[FloatArray, int | None, str]:
@@ -306,7 +321,7 @@ def _numeric(series: pd.Series[Any]) -> tuple[FloatArray, int | None, str]:
     cells = series.to_numpy(dtype=object)
     if kind in "mMc":  # dates, durations, complex: never raw numbers
         i = int(np.argmax(~pd.isna(cells))) if cells.size else 0
-        return np.full(cells.shape[0], np.nan), i, f"non-numeric value {cells[i]!r}"
+        return np.full(cells.shape[0], np.nan), i, f"non-numeric value {_short(cells[i])}"
     values = _to_float(cells)
     missing = pd.isna(cells)
     bad = missing | ~np.isfinite(values)
@@ -382,8 +397,8 @@ def _check_labels(
     i = int(np.argmax(unknown))
     names = [str(v) for v in pd.unique(values[unknown])]
     raise InputError(
-        f"{source}: column {column!r} has value(s) outside the label set: {names} "
-        f"(first at row {int(rows[i])}, trajectory {str(ids[i])!r}); allowed: "
+        f"{source}: column {column!r} has value(s) outside the label set: {_show(names)} "
+        f"(first at row {int(rows[i])}, trajectory {_short(str(ids[i]), 40)}); allowed: "
         f"{list(allowed)}, or empty for {NOMARK!r}. Fix the log, or declare these labels "
         "in the [labels] table of the config"
     )
@@ -403,7 +418,7 @@ def _missing_columns_message(source: str, frame: pd.DataFrame, missing: list[str
     hint = f" ({'; '.join(hints)})" if hints else ""
     names = ", ".join(repr(m) for m in missing)
     return (
-        f"{source}: missing required column(s) {names}; found columns {found}{hint}. "
+        f"{source}: missing required column(s) {names}; found columns {_show(found)}{hint}. "
         "A log needs a 'trajectory' column (run id) and a 't' column (time in seconds)"
     )
 
@@ -417,8 +432,8 @@ def _choose_columns(
         absent = [c for c in columns if c not in found]
         if absent:
             raise InputError(
-                f"{source}: columns= names column(s) {absent} that the log does not have; "
-                f"found columns {found}"
+                f"{source}: columns= names column(s) {_show(absent)} that the log does not have; "
+                f"found columns {_show(found)}"
             )
         wanted = set(columns)
         return [c for c in found if c in wanted], []
@@ -426,9 +441,9 @@ def _choose_columns(
     raw = [c for c in candidates if _holds_numbers(frame[c])]
     ignored = [c for c in candidates if c not in raw]
     if not raw:
-        text = f"; non-numeric: {ignored}" if ignored else ""
+        text = f"; non-numeric: {_show(ignored)}" if ignored else ""
         raise InputError(
-            f"{source}: no raw feature columns: found columns {found} (reserved: "
+            f"{source}: no raw feature columns: found columns {_show(found)} (reserved: "
             f"{list(RESERVED_COLUMNS)}{text}). Add numeric feature columns to the log"
         )
     return raw, ignored
@@ -454,14 +469,14 @@ def _parse(
     duplicated = sorted({c for c in names if names.count(c) > 1})
     if duplicated:
         raise InputError(
-            f"{source}: duplicated column name(s) {duplicated}; each column must appear once"
+            f"{source}: duplicated column name(s) {_show(duplicated)}; each column must appear once"
         )
     missing = [c for c in ("trajectory", "t") if c not in names]
     if missing:
         raise InputError(_missing_columns_message(source, frame, missing))
     if len(frame) == 0:
         raise InputError(
-            f"{source}: no data rows (columns found: {names}); expected one row per sample"
+            f"{source}: no data rows (columns found: {_show(names)}); expected one row per sample"
         )
     frame = frame.set_axis(names, axis=1)
     row_numbers: IntArray = np.arange(1, len(frame) + 1, dtype=np.int64) if rows is None else rows
@@ -597,7 +612,7 @@ def _warn(parsed: _Parsed, rate_hz: float, min_length: int, stacklevel: int) -> 
                 "with the data? write it with index=False)"
             )
         if parsed.ignored:
-            parts.append(f"column(s) {list(parsed.ignored)} holding no numbers")
+            parts.append(f"column(s) {_show(parsed.ignored)} holding no numbers")
         warnings.warn(
             f"{source}: ignored {' and '.join(parts)}; they are not raw features. Pass "
             "columns=[...] to choose the raw columns explicitly",
@@ -605,7 +620,7 @@ def _warn(parsed: _Parsed, rate_hz: float, min_length: int, stacklevel: int) -> 
             stacklevel=stacklevel,
         )
     if parsed.skipped:
-        listed = [f"{i!r} ({_plural(n, 'sample')})" for i, n in parsed.skipped]
+        listed = [f"{_short(i, 40)} ({_plural(n, 'sample')})" for i, n in parsed.skipped]
         warnings.warn(
             f"{source}: skipped {_plural(len(parsed.skipped), 'trajectory')} shorter than "
             f"min_length = {min_length} samples: {_listing(listed)}",
@@ -617,8 +632,8 @@ def _warn(parsed: _Parsed, rate_hz: float, min_length: int, stacklevel: int) -> 
         for r in parsed.resampled:
             merged = f", {_plural(r.n_merged, 'mark')} merged" if r.n_merged else ""
             listed.append(
-                f"{r.id!r} (mean rate {r.mean_rate_hz:.4g} Hz, largest step {r.max_step:.4g} s, "
-                f"{r.n_before} → {r.n_after} samples{merged})"
+                f"{_short(r.id, 40)} (mean rate {r.mean_rate_hz:.4g} Hz, largest step "
+                f"{r.max_step:.4g} s, {r.n_before} → {r.n_after} samples{merged})"
             )
         count = len(parsed.resampled)
         warnings.warn(
@@ -636,7 +651,7 @@ def _all_skipped(source: str, parsed: Sequence[_Parsed], min_length: int) -> Inp
     best = max((p.longest for p in parsed), key=lambda item: item[1])
     return InputError(
         f"{source}: every trajectory is shorter than min_length = {min_length} samples "
-        f"(the longest, {best[0]!r}, has {best[1]}); nothing is left to learn from. "
+        f"(the longest, {_short(best[0], 40)}, has {best[1]}); nothing is left to learn from. "
         "Supply longer runs or lower min_length"
     )
 
@@ -706,10 +721,10 @@ def _read_csv(path: Path) -> tuple[pd.DataFrame, IntArray, tuple[int, ...]]:
                 index_col=False,
                 encoding="utf-8",
             )
-    except pd.errors.ParserWarning as err:
+    except pd.errors.ParserWarning as err:  # pandas would take the extra field as an index
         raise InputError(
-            f"{path}: a row has more fields than the header's {len(header)} column names "
-            f"({err}); check the delimiter and the quoting"
+            f"{path}: row 1 has more fields than the header's {len(header)} column names; "
+            "check the delimiter and the quoting, or name every column in the header"
         ) from err
     except (OSError, ValueError, csv.Error) as err:  # ParserError, UnicodeDecodeError, ...
         raise InputError(f"{path}: cannot read as a CSV file ({str(err).strip()})") from err
@@ -733,9 +748,15 @@ def _read_parquet(path: Path) -> pd.DataFrame:
     try:
         table = pyarrow.parquet.read_table(path)
         table.validate(full=True)  # e.g. invalid UTF-8 in a damaged string column
-        frame: pd.DataFrame = table.to_pandas()
     except (OSError, ValueError, pyarrow.ArrowException) as err:
         raise InputError(f"{path}: cannot read as a Parquet file ({err})") from err
+    try:
+        frame: pd.DataFrame = table.to_pandas()
+    except Exception as err:  # damaged pandas metadata in the schema fails in many ways
+        raise InputError(
+            f"{path}: cannot read as a Parquet file: its pandas metadata is damaged "
+            f"({type(err).__name__}: {err})"
+        ) from err
     return frame
 
 
@@ -748,6 +769,10 @@ def _parse_file(path: Path, **options: Any) -> _Parsed:
     if frame.shape[1] == 0 and len(frame) == 0:
         raise InputError(f"{path}: the file is empty (no columns, no rows)")
     return _parse(frame, source=str(path), **options)
+
+
+def _suffix(path: Path) -> str:
+    return repr(path.suffix) if path.suffix else "(no suffix)"
 
 
 def _log_files(path: Path) -> list[Path]:
@@ -770,7 +795,7 @@ def _log_files(path: Path) -> list[Path]:
         )
     if path.suffix.lower() not in _SUFFIXES:
         raise InputError(
-            f"{path}: unsupported file type {path.suffix or '(no suffix)'!r}; expected a "
+            f"{path}: unsupported file type {_suffix(path)}; expected a "
             ".csv or .parquet log file, or a folder of them"
         )
     return [path]
@@ -795,8 +820,8 @@ def _merge(parsed: list[_Parsed]) -> tuple[tuple[Trajectory, ...], tuple[str, ..
         for run in part.runs:
             if run.id in seen:
                 raise InputError(
-                    f"{part.source}: trajectory {run.id!r} also appears in {seen[run.id]}; "
-                    "a run id must be unique across the files of a folder"
+                    f"{part.source}: trajectory {_short(run.id, 40)} also appears in "
+                    f"{seen[run.id]}; a run id must be unique across the files of a folder"
                 )
             seen[run.id] = part.source
             if permutation != list(range(len(columns))):
@@ -947,8 +972,7 @@ def write_logs(trajectories: Trajectories, path: str | os.PathLike[str]) -> None
     suffix = target.suffix.lower()
     if suffix not in _SUFFIXES:
         raise ConfigError(
-            f"{target}: cannot write logs as {suffix or '(no suffix)'!r}; use a .csv or "
-            ".parquet file name"
+            f"{target}: cannot write logs as {_suffix(target)}; use a .csv or .parquet file name"
         )
     frame = trajectories.to_frame()
     with atomic_path(target) as tmp:
