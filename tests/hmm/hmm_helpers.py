@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from hmmlearn.hmm import CategoricalHMM
 
 from introspect.hmm import HMMParams
 
@@ -45,12 +46,24 @@ def random_params(
 
 def sample(rng: np.random.Generator, params: HMMParams, lengths: IntArray) -> IntArray:
     """Histories drawn from the model (so each has positive probability), concatenated."""
+    # cdf[-1] is exactly 1 and u < 1, so "cdf entries <= u" never picks a zero-probability
+    # entry (each index i drawn has cdf[i - 1] <= u < cdf[i]).
+    start_cdf = np.cumsum(params.startprob)
+    start_cdf /= start_cdf[-1]
+    trans_cdf = np.cumsum(params.transmat, axis=1)
+    trans_cdf /= trans_cdf[:, -1:]
+    emit_cdf = np.cumsum(params.emissionprob, axis=1)
+    emit_cdf /= emit_cdf[:, -1:]
+    uniforms = rng.random((int(np.sum(lengths)), 2)).tolist()
     out = []
+    t = 0
     for length in lengths:
-        state = rng.choice(params.n_states, p=params.startprob)
+        state = int(np.searchsorted(start_cdf, rng.random(), side="right"))
         for _ in range(int(length)):
-            out.append(rng.choice(params.n_symbols, p=params.emissionprob[state]))
-            state = rng.choice(params.n_states, p=params.transmat[state])
+            u_emit, u_next = uniforms[t]
+            t += 1
+            out.append(int(np.searchsorted(emit_cdf[state], u_emit, side="right")))
+            state = int(np.searchsorted(trans_cdf[state], u_next, side="right"))
     return np.array(out, dtype=np.int64)
 
 
@@ -95,14 +108,12 @@ def brute_force(startprob: FloatArray, transmat: FloatArray, frameprob: FloatArr
     return BruteForce(total, gamma / total, xi / total, filtered, best_prob, best_path)
 
 
-def hmmlearn_model(params: HMMParams, n_iter: int = 1, tol: float = 1e-2):  # type: ignore[no-untyped-def]
+def hmmlearn_model(params: HMMParams, n_iter: int = 1, tol: float = 1e-2) -> CategoricalHMM:
     """hmmlearn's CategoricalHMM with π fixed and the given parameters set by hand.
 
     (hmmlearn 0.3 raises no Python warnings on these calls; it only logs, so the tests
     need no warning filter around them.)
     """
-    from hmmlearn.hmm import CategoricalHMM
-
     model = CategoricalHMM(
         n_components=params.n_states,
         n_features=params.n_symbols,

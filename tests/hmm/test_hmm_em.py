@@ -275,3 +275,22 @@ def test_bad_settings_raise_config_error(kwargs: dict[str, float], match: str) -
     params, X, lengths = _problem(0, 2, 2, n_hist=2)
     with pytest.raises(ConfigError, match=match):
         baum_welch(params, X, lengths, **kwargs)  # type: ignore[arg-type]
+
+
+def test_long_history_em_step_equals_hmmlearn() -> None:
+    """A 10^5-step history: no underflow, and the same update as hmmlearn."""
+    rng = np.random.default_rng(11)
+    params = random_params(rng, 6, 8, zero_frac=0.2)
+    lengths = np.array([100_000, 7])
+    X = sample(rng, params, lengths)
+    with expect_max_iter():
+        result = baum_welch(params, X, lengths, max_iter=1)
+    assert np.isfinite(result.log_likelihoods[0])
+    assert result.log_likelihoods[0] < -10_000
+    reference = hmmlearn_model(params, n_iter=1)
+    reference.fit(X[:, None], lengths)
+    np.testing.assert_allclose(result.log_likelihoods, reference.monitor_.history, rtol=1e-10)
+    np.testing.assert_allclose(result.params.transmat, reference.transmat_, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(
+        result.params.emissionprob, reference.emissionprob_, rtol=0, atol=1e-8
+    )
