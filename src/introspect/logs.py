@@ -449,6 +449,85 @@ def _choose_columns(
     return raw, ignored
 
 
+def _check_time_order(
+    t: FloatArray,
+    codes: IntArray,
+    order: IntArray,
+    ids: StrArray,
+    source: str,
+    rows: IntArray,
+) -> None:
+    """Raise on the first sample (in file order) whose time is not after its run's previous."""
+    codes_s = codes[order]
+    backwards = np.flatnonzero((codes_s[1:] == codes_s[:-1]) & (np.diff(t[order]) <= 0))
+    if not backwards.size:
+        return
+    k = int(backwards[np.argmin(order[backwards + 1])])
+    prev, cur = int(order[k]), int(order[k + 1])
+    before, now = float(t[prev]), float(t[cur])
+    what = (
+        f"duplicated time {now!r} (also at row {int(rows[prev])})"
+        if now == before
+        else f"time {now!r} is before the previous sample's time {before!r} (row {int(rows[prev])})"
+    )
+    raise InputError(
+        f"{_where(source, int(rows[cur]), 't', str(ids[cur]))}: {what}; t must be strictly "
+        "increasing within a trajectory (a run's rows may be interleaved with other runs' "
+        "rows, but must come in time order)"
+    )
+
+
+def _cut_runs(
+    ids: list[str],
+    bounds: IntArray,
+    t: FloatArray,
+    raw: FloatArray,
+    labels: StrArray,
+    truth: StrArray | None,
+    rate_hz: float,
+    min_length: int,
+) -> tuple[list[Trajectory], list[tuple[str, int]], list[_Resampled], tuple[str, int]]:
+    """Cut rows sorted by run into Trajectory values, resampling irregular runs.
+
+    Returns the kept runs, the skipped ``(id, length)``, the resampling records and the
+    longest run ``(id, length)``.
+    """
+    runs: list[Trajectory] = []
+    skipped: list[tuple[str, int]] = []
+    resampled: list[_Resampled] = []
+    longest = ("", -1)
+    for g, run_id in enumerate(ids):
+        lo, hi = int(bounds[g]), int(bounds[g + 1])
+        run_t, run_raw, run_labels = t[lo:hi], raw[lo:hi], labels[lo:hi]
+        run_truth = truth[lo:hi] if truth is not None else None
+        record = None
+        if not is_regular(run_t, rate_hz):
+            grid = regular_grid(float(run_t[0]), float(run_t[-1]), rate_hz)
+            marks, merged = place_marks(run_t, run_labels, grid, rate_hz)
+            record = _Resampled(
+                id=run_id,
+                n_before=hi - lo,
+                n_after=grid.shape[0],
+                mean_rate_hz=(hi - lo - 1) / float(run_t[-1] - run_t[0]),
+                max_step=float(np.max(np.diff(run_t))),
+                n_merged=merged,
+            )
+            run_raw = interpolate_linear(run_t, run_raw, grid)
+            if run_truth is not None:
+                run_truth = hold_previous(run_t, run_truth, grid, rate_hz)
+            run_t, run_labels = grid, marks
+        length = run_t.shape[0]
+        if length > longest[1]:
+            longest = (run_id, length)
+        if length < min_length:
+            skipped.append((run_id, length))
+            continue
+        if record is not None:
+            resampled.append(record)
+        runs.append(Trajectory(run_id, run_t, run_raw, run_labels, run_truth))
+    return runs, skipped, resampled, longest
+
+
 def _parse(
     frame: pd.DataFrame,
     *,
@@ -516,62 +595,18 @@ def _parse(
     codes_, uniques = pd.factorize(ids, sort=False)
     codes = np.asarray(codes_, dtype=np.int64)
     order = np.argsort(codes, kind="stable")
-    codes_s, t_s = codes[order], t[order]
-    same_run = codes_s[1:] == codes_s[:-1]
-    steps = np.diff(t_s)
-    backwards = np.flatnonzero(same_run & (steps <= 0))
-    if backwards.size:
-        k = int(backwards[np.argmin(order[backwards + 1])])
-        prev, cur = int(order[k]), int(order[k + 1])
-        before, now = float(t[prev]), float(t[cur])
-        what = (
-            f"duplicated time {now!r} (also at row {int(row_numbers[prev])})"
-            if now == before
-            else f"time {now!r} is before the previous sample's time {before!r} "
-            f"(row {int(row_numbers[prev])})"
-        )
-        raise InputError(
-            f"{_where(source, int(row_numbers[cur]), 't', str(ids[cur]))}: {what}; t must "
-            "be strictly increasing within a trajectory (a run's rows may be interleaved "
-            "with other runs' rows, but must come in time order)"
-        )
-
+    _check_time_order(t, codes, order, ids, source, row_numbers)
     bounds = np.concatenate([[0], np.cumsum(np.bincount(codes, minlength=len(uniques)))])
-    raw_s, labels_s = raw[order], labels[order]
-    truth_s = truth[order] if truth is not None else None
-    runs: list[Trajectory] = []
-    skipped: list[tuple[str, int]] = []
-    resampled: list[_Resampled] = []
-    longest = ("", -1)
-    for g, run_id in enumerate(uniques):
-        lo, hi = int(bounds[g]), int(bounds[g + 1])
-        run_t, run_raw, run_labels = t_s[lo:hi], raw_s[lo:hi], labels_s[lo:hi]
-        run_truth = truth_s[lo:hi] if truth_s is not None else None
-        record = None
-        if not is_regular(run_t, rate_hz):
-            grid = regular_grid(float(run_t[0]), float(run_t[-1]), rate_hz)
-            marks, merged = place_marks(run_t, run_labels, grid, rate_hz)
-            record = _Resampled(
-                id=str(run_id),
-                n_before=hi - lo,
-                n_after=grid.shape[0],
-                mean_rate_hz=(hi - lo - 1) / float(run_t[-1] - run_t[0]),
-                max_step=float(np.max(np.diff(run_t))),
-                n_merged=merged,
-            )
-            run_raw = interpolate_linear(run_t, run_raw, grid)
-            if run_truth is not None:
-                run_truth = hold_previous(run_t, run_truth, grid, rate_hz)
-            run_t, run_labels = grid, marks
-        length = run_t.shape[0]
-        if length > longest[1]:
-            longest = (str(run_id), length)
-        if length < min_length:
-            skipped.append((str(run_id), length))
-            continue
-        if record is not None:
-            resampled.append(record)
-        runs.append(Trajectory(str(run_id), run_t, run_raw, run_labels, run_truth))
+    runs, skipped, resampled, longest = _cut_runs(
+        [str(u) for u in uniques],
+        bounds,
+        t[order],
+        raw[order],
+        labels[order],
+        truth[order] if truth is not None else None,
+        rate_hz,
+        min_length,
+    )
     return _Parsed(
         source=source,
         runs=tuple(runs),
