@@ -116,11 +116,15 @@ class ControllerConfig:
     enclosure : float
         The scan is "closed" if the front, left and right minima are all below this (m).
     hesitation_max : float
-        Hesitation longer than this (s) is treated as a dead end.
+        Hesitation longer than this (s) is treated as a dead end (marked with half the
+        radius: the way may have been blocked by people).
     dead_end_radius : float
         Radius (m) of the virtual obstacle that marks a dead end in the robot's memory.
     memory_time : float
         The robot forgets a dead end after this long (s).
+    detour_time : float
+        After a search, for this long (s) the robot prefers valleys on the side it
+        turned to, so it goes round the dead end instead of dithering between sides.
     search_turn : float
         Heading change (rad) the robot turns through before leaving a dead end.
     search_max : float
@@ -156,12 +160,13 @@ class ControllerConfig:
     enclosure: float = 1.6
     hesitation_max: float = 10.0
     dead_end_radius: float = 1.0
-    memory_time: float = 45.0
+    memory_time: float = 120.0
+    detour_time: float = 12.0
     search_turn: float = math.radians(110.0)
     search_max: float = 30.0
     stuck_time: float = 40.0
     timeout: float = 120.0
-    max_dead_ends: int = 4
+    max_dead_ends: int = 3
     mode_hold: float = 0.6
     min_speed_share: float = 0.25
 
@@ -358,6 +363,9 @@ class Controller:
         self._turn_sign = 1.0
         self._turned = 0.0
         self._last_heading = 0.0
+        self._bias = 0.0
+        self._bias_until = -math.inf
+        self._now = 0.0
 
     # ---------------------------------------------------------------- helpers
     def _set_mode(self, mode: str, t: float) -> None:
@@ -376,8 +384,9 @@ class Controller:
         outside = np.hypot(mem[:, 0] - pose[0], mem[:, 1] - pose[1]) > mem[:, 2]
         if not outside.any():
             return r
-        virtual = cast_rays(pose[:2], angles + pose[2], mem[outside], np.zeros((0, 4)),
-                            self.max_range)
+        virtual = cast_rays(
+            pose[:2], angles + pose[2], mem[outside], np.zeros((0, 4)), self.max_range
+        )
         return np.minimum(r, np.where(np.isfinite(virtual), virtual, self.max_range))
 
     def _choose_valley(
@@ -401,6 +410,8 @@ class Controller:
                 a_lo = a_hi = 0.5 * (lo[k] + hi[k])
             direction = min(max(bearing, a_lo), a_hi)
             cost = abs(direction - bearing)
+            if self._bias_until > self._now and (direction - bearing) * self._bias < -0.1:
+                cost += 0.8  # after a dead end, keep to the side chosen to go round it
             if self._prev_dir is not None:
                 jump = abs(_wrap(direction + heading - self._prev_dir))
                 if jump > math.radians(40):
@@ -438,6 +449,7 @@ class Controller:
             The goal in the odometry frame.
         """
         cfg = self.cfg
+        self._now = t
         heading = float(pose[2])
         r = np.where(np.isfinite(ranges), np.minimum(ranges, self.max_range), self.max_range)
         r = self._merge_memory(t, pose, angles, r)
@@ -471,18 +483,20 @@ class Controller:
         )
         if direct:
             direction: float | None = bearing
-            inside = True
         else:
-            direction, _, inside = self._choose_valley(r, angles, bearing, heading)
+            direction, _, _inside = self._choose_valley(r, angles, bearing, heading)
 
         # --- search: a dead end was found; turn back, leave, then go for the goal again
         if self.mode == "search":
             return self._search(t, pose, r, angles, heading, direction, bearing)
 
         # --- valley switches
-        if direction is not None and self._prev_dir is not None:
-            if abs(_wrap(direction + heading - self._prev_dir)) > math.radians(50):
-                self._switches.append(t)
+        if (
+            direction is not None
+            and self._prev_dir is not None
+            and abs(_wrap(direction + heading - self._prev_dir)) > math.radians(50)
+        ):
+            self._switches.append(t)
         self._switches = [s for s in self._switches if t - s < cfg.switch_window]
 
         # --- hesitation: enter, dither, leave or escalate to search
@@ -500,10 +514,12 @@ class Controller:
                 else:
                     self._closed_since = None
                 closed_for = 0.0 if self._closed_since is None else t - self._closed_since
-                if closed_for > cfg.dead_end_time or (
-                    t - self._t0_mode > cfg.hesitation_max
-                ):
-                    self._enter_search(t, pose, r, angles)
+                dead_end = closed_for > cfg.dead_end_time
+                if dead_end or t - self._t0_mode > cfg.hesitation_max:
+                    # a closed scan is a dead end; endless hesitation is treated as one,
+                    # marked smaller since the way may have been blocked by people
+                    size = cfg.dead_end_radius if dead_end else 0.5 * cfg.dead_end_radius
+                    self._enter_search(t, pose, r, angles, size)
                     return self._search(t, pose, r, angles, heading, None, bearing)
                 steady = (
                     direction is not None
@@ -548,9 +564,7 @@ class Controller:
                 return Command(vx, vy, omega, "starting")
             self._set_mode("progress", t)
 
-        avoiding = (
-            abs(_wrap(final - bearing)) > cfg.avoid_angle or strength > 0.25 or slowed < 0.7
-        )
+        avoiding = abs(_wrap(final - bearing)) > cfg.avoid_angle or strength > 0.25 or slowed < 0.7
         wanted = "obstacle_avoidance" if avoiding else "progress"
         if wanted != self.mode:
             if self._pending != wanted:
@@ -591,7 +605,14 @@ class Controller:
         if free < 0.08:
             speed = 0.0  # stop: the body would touch something along the way
         omega = float(np.clip(1.8 * final, -1.2, 1.2))
-        return speed * math.cos(final), speed * math.sin(final), omega, slowed * near, strength, final
+        return (
+            speed * math.cos(final),
+            speed * math.sin(final),
+            omega,
+            slowed * near,
+            strength,
+            final,
+        )
 
     def _hesitate(
         self,
@@ -613,19 +634,21 @@ class Controller:
             self._dither_until = t + cfg.dither_period * float(self.rng.uniform(0.6, 1.4))
             self._dither_dir += heading  # kept absolute
         target = _wrap(self._dither_dir - heading)
-        vx, vy, _, _, _, final = self._drive(r, angles, target)
+        vx, vy, _, _, _, _final = self._drive(r, angles, target)
         speed = math.hypot(vx, vy)
         scale = min(1.0, cfg.hesitation_speed / max(speed, 1e-9))
         self._prev_dir = heading + (direction if direction is not None else target)
-        return Command(vx * scale, vy * scale, float(np.clip(1.5 * target, -0.8, 0.8)),
-                       "hesitation")
+        return Command(
+            vx * scale, vy * scale, float(np.clip(1.5 * target, -0.8, 0.8)), "hesitation"
+        )
 
-    def _enter_search(self, t: float, pose: FloatArray, r: FloatArray, angles: FloatArray) -> None:
-        cfg = self.cfg
+    def _enter_search(
+        self, t: float, pose: FloatArray, r: FloatArray, angles: FloatArray, size: float
+    ) -> None:
         heading = float(pose[2])
         spot = pose[:2] + 0.4 * np.array([math.cos(heading), math.sin(heading)])
-        self.memory.append((float(spot[0]), float(spot[1]), cfg.dead_end_radius, t))
-        self.dead_ends.append((float(spot[0]), float(spot[1]), cfg.dead_end_radius))
+        self.memory.append((float(spot[0]), float(spot[1]), size, t))
+        self.dead_ends.append((float(spot[0]), float(spot[1]), size))
         self._dead_end = spot
         self._search_phase = "turn"
         left = float(r[angles > 0].mean())
@@ -660,6 +683,7 @@ class Controller:
         if away > cfg.dead_end_radius + 0.6 or t - self._t0_mode > cfg.search_max:
             self._set_mode("obstacle_avoidance", t)
             self._best, self._t_best = math.inf, t  # a new route: progress counts afresh
+            self._bias, self._bias_until = self._turn_sign, t + cfg.detour_time
             self._prev_dir = None
             if direction is None:
                 direction = float(np.clip(bearing, angles[0], angles[-1]))

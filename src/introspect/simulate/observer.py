@@ -16,6 +16,7 @@ samples if the delay would push the marks past the end.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,15 +64,16 @@ class ObserverConfig:
     def __post_init__(self) -> None:
         lo, hi = self.delay
         if not 0 <= lo <= hi:
-            raise ConfigError(f"observer.delay must be (low, high), 0 <= low <= high; got "
-                              f"{self.delay}")
+            raise ConfigError(
+                f"observer.delay must be (low, high), 0 <= low <= high; got {self.delay}"
+            )
         m_lo, m_hi = self.marks
         if not 1 <= m_lo <= m_hi:
-            raise ConfigError(f"observer.marks must be (low, high), 1 <= low <= high; got "
-                              f"{self.marks}")
+            raise ConfigError(
+                f"observer.marks must be (low, high), 1 <= low <= high; got {self.marks}"
+            )
         if not self.remark_period > 0:
-            raise ConfigError(f"observer.remark_period must be positive; got "
-                              f"{self.remark_period}")
+            raise ConfigError(f"observer.remark_period must be positive; got {self.remark_period}")
         for name in ("miss_visible", "miss_subjective", "confuse_hesitation", "confuse_search"):
             p = getattr(self, name)
             if not 0 <= p <= 1:
@@ -85,7 +87,7 @@ def episodes(truth: npt.NDArray[np.str_]) -> list[tuple[int, int, str]]:
         return []
     change = np.flatnonzero(truth[1:] != truth[:-1]) + 1
     bounds = np.concatenate(([0], change, [n]))
-    return [(int(a), int(b), str(truth[a])) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+    return [(int(a), int(b), str(truth[a])) for a, b in itertools.pairwise(bounds)]
 
 
 def observe(

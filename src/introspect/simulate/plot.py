@@ -72,10 +72,15 @@ def plot_paths(
         run = runs[k]
         world = run.world
         x_lo, y_lo, x_hi, y_hi = world.bounds
-        ax.add_patch(Polygon(
-            [[x_lo, y_lo], [x_hi, y_lo], [x_hi, y_hi], [x_lo, y_hi]],
-            closed=True, fill=False, lw=2, ec="0.3",
-        ))
+        ax.add_patch(
+            Polygon(
+                [[x_lo, y_lo], [x_hi, y_lo], [x_hi, y_hi], [x_lo, y_hi]],
+                closed=True,
+                fill=False,
+                lw=2,
+                ec="0.3",
+            )
+        )
         for lane in world.lanes:
             ax.plot(lane[[0, 2]], lane[[1, 3]], ls=":", lw=0.8, c="0.6")
         for cx, cy, r in world.discs:

@@ -76,8 +76,15 @@ class RobotConfig:
     odo_noise: float = 0.02
 
     def __post_init__(self) -> None:
-        for name in ("radius", "max_speed", "max_accel", "max_omega", "max_alpha",
-                     "fov", "max_range"):
+        for name in (
+            "radius",
+            "max_speed",
+            "max_accel",
+            "max_omega",
+            "max_alpha",
+            "fov",
+            "max_range",
+        ):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"robot.{name} must be positive; got {getattr(self, name)}")
         if self.n_beams < 180:

@@ -82,9 +82,16 @@ class SimConfig:
     controller : ControllerConfig
     observer : ObserverConfig
     failure_rate : float
-        Probability that a run carries a failure hazard (a hurried walker who runs into
-        the robot from behind, or a barrier that closes the way); such runs nearly
-        always end in ``collision`` or ``stuck``. Ordinary runs fail only rarely.
+        Target share of runs that end in failure (``collision`` or ``stuck``). Ordinary
+        runs already fail at about ``natural_failure_rate`` (the navigator times out or
+        gives up in traps and heavy clutter); the rest comes from failure hazards — a
+        hurried walker who runs into the robot from behind, or a barrier that closes the
+        way — drawn per run with probability ``(failure_rate - natural_failure_rate) /
+        (1 - natural_failure_rate)`` (0 if the target is below the baseline). Hazard
+        runs nearly always fail.
+    natural_failure_rate : float
+        The share of ordinary runs that fail, measured on the default world (see
+        docs/simulator.md); set it to 0 to make ``failure_rate`` the hazard probability.
     collision_share : float
         Share of the hazards that are collision hazards (the rest are stuck hazards).
     dt : float
@@ -99,14 +106,15 @@ class SimConfig:
     robot: RobotConfig = field(default_factory=RobotConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     observer: ObserverConfig = field(default_factory=ObserverConfig)
-    failure_rate: float = 0.1
+    failure_rate: float = 0.15
+    natural_failure_rate: float = 0.12
     collision_share: float = 0.6
     dt: float = 0.1
     rate_hz: float = 5.0
     failure_window: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("failure_rate", "collision_share"):
+        for name in ("failure_rate", "natural_failure_rate", "collision_share"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:
                 raise ConfigError(f"{name} must be a probability in [0, 1]; got {p}")
@@ -118,12 +126,23 @@ class SimConfig:
                 f"1 / (rate_hz * dt) must be a whole number of steps per sample; got "
                 f"rate_hz={self.rate_hz}, dt={self.dt} (ratio {ratio:.4g}); e.g. dt=0.1 at 5 Hz"
             )
+        if self.natural_failure_rate >= 1.0:
+            raise ConfigError(
+                f"natural_failure_rate must be below 1; got {self.natural_failure_rate}"
+            )
         if self.failure_window < 0:
             raise ConfigError(f"failure_window must be >= 0; got {self.failure_window}")
 
     @property
     def steps_per_sample(self) -> int:
+        """Control steps per recorded sample."""
         return round(1.0 / (self.rate_hz * self.dt))
+
+    @property
+    def hazard_probability(self) -> float:
+        """Probability that a run carries a failure hazard."""
+        base = self.natural_failure_rate
+        return max(0.0, (self.failure_rate - base) / (1.0 - base))
 
 
 @dataclass(frozen=True, eq=False)
@@ -168,7 +187,7 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     hazard_rng, world_rng, robot_rng, observer_rng = _streams(seed_seq)
     rcfg, ccfg = config.robot, config.controller
     hazard = "none"
-    if hazard_rng.random() < config.failure_rate:
+    if hazard_rng.random() < config.hazard_probability:
         hazard = "walker" if hazard_rng.random() < config.collision_share else "barrier"
     world = generate_world(world_rng, config.world, hazard=hazard, robot_radius=rcfg.radius)
     crowd = Crowd(world, config.world.people_radius, config.world.walker_speed)
@@ -211,20 +230,26 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
                 wanted = np.zeros(3)
             else:
                 ch, sh = math.cos(pose[2]), math.sin(pose[2])
-                wanted = np.array([ch * cmd.vx - sh * cmd.vy, sh * cmd.vx + ch * cmd.vy,
-                                   cmd.omega])
+                wanted = np.array([ch * cmd.vx - sh * cmd.vy, sh * cmd.vx + ch * cmd.vy, cmd.omega])
         else:
             wanted = np.zeros(3)
         if step % sps == 0:
             dist = float(np.hypot(*(odo_pose[:2] - last_odo))) if rows else 0.0
             last_odo = odo_pose[:2].copy()
             rel = goal_odo - odo_pose[:2]
-            rows.append([
-                float(odo_pose[0]), float(odo_pose[1]), _wrap(float(odo_pose[2])),
-                float(odo_vel[0]), float(odo_vel[1]), float(odo_vel[2]), dist,
-                float(np.hypot(*rel)),
-                _wrap(math.atan2(rel[1], rel[0]) - float(odo_pose[2])),
-            ])
+            rows.append(
+                [
+                    float(odo_pose[0]),
+                    float(odo_pose[1]),
+                    _wrap(float(odo_pose[2])),
+                    float(odo_vel[0]),
+                    float(odo_vel[1]),
+                    float(odo_vel[2]),
+                    dist,
+                    float(np.hypot(*rel)),
+                    _wrap(math.atan2(rel[1], rel[0]) - float(odo_pose[2])),
+                ]
+            )
             modes.append(mode)
             path.append(pose.copy())
             scans.append(scan)
@@ -373,8 +398,10 @@ class SimSummary:
         out = [
             ("runs", str(self.runs)),
             ("samples", str(self.samples)),
-            ("duration min / median / max (s)",
-             f"{self.duration_min:.1f} / {self.duration_median:.1f} / {self.duration_max:.1f}"),
+            (
+                "duration min / median / max (s)",
+                f"{self.duration_min:.1f} / {self.duration_median:.1f} / {self.duration_max:.1f}",
+            ),
         ]
         out += [(f"outcome {name}", str(count)) for name, count in self.outcomes]
         out += [(f"truth {name}", f"{share:.1%}") for name, share in self.truth_shares]
@@ -413,12 +440,12 @@ def summarise(trajectories: Trajectories) -> SimSummary:
     durations = np.array([r.duration for r in trajectories])
     truth = np.concatenate([np.asarray(r.truth) for r in trajectories])
     labels = np.concatenate([r.labels for r in trajectories])
-    outcomes = {name: 0 for name in OUTCOMES}
+    outcomes = dict.fromkeys(OUTCOMES, 0)
     for run in trajectories:
         assert run.truth is not None
         last = str(run.truth[-1])
         outcomes[last if last in ("collision", "stuck") else "success"] += 1
-    names = [n for n in trajectories.label_set.names]
+    names = list(trajectories.label_set.names)
     extra = sorted(set(truth.tolist()) - set(names))
     shares = tuple((n, float(np.mean(truth == n))) for n in [*names, *extra])
     return SimSummary(
@@ -431,4 +458,3 @@ def summarise(trajectories: Trajectories) -> SimSummary:
         truth_shares=shares,
         label_coverage=float(np.mean(labels != NOMARK)),
     )
-

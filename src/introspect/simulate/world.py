@@ -90,7 +90,7 @@ class WorldConfig:
     box_share: float = 0.4
     trap_probability: float = 0.35
     trap_width: tuple[float, float] = (1.4, 2.0)
-    trap_depth: tuple[float, float] = (2.0, 3.0)
+    trap_depth: tuple[float, float] = (1.6, 2.4)
     people: tuple[int, int] = (0, 3)
     people_speed: tuple[float, float] = (0.7, 1.3)
     people_radius: float = 0.25
@@ -99,12 +99,22 @@ class WorldConfig:
     barrier_gap: tuple[float, float] = (0.25, 0.5)
 
     def __post_init__(self) -> None:
-        for name in ("goal_distance", "clutter", "disc_radius", "box_size", "trap_width",
-                     "trap_depth", "people_speed", "walker_delay", "barrier_gap"):
+        for name in (
+            "goal_distance",
+            "clutter",
+            "disc_radius",
+            "box_size",
+            "trap_width",
+            "trap_depth",
+            "people_speed",
+            "walker_delay",
+            "barrier_gap",
+        ):
             lo, hi = getattr(self, name)
             if not (0 <= lo <= hi):
-                raise ConfigError(f"world.{name} must be (low, high) with 0 <= low <= high; "
-                                  f"got {(lo, hi)}")
+                raise ConfigError(
+                    f"world.{name} must be (low, high) with 0 <= low <= high; got {(lo, hi)}"
+                )
         if self.goal_distance[0] < 3.0:
             raise ConfigError(
                 f"world.goal_distance must start at 3 m or more; got {self.goal_distance}"
@@ -113,12 +123,14 @@ class WorldConfig:
             raise ConfigError(f"world.clutter must lie in [0, 1]; got {self.clutter}")
         lo_n, hi_n = self.n_obstacles
         if not (0 <= lo_n <= hi_n):
-            raise ConfigError(f"world.n_obstacles must be (low, high), 0 <= low <= high; "
-                              f"got {self.n_obstacles}")
+            raise ConfigError(
+                f"world.n_obstacles must be (low, high), 0 <= low <= high; got {self.n_obstacles}"
+            )
         lo_p, hi_p = self.people
         if not (0 <= lo_p <= hi_p):
-            raise ConfigError(f"world.people must be (low, high), 0 <= low <= high; "
-                              f"got {self.people}")
+            raise ConfigError(
+                f"world.people must be (low, high), 0 <= low <= high; got {self.people}"
+            )
         for name in ("trap_probability", "box_share"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:
@@ -258,11 +270,11 @@ def clearance(point: FloatArray, discs: FloatArray, segments: FloatArray) -> flo
 # --------------------------------------------------------------------------- layouts
 
 
-def _box(cx: float, cy: float, w: float, h: float, angle: float) -> FloatArray:
-    """Corners (4, 2) of a w × h rectangle centred at (cx, cy), rotated by ``angle``."""
+def _box(centre: FloatArray, w: float, h: float, angle: float) -> FloatArray:
+    """Corners (4, 2) of a w × h rectangle centred at ``centre``, rotated by ``angle``."""
     half = np.array([[-w, -h], [w, -h], [w, h], [-w, h]]) / 2.0
     c, s = math.cos(angle), math.sin(angle)
-    return half @ np.array([[c, s], [-s, c]]) + np.array([cx, cy])
+    return np.asarray(half @ np.array([[c, s], [-s, c]]) + centre, dtype=np.float64)
 
 
 def _box_segments(corners: FloatArray) -> FloatArray:
@@ -343,11 +355,19 @@ def generate_world(
         ang = math.atan2(route_dir[1], route_dir[0])
         back_c = centre + (depth + thick / 2) * route_dir
         parts = [
-            _box(*back_c, thick, inner_w + 2 * thick, ang),
-            _box(*(centre + depth / 2 * route_dir + (inner_w + thick) / 2 * route_normal),
-                 depth + thick, thick, ang),
-            _box(*(centre + depth / 2 * route_dir - (inner_w + thick) / 2 * route_normal),
-                 depth + thick, thick, ang),
+            _box(back_c, thick, inner_w + 2 * thick, ang),
+            _box(
+                centre + depth / 2 * route_dir + (inner_w + thick) / 2 * route_normal,
+                depth + thick,
+                thick,
+                ang,
+            ),
+            _box(
+                centre + depth / 2 * route_dir - (inner_w + thick) / 2 * route_normal,
+                depth + thick,
+                thick,
+                ang,
+            ),
         ]
         boxes.extend(parts)
         mid = centre + depth / 2 * route_dir
@@ -362,7 +382,7 @@ def generate_world(
             side = float(rng.uniform(0.5, 1.1))
             y0, y1 = y + gap, min(y + gap + side, w)
             if y1 - y0 > 0.1:
-                boxes.append(_box(bx, (y0 + y1) / 2, 0.4, y1 - y0, 0.0))
+                boxes.append(_box(np.array([bx, (y0 + y1) / 2]), 0.4, y1 - y0, 0.0))
             y = y1
         keep_out.append((bx, 0.0, 0.8))
 
@@ -405,13 +425,14 @@ def generate_world(
             size = float(rng.uniform(*cfg.disc_radius))
         if any(math.hypot(p[0] - kx, p[1] - ky) < kr + size for kx, ky, kr in keep_out):
             continue
-        if lanes_arr.shape[0] and min(
-            float(_segment_distance(p[None, :], lane)[0]) for lane in lanes_arr
-        ) < size + 0.6:
+        if (
+            lanes_arr.shape[0]
+            and min(float(_segment_distance(p[None, :], lane)[0]) for lane in lanes_arr)
+            < size + 0.6
+        ):
             continue
         if is_box:
-            boxes.append(_box(float(p[0]), float(p[1]), float(bw), float(bh),
-                              float(rng.uniform(0, math.pi))))
+            boxes.append(_box(p, float(bw), float(bh), float(rng.uniform(0, math.pi))))
         else:
             discs.append((float(p[0]), float(p[1]), size))
         placed += 1
@@ -455,9 +476,10 @@ class Crowd:
     A lane walker goes back and forth along its lane at its own speed. When the robot is
     less than 2 m ahead and near the lane, the walker steps aside (up to ``radius +
     robot_radius + 0.5`` m off the lane, at 0.7 m/s, away from the robot) and comes back
-    once past; it waits while the robot is right in front of it. The hurried walker appears at the start at
-    ``world.walker_delay`` and follows the robot's true path (its breadcrumbs) without
-    giving way; it is behind the robot, outside the laser's field of view.
+    once past; it waits while the robot is right in front of it. The hurried walker
+    appears at the start at ``world.walker_delay`` and follows the robot's true path
+    (its breadcrumbs) without giving way; it is behind the robot, outside the laser's
+    field of view.
     """
 
     def __init__(self, world: World, radius: float, walker_speed: float) -> None:
@@ -498,8 +520,9 @@ class Crowd:
             pos = np.vstack((pos, self.walker))
         return np.column_stack((pos, np.full(pos.shape[0], self.radius)))
 
-    def step(self, t: float, dt: float, robot: FloatArray, robot_radius: float,
-             path: list[FloatArray]) -> None:
+    def step(
+        self, t: float, dt: float, robot: FloatArray, robot_radius: float, path: list[FloatArray]
+    ) -> None:
         """Advance the people by ``dt`` seconds; ``path`` is the robot's true path so far."""
         if self._len.size:
             heading = self._headings()

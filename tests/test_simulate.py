@@ -1,0 +1,367 @@
+"""The navigation simulator: acceptance on the default set, kernels, observer, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from introspect.errors import ConfigError, InputError
+from introspect.labels import NAVIGATION_LABELS, NOMARK
+from introspect.simulate import (
+    BEHAVIOURS,
+    RAW_COLUMNS,
+    ObserverConfig,
+    SimConfig,
+    WorldConfig,
+    generate_run,
+    simulate,
+    summarise,
+)
+from introspect.simulate.controller import find_valleys, free_distance, path_clear
+from introspect.simulate.observer import episodes, observe
+from introspect.simulate.world import cast_rays, clearance
+from introspect.trajectories import Trajectories, Trajectory
+
+EXPECTED_COLUMNS = [
+    *("x", "y", "theta", "vx", "vy", "omega", "dist", "goal_dist", "goal_bearing"),
+    *("laser_min", "laser_front", "laser_left", "laser_right", "laser_mean"),
+    *("obstacles_near", "gaps"),
+]
+
+
+@pytest.fixture(scope="session")
+def default_set() -> Trajectories:
+    """The default 58-run set (seed 1), generated once per session."""
+    return simulate(n_runs=58, seed=1, n_jobs=2)
+
+
+# ------------------------------------------------------------------ acceptance
+
+
+def test_columns_and_label_set(default_set: Trajectories) -> None:
+    assert list(default_set.columns) == EXPECTED_COLUMNS
+    assert tuple(EXPECTED_COLUMNS) == RAW_COLUMNS
+    assert default_set.label_set == NAVIGATION_LABELS
+    assert default_set.rate_hz == 5.0
+    assert len(default_set) == 58
+    allowed = set(NAVIGATION_LABELS.all)
+    for run in default_set:
+        assert run.truth is not None
+        assert set(run.labels.tolist()) <= allowed
+        assert set(run.truth.tolist()) <= set(NAVIGATION_LABELS.names)
+        assert np.all(np.isfinite(run.raw))
+        np.testing.assert_allclose(np.diff(run.t), 0.2)
+
+
+def test_every_behaviour_has_a_share(default_set: Trajectories) -> None:
+    truth = np.concatenate([np.asarray(r.truth) for r in default_set])
+    for name in BEHAVIOURS:
+        share = float(np.mean(truth == name))
+        assert 0.03 <= share <= 0.60, (name, share)
+
+
+def test_durations_mostly_30_to_90_seconds(default_set: Trajectories) -> None:
+    durations = np.array([r.duration for r in default_set])
+    assert np.mean((durations >= 30) & (durations <= 90)) >= 0.80
+
+
+def test_observer_coverage(default_set: Trajectories) -> None:
+    labels = np.concatenate([r.labels for r in default_set])
+    coverage = float(np.mean(labels != NOMARK))
+    assert 0.05 <= coverage <= 0.30
+
+
+def test_raw_variables_are_consistent(default_set: Trajectories) -> None:
+    c = default_set.column
+    for run in default_set.runs[:10]:
+        raw = run.raw
+        step = np.hypot(np.diff(raw[:, c("x")]), np.diff(raw[:, c("y")]))
+        np.testing.assert_allclose(raw[1:, c("dist")], step, atol=1e-12)
+        assert raw[0, c("dist")] == 0.0
+        np.testing.assert_allclose(raw[0, [c("x"), c("y"), c("theta")]], 0.0)
+        assert np.all(np.abs(raw[:, c("theta")]) <= math.pi + 1e-12)
+        assert np.all(np.abs(raw[:, c("goal_bearing")]) <= math.pi + 1e-12)
+        assert np.all(raw[:, c("laser_min")] <= raw[:, c("laser_front")])
+        assert np.all(raw[:, c("laser_min")] <= raw[:, c("laser_mean")])
+        assert np.all((raw[:, c("obstacles_near")] >= 0) & (raw[:, c("obstacles_near")] <= 181))
+        speed = np.hypot(raw[:, c("vx")], raw[:, c("vy")])
+        assert speed.max() < 0.5  # top speed 0.4 m/s plus odometry noise
+        assert run.truth is not None
+        if run.truth[-1] not in ("collision", "stuck"):
+            assert raw[-1, c("goal_dist")] < 0.2  # reached the goal (odometry)
+            assert run.truth[-1] == "finishing"
+        assert run.truth[0] == "starting"
+
+
+def test_summary(default_set: Trajectories) -> None:
+    summary = summarise(default_set)
+    assert summary.runs == 58
+    assert summary.samples == default_set.n_samples
+    assert sum(n for _, n in summary.outcomes) == 58
+    assert [name for name, _ in summary.outcomes] == ["success", "collision", "stuck"]
+    assert sum(s for _, s in summary.truth_shares) == pytest.approx(1.0)
+    frame = summary.to_frame()
+    assert list(frame.columns) == ["quantity", "value"]
+    assert frame.shape[0] == len(summary.rows())
+
+
+# ------------------------------------------------------------------ determinism
+
+
+def test_same_seed_same_arrays() -> None:
+    a = simulate(n_runs=2, seed=7)
+    b = simulate(n_runs=2, seed=7)
+    for ra, rb in zip(a, b, strict=True):
+        np.testing.assert_array_equal(ra.raw, rb.raw)
+        np.testing.assert_array_equal(ra.labels, rb.labels)
+        np.testing.assert_array_equal(np.asarray(ra.truth), np.asarray(rb.truth))
+    c = simulate(n_runs=2, seed=8)
+    assert not np.array_equal(a[0].raw[:20], c[0].raw[:20])
+
+
+def test_a_run_does_not_depend_on_the_set_size_or_workers() -> None:
+    small = simulate(n_runs=2, seed=4)
+    large = simulate(n_runs=3, seed=4, n_jobs=2)
+    np.testing.assert_array_equal(small[1].raw, large[1].raw)
+    np.testing.assert_array_equal(small[1].labels, large[1].labels)
+    one = generate_run(1, seed=4)
+    np.testing.assert_array_equal(one.trajectory.raw, small[1].raw)
+
+
+def test_progress_is_called_per_run() -> None:
+    calls: list[tuple[int, int]] = []
+    simulate(n_runs=2, seed=2, progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(1, 2), (2, 2)]
+
+
+# ------------------------------------------------------------------ failures and decisions
+
+
+def test_failures_follow_the_configured_rate() -> None:
+    # hazards make (nearly) every run fail; without them only the natural failures remain
+    every = SimConfig(failure_rate=1.0)
+    assert every.hazard_probability == 1.0
+    outcomes = [generate_run(i, seed=3, config=every).outcome for i in range(16)]
+    assert np.mean([o != "success" for o in outcomes]) >= 0.9
+    assert {"collision", "stuck"} <= set(outcomes)
+    none = SimConfig(failure_rate=0.0)
+    assert none.hazard_probability == 0.0
+    assert {generate_run(i, seed=3, config=none).world.hazard for i in range(8)} == {"none"}
+    # the overall failure share tracks the target: 0.5 over 32 runs (binomial sd 0.09)
+    half = simulate(n_runs=32, seed=12, config=SimConfig(failure_rate=0.5), n_jobs=2)
+    failed = np.mean([r.truth is not None and r.truth[-1] in ("collision", "stuck") for r in half])
+    assert abs(failed - 0.5) < 0.25
+    # the per-run hazard draw follows hazard_probability exactly over many draws
+    cfg = SimConfig()
+    draws = [
+        np.random.default_rng(np.random.SeedSequence(5, spawn_key=(i, 0))).random()
+        < cfg.hazard_probability
+        for i in range(4000)
+    ]
+    assert abs(np.mean(draws) - cfg.hazard_probability) < 0.015
+
+
+def test_failure_truth_marks_the_last_samples() -> None:
+    cfg = SimConfig(failure_rate=1.0, collision_share=1.0)
+    run = next(
+        r
+        for r in (generate_run(i, seed=3, config=cfg) for i in range(6))
+        if r.outcome == "collision"
+    )
+    assert run.trajectory.truth is not None
+    assert list(run.trajectory.truth[-5:]) == ["collision"] * 5
+    assert "collision" not in run.trajectory.truth[:-5]
+    assert run.trajectory.labels[-1] == "collision"  # failures are always marked
+
+
+def test_search_comes_from_dead_ends_not_a_script() -> None:
+    quiet = {"n_obstacles": (0, 0), "people": (0, 0)}
+    traps = SimConfig(failure_rate=0.0, world=WorldConfig(trap_probability=1.0, **quiet))
+    open_floor = SimConfig(failure_rate=0.0, world=WorldConfig(trap_probability=0.0, **quiet))
+    with_trap = [generate_run(i, seed=9, config=traps) for i in range(3)]
+    without = [generate_run(i, seed=9, config=open_floor) for i in range(3)]
+    for run in with_trap:
+        assert run.trajectory.truth is not None
+        assert "search" in run.trajectory.truth.tolist()
+        assert run.memory.shape[0] >= 1  # the controller marked a dead end
+    for run in without:
+        truth = run.trajectory.truth
+        assert truth is not None
+        assert "search" not in truth.tolist()
+        assert "hesitation" not in truth.tolist()
+        assert run.outcome == "success"
+        assert float(np.mean(truth == "progress")) > 0.4
+        assert run.trajectory.duration < 45
+
+
+# ------------------------------------------------------------------ geometry kernels
+
+
+def test_ray_caster_against_a_wall() -> None:
+    wall = np.array([[3.0, -10.0, 3.0, 10.0]])
+    angles = np.radians([-60.0, -30.0, 0.0, 45.0, 80.0, 180.0])
+    d = cast_rays(np.zeros(2), angles, np.zeros((0, 3)), wall, max_range=20.0)
+    expected = 3.0 / np.cos(angles[:4])
+    np.testing.assert_allclose(d[:4], expected, rtol=1e-12)
+    assert d[4] == np.inf  # 3 / cos 80° = 17.3, but the wall ends at y = 10 (tan 80° * 3 = 17)
+    assert d[5] == np.inf  # pointing away
+    short = cast_rays(np.zeros(2), angles[:1], np.zeros((0, 3)), wall, max_range=5.0)
+    assert short[0] == np.inf  # 6 m > max range: no return
+
+
+def test_ray_caster_against_a_disc() -> None:
+    disc = np.array([[5.0, 0.0, 1.0]])
+    phi = np.radians([0.0, 5.0, 11.0, 12.0, 90.0])
+    d = cast_rays(np.zeros(2), phi, disc, np.zeros((0, 4)), max_range=20.0)
+    # |t u - c|² = r²  ->  t = 5 cos φ - sqrt(1 - 25 sin² φ), tangent at sin φ = 0.2
+    hit = np.sin(phi) < 0.2
+    expected = 5 * np.cos(phi[hit]) - np.sqrt(1 - 25 * np.sin(phi[hit]) ** 2)
+    np.testing.assert_allclose(d[hit], expected, rtol=1e-12)
+    assert d[0] == pytest.approx(4.0)
+    assert np.all(d[~hit] == np.inf)
+    # from inside the disc, the ray meets the boundary on the way out
+    inside = cast_rays(np.array([5.0, 0.0]), np.array([0.0]), disc, np.zeros((0, 4)), 20.0)
+    assert inside[0] == pytest.approx(1.0)
+
+
+def test_clearance() -> None:
+    discs = np.array([[2.0, 0.0, 0.5]])
+    segs = np.array([[0.0, 3.0, 4.0, 3.0]])
+    assert clearance(np.zeros(2), discs, segs) == pytest.approx(1.5)
+    assert clearance(np.array([2.0, 2.8]), discs, segs) == pytest.approx(0.2)
+    assert clearance(np.array([6.0, 3.0]), np.zeros((0, 3)), segs) == pytest.approx(2.0)
+
+
+def test_valleys_corridor_and_free_distance() -> None:
+    angles = np.radians(np.arange(-90.0, 91.0, 1.0))
+    ranges = np.full(angles.shape, 1.0)
+    ranges[80:101] = 6.0  # a free valley from -10° to +10°, walls at 1 m either side
+    lo, hi, width, r_lo, r_hi = find_valleys(ranges, angles, 2.0)
+    assert lo.shape == (1,)
+    assert np.degrees(lo[0]) == pytest.approx(-10.0)
+    assert np.degrees(hi[0]) == pytest.approx(10.0)
+    # bounded by the 1 m points at -11° and +11°
+    assert width[0] == pytest.approx(2 * math.sin(math.radians(11.0)))
+    assert r_lo[0] == r_hi[0] == 1.0
+    assert path_clear(ranges, angles, 0.0, 3.0, 0.1)
+    assert not path_clear(ranges, angles, 0.0, 3.0, 0.3)
+    assert not path_clear(ranges, angles, math.radians(120.0), 1.0, 0.1)  # outside the view
+    # a single point 1 m ahead: a disc of radius 0.3 moves 0.7 m; offset 0.2 m laterally
+    one = np.array([1.0, np.hypot(1.0, 0.2)])
+    ang = np.array([0.0, math.atan2(0.2, 1.0)])
+    free = free_distance(one[:1], ang[:1], np.array([0.0, math.pi / 2]), 0.3)
+    assert free[0] == pytest.approx(0.7)
+    assert free[1] == np.inf
+    side = free_distance(one[1:], ang[1:], np.array([0.0]), 0.3)
+    assert side[0] == pytest.approx(1.0 - math.sqrt(0.3**2 - 0.2**2))
+
+
+# ------------------------------------------------------------------ observer
+
+
+def _truth(*parts: tuple[str, int]) -> np.ndarray:
+    return np.array([name for name, n in parts for _ in range(n)])
+
+
+def test_observer_delay_and_bursts() -> None:
+    cfg = ObserverConfig(
+        delay=(0.8, 0.8),
+        marks=(3, 3),
+        remark_period=2.0,
+        miss_visible=0.0,
+        miss_subjective=0.0,
+        confuse_hesitation=0.0,
+        confuse_search=0.0,
+    )
+    truth = _truth(("starting", 10), ("progress", 30), ("finishing", 10))
+    labels = observe(truth, np.random.default_rng(0), cfg, 5.0)
+    marked = np.flatnonzero(labels != NOMARK)
+    # delay 0.8 s = 4 samples; bursts of 3 every 2 s = 10 samples, within start+4 .. end+4
+    expected = [4, 5, 6, 14, 15, 16, 24, 25, 26, 34, 35, 36, 44, 45, 46]
+    assert marked.tolist() == expected
+    assert labels[4] == "starting"
+    assert labels[14] == "progress"
+    assert labels[44] == "finishing"
+    assert labels[34] == "progress"  # the observer still sees progress 4 samples late
+
+
+def test_observer_confusion_and_misses() -> None:
+    base = {"delay": (0.4, 0.4), "marks": (2, 2), "remark_period": 10.0, "miss_visible": 0.0}
+    truth = _truth(("starting", 5), ("hesitation", 20), ("search", 20), ("finishing", 5))
+    rng = np.random.default_rng
+    swap = ObserverConfig(**base, miss_subjective=0.0, confuse_hesitation=1.0, confuse_search=1.0)
+    labels = observe(truth, rng(1), swap, 5.0)
+    assert set(labels[5:25].tolist()) == {NOMARK, "search"}
+    assert set(labels[25:45].tolist()) == {NOMARK, "hesitation"}
+    honest = ObserverConfig(**base, miss_subjective=0.0, confuse_hesitation=0.0, confuse_search=0.0)
+    labels = observe(truth, rng(1), honest, 5.0)
+    assert set(labels[7:25].tolist()) == {NOMARK, "hesitation"}
+    blind = ObserverConfig(**base, miss_subjective=1.0, confuse_hesitation=0.0, confuse_search=0.0)
+    labels = observe(truth, rng(1), blind, 5.0)
+    assert set(labels.tolist()) == {NOMARK, "starting", "finishing"}
+    # over many episodes the confusion rate is the configured one
+    many = _truth(*[("hesitation", 10), ("progress", 10)] * 400)
+    some = ObserverConfig(**base, miss_subjective=0.0, confuse_hesitation=0.3, confuse_search=0.0)
+    labels = observe(many, rng(2), some, 5.0)
+    said = [labels[a + 2] for a, _, name in episodes(many) if name == "hesitation"]
+    assert abs(np.mean(np.array(said) == "search") - 0.3) < 0.06
+
+
+def test_observer_marks_a_failure_at_the_very_end() -> None:
+    cfg = ObserverConfig(delay=(1.2, 1.2), miss_subjective=1.0, miss_visible=1.0)
+    truth = _truth(("progress", 20), ("collision", 3))
+    labels = observe(truth, np.random.default_rng(0), cfg, 5.0)
+    assert labels[-1] == "collision"
+    assert set(labels[:20].tolist()) == {NOMARK}
+
+
+def test_observer_is_deterministic() -> None:
+    truth = _truth(("starting", 10), ("progress", 50), ("hesitation", 12), ("finishing", 9))
+    cfg = ObserverConfig()
+    a = observe(truth, np.random.default_rng(5), cfg, 5.0)
+    b = observe(truth, np.random.default_rng(5), cfg, 5.0)
+    np.testing.assert_array_equal(a, b)
+
+
+# ------------------------------------------------------------------ values and errors
+
+
+def test_config_errors() -> None:
+    with pytest.raises(ConfigError, match="failure_rate"):
+        SimConfig(failure_rate=1.5)
+    with pytest.raises(ConfigError, match="whole number"):
+        SimConfig(dt=0.15)
+    with pytest.raises(ConfigError, match="delay"):
+        ObserverConfig(delay=(1.0, 0.5))
+    with pytest.raises(ConfigError, match="n_runs"):
+        simulate(n_runs=0)
+
+
+def test_summarise_by_hand() -> None:
+    t = np.arange(4) * 0.2
+    raw = np.zeros((4, len(RAW_COLUMNS)))
+    a = Trajectory(
+        "a",
+        t,
+        raw,
+        np.array(["starting", NOMARK, NOMARK, NOMARK]),
+        np.array(["starting", "progress", "progress", "finishing"]),
+    )
+    b = Trajectory(
+        "b", t[:2], raw[:2], np.array([NOMARK, "collision"]), np.array(["progress", "collision"])
+    )
+    summary = summarise(Trajectories((a, b), RAW_COLUMNS, NAVIGATION_LABELS))
+    assert summary.runs == 2
+    assert summary.samples == 6
+    assert dict(summary.outcomes) == {"success": 1, "collision": 1, "stuck": 0}
+    shares = dict(summary.truth_shares)
+    assert shares["progress"] == pytest.approx(3 / 6)
+    assert shares["collision"] == pytest.approx(1 / 6)
+    assert summary.label_coverage == pytest.approx(2 / 6)
+    assert summary.duration_min == pytest.approx(0.2)
+    assert summary.duration_max == pytest.approx(0.6)
+    no_truth = Trajectory("c", t, raw, np.array([NOMARK] * 4))
+    with pytest.raises(InputError, match="truth"):
+        summarise(Trajectories((no_truth,), RAW_COLUMNS, NAVIGATION_LABELS))
