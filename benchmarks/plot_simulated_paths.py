@@ -10,11 +10,12 @@ Run: ``python benchmarks/plot_simulated_paths.py [output.png]``
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from introspect.simulate import generate_run
+from introspect.simulate import SimRun, generate_run
 from introspect.simulate.plot import plot_paths
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "figures" / "simulated_paths.png"
@@ -24,17 +25,16 @@ def main() -> None:
     out = Path(sys.argv[1]) if len(sys.argv) > 1 else OUT
     runs = [generate_run(i, seed=1) for i in range(58)]
 
-    def has(run: object, name: str) -> bool:
-        truth = run.trajectory.truth  # type: ignore[attr-defined]
-        return bool(np.any(truth == name))
+    def has(run: SimRun, name: str) -> bool:
+        return bool(np.any(np.asarray(run.trajectory.truth) == name))
 
     picks: list[int] = []
 
-    def take(pred: object, count: int) -> None:
+    def take(pred: Callable[[SimRun], bool], count: int) -> None:
         for i, run in enumerate(runs):
-            if len([p for p in picks]) >= 6 or count == 0:
+            if count == 0 or len(picks) >= 6:
                 return
-            if i not in picks and pred(run):  # type: ignore[operator]
+            if i not in picks and pred(run):
                 picks.append(i)
                 count -= 1
 
