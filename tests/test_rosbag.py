@@ -672,7 +672,7 @@ def test_simulated_run_round_trips_through_a_bag(tmp_path: Path) -> None:
     (theta wrapped), vx, vy in the start frame, dist between consecutive samples,
     goal_bearing relative to the heading, labels on their samples.
     """
-    from introspect.scan import summarise_scan
+    from introspect.scan import SCAN_VARIABLES, summarise_scan
     from introspect.simulate import RobotConfig, generate_run
     from introspect.simulate.robot import beam_angles
     from introspect.simulate.world import cast_rays
@@ -707,11 +707,11 @@ def test_simulated_run_round_trips_through_a_bag(tmp_path: Path) -> None:
         j = BAG_VARIABLES.index(name)
         np.testing.assert_allclose(got.raw[:, j], rec.raw[:, j], atol=1e-9, err_msg=name)
     np.testing.assert_array_equal(got.labels, rec.labels)
-    # The laser variables that do not depend on sector boundaries match the summary of
-    # the ranges written (as float32, like a LaserScan). The simulator's beams lie on
-    # the ±15° boundaries, which float32 beam angles move by ~5e-8 rad.
+    # Every laser variable matches the summary of the ranges written (as float32, like
+    # a LaserScan). The simulator's beams lie on the ±15° sector edges, which float32
+    # beam angles move by ~5e-8 rad; summarise_scan's edge tolerance absorbs that.
     ref = summarise_scan(scans.astype(np.float32), angles, max_range=robot.max_range)
-    for name in ("laser_min", "laser_mean", "obstacles_near"):
+    for name in SCAN_VARIABLES:
         j = BAG_VARIABLES.index(name)
         np.testing.assert_allclose(got.raw[:, j], ref[name], atol=1e-6, err_msg=name)
 

@@ -20,6 +20,9 @@ from .errors import InputError
 
 __all__ = ["SCAN_VARIABLES", "summarise_scan"]
 
+ANGLE_TOLERANCE = 1e-6
+"""Radians within which a beam counts as lying on a sector edge."""
+
 SCAN_VARIABLES: tuple[str, ...] = (
     "laser_min",
     "laser_front",
@@ -74,7 +77,7 @@ def _count_gaps(
         angles[stops] - angles[starts] + 2.0 * math.pi,
     )
     widths = widths + spacing
-    return int(np.count_nonzero(widths >= min_width - 1e-12))
+    return int(np.count_nonzero(widths >= min_width - ANGLE_TOLERANCE))
 
 
 def summarise_scan(
@@ -182,9 +185,12 @@ def summarise_scan(
     no_return = ~np.isfinite(scans) | (scans >= max_range) | (scans < min_range)
     clean = np.where(no_return, max_range, scans)
 
-    front = np.abs(a) <= front_half_width
-    left = (a > front_half_width) & (a <= side_limit)
-    right = (a < -front_half_width) & (a >= -side_limit)
+    # Beams exactly on a sector edge must not switch sides when angles pass through
+    # float32 (ROS LaserScan stores them so): compare with a small angular tolerance.
+    tol = ANGLE_TOLERANCE
+    front = np.abs(a) <= front_half_width + tol
+    left = (a > front_half_width + tol) & (a <= side_limit + tol)
+    right = (a < -front_half_width - tol) & (a >= -side_limit - tol)
 
     def sector_min(mask: BoolArray) -> FloatArray:
         if not mask.any():
