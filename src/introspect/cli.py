@@ -82,44 +82,43 @@ class _Ui:
 # ---------------------------------------------------------------------------- commands
 
 
-def _cmd_simulate(args: argparse.Namespace, ui: _Ui) -> int:
-    from .logs import write_logs
+def _simulate(args: argparse.Namespace, ui: _Ui) -> Any:
+    import dataclasses
+
     from .simulate import SimConfig, simulate, summarise
 
     config = SimConfig()
-    if args.failure_rate is not None:
-        config = config.with_failure_rate(args.failure_rate)
-    start = time.perf_counter()
+    if getattr(args, "failure_rate", None) is not None:
+        config = dataclasses.replace(config, failure_rate=args.failure_rate)
     with ui.progress() as progress:
         runs = simulate(
             n_runs=args.runs,
             seed=args.seed,
             config=config,
             progress=lambda done, total: progress("simulate", done, total, {}),
+            n_jobs=args.jobs,
         )
+    ui.table(_rows_table("simulated data", summarise(runs).rows()))
+    return runs
+
+
+def _cmd_simulate(args: argparse.Namespace, ui: _Ui) -> int:
+    from .logs import write_logs
+
+    start = time.perf_counter()
+    runs = _simulate(args, ui)
     write_logs(runs, args.out)
-    ui.table(_summary_table(summarise(runs)))
     ui.info(f"wrote {len(runs)} runs to {args.out} in {time.perf_counter() - start:.1f} s")
     return 0
 
 
-def _summary_table(summary: Any) -> Table:
-    """A two-column table of a simulation summary (a mapping or a one-row frame)."""
-    table = Table(title="simulated data", show_header=True)
+def _rows_table(title: str, rows: Sequence[tuple[str, str]]) -> Table:
+    table = Table(title=title)
     table.add_column("quantity")
     table.add_column("value", justify="right")
-    items = summary.items() if hasattr(summary, "items") else []
-    for key, value in items:
-        table.add_row(str(key), _fmt(value))
+    for key, value in rows:
+        table.add_row(key, value)
     return table
-
-
-def _fmt(value: Any) -> str:
-    if isinstance(value, float):
-        return f"{value:.3g}"
-    if isinstance(value, dict):
-        return ", ".join(f"{k} {_fmt(v)}" for k, v in value.items())
-    return str(value)
 
 
 def _learn(logs: Path, config_path: Path | None, seed: int | None, ui: _Ui) -> Any:
@@ -171,19 +170,12 @@ def _cmd_learn(args: argparse.Namespace, ui: _Ui) -> int:
 def _cmd_demo(args: argparse.Namespace, ui: _Ui) -> int:
     from .logs import write_logs
     from .modelfile import save_model
-    from .simulate import simulate, summarise
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     data = out / "nav.parquet"
-    with ui.progress() as progress:
-        runs = simulate(
-            n_runs=args.runs,
-            seed=args.seed,
-            progress=lambda done, total: progress("simulate", done, total, {}),
-        )
+    runs = _simulate(args, ui)
     write_logs(runs, data)
-    ui.table(_summary_table(summarise(runs)))
     model, _ = _learn(data, None, args.seed, ui)
     save_model(model, out / "model")
     ui.table(_model_table(model))
@@ -217,6 +209,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, default=58, help="number of runs (default 58)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.add_argument("--failure-rate", type=float, default=None, help="share of runs that fail")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--out", type=Path, required=True, help="output .parquet or .csv")
     p.set_defaults(run=_cmd_simulate)
 
@@ -243,6 +236,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.add_argument("--runs", type=int, default=58, help="number of runs (default 58)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.set_defaults(run=_cmd_demo)
     return parser
 

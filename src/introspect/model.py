@@ -357,10 +357,11 @@ class BehaviourModel:
         out = []
         offsets = np.concatenate([[0], np.cumsum(lengths)])
         decoded = decode(self.params_, X, lengths)
+        paths = decoded.paths()
         post = posteriors(self.params_, X, lengths)
         for k, run_id in enumerate(ladders.ids):
             sl = slice(int(offsets[k]) + 1, int(offsets[k + 1]) - 1)  # drop e_start, e_end
-            states = decoded.paths[k][1:-1]
+            states = paths[k][1:-1]
             rows = np.arange(states.shape[0])
             filtered = post.filtered[sl][rows, states]
             smoothed = post.smoothed[sl][rows, states]
