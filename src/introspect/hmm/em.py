@@ -28,7 +28,7 @@ from . import _kernels
 from .inference import Histories, impossible_history_error, prepare
 from .params import HMMParams
 
-__all__ = ["N_BLOCKS", "EMResult", "baum_welch"]
+__all__ = ["N_BLOCKS", "EMResult", "baum_welch", "default_threads"]
 
 FloatArray = npt.NDArray[np.float64]
 
