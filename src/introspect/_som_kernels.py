@@ -2,13 +2,20 @@
 
 Pure numba functions on arrays, no validation and no randomness of their own: the
 orchestration (parameter checks, the random generator, passes, peaks) lives in
-:mod:`introspect.som`. Every kernel is compiled with ``cache=True`` and without
-``fastmath``, so a given seed gives the same map bit for bit.
+:mod:`introspect.som`. Every kernel is compiled with ``cache=True``; the only fast-math
+flag is ``contract`` (fused multiply-add), sums are never reordered, so a given seed
+gives the same map bit for bit on a given machine.
 
-The training kernel keeps the code book transposed, ``wt`` of shape
-``(n_features, n_cells)``: the winner search ``dots[c] += wt[k, c] * x[k]`` and the
-neighbourhood update then run along contiguous cells and vectorise without reordering
-any sum.
+How the training pass is made fast (each point keeps the update rule exact):
+
+* the code book is stored transposed, ``ut`` of shape ``(n_features, n_cells)``, so the
+  dot products and the neighbourhood update run along contiguous cells and vectorise;
+* a cell is stored as a positive multiple ``u_c`` of its unit vector ``w_c`` with its
+  squared norm tracked, so an update is one sweep ``u_c += γ x`` (no norm sweep, no
+  rescaling sweep);
+* the dot products of ``_BLOCK`` consecutive inputs with all cells are computed together
+  (the cells are read once per block), then corrected after each step with the Gram
+  matrix of the block: ``u_c·x_b' += γ_c (x_b·x_b')`` for the later inputs b'.
 """
 
 from __future__ import annotations
@@ -48,8 +55,10 @@ TRUNCATE_SIGMAS = 3.0
 
 def _jit(fn: F) -> F:
     # error_model="numpy": float division by zero gives inf instead of raising, which
-    # lets the loops vectorise (no check per element)
-    return cast(F, numba.njit(cache=True, error_model="numpy")(fn))
+    # lets the loops vectorise (no check per element). fastmath={"contract"} only fuses
+    # a*b + c into one FMA instruction; sums are never reordered, so results stay
+    # deterministic on a given machine.
+    return cast(F, numba.njit(cache=True, error_model="numpy", fastmath={"contract"})(fn))
 
 
 @_jit
@@ -98,6 +107,8 @@ def spread_unit_vectors(
 
 
 _RESCALE_ABOVE = 1e30  # ‖u‖² beyond which a cell's stored vector is rescaled to unit length
+_BLOCK = 8  # steps whose dot products with all cells are computed together
+_CHUNK = 256  # cells per chunk of the block dot products
 
 
 @_jit
@@ -162,8 +173,67 @@ def _dots(
 
 
 @_jit
+def _dots_block(
+    ut: npt.NDArray[np.float64], xb: npt.NDArray[np.float64], nb: int, out: npt.NDArray[np.float64]
+) -> None:
+    # out[b, c] = Σ_k ut[k, c] xb[b, k] for b < nb, summed in k order exactly as _dots
+    # does; cells go in chunks whose eight rows of ut stay in L1 across the nb samples
+    m, n = ut.shape
+    for c0 in range(0, n, _CHUNK):
+        w = min(_CHUNK, n - c0)
+        r0 = ut[0, c0 : c0 + w]
+        for b in range(nb):
+            a0 = xb[b, 0]
+            d = out[b, c0 : c0 + w]
+            for j in range(w):
+                d[j] = r0[j] * a0
+        k = 1
+        while k + 8 <= m:
+            r0, r1 = ut[k, c0 : c0 + w], ut[k + 1, c0 : c0 + w]
+            r2, r3 = ut[k + 2, c0 : c0 + w], ut[k + 3, c0 : c0 + w]
+            r4, r5 = ut[k + 4, c0 : c0 + w], ut[k + 5, c0 : c0 + w]
+            r6, r7 = ut[k + 6, c0 : c0 + w], ut[k + 7, c0 : c0 + w]
+            for b in range(nb):
+                a0, a1, a2, a3 = xb[b, k], xb[b, k + 1], xb[b, k + 2], xb[b, k + 3]
+                a4, a5, a6, a7 = xb[b, k + 4], xb[b, k + 5], xb[b, k + 6], xb[b, k + 7]
+                d = out[b, c0 : c0 + w]
+                for j in range(w):
+                    d[j] = (
+                        d[j]
+                        + r0[j] * a0
+                        + r1[j] * a1
+                        + r2[j] * a2
+                        + r3[j] * a3
+                        + r4[j] * a4
+                        + r5[j] * a5
+                        + r6[j] * a6
+                        + r7[j] * a7
+                    )
+            k += 8
+        while k < m:
+            r0 = ut[k, c0 : c0 + w]
+            for b in range(nb):
+                a0 = xb[b, k]
+                d = out[b, c0 : c0 + w]
+                for j in range(w):
+                    d[j] += r0[j] * a0
+            k += 1
+
+
+# The neighbourhood of a step is a run of cells seg_lo[i] .. seg_hi[i]-1 on each grid row
+# i0..i1. The loops below index with unsigned integers: numba then emits no negative-index
+# wraparound and LLVM vectorises the runs.
+
+
+@_jit
 def _coefficients(
-    gdi: float,
+    i0: int,
+    i1: int,
+    wi: int,
+    dim: int,
+    seg_lo: npt.NDArray[np.int64],
+    seg_hi: npt.NDArray[np.int64],
+    g: npt.NDArray[np.float64],
     gcol: npt.NDArray[np.float64],
     counts: npt.NDArray[np.float64],
     sqnorm: npt.NDArray[np.float64],
@@ -175,26 +245,27 @@ def _coefficients(
     rate_floor: float,
     count_share: float,
 ) -> int:
-    # one grid row's run of cells (views of equal length): γ = a h ‖u‖, the counts and
-    # the new norms; returns how many norms must be recomputed exactly (sqnorm = -1).
-    # Indices run from 0 so numba emits no negative-index wraparound and the loop
-    # vectorises.
+    # γ = a h ‖u‖ for every cell of the neighbourhood, the counts and the new norms;
+    # returns how many norms must be recomputed exactly (flagged by sqnorm = -1)
     n_bad = 0
-    for j in range(counts.shape[0]):
-        h = gdi * gcol[j]
-        rate = 1.0 / (1.0 + counts[j])
-        rate = rate if rate > rate_floor else rate_floor
-        counts[j] += h * count_share
-        gamma = rate * h * nrm[j]
-        old = sqnorm[j]
-        sq = old + gamma * (2.0 * dots[j] + gamma * xx)
-        ok = sq > 1e-6 * (old + gamma * gamma * xx) and sq < _RESCALE_ABOVE
-        n_bad += 0 if ok else 1
-        sqnorm[j] = sq if ok else -1.0
-        nn = math.sqrt(sq if ok else 1.0)
-        nrm[j] = nn
-        inv[j] = 1.0 / nn
-        coef[j] = gamma
+    for i in range(i0, i1 + 1):
+        gdi = g[abs(i - wi)]
+        base = np.uint64(i * dim)
+        for c in range(np.uint64(seg_lo[i]), np.uint64(seg_hi[i])):
+            h = gdi * gcol[c - base]
+            rate = 1.0 / (1.0 + counts[c])
+            rate = rate if rate > rate_floor else rate_floor
+            counts[c] += h * count_share
+            gamma = rate * h * nrm[c]
+            old = sqnorm[c]
+            sq = old + gamma * (2.0 * dots[c] + gamma * xx)
+            ok = sq > 1e-6 * (old + gamma * gamma * xx) and sq < _RESCALE_ABOVE
+            n_bad += 0 if ok else 1
+            sqnorm[c] = sq if ok else -1.0
+            nn = math.sqrt(sq if ok else 1.0)
+            nrm[c] = nn
+            inv[c] = 1.0 / nn
+            coef[c] = gamma
     return n_bad
 
 
@@ -203,17 +274,39 @@ def _add_scaled(
     ut: npt.NDArray[np.float64],
     x: npt.NDArray[np.float64],
     coef: npt.NDArray[np.float64],
-    lo: int,
-    hi: int,
+    i0: int,
+    i1: int,
+    seg_lo: npt.NDArray[np.int64],
+    seg_hi: npt.NDArray[np.int64],
 ) -> None:
-    # ut[k, lo:hi] += coef[lo:hi] * x[k] for every k
-    cf = coef[lo:hi]
-    n = hi - lo
+    # u_c += γ_c x on the neighbourhood
     for k in range(ut.shape[0]):
         xk = x[k]
-        row = ut[k, lo:hi]
-        for j in range(n):
-            row[j] += cf[j] * xk
+        row = ut[k]
+        for i in range(i0, i1 + 1):
+            for c in range(np.uint64(seg_lo[i]), np.uint64(seg_hi[i])):
+                row[c] += coef[c] * xk
+
+
+@_jit
+def _correct_later_dots(
+    out: npt.NDArray[np.float64],
+    gram: npt.NDArray[np.float64],
+    coef: npt.NDArray[np.float64],
+    b: int,
+    nb: int,
+    i0: int,
+    i1: int,
+    seg_lo: npt.NDArray[np.int64],
+    seg_hi: npt.NDArray[np.int64],
+) -> None:
+    # after u_c += γ_c x_b on the neighbourhood: out[b', c] += γ_c (x_b · x_b') for b' > b
+    for later in range(b + 1, nb):
+        gv = gram[b, later]
+        d = out[later]
+        for i in range(i0, i1 + 1):
+            for c in range(np.uint64(seg_lo[i]), np.uint64(seg_hi[i])):
+                d[c] += coef[c] * gv
 
 
 @_jit
@@ -244,6 +337,118 @@ def renormalise_all(ut: npt.NDArray[np.float64], sqnorm: npt.NDArray[np.float64]
 
 
 @_jit
+def _step(
+    ut: npt.NDArray[np.float64],
+    sqnorm: npt.NDArray[np.float64],
+    counts: npt.NDArray[np.float64],
+    nrm: npt.NDArray[np.float64],
+    inv: npt.NDArray[np.float64],
+    coef: npt.NDArray[np.float64],
+    score: npt.NDArray[np.float64],
+    lanes: npt.NDArray[np.float64],
+    g: npt.NDArray[np.float64],
+    gcol: npt.NDArray[np.float64],
+    seg_lo: npt.NDArray[np.int64],
+    seg_hi: npt.NDArray[np.int64],
+    xb: npt.NDArray[np.float64],
+    gram: npt.NDArray[np.float64],
+    block_dots: npt.NDArray[np.float64],
+    b: int,
+    nb: int,
+    t: int,
+    sigma0: float,
+    log_ratio: float,
+    denom: float,
+    kind: int,
+    dim: int,
+    rate_floor: float,
+    count_mode: int,
+    count_share: float,
+) -> None:
+    # one training step: sample b of the current block, at global step t
+    m, n_cells = ut.shape
+    x = xb[b]
+    xx = gram[b, b]
+    dots = block_dots[b]
+    # winner: the first cell of largest cosine u_c·x / ‖u_c‖
+    for c in range(n_cells):
+        score[c] = dots[c] * inv[c]
+    best = _argmax(score, lanes)
+    wi = best // dim
+    wj = best - wi * dim
+
+    # neighbourhood: radius, reach, profile h(d) along one axis
+    sigma = sigma0 * math.exp(log_ratio * t / denom)
+    reach = TRUNCATE_SIGMAS * sigma if kind == NEIGHBOURHOOD_GAUSSIAN else sigma
+    reach2 = reach * reach
+    r = min(math.floor(reach), dim - 1)
+    if kind == NEIGHBOURHOOD_GAUSSIAN:
+        half_inv_var = 1.0 / (2.0 * sigma * sigma)
+        for d in range(r + 1):
+            g[d] = math.exp(-(d * d) * half_inv_var)
+    else:
+        for d in range(r + 1):
+            g[d] = 1.0
+    for j in range(dim):
+        dj = abs(j - wj)
+        gcol[j] = g[dj] if dj <= r else 0.0
+    i0 = max(0, wi - r)
+    i1 = min(dim - 1, wi + r)
+    for i in range(i0, i1 + 1):  # every row within r is reached (di ≤ r ≤ reach)
+        di2 = (i - wi) * (i - wi)
+        hw = r
+        while hw > 0 and float(hw * hw + di2) > reach2:
+            hw -= 1
+        seg_lo[i] = i * dim + max(0, wj - hw)
+        seg_hi[i] = i * dim + min(dim - 1, wj + hw) + 1
+    # coefficients γ = a h ‖u_c‖ and the new norms
+    n_bad = _coefficients(
+        i0,
+        i1,
+        wi,
+        dim,
+        seg_lo,
+        seg_hi,
+        g,
+        gcol,
+        counts,
+        sqnorm,
+        nrm,
+        inv,
+        dots,
+        coef,
+        xx,
+        rate_floor,
+        count_share,
+    )
+    if count_mode == COUNT_WINNER:
+        counts[best] += 1.0
+
+    # the update u_c ← u_c + γ x, and its effect on the later samples' dot products
+    _add_scaled(ut, x, coef, i0, i1, seg_lo, seg_hi)
+    _correct_later_dots(block_dots, gram, coef, b, nb, i0, i1, seg_lo, seg_hi)
+
+    # rare: a norm that nearly cancelled or grew past _RESCALE_ABOVE is recomputed
+    if n_bad > 0:
+        for i in range(i0, i1 + 1):
+            for c in range(seg_lo[i], seg_hi[i]):
+                if sqnorm[c] < 0.0:
+                    sq = _renormalise_column(ut, c)
+                    if not sq > 0.0:  # u + γx = 0 exactly: restart the cell at x
+                        for k in range(m):
+                            ut[k, c] = x[k]
+                        sq = _renormalise_column(ut, c)
+                    sqnorm[c] = sq
+                    nrm[c] = math.sqrt(sq)
+                    inv[c] = 1.0 / nrm[c]
+                    for later in range(b + 1, nb):
+                        v = 0.0
+                        for k in range(m):
+                            v += ut[k, c] * xb[later, k]
+                        block_dots[later, c] = v
+
+
+@_jit
 def train_pass(
     ut: npt.NDArray[np.float64],
     sqnorm: npt.NDArray[np.float64],
@@ -269,7 +474,7 @@ def train_pass(
     sqnorm : array of shape (dim * dim,)
         ‖u_c‖², kept up to date incrementally.
     counts : array of shape (dim * dim,)
-        Each cell's accumulated neighbourhood-weighted update count n (MacQueen).
+        Each cell's MacQueen count n (see ``count_mode``).
     x_all : array of shape (n_vectors, n_features)
         Unit feature vectors.
     order : array of shape (n_steps,) of int
@@ -307,12 +512,17 @@ def train_pass(
     The unit cell w_c = u_c / ‖u_c‖ is stored through u_c so that an update is one
     sweep: u_c ← u_c + γ x with γ = a h ‖u_c‖, which is ‖u_c‖ (w_c + a h x), and
     ‖u_c‖² ← ‖u_c‖² + 2γ u_c·x + γ²‖x‖², reusing u_c·x from the winner search. A cell
-    whose ‖u_c‖² exceeds 1e30 is rescaled to unit length; the caller rescales all
-    cells at the end of a pass (:func:`renormalise_all`), which also resets the rounding
-    drift of the incremental norms.
+    whose ‖u_c‖² exceeds 1e30 (or whose update nearly cancels) is rescaled exactly; the
+    caller rescales all cells at the end of a pass (:func:`renormalise_all`), which also
+    resets the rounding drift of the incremental norms (about 1e-13 relative).
+
+    The dot products u_c·x of ``_BLOCK`` consecutive inputs are computed together and
+    kept current through the block by the Gram correction u_c·x_b' += γ_c x_b·x_b'.
     """
     m, n_cells = ut.shape
-    dots = np.empty(n_cells)
+    xb = np.empty((_BLOCK, m))
+    gram = np.empty((_BLOCK, _BLOCK))
+    block_dots = np.empty((_BLOCK, n_cells))
     score = np.empty(n_cells)
     nrm = np.empty(n_cells)
     inv = np.empty(n_cells)
@@ -320,87 +530,52 @@ def train_pass(
     lanes = np.empty(8)
     g = np.empty(dim)
     gcol = np.empty(dim)
-    row_j0 = np.empty(dim, dtype=np.int64)
-    row_j1 = np.empty(dim, dtype=np.int64)
+    seg_lo = np.empty(dim, dtype=np.int64)
+    seg_hi = np.empty(dim, dtype=np.int64)
     for c in range(n_cells):
         nrm[c] = math.sqrt(sqnorm[c])
         inv[c] = 1.0 / nrm[c]
     count_share = 1.0 if count_mode == COUNT_NEIGHBOURHOOD else 0.0
     log_ratio = math.log(sigma_final / sigma0)
     denom = float(max(total_steps - 1, 1))
-    for s in range(order.shape[0]):
-        x = x_all[order[s]]
-        xx = 0.0
-        for k in range(m):
-            xx += x[k] * x[k]
-
-        # winner: the first cell of largest cosine u_c·x / ‖u_c‖
-        _dots(ut, x, dots)
-        for c in range(n_cells):
-            score[c] = dots[c] * inv[c]
-        best = _argmax(score, lanes)
-        wi = best // dim
-        wj = best - wi * dim
-
-        # neighbourhood: radius, reach, profile h(d) along one axis
-        sigma = sigma0 * math.exp(log_ratio * (step0 + s) / denom)
-        reach = TRUNCATE_SIGMAS * sigma if kind == NEIGHBOURHOOD_GAUSSIAN else sigma
-        reach2 = reach * reach
-        r = min(math.floor(reach), dim - 1)
-        if kind == NEIGHBOURHOOD_GAUSSIAN:
-            half_inv_var = 1.0 / (2.0 * sigma * sigma)
-            for d in range(r + 1):
-                g[d] = math.exp(-(d * d) * half_inv_var)
-        else:
-            for d in range(r + 1):
-                g[d] = 1.0
-        for j in range(dim):
-            dj = abs(j - wj)
-            gcol[j] = g[dj] if dj <= r else 0.0
-        i0 = max(0, wi - r)
-        i1 = min(dim - 1, wi + r)
-        for i in range(i0, i1 + 1):  # every row within r is reached (di ≤ r ≤ reach)
-            di2 = (i - wi) * (i - wi)
-            hw = r
-            while hw > 0 and float(hw * hw + di2) > reach2:
-                hw -= 1
-            row_j0[i] = max(0, wj - hw)
-            row_j1[i] = min(dim - 1, wj + hw)
-        # coefficients γ = a h ‖u_c‖ and the new norms
-        n_bad = 0
-        for i in range(i0, i1 + 1):
-            a = i * dim + row_j0[i]
-            b = i * dim + row_j1[i] + 1
-            n_bad += _coefficients(
-                g[abs(i - wi)],
-                gcol[row_j0[i] : row_j1[i] + 1],
-                counts[a:b],
-                sqnorm[a:b],
-                nrm[a:b],
-                inv[a:b],
-                dots[a:b],
-                coef[a:b],
-                xx,
+    n_steps = order.shape[0]
+    for s_block in range(0, n_steps, _BLOCK):
+        nb = min(_BLOCK, n_steps - s_block)
+        for b in range(nb):
+            xb[b] = x_all[order[s_block + b]]
+        for b in range(nb):
+            for later in range(b, nb):
+                v = 0.0
+                for k in range(m):
+                    v += xb[b, k] * xb[later, k]
+                gram[b, later] = v
+        _dots_block(ut, xb, nb, block_dots)
+        for b in range(nb):
+            _step(
+                ut,
+                sqnorm,
+                counts,
+                nrm,
+                inv,
+                coef,
+                score,
+                lanes,
+                g,
+                gcol,
+                seg_lo,
+                seg_hi,
+                xb,
+                gram,
+                block_dots,
+                b,
+                nb,
+                step0 + s_block + b,
+                sigma0,
+                log_ratio,
+                denom,
+                kind,
+                dim,
                 rate_floor,
+                count_mode,
                 count_share,
             )
-        if count_mode == COUNT_WINNER:
-            counts[best] += 1.0
-
-        # the update u_c ← u_c + γ x
-        for i in range(i0, i1 + 1):
-            _add_scaled(ut, x, coef, i * dim + row_j0[i], i * dim + row_j1[i] + 1)
-
-        # rare: a norm that nearly cancelled or grew past _RESCALE_ABOVE is recomputed
-        if n_bad > 0:
-            for i in range(i0, i1 + 1):
-                for c in range(i * dim + row_j0[i], i * dim + row_j1[i] + 1):
-                    if sqnorm[c] < 0.0:
-                        sq = _renormalise_column(ut, c)
-                        if not sq > 0.0:  # u + γx = 0 exactly: restart the cell at x
-                            for k in range(m):
-                                ut[k, c] = x[k]
-                            sq = _renormalise_column(ut, c)
-                        sqnorm[c] = sq
-                        nrm[c] = math.sqrt(sq)
-                        inv[c] = 1.0 / nrm[c]
