@@ -31,12 +31,6 @@ EXPECTED_COLUMNS = [
 ]
 
 
-@pytest.fixture(scope="session")
-def default_set() -> Trajectories:
-    """The default 58-run set (seed 1), generated once per session."""
-    return simulate(n_runs=58, seed=1, n_jobs=2)
-
-
 # ------------------------------------------------------------------ acceptance
 
 

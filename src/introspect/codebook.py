@@ -15,7 +15,10 @@ Decisions where the paper is silent or its Fig. 7 reads as a bug (design §5):
   proportion to its clipped dot product with each clique's mean vector (Fig. 7 divides
   by that similarity, which would favour the *least* similar substate); rows are then
   normalised;
-* a small emission floor keeps every history explainable.
+* a small emission floor keeps every history explainable;
+* the supplementary states emit only ``e_start`` / ``e_end`` (structural zeros elsewhere),
+  so EM cannot re-purpose them to explain real windows (measured: with the design's ε
+  leak on their emissions, s_end became a "stopped at the goal" state).
 
 Nothing here knows the task: labels come from a :class:`~introspect.labels.LabelSet`.
 """
@@ -262,10 +265,11 @@ def build_state_space(
     emission = np.zeros((n, m + 2))
     real = np.stack(rows)
     emission[1:-1, :m] = (1.0 - emission_floor) * real + emission_floor / m
-    emission[0, m] = 1.0 - epsilon
-    emission[0, :m] = epsilon / m
-    emission[-1, m + 1] = 1.0 - epsilon
-    emission[-1, :m] = epsilon / m
+    # The supplementary states emit only their supplementary observations. The design's
+    # 1 − ε (with ε spread over the real items) let EM turn the absorbing s_end into a
+    # "robot stopped" state that explained the last windows of held-out runs itself.
+    emission[0, m] = 1.0
+    emission[-1, m + 1] = 1.0
 
     ab_array = np.array(ab, dtype=np.int64)
     start_labels = {label_set.index(s) for s in label_set.start}

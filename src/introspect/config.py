@@ -50,6 +50,8 @@ MODEL_KEYS: dict[str, type | tuple[type, ...]] = {
     "kappa": (int, float),
     "max_iter": int,
     "tol": (int, float),
+    "evidence": str,
+    "n_evidence": int,
     "random_state": int,
 }
 """Settings of ``[model]`` and their types (the keyword arguments of ``BehaviourModel``)."""

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from .baselines import KMeansEvidence, fit_kmeans_evidence
 from .codebook import (
     SUPPLEMENTARY,
     StateSpace,
@@ -146,6 +147,11 @@ class BehaviourModel:
         (1 = the paper's unsupervised EM; design §6).
     max_iter, tol : int, float
         Baum–Welch limits.
+    evidence : {"map", "kmeans"}
+        How evidence items are found: the paper's Kohonen map, or k-means with
+        ``n_evidence`` clusters (the evaluation's baseline (b)).
+    n_evidence : int or None
+        Number of k-means clusters; only with ``evidence="kmeans"``.
     random_state : int or None
         Seed of every random choice.
 
@@ -184,6 +190,8 @@ class BehaviourModel:
         kappa: float = 0.1,
         max_iter: int = 100,
         tol: float = 1e-4,
+        evidence: str = "map",
+        n_evidence: int | None = None,
         random_state: int | None = None,
     ) -> None:
         self.feature_spec = feature_spec
@@ -199,6 +207,8 @@ class BehaviourModel:
         self.kappa = kappa
         self.max_iter = max_iter
         self.tol = tol
+        self.evidence = evidence
+        self.n_evidence = n_evidence
         self.random_state = random_state
 
     def get_params(self) -> dict[str, Any]:
@@ -217,6 +227,8 @@ class BehaviourModel:
             "kappa": self.kappa,
             "max_iter": self.max_iter,
             "tol": self.tol,
+            "evidence": self.evidence,
+            "n_evidence": self.n_evidence,
             "random_state": self.random_state,
         }
 
@@ -240,27 +252,16 @@ class BehaviourModel:
         ladders = self.features_.transform(trajectories)
         lap("features")
 
-        som = KohonenMap(
-            dim=self.map_dim,
-            n_passes=self.map_passes,
-            min_angle=self.min_angle,
-            shuffle_every=self.shuffle_every,
-            peak_exponent=self.peak_exponent,
-            random_state=self.random_state,
-        )
-        map_progress = None
-        if progress is not None:
-            report = progress
-
-            def map_progress(done: int, total: int) -> None:
-                report("map", done, total, {})
-
-        som.fit(ladders.vectors, progress=map_progress)
-        self.map_ = som.map_
-        self.map_quality_ = {
-            "quantization_error": float(som.quantization_error_),
-            "topographic_error": float(som.topographic_error_),
-        }
+        self.map_: EvidenceMap | KMeansEvidence
+        self.map_quality_: dict[str, float] = {}
+        if self.evidence == "kmeans":
+            if self.n_evidence is None or self.n_evidence < 1:
+                raise ConfigError("evidence='kmeans' needs n_evidence, a positive integer")
+            self.map_ = fit_kmeans_evidence(ladders.vectors, self.n_evidence, self.random_state)
+        elif self.evidence == "map":
+            self.map_ = self._fit_map(ladders.vectors, progress)
+        else:
+            raise ConfigError(f"unknown evidence {self.evidence!r}; valid names are map, kmeans")
         evidence = self.map_.classify(ladders.vectors)
         lap("map")
 
@@ -317,6 +318,29 @@ class BehaviourModel:
         self.timings_ = timings
         return self
 
+    def _fit_map(self, vectors: FloatArray, progress: Progress | None) -> EvidenceMap:
+        som = KohonenMap(
+            dim=self.map_dim,
+            n_passes=self.map_passes,
+            min_angle="auto" if self.min_angle is None else self.min_angle,
+            shuffle_every=self.shuffle_every,
+            peak_exponent=self.peak_exponent,
+            random_state=self.random_state,
+        )
+        map_progress = None
+        if progress is not None:
+            report = progress
+
+            def map_progress(done: int, total: int) -> None:
+                report("map", done, total, {})
+
+        som.fit(vectors, progress=map_progress)
+        self.map_quality_ = {
+            "quantization_error": float(som.quantization_error_),
+            "topographic_error": float(som.topographic_error_),
+        }
+        return som.map_
+
     def _floored(self, params: HMMParams) -> HMMParams:
         """Mix the emission floor back into the real states after EM (design §5)."""
         m = self.map_.n_evidence
@@ -343,7 +367,7 @@ class BehaviourModel:
         self._check_fitted()
         return self.features_.transform(trajectories)
 
-    def evidence(self, ladders: Ladders) -> IntArray:
+    def evidence_items(self, ladders: Ladders) -> IntArray:
         """The evidence item of every window."""
         return self.map_.classify(ladders.vectors)
 
@@ -351,7 +375,7 @@ class BehaviourModel:
         """Viterbi explanation of every run (runs shorter than the window are left out)."""
         self._check_fitted()
         ladders = self.ladders(trajectories)
-        evidence = self.evidence(ladders)
+        evidence = self.evidence_items(ladders)
         X, lengths = wrap_histories(evidence, ladders.lengths, self.map_.n_evidence)
         label_names = np.array(self.label_set_.all)
         out = []
@@ -390,7 +414,9 @@ class BehaviourModel:
         """Log-likelihood per window of ``trajectories`` (wrapped histories), for held-out runs."""
         self._check_fitted()
         ladders = self.ladders(trajectories)
-        X, lengths = wrap_histories(self.evidence(ladders), ladders.lengths, self.map_.n_evidence)
+        X, lengths = wrap_histories(
+            self.evidence_items(ladders), ladders.lengths, self.map_.n_evidence
+        )
         post = posteriors(self.params_, X, lengths)
         return float(np.sum(post.log_likelihoods)) / max(int(ladders.lengths.sum()), 1)
 
@@ -400,6 +426,6 @@ class BehaviourModel:
         return self.label_set_
 
     @property
-    def evidence_map(self) -> EvidenceMap:
+    def evidence_map(self) -> EvidenceMap | KMeansEvidence:
         self._check_fitted()
         return self.map_

@@ -19,7 +19,7 @@ import numpy.typing as npt
 from . import __version__
 from ._io import atomic_path
 from .codebook import StateSpace
-from .errors import IntrospectError, ModelError, ModelFileError
+from .errors import ConfigError, IntrospectError, ModelError, ModelFileError
 from .features import FeatureExtractor, FeatureSpec
 from .hmm import HMMParams
 from .labels import LabelSet
@@ -37,6 +37,8 @@ NPZ_NAME = "arrays.npz"
 def save_model(model: BehaviourModel, folder: str | Path) -> Path:
     """Write a fitted model to ``folder`` (created if needed); returns the folder."""
     model._check_fitted()
+    if not isinstance(model.map_, EvidenceMap):
+        raise ConfigError("only models whose evidence comes from the Kohonen map can be saved")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     space = model.state_space_
@@ -78,7 +80,7 @@ def save_model(model: BehaviourModel, folder: str | Path) -> Path:
     }
     arrays.update({f"map_{k}": v for k, v in map_arrays.items()})
     with atomic_path(folder / NPZ_NAME) as tmp, tmp.open("wb") as fh:
-        np.savez(fh, **arrays)
+        np.savez(fh, allow_pickle=False, **arrays)
     with atomic_path(folder / JSON_NAME) as tmp:
         tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     return folder
@@ -151,7 +153,7 @@ def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Behavio
     nf = len(spec.fields)
     if evidence_map.characteristic_vectors.shape[1] != nf:
         raise ModelFileError(
-            f"the map's vectors have {evidence_map.characteristic_vectors.shape[1]} fields; the spec has {nf}"
+            f"the map's vectors have {evidence_map.n_features} fields; the spec has {nf}"
         )
     try:
         params = HMMParams(

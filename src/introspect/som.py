@@ -125,7 +125,7 @@ def auto_min_angle(dim: int, n_features: int) -> float:
     ``dim² · P(angle(u, v) < d) = 1/2`` for independent uniform u, v on the sphere
     S^(m-1). Rejection sampling then needs, in expectation, fewer than
     ``1.4 · dim²`` draws, and the cells are still spread wider than unconstrained
-    random vectors (whose closest pair has ``P ≈ 1/dim⁴``).
+    random vectors (the closest of their ≈ dim⁴/2 pairs sits near ``P ≈ 2/dim⁴``).
 
     Parameters
     ----------

@@ -1,0 +1,152 @@
+"""The whole pipeline on the default simulated set, and the model file round trip."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from introspect.errors import ModelFileError, NotFittedError
+from introspect.labels import NOMARK
+from introspect.model import BehaviourModel
+from introspect.modelfile import load_model, save_model
+from introspect.trajectories import Trajectories
+
+
+def test_pipeline_finds_tens_of_items_and_splits_labels(default_model: BehaviourModel) -> None:
+    m = default_model
+    assert 10 <= m.map_.n_evidence <= 99  # "tens" of evidence items
+    space = m.state_space_
+    split = [lab for lab in space.label_set.all if len(space.substates(lab)) > 1]
+    assert split, "state splitting split no label"
+    assert m.converged_
+    # EM never lowered the training log-likelihood
+    assert np.all(np.diff(m.log_likelihoods_) >= -1e-6 * np.abs(m.log_likelihoods_[:-1]))
+    assert np.all(np.isfinite(m.params_.transmat))
+    # supplementary structure survives EM: nothing enters s_start, s_end is absorbing
+    assert np.all(m.params_.transmat[:, 0] == 0.0)
+    assert m.params_.transmat[-1, -1] == 1.0
+
+
+def test_explanations_cover_every_window(
+    default_set: Trajectories, default_model: BehaviourModel
+) -> None:
+    runs = default_set.subset([0, 1, 2])
+    explained = default_model.explain(runs)
+    assert [e.id for e in explained] == list(runs.ids)
+    c = default_model.features_.spec_.window
+    allowed = set(default_set.label_set.all)
+    for e, run in zip(explained, runs, strict=True):
+        assert len(e) == len(run) - c + 1
+        np.testing.assert_array_equal(e.times, run.t[c - 1 :])
+        assert set(e.labels) <= allowed
+        # every nomark substate is read as some observer label
+        assert NOMARK not in set(e.interpreted_labels)
+        assert np.all((e.filtered_probability > 0) & (e.filtered_probability <= 1 + 1e-12))
+        assert np.all((e.smoothed_probability > 0) & (e.smoothed_probability <= 1 + 1e-12))
+        # ab of the Viterbi state is the explanation
+        ab = default_model.state_space_.ab[e.states]
+        np.testing.assert_array_equal(e.labels, np.array(default_set.label_set.all)[ab])
+        assert e.log_probability <= e.log_likelihood + 1e-9
+
+
+def test_explanation_beats_chance_on_held_out_runs(default_set: Trajectories) -> None:
+    """Trained on 40 runs, the explanation of 18 others agrees with truth far above the
+    majority-class rate (a broken pipeline, e.g. shuffled states, sits at or below it)."""
+    train, test = default_set.subset(range(40)), default_set.subset(range(40, 58))
+    model = BehaviourModel(random_state=3).fit(train)
+    c = model.features_.spec_.window
+    explained = model.explain(test)
+    truth = np.concatenate([run.truth[c - 1 :] for run in test])  # type: ignore[index]
+    labels = np.concatenate([e.interpreted_labels for e in explained])
+    _, counts = np.unique(truth, return_counts=True)
+    majority = counts.max() / counts.sum()
+    assert np.mean(labels == truth) > majority + 0.15
+
+
+def test_same_seed_same_model(default_set: Trajectories, default_model: BehaviourModel) -> None:
+    again = BehaviourModel(random_state=1).fit(default_set)
+    np.testing.assert_array_equal(again.map_.weights, default_model.map_.weights)
+    np.testing.assert_array_equal(again.params_.transmat, default_model.params_.transmat)
+    np.testing.assert_array_equal(again.params_.emissionprob, default_model.params_.emissionprob)
+    other = BehaviourModel(random_state=2, max_iter=1).fit(default_set)
+    assert not np.array_equal(other.map_.weights, default_model.map_.weights)
+
+
+def test_save_load_gives_identical_explanations(
+    tmp_path: Path, default_set: Trajectories, default_model: BehaviourModel
+) -> None:
+    folder = save_model(default_model, tmp_path / "model")
+    assert sorted(p.name for p in folder.iterdir()) == ["arrays.npz", "model.json"]
+    loaded = load_model(folder)
+    runs = default_set.subset([3, 4])
+    for a, b in zip(default_model.explain(runs), loaded.explain(runs), strict=True):
+        np.testing.assert_array_equal(a.states, b.states)
+        np.testing.assert_array_equal(a.labels, b.labels)
+        np.testing.assert_array_equal(a.interpreted_labels, b.interpreted_labels)
+        np.testing.assert_array_equal(a.filtered_probability, b.filtered_probability)
+        assert a.log_likelihood == b.log_likelihood
+    assert loaded.score(runs) == default_model.score(runs)
+    # saving the loaded model gives the same files
+    again = save_model(loaded, tmp_path / "again")
+    assert (again / "model.json").read_text() == (folder / "model.json").read_text()
+
+
+def _saved(tmp_path: Path, model: BehaviourModel) -> Path:
+    return save_model(model, tmp_path / "m")
+
+
+def test_tampered_model_files_are_refused(tmp_path: Path, default_model: BehaviourModel) -> None:
+    folder = _saved(tmp_path, default_model)
+    meta = json.loads((folder / "model.json").read_text())
+
+    meta["schema_version"] = 99
+    (folder / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(ModelFileError, match="schema version 99 is not supported"):
+        load_model(folder)
+
+    meta["schema_version"] = 1
+    meta["format"] = "something-else"
+    (folder / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(ModelFileError, match="not an introspect model file"):
+        load_model(folder)
+
+    folder = _saved(tmp_path, default_model)
+    with np.load(folder / "arrays.npz") as npz:
+        arrays = dict(npz)
+    arrays["transmat"] = arrays["transmat"] * 1.5
+    np.savez(folder / "arrays.npz", **arrays)
+    with pytest.raises(ModelFileError, match="rows"):
+        load_model(folder)
+
+    arrays["transmat"] = arrays["transmat"][:-1]
+    np.savez(folder / "arrays.npz", **arrays)
+    with pytest.raises(ModelFileError, match=r"array 'transmat' has shape"):
+        load_model(folder)
+
+    folder = _saved(tmp_path, default_model)
+    data = (folder / "arrays.npz").read_bytes()
+    (folder / "arrays.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ModelFileError, match="unreadable or truncated"):
+        load_model(folder)
+
+    with pytest.raises(ModelFileError, match="not a model folder"):
+        load_model(tmp_path / "nowhere")
+
+
+def test_nan_in_model_file_is_refused(tmp_path: Path, default_model: BehaviourModel) -> None:
+    folder = _saved(tmp_path, default_model)
+    with np.load(folder / "arrays.npz") as npz:
+        arrays = dict(npz)
+    arrays["feature_mean"] = arrays["feature_mean"].copy()
+    arrays["feature_mean"][0] = np.nan
+    np.savez(folder / "arrays.npz", **arrays)
+    with pytest.raises(ModelFileError, match="feature_mean' holds NaN"):
+        load_model(folder)
+
+
+def test_unfitted_model() -> None:
+    with pytest.raises(NotFittedError):
+        BehaviourModel().explain(None)  # type: ignore[arg-type]
