@@ -581,6 +581,8 @@ def test_not_fitted() -> None:
         ({"min_angle": "wide"}, "min_angle must be 'auto' or degrees in \\[0, 180\\); got 'wide'"),
         ({"min_angle": 180}, "min_angle must be 'auto' or degrees"),
         ({"radius0": 0.5}, "radius0 must be a number >= radius_final \\(1\\)"),
+        ({"radius0": "wide"}, "radius0 must be a number >= radius_final"),
+        ({"radius_final": 0}, "radius_final must be a number > 0; got 0"),
         ({"rate_floor": 2.0}, "rate_floor must be a number in \\[0, 1\\]; got 2.0"),
         ({"peak_exponent": -1}, "peak_exponent must be a finite number >= 0; got -1"),
     ],

@@ -108,6 +108,16 @@ _AUTO_REJECT = 0.5  # auto angle: union-bound rejection chance of a candidate on
 _BLOCK_ELEMENTS = 1 << 22  # rows of X per matrix product: about 32 MB of dot products
 
 
+def _as_float(value: object) -> float:
+    # a hyperparameter as a float; NaN (rejected by the caller's range check) if not a number
+    if isinstance(value, bool | str):
+        return math.nan
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return math.nan
+
+
 def _name_error(what: str, got: object, valid: Mapping[str, object]) -> ConfigError:
     names = ", ".join(repr(n) for n in valid)
     return ConfigError(f"unknown {what} {got!r}; expected one of {names}")
@@ -745,16 +755,13 @@ class KohonenMap:
                 )
             angle = auto_min_angle(dim, n_features)
         else:
-            try:
-                angle = float(self.min_angle)
-            except (TypeError, ValueError):
-                angle = math.nan
+            angle = _as_float(self.min_angle)
             if not 0.0 <= angle < 180.0:
                 raise ConfigError(
                     f"min_angle must be 'auto' or degrees in [0, 180); got {self.min_angle!r}"
                 )
-        r0 = dim / 2.0 if self.radius0 is None else float(self.radius0)
-        r1 = float(self.radius_final)
+        r0 = dim / 2.0 if self.radius0 is None else _as_float(self.radius0)
+        r1 = _as_float(self.radius_final)
         if not (math.isfinite(r1) and r1 > 0):
             raise ConfigError(f"radius_final must be a number > 0; got {self.radius_final!r}")
         if not (math.isfinite(r0) and r0 >= r1):
