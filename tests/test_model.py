@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from introspect.errors import ModelFileError, NotFittedError
+from introspect.errors import ConvergenceWarning, ModelFileError, NotFittedError
 from introspect.labels import NOMARK
 from introspect.model import BehaviourModel
 from introspect.modelfile import load_model, save_model
@@ -71,7 +71,8 @@ def test_same_seed_same_model(default_set: Trajectories, default_model: Behaviou
     np.testing.assert_array_equal(again.map_.weights, default_model.map_.weights)
     np.testing.assert_array_equal(again.params_.transmat, default_model.params_.transmat)
     np.testing.assert_array_equal(again.params_.emissionprob, default_model.params_.emissionprob)
-    other = BehaviourModel(random_state=2, max_iter=1).fit(default_set)
+    with pytest.warns(ConvergenceWarning, match="stopped at max_iter=1"):
+        other = BehaviourModel(random_state=2, max_iter=1).fit(default_set)
     assert not np.array_equal(other.map_.weights, default_model.map_.weights)
 
 

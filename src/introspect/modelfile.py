@@ -104,7 +104,8 @@ def _read(folder: Path) -> tuple[dict[str, Any], dict[str, npt.NDArray[Any]]]:
             f"{__version__} (supports 1..{SCHEMA_VERSION}); upgrade introspect"
         )
     try:
-        with np.load(folder / NPZ_NAME, allow_pickle=False) as npz:
+        # numpy leaves its own handle open when the zip is corrupt; own the handle.
+        with (folder / NPZ_NAME).open("rb") as fh, np.load(fh, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
     except FileNotFoundError as err:
         raise ModelFileError(f"{folder}: no {NPZ_NAME}") from err
