@@ -12,7 +12,11 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path"]
+import pandas as pd
+
+from .errors import ConfigError
+
+__all__ = ["atomic_path", "write_table"]
 
 
 @contextlib.contextmanager
@@ -37,3 +41,17 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+
+
+def write_table(frame: pd.DataFrame, target: str | os.PathLike[str]) -> Path:
+    """Write ``frame`` as CSV or Parquet (by the suffix of ``target``), atomically."""
+    target = Path(target)
+    suffix = target.suffix.lower()
+    if suffix not in (".csv", ".parquet"):
+        raise ConfigError(f"{target}: tables are written as .csv or .parquet, not {suffix!r}")
+    with atomic_path(target) as tmp:
+        if suffix == ".csv":
+            frame.to_csv(tmp, index=False)
+        else:
+            frame.to_parquet(tmp, index=False)
+    return target

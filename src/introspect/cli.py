@@ -121,14 +121,25 @@ def _rows_table(title: str, rows: Sequence[tuple[str, str]]) -> Table:
     return table
 
 
+def _load_runs(path: Path, config: Any, ui: _Ui) -> Any:
+    """Logs (CSV, Parquet, folder) or ROS bags, by what ``path`` is."""
+    from .logs import load_logs
+    from .rosbag import is_bag, read_bag
+
+    if is_bag(path):
+        runs = read_bag(path, label_set=config.label_set, **config.bag_options())
+    else:
+        runs = load_logs(path, label_set=config.label_set, rate_hz=config.rate_hz)
+    ui.detail(f"loaded {len(runs)} runs, {runs.n_samples} samples from {path}")
+    return runs
+
+
 def _learn(logs: Path, config_path: Path | None, seed: int | None, ui: _Ui) -> Any:
     from .config import load_config
-    from .logs import load_logs
     from .model import BehaviourModel
 
     config = load_config(config_path)
-    runs = load_logs(logs, label_set=config.label_set, rate_hz=config.rate_hz)
-    ui.detail(f"loaded {len(runs)} runs, {runs.n_samples} samples from {logs}")
+    runs = _load_runs(logs, config, ui)
     params = dict(config.model)
     if seed is not None:
         params["random_state"] = seed
@@ -164,6 +175,143 @@ def _cmd_learn(args: argparse.Namespace, ui: _Ui) -> int:
     save_model(model, args.out)
     ui.table(_model_table(model))
     ui.info(f"model written to {args.out}")
+    return 0
+
+
+def _cmd_explain(args: argparse.Namespace, ui: _Ui) -> int:
+    from ._io import write_table
+    from .config import load_config
+    from .explain import run_summary, segments_table, windows_table
+    from .modelfile import load_model
+
+    model = load_model(args.model)
+    config = load_config(args.config)
+    config = config.with_label_set(model.label_set_)
+    runs = _load_runs(Path(args.logs), config, ui)
+    explained = model.explain(runs)
+    out = Path(args.out)
+    write_table(windows_table(explained), out)
+    segments = out.with_name(f"{out.stem}.segments{out.suffix}")
+    write_table(segments_table(explained), segments)
+    for e in explained:
+        ui.info(run_summary(e))
+    ui.info(f"windows: {out}\nsegments: {segments}")
+    return 0
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(
+            f"expected integers separated by commas; got {text!r}"
+        ) from err
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one integer")
+    return values
+
+
+def _cmd_evaluate(args: argparse.Namespace, ui: _Ui) -> int:
+    from .config import load_config
+    from .evaluate import METHODS, evaluate, merge_results
+    from .report.results_io import save_results
+
+    config = load_config(args.config)
+    runs = _load_runs(Path(args.logs), config, ui)
+    splitting = {"both": (True, False), "on": (True,), "off": (False,)}[args.splitting]
+    seeds = list(range(args.seeds))
+    params = {**config.model, "feature_spec": config.feature_spec}
+    results = []
+    with ui.progress() as progress:
+        if args.baselines:
+            baselines = tuple(m for m in METHODS if m != "introspect")
+            results.append(
+                evaluate(
+                    runs,
+                    folds=args.folds,
+                    seeds=seeds,
+                    sizes=[args.sizes[0] if len(args.sizes) == 1 else args.default_size],
+                    splitting=(True,),
+                    methods=("introspect", *baselines),
+                    params=params,
+                    n_jobs=args.jobs,
+                    progress=lambda d, t: progress("baselines", d, t, {}),
+                )
+            )
+        sweep = len(args.sizes) > 1 or splitting != (True,) or not args.baselines
+        if sweep:
+            results.append(
+                evaluate(
+                    runs,
+                    folds=args.folds,
+                    seeds=seeds,
+                    sizes=args.sizes,
+                    splitting=splitting,
+                    methods=("introspect",),
+                    params=params,
+                    n_jobs=args.jobs,
+                    progress=lambda d, t: progress("sweep", d, t, {}),
+                )
+            )
+    result = merge_results(results)
+    save_results(result, args.out)
+    ui.table(_summary_table(result.summary()))
+    ui.info(f"results written to {args.out}")
+    return 0
+
+
+def _summary_table(summary: Any) -> Table:
+    table = Table(title="held-out evaluation (mean ± sd over seeds)")
+    for column in (
+        "method",
+        "grid",
+        "split",
+        "accuracy",
+        "interpreted",
+        "macro-F1 (interp.)",
+        "|ξ|",
+        "|Ψ|",
+    ):
+        table.add_column(column, justify="left" if column == "method" else "right")
+
+    def pm(row: Any, name: str) -> str:
+        mean, sd = row[f"{name}_mean"], row[f"{name}_std"]
+        return f"{mean:.3f}" + ("" if sd != sd else f" ± {sd:.3f}")  # NaN sd: one seed
+
+    for _, row in summary.iterrows():
+        table.add_row(
+            str(row["method"]),
+            str(row["map_dim"]),
+            "yes" if row["split"] else "no",
+            pm(row, "accuracy"),
+            pm(row, "accuracy_interpreted"),
+            pm(row, "macro_f1_interpreted"),
+            f"{row['n_evidence_mean']:.0f}",
+            f"{row['n_states_mean']:.0f}",
+        )
+    return table
+
+
+def _cmd_import(args: argparse.Namespace, ui: _Ui) -> int:
+    from .config import load_config
+    from .logs import write_logs
+    from .rosbag import read_bag
+
+    config = load_config(args.config)
+    options = config.bag_options()
+    for key in ("odom", "scan", "cmd", "label_topic", "goal", "gap_tolerance", "scan_tolerance"):
+        value = getattr(args, key)
+        if value is not None:
+            options[key] = value
+    if args.labels is not None:
+        options["labels"] = args.labels
+    if args.rate is not None:
+        options["rate_hz"] = args.rate
+    runs = read_bag(args.bag, label_set=config.label_set, **options)
+    write_logs(runs, args.out)
+    ui.info(
+        f"wrote {len(runs)} run(s), {runs.n_samples} samples at {runs.rate_hz:g} Hz to {args.out}"
+    )
     return 0
 
 
@@ -225,6 +373,65 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, default=None, help="TOML configuration file")
     p.add_argument("--seed", type=int, default=None, help="random seed")
     p.set_defaults(run=_cmd_learn)
+
+    p = sub.add_parser(
+        "explain",
+        parents=[common],
+        help="explain runs with a learned model (Viterbi)",
+        description="Explain each window of each run: its state, label and probabilities.",
+        epilog="example: introspect explain model nav.parquet --out explained.parquet",
+    )
+    p.add_argument("model", type=Path, help="model folder written by learn")
+    p.add_argument("logs", help="logs or bags to explain")
+    p.add_argument("--out", type=Path, required=True, help="window table (.parquet or .csv)")
+    p.add_argument("--config", type=Path, default=None, help="TOML configuration (bag topics)")
+    p.set_defaults(run=_cmd_explain)
+
+    p = sub.add_parser(
+        "evaluate",
+        parents=[common],
+        help="held-out evaluation by trajectory folds, with baselines and a grid-size sweep",
+        description=(
+            "Cross-validate by trajectory: every score is on runs the model did not see. "
+            "Needs a 'truth' column."
+        ),
+        epilog="example: introspect evaluate nav.parquet --folds 5 --seeds 20 "
+        "--sizes 15,20,25,30,35,40,45 --splitting both --out results",
+    )
+    p.add_argument("logs", help="logs with a truth column")
+    p.add_argument("--out", type=Path, required=True, help="results folder")
+    p.add_argument("--folds", type=int, default=5, help="k of the k-fold split (default 5)")
+    p.add_argument("--seeds", type=int, default=1, help="number of seeds 0..N-1 (default 1)")
+    p.add_argument("--sizes", type=_int_list, default=[30], help="grid sizes, e.g. 15,20,25")
+    p.add_argument("--default-size", type=int, default=30, help="grid size of the baselines")
+    p.add_argument("--splitting", choices=["both", "on", "off"], default="on")
+    p.add_argument(
+        "--no-baselines", dest="baselines", action="store_false", help="skip the baselines"
+    )
+    p.add_argument("--jobs", type=int, default=-1, help="worker processes (default: all cores)")
+    p.add_argument("--config", type=Path, default=None, help="TOML configuration file")
+    p.set_defaults(run=_cmd_evaluate)
+
+    p = sub.add_parser(
+        "import",
+        parents=[common],
+        help="turn ROS 1/ROS 2/MCAP bags into a log table",
+        description="Read bags (no ROS installation needed) onto the fixed clock.",
+        epilog="example: introspect import run.bag --odom /odom --scan /scan --out run.parquet",
+    )
+    p.add_argument("bag", type=Path, help="a bag file, a ROS 2 bag folder, or a folder of bags")
+    p.add_argument("--odom", default=None, help="odometry topic (default /odom)")
+    p.add_argument("--scan", default=None, help="laser scan topic (default /scan)")
+    p.add_argument("--cmd", default=None, help="velocity command topic (optional)")
+    p.add_argument("--labels", type=Path, default=None, help="CSV of t_start,t_end,label")
+    p.add_argument("--label-topic", default=None, help="std_msgs/String topic of labels")
+    p.add_argument("--rate", type=float, default=None, help="output rate in Hz (default 5)")
+    p.add_argument("--goal", default=None, help="goal X,Y in the start frame")
+    p.add_argument("--gap-tolerance", type=float, default=None, help="seconds (default 0.5)")
+    p.add_argument("--scan-tolerance", type=float, default=None, help="seconds")
+    p.add_argument("--config", type=Path, default=None, help="TOML with a [bag] table")
+    p.add_argument("--out", type=Path, required=True, help="output .parquet or .csv")
+    p.set_defaults(run=_cmd_import)
 
     p = sub.add_parser(
         "demo",

@@ -22,12 +22,16 @@
 
     [logs]                    # optional
     rate_hz = 5.0
+
+    [bag]                     # optional: how ROS bags are read (see introspect.rosbag)
+    odom = "/odom"
+    scan = "/scan"
 """
 
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +69,19 @@ class Config:
     feature_spec: FeatureSpec | None = None
     model: dict[str, Any] = field(default_factory=dict)
     rate_hz: float = 5.0
+    bag: dict[str, Any] | None = None
+
+    def bag_options(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`introspect.rosbag.read_bag` from ``[bag]``."""
+        from .rosbag import BagTopics
+
+        table = dict(self.bag or {})
+        table.setdefault("rate_hz", self.rate_hz)
+        return BagTopics.from_mapping(table, source="[bag]").options()
+
+    def with_label_set(self, label_set: LabelSet) -> Config:
+        """The same configuration with another label set (e.g. a loaded model's)."""
+        return replace(self, label_set=label_set)
 
 
 def _check_model(table: dict[str, Any], source: str) -> dict[str, Any]:
@@ -93,10 +110,10 @@ def load_config(path: str | Path | None) -> Config:
         raise ConfigError(f"{source}: no such configuration file") from err
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
         raise ConfigError(f"{source}: cannot read the configuration: {err}") from err
-    unknown = sorted(set(table) - {"labels", "features", "model", "logs"})
+    unknown = sorted(set(table) - {"labels", "features", "model", "logs", "bag"})
     if unknown:
         raise ConfigError(
-            f"{source}: unknown sections {unknown}; expected labels, features, model, logs"
+            f"{source}: unknown sections {unknown}; expected labels, features, model, logs, bag"
         )
     label_set = LabelSet.from_mapping(table["labels"]) if "labels" in table else NAVIGATION_LABELS
     spec = (
@@ -107,4 +124,9 @@ def load_config(path: str | Path | None) -> Config:
     rate = logs.get("rate_hz", 5.0)
     if not isinstance(rate, int | float) or isinstance(rate, bool) or rate <= 0:
         raise ConfigError(f"{source}: [logs] rate_hz must be a positive number; got {rate!r}")
-    return Config(label_set=label_set, feature_spec=spec, model=model, rate_hz=float(rate))
+    bag = table.get("bag")
+    if bag is not None:
+        from .rosbag import BagTopics
+
+        BagTopics.from_mapping(bag, source=f"{source} [bag]")  # validate now, not at first use
+    return Config(label_set=label_set, feature_spec=spec, model=model, rate_hz=float(rate), bag=bag)

@@ -42,6 +42,7 @@ __all__ = [
     "WindowScores",
     "evaluate",
     "kfold_runs",
+    "merge_results",
     "score_windows",
     "seed_stability",
 ]
@@ -383,6 +384,20 @@ def evaluate(
         confusion=confusion,
         labels=runs.label_set.all,
     )
+
+
+def merge_results(results: Sequence[EvaluationResult]) -> EvaluationResult:
+    """One result from several evaluations of the same runs (rows stacked, confusions added)."""
+    if not results:
+        raise ConfigError("nothing to merge: no evaluation was run")
+    table = pd.concat([r.table for r in results], ignore_index=True)
+    key = ["method", "map_dim", "split", "seed", "fold"]
+    table = table.drop_duplicates(subset=key, keep="first").reset_index(drop=True)
+    confusion: dict[str, IntArray] = {}
+    for r in results:
+        for method, matrix in r.confusion.items():
+            confusion.setdefault(method, matrix)
+    return EvaluationResult(table=table, confusion=confusion, labels=results[0].labels)
 
 
 def seed_stability(table: pd.DataFrame, method: str = "introspect") -> float:
