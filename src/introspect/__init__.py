@@ -1,11 +1,16 @@
 """introspect: learn behaviour HMMs from raw robot logs, then explain and monitor runs.
 
 The method is Fox, Ghallab, Infantes and Long, *Robot introspection through learned
-hidden Markov models*, Artificial Intelligence 170(2), 2006.
+hidden Markov models*, Artificial Intelligence 170(2), 2006. The public names below
+follow the data flow: logs → features → Kohonen map → code book → states → HMM →
+explanations and evaluation.
 """
 
 from __future__ import annotations
 
+from ._version import __version__
+from .codebook import StateSpace, build_state_space
+from .config import Config, load_config
 from .errors import (
     ConfigError,
     ConvergenceWarning,
@@ -17,22 +22,63 @@ from .errors import (
     ModelFileError,
     NotFittedError,
 )
+from .evaluate import EvaluationResult, evaluate
+from .features import FeatureExtractor, FeatureField, FeatureSpec, Ladders, navigation_spec
+from .hmm import HMMParams, baum_welch, decode, posteriors, score
 from .labels import NAVIGATION_LABELS, NOMARK, LabelSet
-
-__version__ = "0.1.0"
+from .logs import load_logs, trajectories_from_frame, write_logs
+from .model import BehaviourModel, Explanation
+from .modelfile import load_model, save_model
+from .rosbag import BagTopics, is_bag, read_bag
+from .scan import SCAN_VARIABLES, summarise_scan
+from .som import EvidenceMap, KohonenMap, select_peaks
+from .trajectories import Trajectories, Trajectory
 
 __all__ = [
     "NAVIGATION_LABELS",
     "NOMARK",
+    "SCAN_VARIABLES",
+    "BagTopics",
+    "BehaviourModel",
+    "Config",
     "ConfigError",
     "ConvergenceWarning",
     "DataWarning",
+    "EvaluationResult",
+    "EvidenceMap",
+    "Explanation",
+    "FeatureExtractor",
+    "FeatureField",
+    "FeatureSpec",
+    "HMMParams",
     "InputError",
     "IntrospectError",
     "IntrospectWarning",
+    "KohonenMap",
     "LabelSet",
+    "Ladders",
     "ModelError",
     "ModelFileError",
     "NotFittedError",
+    "StateSpace",
+    "Trajectories",
+    "Trajectory",
     "__version__",
+    "baum_welch",
+    "build_state_space",
+    "decode",
+    "evaluate",
+    "is_bag",
+    "load_config",
+    "load_logs",
+    "load_model",
+    "navigation_spec",
+    "posteriors",
+    "read_bag",
+    "save_model",
+    "score",
+    "select_peaks",
+    "summarise_scan",
+    "trajectories_from_frame",
+    "write_logs",
 ]

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from . import __version__
+from ._version import __version__
 from ._io import atomic_path
 from .codebook import StateSpace
 from .errors import ConfigError, IntrospectError, ModelError, ModelFileError

@@ -1,0 +1,94 @@
+"""The command line end to end on small data: exit codes, files written, one-line errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from introspect.cli import main
+from introspect.logs import load_logs
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("cli")
+    assert main(["simulate", "--runs", "6", "--seed", "4", "--jobs", "1", "-q",
+                 "--out", str(root / "nav.parquet")]) == 0  # fmt: skip
+    (root / "cfg.toml").write_text("[model]\nmap_dim = 12\nmax_iter = 200\n")
+    return root
+
+
+def test_simulate_writes_a_valid_log_and_the_same_bytes_for_the_same_seed(
+    workspace: Path, tmp_path: Path
+) -> None:
+    runs = load_logs(workspace / "nav.parquet")
+    assert len(runs) == 6
+    assert runs.has_truth
+    assert main(["simulate", "--runs", "6", "--seed", "4", "--jobs", "1", "-q",
+                 "--out", str(tmp_path / "again.csv")]) == 0  # fmt: skip
+    csv = pd.read_csv(tmp_path / "again.csv", keep_default_na=False)
+    parquet = pd.read_parquet(workspace / "nav.parquet")
+    pd.testing.assert_frame_equal(
+        csv.drop(columns=["trajectory", "label", "truth"]),
+        parquet.drop(columns=["trajectory", "label", "truth"]),
+        check_dtype=False,
+    )
+
+
+def test_learn_then_explain(workspace: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    model = workspace / "model"
+    code = main(["learn", str(workspace / "nav.parquet"), "--out", str(model),
+                 "--config", str(workspace / "cfg.toml"), "--seed", "0"])  # fmt: skip
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "evidence items |ξ|" in out
+    assert "EM iterations" in out
+    assert (model / "model.json").is_file()
+    assert (model / "arrays.npz").is_file()
+
+    table = workspace / "explained.csv"
+    assert main(["explain", str(model), str(workspace / "nav.parquet"), "--out", str(table)]) == 0
+    out = capsys.readouterr().out
+    windows = pd.read_csv(table)
+    assert list(windows.columns) == [
+        "trajectory", "t", "evidence", "state", "label", "interpreted_label",
+        "filtered_probability", "smoothed_probability",
+    ]  # fmt: skip
+    assert windows["trajectory"].nunique() == 6
+    segments = pd.read_csv(workspace / "explained.segments.csv")
+    assert set(segments["label"]) <= set(windows["interpreted_label"])
+    assert out.count("→") >= 6  # one summary line per run
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["learn", "nowhere.csv", "--out", "m"], "error: "),
+        (["explain", "no-model", "x.csv", "--out", "y.csv"], "not a model folder"),
+        (["learn", "{nav}", "--out", "{tmp}/m", "--config", "{tmp}/missing.toml"],
+         "no such configuration file"),
+    ],
+)  # fmt: skip
+def test_errors_are_one_line_with_exit_2(
+    workspace: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    argv: list[str],
+    message: str,
+) -> None:
+    argv = [a.format(nav=workspace / "nav.parquet", tmp=tmp_path) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err
+    assert "Traceback" not in err
+    assert len(err.splitlines()) == 1
+
+
+def test_help_has_examples(capsys: pytest.CaptureFixture[str]) -> None:
+    for command in ("simulate", "learn", "explain", "evaluate", "import", "demo"):
+        with pytest.raises(SystemExit) as exit_info:
+            main([command, "--help"])
+        assert exit_info.value.code == 0
+        assert "example: introspect" in capsys.readouterr().out
