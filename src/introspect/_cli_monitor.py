@@ -1,0 +1,292 @@
+"""The ``introspect monitor`` command: replay a log or read JSON lines, print one belief per line.
+
+``introspect monitor MODEL --input run.parquet`` replays a log (CSV or Parquet, the
+input contract of design §2) run by run; ``--input -`` reads samples as JSON lines from
+stdin, one object per line with the same columns as a log (``trajectory`` optional,
+``t``, the raw columns; others ignored). Either way each update becomes one JSON line on
+stdout (the :meth:`~introspect.monitor.Belief.to_dict` of the belief plus
+``trajectory``), written with ``sys.stdout.write`` and flushed, never through rich.
+Alarms and failure warnings are also reported on stderr when they start. A malformed
+line gets one error line on stderr (its number and what was wrong) and is skipped; the
+stream goes on. Interleaved trajectories are monitored separately.
+
+:func:`add_parser` adds the command to the ``introspect`` parser; :func:`cmd` runs it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any, Protocol, TextIO
+
+from .errors import IntrospectError
+
+__all__ = ["add_parser", "cmd", "main"]
+
+EXIT_ERROR = 2
+
+
+class _Console(Protocol):
+    def print(self, *objects: Any, **kwargs: Any) -> None: ...
+
+
+class _UiLike(Protocol):
+    @property
+    def err(self) -> _Console: ...
+
+
+def add_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
+    """Add ``monitor`` to the ``introspect`` sub-commands (``subparsers.add_parser``)."""
+    p = subparsers.add_parser(
+        "monitor",
+        parents=list(parents),
+        help="monitor runs online: one JSON line per update",
+        description=(
+            "Filter the belief over the model's states one sample at a time and print one "
+            "JSON line per update: state, label, forecast, undesired-state probability, "
+            "route to the end, expected time left and novelty. Alarms also go to stderr."
+        ),
+        epilog=(
+            "examples: introspect monitor model --input run.parquet --reference train.parquet"
+            " | introspect monitor model --input - < samples.jsonl"
+        ),
+    )
+    p.add_argument("model", type=Path, help="a model folder written by 'introspect learn'")
+    p.add_argument(
+        "--input",
+        required=True,
+        help="a log to replay (.parquet or .csv), or - to read JSON lines from stdin",
+    )
+    p.add_argument(
+        "--realtime", action="store_true", help="replay a log at the pace of its time stamps"
+    )
+    p.add_argument(
+        "--horizon", type=int, default=10, help="windows ahead of the forecasts (default 10)"
+    )
+    p.add_argument(
+        "--novelty-window",
+        type=int,
+        default=25,
+        help="windows averaged in the recent log-likelihood (default 25)",
+    )
+    p.add_argument(
+        "--reference",
+        type=Path,
+        default=None,
+        help="training logs (or a novelty reference .json) for the novelty alarm; default: "
+        "histories drawn from the model",
+    )
+    p.add_argument(
+        "--alarm-quantile",
+        type=float,
+        default=0.001,
+        help="novelty alarm below this quantile of the reference (default 0.001)",
+    )
+    p.add_argument(
+        "--failure-threshold",
+        type=float,
+        default=0.5,
+        help="warn when P(undesired within horizon) reaches this (default 0.5)",
+    )
+    p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
+    p.set_defaults(run=cmd)
+
+
+def _write(record: dict[str, Any]) -> None:
+    sys.stdout.write(json.dumps(record, allow_nan=False) + "\n")
+    sys.stdout.flush()
+
+
+def _error(ui: _UiLike, message: str) -> None:
+    ui.err.print(message, markup=False, highlight=False)
+
+
+class _Session:
+    """One monitor per trajectory id; prints beliefs and the start of alarms."""
+
+    def __init__(self, make: Callable[[], Any], ui: _UiLike) -> None:
+        self._make = make
+        self._ui = ui
+        self._monitors: dict[str | None, Any] = {}
+        self._alarmed: dict[str | None, tuple[bool, bool]] = {}
+
+    def monitor(self, trajectory: str | None) -> Any:
+        if trajectory not in self._monitors:
+            self._monitors[trajectory] = self._make()
+            self._alarmed[trajectory] = (False, False)
+        return self._monitors[trajectory]
+
+    def emit(self, trajectory: str | None, belief: Any) -> None:
+        record = {"trajectory": trajectory, **belief.to_dict()}
+        _write(record)
+        alarm, warning = self._alarmed[trajectory]
+        name = "" if trajectory is None else f"trajectory {trajectory} "
+        if belief.alarm and not alarm:
+            _error(
+                self._ui,
+                f"alarm: {name}t={belief.t:g}: behaviour the model has not seen (novelty "
+                f"{belief.novelty:.3f}, recent log-likelihood per window "
+                f"{belief.recent_log_likelihood:.2f})",
+            )
+        if belief.failure_warning and not warning:
+            _error(
+                self._ui,
+                f"warning: {name}t={belief.t:g}: P(undesired state within the horizon) = "
+                f"{belief.undesired_probability:.2f} (now {belief.interpreted_label})",
+            )
+        self._alarmed[trajectory] = (belief.alarm, belief.failure_warning)
+
+
+def _parse_line(line: str, columns: Sequence[str]) -> tuple[str | None, float, list[float]]:
+    """One JSON-lines sample as (trajectory, t, raw values in ``columns`` order).
+
+    Raises ValueError, with what was wrong, for a malformed line.
+    """
+    try:
+        obj = json.loads(line)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"not valid JSON ({err.msg} at column {err.colno})") from err
+    if not isinstance(obj, dict):
+        raise ValueError(f"expected a JSON object per line; got {type(obj).__name__}")
+    traj = obj.get("trajectory")
+    trajectory = None if traj is None else str(traj)
+    if "t" not in obj:
+        raise ValueError("no 't' (the sample time in seconds)")
+    t = obj["t"]
+    if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
+        raise ValueError(f"'t' must be a finite number; got {t!r}")
+    missing = [c for c in columns if c not in obj]
+    if missing:
+        raise ValueError(f"missing raw columns {missing}; the model reads {list(columns)}")
+    values = []
+    for c in columns:
+        v = obj[c]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ValueError(f"column {c!r} must be a finite number; got {v!r}")
+        values.append(float(v))
+    return trajectory, float(t), values
+
+
+def _stream(session: _Session, columns: Sequence[str], lines: Iterable[str], ui: _UiLike) -> int:
+    skipped = 0
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            trajectory, t, values = _parse_line(line, columns)
+            belief = session.monitor(trajectory).update(values, t)
+        except (ValueError, IntrospectError) as err:
+            skipped += 1
+            _error(ui, f"error: line {number}: {err}; line skipped")
+            continue
+        session.emit(trajectory, belief)
+    if skipped:
+        _error(ui, f"skipped {skipped} malformed line{'s' if skipped != 1 else ''}")
+    return 0
+
+
+def _replay(
+    session: _Session, columns: Sequence[str], runs: Any, realtime: bool, ui: _UiLike
+) -> int:
+    missing = [c for c in columns if c not in runs.columns]
+    if missing:
+        _error(
+            ui,
+            f"error: the log lacks raw columns {missing} that the model reads; it has "
+            f"{list(runs.columns)}",
+        )
+        return EXIT_ERROR
+    index = [runs.column(c) for c in columns]
+    for run in runs:
+        monitor = session.monitor(run.id)
+        start_wall = time.monotonic()
+        t0 = float(run.t[0])
+        for i in range(len(run)):
+            if realtime:
+                wait = (float(run.t[i]) - t0) - (time.monotonic() - start_wall)
+                if wait > 0:
+                    time.sleep(wait)
+            session.emit(run.id, monitor.update(run.raw[i, index], float(run.t[i])))
+    return 0
+
+
+def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -> int:
+    """Run ``introspect monitor``; returns the exit code (2 for a bad model, reference or log).
+
+    ``stdin`` replaces ``sys.stdin`` for ``--input -`` (tests).
+    """
+    from .logs import load_logs
+    from .modelfile import load_model
+    from .monitor import Monitor, NoveltyReference, model_novelty_reference, novelty_reference
+
+    try:
+        model = load_model(args.model)
+        window = int(args.novelty_window)
+        reference: NoveltyReference
+        if args.reference is None:
+            reference = model_novelty_reference(model, window)
+        elif Path(args.reference).suffix.lower() == ".json":
+            try:
+                table = json.loads(Path(args.reference).read_text(encoding="utf-8"))
+            except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
+                _error(ui, f"error: {args.reference}: cannot read the novelty reference: {err}")
+                return EXIT_ERROR
+            reference = NoveltyReference.from_mapping(table)
+        else:
+            train = load_logs(args.reference, label_set=model.label_set_, rate_hz=args.rate)
+            reference = novelty_reference(model, train, window)
+
+        def make() -> Monitor:
+            return Monitor(
+                model,
+                horizon=args.horizon,
+                novelty_window=window,
+                reference=reference,
+                alarm_quantile=args.alarm_quantile,
+                failure_threshold=args.failure_threshold,
+                rate_hz=args.rate,
+            )
+
+        columns = make().columns
+        session = _Session(make, ui)
+        if args.input == "-":
+            return _stream(session, columns, stdin if stdin is not None else sys.stdin, ui)
+        runs = load_logs(args.input, label_set=model.label_set_, rate_hz=args.rate)
+        return _replay(session, columns, runs, args.realtime, ui)
+    except IntrospectError as err:
+        _error(ui, f"error: {err}")
+        return EXIT_ERROR
+
+
+class _PlainUi:
+    """A minimal ui for :func:`main`: rich consoles on stdout and stderr."""
+
+    def __init__(self) -> None:
+        from rich.console import Console
+
+        self.quiet = False
+        self.verbose = False
+        self.out = Console(highlight=False, soft_wrap=True)
+        self.err = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m introspect._cli_monitor MODEL --input ...`` until the command is wired in."""
+    parser = argparse.ArgumentParser(prog="introspect")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_parser(sub, [])
+    args = parser.parse_args(["monitor", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        code: int = args.run(args, _PlainUi())
+    except KeyboardInterrupt:
+        return 130
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
