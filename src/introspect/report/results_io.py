@@ -1,0 +1,276 @@
+"""The evaluation results folder: save and load an :class:`~introspect.evaluate.EvaluationResult`.
+
+``introspect evaluate --out DIR`` writes it; ``introspect report --eval DIR`` reads it.
+A results folder holds:
+
+``results.csv``
+    The result's table, one row per (method, map_dim, split, seed, fold), every column
+    but ``evidence``: ``method, map_dim, split, seed, fold, accuracy, macro_f1,
+    accuracy_interpreted, macro_f1_interpreted, observer_agreement, log_likelihood,
+    n_evidence, n_states, n_windows``. Floats are written at full precision, so they
+    load back bit for bit; empty cells are NaN.
+``evidence.npz``
+    The ``evidence`` column (each row's evidence item per test window, used by
+    :func:`~introspect.evaluate.seed_stability`): arrays ``rows`` (row positions in
+    ``results.csv``), ``offsets`` (``len(rows) + 1``) and ``items``, concatenated. Rows
+    not listed have no evidence (the Gaussian-HMM baseline). Absent if no row has any.
+``evaluation.json``
+    ``format`` (``"introspect-evaluation"``), ``version``, ``labels`` (the label order of
+    the confusion matrices), ``rows`` (the row count of ``results.csv``, checked on
+    load) and ``confusion``: method → square matrix of counts, rows truth, columns the
+    interpreted explanation, summed over seeds and folds.
+``summary.csv``
+    :meth:`~introspect.evaluate.EvaluationResult.summary` (mean and sd over seeds), for
+    reading in a spreadsheet; derived, not read back.
+
+Every file is written to a temporary name and renamed (:func:`introspect._io.atomic_path`);
+``evaluation.json`` is written last, and its row count catches a folder whose files
+come from two different runs. Arrays are read with ``allow_pickle=False``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from .._io import atomic_path
+from ..errors import InputError
+from ..evaluate import EvaluationResult
+
+__all__ = ["RESULTS_FORMAT", "RESULTS_VERSION", "load_results", "save_results"]
+
+RESULTS_FORMAT = "introspect-evaluation"
+RESULTS_VERSION = 1
+TABLE_NAME = "results.csv"
+EVIDENCE_NAME = "evidence.npz"
+MANIFEST_NAME = "evaluation.json"
+SUMMARY_NAME = "summary.csv"
+
+KEY_COLUMNS: dict[str, str] = {
+    "method": "text",
+    "map_dim": "integer",
+    "split": "boolean",
+    "seed": "integer",
+    "fold": "integer",
+}
+"""The columns that identify a row, and the kind of value each holds."""
+METRIC_COLUMNS: tuple[str, ...] = (
+    "accuracy",
+    "macro_f1",
+    "accuracy_interpreted",
+    "macro_f1_interpreted",
+    "observer_agreement",
+    "log_likelihood",
+    "n_evidence",
+    "n_states",
+    "n_windows",
+)
+
+
+def save_results(result: EvaluationResult, folder: str | os.PathLike[str]) -> Path:
+    """Write ``result`` to the results folder ``folder`` (created if needed); returns it.
+
+    Parameters
+    ----------
+    result : EvaluationResult
+    folder : path-like
+
+    Raises
+    ------
+    InputError
+        If the table lacks a required column.
+    """
+    folder = Path(folder)
+    table = result.table
+    missing = [c for c in (*KEY_COLUMNS, *METRIC_COLUMNS) if c not in table.columns]
+    if missing:
+        raise InputError(
+            f"cannot save evaluation results: the table lacks columns {missing}; "
+            "save the EvaluationResult that introspect.evaluate.evaluate returned"
+        )
+    folder.mkdir(parents=True, exist_ok=True)
+    flat = table.drop(columns=["evidence"], errors="ignore").reset_index(drop=True)
+    with atomic_path(folder / TABLE_NAME) as tmp:
+        flat.to_csv(tmp, index=False)
+
+    evidence_path = folder / EVIDENCE_NAME
+    if "evidence" in table.columns:
+        rows, parts = [], []
+        for k, value in enumerate(table["evidence"]):
+            if value is not None and not (isinstance(value, float) and math.isnan(value)):
+                rows.append(k)
+                parts.append(np.asarray(value, dtype=np.int64).ravel())
+        if rows:
+            lengths = [p.shape[0] for p in parts]
+            with atomic_path(evidence_path) as tmp, open(tmp, "wb") as fh:
+                np.savez_compressed(
+                    fh,
+                    rows=np.array(rows, dtype=np.int64),
+                    offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+                    items=np.concatenate(parts),
+                )
+        elif evidence_path.exists():
+            evidence_path.unlink()
+    elif evidence_path.exists():
+        evidence_path.unlink()
+
+    with atomic_path(folder / SUMMARY_NAME) as tmp:
+        result.summary().to_csv(tmp, index=False)
+
+    manifest = {
+        "format": RESULTS_FORMAT,
+        "version": RESULTS_VERSION,
+        "labels": list(result.labels),
+        "rows": len(flat),
+        "confusion": {
+            str(method): np.asarray(matrix, dtype=np.int64).tolist()
+            for method, matrix in sorted(result.confusion.items())
+        },
+    }
+    with atomic_path(folder / MANIFEST_NAME) as tmp:
+        tmp.write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+    return folder
+
+
+def _bad(path: Path, problem: str) -> InputError:
+    return InputError(
+        f"{path}: {problem}; this is not an intact results folder, write it again with "
+        "'introspect evaluate --out DIR'"
+    )
+
+
+def _read_manifest(folder: Path) -> dict[str, Any]:
+    path = folder / MANIFEST_NAME
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise InputError(
+            f"{folder}: no {MANIFEST_NAME}; expected a results folder written by "
+            "'introspect evaluate --out DIR' (results.csv, evaluation.json)"
+        ) from err
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise _bad(path, f"unreadable JSON ({err})") from err
+    if not isinstance(manifest, dict) or manifest.get("format") != RESULTS_FORMAT:
+        raise _bad(path, f"the format is not {RESULTS_FORMAT!r}")
+    if manifest.get("version") != RESULTS_VERSION:
+        raise InputError(
+            f"{path}: results version {manifest.get('version')!r}; this introspect reads "
+            f"version {RESULTS_VERSION}. Re-run the evaluation with this version."
+        )
+    labels = manifest.get("labels")
+    if not isinstance(labels, list) or not labels or not all(isinstance(x, str) for x in labels):
+        raise _bad(path, "'labels' must be a non-empty list of strings")
+    if not isinstance(manifest.get("rows"), int):
+        raise _bad(path, "'rows' must be an integer")
+    if not isinstance(manifest.get("confusion"), dict):
+        raise _bad(path, "'confusion' must map methods to matrices")
+    return manifest
+
+
+def _confusion(path: Path, manifest: dict[str, Any]) -> dict[str, npt.NDArray[np.int64]]:
+    n = len(manifest["labels"])
+    out = {}
+    for method, rows in manifest["confusion"].items():
+        try:
+            matrix = np.array(rows, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise _bad(path, f"the confusion matrix of {method!r} is not numeric") from err
+        if matrix.shape != (n, n):
+            raise _bad(
+                path,
+                f"the confusion matrix of {method!r} has shape {matrix.shape}, "
+                f"expected ({n}, {n}) for {n} labels",
+            )
+        if not np.all(np.isfinite(matrix)) or np.any(matrix < 0) or np.any(matrix % 1):
+            raise _bad(path, f"the confusion matrix of {method!r} must hold counts")
+        out[str(method)] = matrix.astype(np.int64)
+    return out
+
+
+def _read_table(folder: Path, n_rows: int) -> pd.DataFrame:
+    path = folder / TABLE_NAME
+    try:
+        table = pd.read_csv(path, dtype={"method": str})
+    except FileNotFoundError as err:
+        raise InputError(f"{folder}: no {TABLE_NAME}; expected a results folder") from err
+    except (OSError, ValueError, pd.errors.ParserError) as err:
+        raise _bad(path, f"unreadable CSV ({err})") from err
+    missing = [c for c in (*KEY_COLUMNS, *METRIC_COLUMNS) if c not in table.columns]
+    if missing:
+        raise _bad(path, f"missing columns {missing}")
+    if len(table) != n_rows:
+        raise _bad(path, f"{len(table)} rows, but {MANIFEST_NAME} says {n_rows}")
+    checks: dict[str, Callable[[Any], bool]] = {
+        "integer": pd.api.types.is_integer_dtype,
+        "boolean": pd.api.types.is_bool_dtype,
+        "text": lambda _: True,
+    }
+    for column, kind in KEY_COLUMNS.items():
+        if not checks[kind](table[column]):
+            raise _bad(path, f"column {column!r} must hold {kind} values only")
+    for column in METRIC_COLUMNS:
+        if not pd.api.types.is_numeric_dtype(table[column]):
+            raise _bad(path, f"column {column!r} must be numeric")
+    return table
+
+
+def _read_evidence(folder: Path, n_rows: int) -> list[npt.NDArray[np.int64] | None]:
+    out: list[npt.NDArray[np.int64] | None] = [None] * n_rows
+    path = folder / EVIDENCE_NAME
+    if not path.exists():
+        return out
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            rows, offsets, items = data["rows"], data["offsets"], data["items"]
+    except (OSError, ValueError, KeyError) as err:
+        raise _bad(path, f"unreadable evidence arrays ({err})") from err
+    if (
+        rows.ndim != 1
+        or offsets.shape != (rows.shape[0] + 1,)
+        or items.ndim != 1
+        or offsets[0] != 0
+        or offsets[-1] != items.shape[0]
+        or np.any(np.diff(offsets) < 0)
+        or np.any(rows < 0)
+        or np.any(rows >= n_rows)
+    ):
+        raise _bad(path, "inconsistent evidence arrays (rows, offsets, items)")
+    for k, row in enumerate(rows):
+        out[int(row)] = items[offsets[k] : offsets[k + 1]].astype(np.int64)
+    return out
+
+
+def load_results(folder: str | os.PathLike[str]) -> EvaluationResult:
+    """Read a results folder written by :func:`save_results`.
+
+    Returns
+    -------
+    EvaluationResult
+        The table (with its ``evidence`` column restored), the confusion matrices and
+        the labels.
+
+    Raises
+    ------
+    InputError
+        If the folder or a file is missing, unreadable, of another format or version,
+        or inconsistent.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(
+            f"{folder}: not a folder; pass the results folder written by "
+            "'introspect evaluate --out DIR'"
+        )
+    manifest = _read_manifest(folder)
+    confusion = _confusion(folder / MANIFEST_NAME, manifest)
+    table = _read_table(folder, manifest["rows"])
+    table["evidence"] = pd.Series(_read_evidence(folder, len(table)), dtype=object)
+    return EvaluationResult(table=table, confusion=confusion, labels=tuple(manifest["labels"]))
