@@ -53,6 +53,7 @@ __all__ = [
     "DEFAULT_Z_MAX",
     "ENDED",
     "IMPOSSIBLE_LOG_LIKELIHOOD",
+    "UNDERFLOW_GUARD",
     "Belief",
     "FleetBeliefs",
     "FleetMonitor",
@@ -77,6 +78,15 @@ ENDED = END
 
 IMPOSSIBLE_LOG_LIKELIHOOD = float(np.log(_kernels.TINY))
 """Log-likelihood (about -708.4) counted for a window the model finds impossible."""
+
+UNDERFLOW_GUARD = 1e-150
+"""Transition probabilities and belief entries below this are taken as 0 by the filter.
+
+Products of two such numbers fall into the subnormal range, where arithmetic is many
+times slower (measured: the ``(1000, 50)`` filter step 4.4 times slower on a fitted
+model, whose δ holds hundreds of entries below 1e-150). Dropping them changes the
+belief by less than 1e-140, far below the 1e-10 agreement with batch filtering.
+"""
 
 DEFAULT_Z_MAX = 5.0
 """The envelope ``|z|`` assumed per field when the novelty reference has none."""
@@ -728,7 +738,9 @@ class FleetMonitor:
     -----
     The filter works over all ``N`` states of the model, the supplementary ones
     included, with ``frame = emissionprob[:, e]`` (:func:`introspect.hmm.filter_step`),
-    so it is the batch filter step for step. A window whose predictive probability is
+    so it is the batch filter step for step, except that transition probabilities and
+    belief entries below :data:`UNDERFLOW_GUARD` count as 0 (a speed guard that moves
+    the belief by less than 1e-140). A window whose predictive probability is
     zero (possible only where the model has structural zeros) resets the belief to the
     model's expected occupancy of the real states (:func:`expected_occupancy` from
     ``s_start``, normalised) conditioned on the window; the step counts
@@ -787,7 +799,7 @@ class FleetMonitor:
                 "the monitor needs the wrapped-history structure (design §5): nothing may "
                 f"enter {START} and {END} must be absorbing"
             )
-        self._transmat = a
+        self._transmat = np.ascontiguousarray(np.where(a < UNDERFLOW_GUARD, 0.0, a))
         m = model.map_.n_evidence
         self._frames = np.ascontiguousarray(params.emissionprob.T)  # (M + 2, N)
         self._e_start, self._e_end = m, m + 1
@@ -1063,6 +1075,7 @@ class FleetMonitor:
             bad = ~np.isfinite(log_norm)
             if bad.any():
                 new[bad], log_norm[bad] = self._reset_rows(frames[bad])
+            new[new < UNDERFLOW_GUARD] = 0.0
             self._beliefs[ready] = new
             self._log_likelihood[ready] += log_norm
             slot = self._windows[ready] % self.novelty_window

@@ -1,0 +1,172 @@
+"""Speed of the online monitor: many robots updated together, and one robot sample by sample.
+
+Model: fitted on the default simulated set (58 runs, seed 1) with ``peak_exponent=0.75``,
+which gives about 50 states (|Ψ| ≈ 50). Robots replay the simulated runs (robot ``r``
+replays run ``r mod 58``), so every update does the whole work: window features,
+normalisation, evidence classification, the filter step, forecasts, novelty.
+
+Peers:
+
+* a naive per-robot numpy loop: ``window_features`` on each robot's last ``c`` samples,
+  normalise, classify, ``(belief @ A) * frame`` normalised, one robot at a time;
+* hmmlearn's ``CategoricalHMM.predict_proba`` on the growing prefix of one robot's
+  wrapped history (its last row is the filtered belief), the HMM part only.
+
+Run: ``python benchmarks/bench_monitor.py`` (one core: ``NUMBA_NUM_THREADS=1`` is set).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import platform
+import time
+import warnings
+
+import numpy as np
+
+from introspect.codebook import wrap_histories
+from introspect.features import window_features
+from introspect.model import BehaviourModel
+from introspect.monitor import FleetMonitor, Monitor, novelty_reference
+from introspect.simulate import simulate
+
+
+def replay_arrays(runs, columns, n_steps):  # type: ignore[no-untyped-def]
+    """(n_runs, n_steps, k) raw samples: each run repeated to n_steps, and times."""
+    index = [runs.column(c) for c in columns]
+    out = np.empty((len(runs), n_steps, len(columns)))
+    for i, run in enumerate(runs):
+        raw = run.raw[:, index]
+        reps = -(-n_steps // len(run))
+        out[i] = np.tile(raw, (reps, 1))[:n_steps]
+    return out
+
+
+def bench_fleet(model, reference, data, n_robots, n_steps):  # type: ignore[no-untyped-def]
+    fleet = FleetMonitor(model, n_robots, reference=reference)
+    rows = np.arange(n_robots) % data.shape[0]
+    warm = fleet.window + 5
+    for s in range(warm):  # fill the windows (numba loads its cache here)
+        fleet.update(data[rows, s], 0.2 * s)
+    start = time.perf_counter()
+    for s in range(warm, warm + n_steps):
+        fleet.update(data[rows, s], 0.2 * s)
+    elapsed = time.perf_counter() - start
+    return n_robots * n_steps / elapsed
+
+
+def bench_naive(model, data, n_robots, n_steps):  # type: ignore[no-untyped-def]
+    """One robot at a time in numpy: window_features, normalise, classify, filter step."""
+    spec = model.features_.spec_
+    c, k = spec.window, data.shape[2]
+    a = model.params_.transmat
+    frames = model.params_.emissionprob.T
+    m = model.map_.n_evidence
+    rows = np.arange(n_robots) % data.shape[0]
+    beliefs = np.tile(frames[m] * model.params_.startprob, (n_robots, 1))
+    buffers = np.zeros((n_robots, c, k))
+    index = range(k)
+    count = 0
+    start = None
+    for s in range(c + 5 + n_steps):
+        if s == c + 5:
+            start = time.perf_counter()
+        for r in range(n_robots):
+            buffers[r, :-1] = buffers[r, 1:]
+            buffers[r, -1] = data[rows[r], s]
+            if s + 1 < c:
+                continue
+            f = window_features(buffers[r], index, spec)
+            e = int(model.map_.classify(model.features_.normalise(f))[0])
+            b = (beliefs[r] @ a) * frames[e]
+            beliefs[r] = b / b.sum()
+            count += 1
+    assert start is not None
+    return n_robots * n_steps / (time.perf_counter() - start)
+
+
+def bench_single(model, reference, runs, columns):  # type: ignore[no-untyped-def]
+    monitor = Monitor(model, reference=reference)
+    run = max(runs, key=len)
+    raw = run.raw[:, [runs.column(col) for col in columns]]
+    for i in range(20):
+        monitor.update(raw[i], float(run.t[i]))
+    monitor.reset()
+    times = np.empty(len(run))
+    for i in range(len(run)):
+        t0 = time.perf_counter()
+        monitor.update(raw[i], float(run.t[i]))
+        times[i] = time.perf_counter() - t0
+    return times, run
+
+
+def bench_hmmlearn(model, runs, run):  # type: ignore[no-untyped-def]
+    from hmmlearn.hmm import CategoricalHMM
+
+    p = model.params_
+    hmm = CategoricalHMM(n_components=p.n_states, init_params="", params="")
+    hmm.n_features = p.n_symbols
+    hmm.startprob_ = p.startprob
+    hmm.transmat_ = p.transmat
+    hmm.emissionprob_ = p.emissionprob
+    sub = runs.subset([run.id])
+    ladders = model.ladders(sub)
+    evidence = model.evidence_items(ladders)
+    wrapped, _ = wrap_histories(evidence, ladders.lengths, model.map_.n_evidence)
+    history = wrapped[:-1].reshape(-1, 1)  # e_start, e_1..e_T
+    last = None
+    start = time.perf_counter()
+    for t in range(2, history.shape[0] + 1):
+        last = hmm.predict_proba(history[:t])[-1]
+    per_update = (time.perf_counter() - start) / (history.shape[0] - 1)
+    return per_update, last
+
+
+def main() -> None:
+    print(f"machine: {platform.machine()} {platform.processor() or ''} ".strip())
+    print(f"python {platform.python_version()}, numpy {np.__version__}, one thread")
+    runs = simulate(58, seed=1, n_jobs=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = BehaviourModel(random_state=1, peak_exponent=0.75).fit(runs)
+    print(f"model: |Ψ| = {model.params_.n_states} states, |ξ| = {model.map_.n_evidence} items")
+    reference = novelty_reference(model, runs)
+    columns = FleetMonitor(model, 1, reference=reference).columns
+    data = replay_arrays(runs, columns, 260)
+
+    print("\nmany robots updated together (FleetMonitor.update)")
+    print(f"{'robots':>8} {'ours (updates/s)':>18} {'naive loop':>12} {'ratio':>7}")
+    for n_robots, steps in ((100, 200), (1000, 100), (10000, 30)):
+        ours = bench_fleet(model, reference, data, n_robots, steps)
+        naive_robots = min(n_robots, 200)
+        naive = bench_naive(model, data, naive_robots, 10)
+        print(f"{n_robots:>8} {ours:>18,.0f} {naive:>12,.0f} {ours / naive:>6.0f}x")
+
+    times, run = bench_single(model, reference, runs, columns)
+    warm = model.features_.spec_.window
+    live = times[warm - 1 :]
+    print(f"\none robot (Monitor.update, a Belief per sample), run of {len(run)} samples")
+    print(
+        f"  mean {live.mean() * 1e6:.0f} µs, median {np.median(live) * 1e6:.0f} µs, "
+        f"p99 {np.quantile(live, 0.99) * 1e6:.0f} µs per update"
+    )
+    per_update, last = bench_hmmlearn(model, runs, run)
+    monitor = Monitor(model, reference=reference)
+    raw = run.raw[:, [runs.column(col) for col in columns]]
+    for i in range(len(run)):
+        belief = monitor.update(raw[i], float(run.t[i]))
+    agree = float(np.abs(np.asarray(belief.probabilities) - last).max())
+    print(
+        f"  hmmlearn predict_proba on the growing prefix: {per_update * 1e6:.0f} µs per update "
+        f"(HMM only; ratio {per_update / live.mean():.1f}x); final beliefs differ by {agree:.1e}"
+    )
+
+
+if __name__ == "__main__":
+    main()
