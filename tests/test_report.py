@@ -243,6 +243,13 @@ def test_report_without_logs_or_results_says_what_to_pass(model: BehaviourModel)
     assert len(_pngs(page)) == 5  # overview, map, graph, code book, characteristic vectors
 
 
+def test_report_of_a_kmeans_model_has_no_map(runs: Trajectories) -> None:
+    kmeans = BehaviourModel(evidence="kmeans", n_evidence=6, random_state=0).fit(runs)
+    page = build_report(kmeans)
+    assert "found by k-means: there is no map to show" in page
+    assert len(_pngs(page)) == 4  # overview, graph, code book, characteristic vectors
+
+
 def test_text_is_escaped_and_logs_without_xy_skip_the_path(runs: Trajectories) -> None:
     # a task without positions: no x, y, so no path; run ids and title with markup
     keep = [c for c in runs.columns if c not in ("x", "y")]

@@ -147,7 +147,10 @@ def data_figure(summary: RunsSummary, colours: Mapping[str, str]) -> Figure:
             )
             for name, n in counts.items()
         ]
-        left.legend(handles=handles, fontsize=_FONT - 1, frameon=False, loc="upper left")
+        left.legend(
+            handles=handles, fontsize=_FONT - 1, frameon=False, loc="upper left", ncols=len(handles)
+        )
+        left.set_ylim(0, 1.2 * float(summary.durations.max()))
     left.set_title("run durations by outcome", fontsize=_FONT + 1)
 
     names = [n for n in summary.observer_shares if n != NOMARK]
@@ -297,8 +300,8 @@ def state_graph_figure(
         ab = int(space.ab[s])
         return _colour(colours, SUPPLEMENTARY if ab < 0 else labels[ab])
 
-    width = max(7.0, 1.45 * len(groups) + 1.5)
-    height = max(3.6, 0.95 * widest + 1.8)
+    width = max(7.0, 1.1 * len(groups) + 1.0)
+    height = max(3.6, 0.7 * widest + 1.6)
     fig = _figure(width, height)
     ax = fig.add_subplot()
     ax.set_axis_off()
@@ -330,7 +333,7 @@ def state_graph_figure(
             fontweight="bold",
             color="0.15",
         )
-    node_size = 620
+    node_size = 480
     nodelist = list(graph.nodes)
     nx.draw_networkx_nodes(
         graph,

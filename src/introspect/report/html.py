@@ -102,6 +102,8 @@ tr:hover td { background: #f9fafb; }
 .items b { color: var(--ink); font-weight: 600; }
 .row2 { display: flex; flex-wrap: wrap; gap: 18px; align-items: flex-start; }
 details { margin: 6px 0; }
+.scroll { max-height: 430px; overflow-y: auto; border-bottom: 1px solid var(--line); }
+.scroll th { position: sticky; top: 0; z-index: 1; }
 summary { cursor: pointer; color: var(--accent); }
 footer { color: var(--muted); font-size: 12px; text-align: center; padding: 10px 0 24px; }
 """
@@ -329,12 +331,7 @@ def _data(ctx: _Context, runs: Trajectories | None, per_run: pd.DataFrame | None
             [False, True, True, False, True, True, True, True, True],
         )
         body.append(_Markup("<h3>Per run</h3>"))
-        if len(per_run) > 15:
-            body.append(
-                _Markup(f"<details><summary>all {len(per_run)} runs</summary>{table}</details>")
-            )
-        else:
-            body.append(table)
+        body.append(_Markup(f'<div class="scroll">{table}</div>'))
     body.append(_Markup("</div></div>"))
     return _section("data", "Data", lead, body)
 
@@ -463,7 +460,7 @@ def _evidence(ctx: _Context, top: int) -> str:
         rows,
         [False, False, False, True, False, False, True],
     )
-    body: list[str] = [table, _Markup('<div class="row2">')]
+    body: list[str] = [_Markup(f'<div class="scroll">{table}</div>'), _Markup('<div class="row2">')]
     body.append(
         _figure(
             figures.code_book_figure(model, ctx.colours),
