@@ -638,7 +638,7 @@ def confusion_figure(
     n = len(methods)
     columns = min(n, 3)
     grid_rows = -(-n // columns)
-    size = 0.42 * len(names) + 1.6
+    size = 0.3 * len(names) + 1.5
     fig = _figure(columns * (size + 0.6), grid_rows * size + 0.4)
     axes = np.atleast_1d(fig.subplots(grid_rows, columns, squeeze=False)).ravel()
     for ax, method in zip(axes, methods, strict=False):
@@ -654,7 +654,7 @@ def confusion_figure(
                         f"{matrix[i, j]:.0f}",
                         ha="center",
                         va="center",
-                        fontsize=_FONT - 2,
+                        fontsize=_FONT - 1 if len(names) <= 8 else _FONT - 2,
                         color="white" if share[i, j] > 0.6 else "0.1",
                     )
         ax.set_xticks(np.arange(len(names)), names, rotation=60, ha="right", fontsize=_FONT - 1)
