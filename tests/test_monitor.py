@@ -37,7 +37,7 @@ from introspect.monitor import (
     novelty_reference,
     recent_means,
 )
-from introspect.simulate import simulate
+from introspect.simulate import RAW_COLUMNS, FaultConfig, SimConfig, generate_run, simulate
 from introspect.trajectories import Trajectories, Trajectory
 
 
@@ -551,3 +551,37 @@ def test_cli_bad_model_path_is_a_one_line_error(tmp_path: Path) -> None:
     assert len(lines) == 1
     assert lines[0].startswith("error: ")
     assert "nowhere" in lines[0]
+
+
+# ------------------------------------------------------------------ injected faults
+
+
+def test_faults_are_off_by_default_and_do_not_touch_the_other_streams() -> None:
+    plain = generate_run(2, seed=8)
+    # a fault rate of 0 draws nothing: the very same run
+    zero = generate_run(2, seed=8, config=SimConfig(faults=FaultConfig(rate=0.0)))
+    np.testing.assert_array_equal(plain.trajectory.raw, zero.trajectory.raw)
+    assert (plain.fault, plain.fault_onset) == ("none", math.inf)
+
+
+@pytest.mark.parametrize("kind", ["runaway", "pusher"])
+def test_collision_faults_end_in_collision_after_their_onset(kind: str) -> None:
+    config = SimConfig(faults=FaultConfig(rate=1.0, kinds=(kind,), onset=(6.0, 8.0)))
+    run = generate_run(1, seed=8, config=config)
+    plain = generate_run(1, seed=8)
+    assert run.fault == kind
+    assert 6.0 <= run.fault_onset <= 8.0
+    assert run.outcome == "collision"
+    assert run.trajectory.t[-1] > run.fault_onset
+    # before the onset the run is the fault-free run, sample for sample
+    n = int(run.fault_onset * 5.0)
+    np.testing.assert_array_equal(run.trajectory.raw[:n], plain.trajectory.raw[:n])
+
+
+def test_laser_fault_blinds_the_scan_summary() -> None:
+    config = SimConfig(faults=FaultConfig(rate=1.0, kinds=("laser",), onset=(6.0, 6.0)))
+    run = generate_run(0, seed=8, config=config)
+    c = RAW_COLUMNS.index("laser_mean")
+    after = run.trajectory.t >= 6.0 + 2.2  # past the ramp: every beam lost
+    assert np.all(run.trajectory.raw[after, c] == 8.0)  # no return reads as the range
+    assert np.all(run.trajectory.raw[run.trajectory.t < 6.0, c] < 8.0)

@@ -8,7 +8,8 @@ observer labels part of each run. Runs are recorded at 5 Hz with the 16 raw vari
 
 Modules: :mod:`.world` (layouts, people, ray casting), :mod:`.robot` (base, laser,
 odometry), :mod:`.controller` (the navigator and its modes), :mod:`.observer` (the
-labelling human), :mod:`.runner` (runs, sets, summaries), :mod:`.plot` (figures).
+labelling human), :mod:`.faults` (opt-in injected faults), :mod:`.runner` (runs, sets,
+summaries), :mod:`.plot` (figures).
 
 Examples
 --------
@@ -21,6 +22,7 @@ Examples
 from __future__ import annotations
 
 from .controller import MODES, ControllerConfig
+from .faults import FAULT_KINDS, FaultConfig
 from .observer import ObserverConfig
 from .robot import RobotConfig
 from .runner import (
@@ -37,9 +39,11 @@ from .world import WorldConfig
 
 __all__ = [
     "BEHAVIOURS",
+    "FAULT_KINDS",
     "MODES",
     "RAW_COLUMNS",
     "ControllerConfig",
+    "FaultConfig",
     "ObserverConfig",
     "RobotConfig",
     "SimConfig",

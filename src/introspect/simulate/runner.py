@@ -27,6 +27,7 @@ from ..labels import NAVIGATION_LABELS, NOMARK
 from ..scan import SCAN_VARIABLES, summarise_scan
 from ..trajectories import Trajectories, Trajectory
 from .controller import Controller, ControllerConfig
+from .faults import FaultConfig, degrade_scan, move_person, runaway_velocity, spawn_person
 from .observer import ObserverConfig, observe
 from .robot import Odometry, RobotConfig, beam_angles, limit_command, measure_scan
 from .world import Crowd, World, WorldConfig, clearance, generate_world
@@ -100,6 +101,8 @@ class SimConfig:
         Recording rate (paper: 5 Hz).
     failure_window : float
         Seconds before a failure whose samples take the failure as their truth.
+    faults : FaultConfig
+        Injected faults (:mod:`introspect.simulate.faults`); off by default.
     """
 
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -112,6 +115,7 @@ class SimConfig:
     dt: float = 0.1
     rate_hz: float = 5.0
     failure_window: float = 1.0
+    faults: FaultConfig = field(default_factory=FaultConfig)
 
     def __post_init__(self) -> None:
         for name in ("failure_rate", "natural_failure_rate", "collision_share"):
@@ -161,6 +165,11 @@ class SimRun:
         ``"success"``, ``"collision"`` or ``"stuck"``.
     memory : array of shape (n_dead_ends, 3)
         Every dead end the controller marked, ``(x, y, r)`` in the odometry frame.
+    fault : str
+        The injected fault (:data:`~introspect.simulate.faults.FAULT_KINDS`), or
+        ``"none"``; a fault whose onset came after the run's end is ``"none"`` too.
+    fault_onset : float
+        When the fault began, seconds (``inf`` without a fault).
     """
 
     trajectory: Trajectory
@@ -168,6 +177,8 @@ class SimRun:
     path: FloatArray
     outcome: str
     memory: FloatArray
+    fault: str = "none"
+    fault_onset: float = math.inf
 
 
 def _streams(seed_seq: np.random.SeedSequence) -> list[np.random.Generator]:
@@ -176,6 +187,12 @@ def _streams(seed_seq: np.random.SeedSequence) -> list[np.random.Generator]:
         np.random.default_rng(np.random.SeedSequence(seed_seq.entropy, spawn_key=(*keys, k)))
         for k in range(4)
     ]
+
+
+def _fault_stream(seed_seq: np.random.SeedSequence) -> np.random.Generator:
+    """A fifth stream, for injected faults only, so the other four never change."""
+    keys = tuple(seed_seq.spawn_key)
+    return np.random.default_rng(np.random.SeedSequence(seed_seq.entropy, spawn_key=(*keys, 4)))
 
 
 def _wrap(a: float) -> float:
@@ -190,6 +207,15 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     if hazard_rng.random() < config.hazard_probability:
         hazard = "walker" if hazard_rng.random() < config.collision_share else "barrier"
     world = generate_world(world_rng, config.world, hazard=hazard, robot_radius=rcfg.radius)
+    fcfg = config.faults
+    fault_rng = _fault_stream(seed_seq)
+    fault, onset = "none", math.inf
+    if fcfg.rate > 0.0 and fault_rng.random() < fcfg.rate:
+        fault = fcfg.kinds[int(fault_rng.integers(len(fcfg.kinds)))]
+        onset = float(fault_rng.uniform(*fcfg.onset))
+    person: FloatArray | None = None  # the fault's person (pusher, blocker), world frame
+    runaway: FloatArray | None = None  # the velocity a runaway drive heads for
+    person_disc = np.zeros((0, 3))
     crowd = Crowd(world, config.world.people_radius, config.world.walker_speed)
     angles = beam_angles(rcfg)
     odometry = Odometry(robot_rng, rcfg)
@@ -217,9 +243,15 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     step = 0
     while True:
         t = step * dt
-        people = crowd.discs()
+        if person is None and fault in ("pusher", "blocker") and t >= onset:
+            person = spawn_person(pose, fcfg)
+        if person is not None:
+            person_disc = np.array([[person[0], person[1], config.world.people_radius]])
+        people = np.vstack((crowd.discs(), person_disc))
         obstacles = np.vstack((world.discs, people)) if people.shape[0] else world.discs
         scan = measure_scan(robot_rng, rcfg, pose, angles, obstacles, world.segments)
+        if fault == "laser" and t >= onset:
+            scan = degrade_scan(fault_rng, scan, t - onset, fcfg)
         if outcome is None:
             cmd = controller.step(
                 t, odo_pose, float(np.hypot(*odo_vel[:2])), scan, angles, goal_odo
@@ -255,6 +287,10 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
             scans.append(scan)
             if outcome is not None:
                 break
+        if fault == "runaway" and t >= onset:
+            if runaway is None:
+                runaway = runaway_velocity(float(pose[2]), fcfg)
+            wanted = runaway
         vel = limit_command(rcfg, vel, wanted, dt)
         if outcome is not None:
             vel = np.zeros(3)
@@ -265,8 +301,11 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
         pose = new_pose
         crumbs.append(pose[:2].copy())
         crowd.step(t, dt, pose[:2], rcfg.radius, crumbs)
+        if person is not None:
+            person = move_person(fault, person, pose[:2], world.goal, dt, fcfg)
+            person_disc = np.array([[person[0], person[1], config.world.people_radius]])
         if outcome is None:
-            people = crowd.discs()
+            people = np.vstack((crowd.discs(), person_disc))
             obstacles = np.vstack((world.discs, people)) if people.shape[0] else world.discs
             if clearance(pose[:2], obstacles, world.segments) < rcfg.radius:
                 outcome = "collision"
@@ -289,6 +328,8 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
         path=np.array(path),
         outcome=outcome,
         memory=np.array(controller.dead_ends, dtype=np.float64).reshape(-1, 3),
+        fault=fault if onset <= float(t_axis[-1]) else "none",
+        fault_onset=onset if onset <= float(t_axis[-1]) else math.inf,
     )
 
 

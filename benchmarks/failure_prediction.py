@@ -1,0 +1,281 @@
+"""Failure prediction by the online monitor, against thresholds on laser range and speed.
+
+Data: simulated runs with injected faults (``FaultConfig(rate=0.5)``: laser failure,
+runaway drive, a person walking into the robot, a person blocking the way; see
+:mod:`introspect.simulate.faults`) on top of the ordinary runs, which fail by themselves
+at about 12 % (the hazards of ``failure_rate`` are off: ``failure_rate = 0.12``). Three
+disjoint sets: ``train`` (the model is fitted on it), ``validation`` (every method's
+thresholds are chosen on it) and ``test`` (the numbers reported).
+
+Protocol (docs/monitoring.md):
+
+* a run *fails* when it ends in ``collision`` or ``stuck``; the failure time ``t_f`` is
+  its last sample;
+* an alarm is a sample at which the method fires; alarms closer than ``MERGE`` seconds
+  form one alarm episode;
+* a failure is *flagged* when an alarm fires at some ``t`` with
+  ``t_f - WARN <= t <= t_f - LEAD`` (``WARN = 10 s``, ``LEAD = 2 s``); its lead time is
+  ``t_f`` minus the start of the episode of the first such alarm;
+* an episode is a *false alarm* when it has no sample in ``[t_f - WARN, t_f]`` of a
+  failing run; *normal running* is all the time outside those intervals;
+* each method's parameters maximise the share of flagged failures on ``validation``
+  subject to fewer than ``FA_LIMIT`` false alarms per 10 minutes there; ties go to fewer
+  false alarms.
+
+Methods: ``monitor`` fires when P(undesired state within k windows) ≥ θ (k and θ
+chosen); ``monitor+novelty`` also fires on the novelty alarm; ``baseline`` fires when
+the laser's minimum range is below r0, or the speed has stayed below v0 for T s.
+
+Run: ``python benchmarks/failure_prediction.py [--quick]``; it prints the tables
+that docs/monitoring.md quotes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import platform
+import time
+import warnings
+from dataclasses import dataclass
+from datetime import date
+
+import numpy as np
+from joblib import Parallel, delayed
+
+from introspect.model import BehaviourModel
+from introspect.monitor import FleetMonitor, novelty_reference
+from introspect.simulate import FaultConfig, SimConfig, SimRun, generate_run
+from introspect.simulate.runner import RAW_COLUMNS
+from introspect.trajectories import Trajectories
+
+WARN = 10.0
+LEAD = 2.0
+MERGE = 2.0
+FA_LIMIT = 1.0
+RATE = 5.0
+HORIZONS = (10, 25, 50)
+THETAS = tuple(np.round(np.concatenate([np.arange(0.02, 0.2, 0.02), np.arange(0.2, 1.0, 0.05)]), 3))
+
+
+@dataclass
+class Run:
+    id: str
+    t: np.ndarray
+    raw: np.ndarray
+    outcome: str
+    fault: str
+
+    @property
+    def failed(self) -> bool:
+        return self.outcome in ("collision", "stuck")
+
+    @property
+    def t_fail(self) -> float:
+        return float(self.t[-1])
+
+
+def make_set(seed: int, n: int, config: SimConfig) -> tuple[list[Run], Trajectories]:
+    results: list[SimRun] = Parallel(n_jobs=2)(
+        delayed(generate_run)(i, seed, config) for i in range(n)
+    )
+    runs = [
+        Run(r.trajectory.id, r.trajectory.t, r.trajectory.raw, r.outcome, r.fault)
+        for r in results
+    ]
+    from introspect.labels import NAVIGATION_LABELS
+
+    trajectories = Trajectories(
+        tuple(r.trajectory for r in results), RAW_COLUMNS, NAVIGATION_LABELS, RATE
+    )
+    return runs, trajectories
+
+
+def monitor_scores(model: BehaviourModel, reference, runs: list[Run]):  # type: ignore[no-untyped-def]
+    """Per run and horizon: P(undesired within k) per sample; the novelty alarm per sample."""
+    out: dict[int, list[np.ndarray]] = {k: [] for k in HORIZONS}
+    novelty: list[np.ndarray] = []
+    for k in HORIZONS:
+        fleet = FleetMonitor(model, len(runs), horizon=k, reference=reference)
+        index = [RAW_COLUMNS.index(c) for c in fleet.columns]
+        longest = max(len(r.t) for r in runs)
+        p = [np.zeros(len(r.t)) for r in runs]
+        alarm = [np.zeros(len(r.t), dtype=bool) for r in runs]
+        for i in range(longest):
+            robots = [j for j, r in enumerate(runs) if i < len(r.t)]
+            samples = np.array([runs[j].raw[i, index] for j in robots])
+            beliefs = fleet.update(samples, [float(runs[j].t[i]) for j in robots], robots)
+            for row, j in enumerate(robots):
+                p[j][i] = beliefs.undesired_probability[row]
+                alarm[j][i] = beliefs.alarm[row]
+        out[k] = p
+        novelty = alarm
+    return out, novelty
+
+
+def episodes(alarm: np.ndarray, t: np.ndarray) -> list[tuple[float, float]]:
+    """Alarm episodes (start, end) in seconds; alarms closer than MERGE seconds join."""
+    times = t[alarm]
+    if times.size == 0:
+        return []
+    out = [[float(times[0]), float(times[0])]]
+    for x in times[1:]:
+        if x - out[-1][1] <= MERGE:
+            out[-1][1] = float(x)
+        else:
+            out.append([float(x), float(x)])
+    return [(a, b) for a, b in out]
+
+
+@dataclass
+class Score:
+    flagged: int
+    failures: int
+    leads: list[float]
+    false_alarms: int
+    normal_minutes: float
+    false_alarms_clean: int
+    clean_minutes: float
+
+    @property
+    def detection(self) -> float:
+        return self.flagged / max(self.failures, 1)
+
+    @property
+    def fa_per_10min(self) -> float:
+        return 10.0 * self.false_alarms / max(self.normal_minutes, 1e-9)
+
+    @property
+    def fa_clean_per_10min(self) -> float:
+        return 10.0 * self.false_alarms_clean / max(self.clean_minutes, 1e-9)
+
+
+def score(runs: list[Run], alarms: list[np.ndarray]) -> Score:
+    flagged = failures = fa = fa_clean = 0
+    leads: list[float] = []
+    normal = clean = 0.0
+    for run, alarm in zip(runs, alarms, strict=True):
+        duration = float(run.t[-1] - run.t[0]) + 1.0 / RATE
+        eps = episodes(alarm, run.t)
+        if run.failed:
+            failures += 1
+            lo, hi = run.t_fail - WARN, run.t_fail - LEAD
+            normal += max(0.0, lo - float(run.t[0]))
+            early = run.t[alarm & (run.t >= lo) & (run.t <= hi)]
+            if early.size:
+                flagged += 1
+                first = float(early[0])
+                start = next(a for a, b in eps if a <= first <= b)
+                leads.append(run.t_fail - start)
+            fa += sum(1 for a, b in eps if b < run.t_fail - WARN)
+        else:
+            normal += duration
+            fa += len(eps)
+            if run.fault == "none":
+                clean += duration
+                fa_clean += len(eps)
+    return Score(flagged, failures, leads, fa, normal / 60.0, fa_clean, clean / 60.0)
+
+
+def baseline_alarms(runs: list[Run], r0: float, v0: float, hold: float) -> list[np.ndarray]:
+    i_min = RAW_COLUMNS.index("laser_min")
+    i_vx, i_vy = RAW_COLUMNS.index("vx"), RAW_COLUMNS.index("vy")
+    out = []
+    for run in runs:
+        close = run.raw[:, i_min] < r0
+        slow = np.hypot(run.raw[:, i_vx], run.raw[:, i_vy]) < v0
+        if hold > 0:
+            need = round(hold * RATE)
+            run_len = np.zeros(len(slow), dtype=np.int64)
+            for i, s in enumerate(slow):
+                run_len[i] = run_len[i - 1] + 1 if s and i else int(s)
+            slow_for = run_len >= need
+        else:
+            slow_for = np.zeros_like(slow)
+        out.append(close | slow_for)
+    return out
+
+
+def choose(candidates):  # type: ignore[no-untyped-def]
+    """The candidate with the best validation detection under the false-alarm limit."""
+    ok = [(s.detection, -s.fa_per_10min, params) for params, s in candidates if s.fa_per_10min < FA_LIMIT]
+    if not ok:
+        return min(candidates, key=lambda c: c[1].fa_per_10min)[0]
+    return max(ok, key=lambda x: (x[0], x[1]))[2]
+
+
+def describe(name: str, params: str, s: Score) -> str:
+    lead = f"{np.median(s.leads):5.1f}" if s.leads else "   - "
+    return (
+        f"{name:<16} {params:<28} {s.flagged:>3}/{s.failures:<3} {s.detection:6.1%}  "
+        f"{lead} s   {s.fa_per_10min:5.2f}   {s.fa_clean_per_10min:5.2f}"
+    )
+
+
+def by_cause(runs: list[Run], alarms: list[np.ndarray]) -> dict[str, str]:
+    out = {}
+    for cause in ("laser", "runaway", "pusher", "blocker", "none"):
+        pick = [i for i, r in enumerate(runs) if r.failed and r.fault == cause]
+        if not pick:
+            continue
+        s = score([runs[i] for i in pick], [alarms[i] for i in pick])
+        out[cause] = f"{s.flagged}/{s.failures}"
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true", help="small sets, to try the script")
+    args = parser.parse_args()
+    n_train, n_val, n_test = (30, 20, 20) if args.quick else (120, 60, 120)
+    config = SimConfig(failure_rate=0.12, faults=FaultConfig(rate=0.5))
+    start = time.perf_counter()
+    print(f"date {date.today()}, {platform.machine()}, python {platform.python_version()}")
+    train_runs, train = make_set(31, n_train, config)
+    val_runs, _ = make_set(32, n_val, config)
+    test_runs, _ = make_set(33, n_test, config)
+    for name, rs in (("train", train_runs), ("validation", val_runs), ("test", test_runs)):
+        failed = [r for r in rs if r.failed]
+        minutes = sum(float(r.t[-1]) for r in rs) / 60
+        kinds = {c: sum(r.fault == c for r in failed) for c in ("laser", "runaway", "pusher", "blocker", "none")}
+        print(f"{name}: {len(rs)} runs, {minutes:.0f} min, {len(failed)} failures by cause {kinds}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = BehaviourModel(random_state=1).fit(train)
+    print(f"model: |Ψ| = {model.params_.n_states}, |ξ| = {model.map_.n_evidence}")
+    reference = novelty_reference(model, train)
+
+    val_p, val_nov = monitor_scores(model, reference, val_runs)
+    test_p, test_nov = monitor_scores(model, reference, test_runs)
+
+    results = {}
+    for name, with_novelty in (("monitor", False), ("monitor+novelty", True)):
+        cands = []
+        for k, theta in itertools.product(HORIZONS, THETAS):
+            alarms = [(p >= theta) | (n & with_novelty) for p, n in zip(val_p[k], val_nov, strict=True)]
+            cands.append(((k, theta), score(val_runs, alarms)))
+        k, theta = choose(cands)
+        alarms = [(p >= theta) | (n & with_novelty) for p, n in zip(test_p[k], test_nov, strict=True)]
+        results[name] = (f"k={k}, θ={theta}", score(test_runs, alarms), alarms)
+    cands = []
+    for r0, v0, hold in itertools.product(
+        (0.32, 0.35, 0.38, 0.4, 0.45, 0.5, 0.6, 0.7), (0.02, 0.05, 0.1), (0.0, 5.0, 10.0, 20.0, 30.0)
+    ):
+        cands.append(((r0, v0, hold), score(val_runs, baseline_alarms(val_runs, r0, v0, hold))))
+    r0, v0, hold = choose(cands)
+    alarms = baseline_alarms(test_runs, r0, v0, hold)
+    speed = f", v0={v0}, T={hold:g}s" if hold else ""
+    results["baseline"] = (f"r0={r0}{speed}", score(test_runs, alarms), alarms)
+
+    print(f"\nheld-out test set: flagged >= {LEAD:g} s ahead within the last {WARN:g} s")
+    print(f"{'method':<16} {'parameters':<28} flagged  rate    lead     FA/10min  (fault-free)")
+    for name, (params, s, _) in results.items():
+        print(describe(name, params, s))
+    print("\nflagged failures by cause (test)")
+    for name, (_, _, alarms) in results.items():
+        print(f"  {name:<16} {by_cause(test_runs, alarms)}")
+    print(f"\n{time.perf_counter() - start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
