@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pandas as pd
@@ -87,8 +88,9 @@ def test_errors_are_one_line_with_exit_2(
 
 
 def test_help_has_examples(capsys: pytest.CaptureFixture[str]) -> None:
-    for command in ("simulate", "learn", "explain", "evaluate", "import", "demo"):
+    commands = ("simulate", "learn", "explain", "evaluate", "import", "report", "monitor", "demo")
+    for command in commands:
         with pytest.raises(SystemExit) as exit_info:
             main([command, "--help"])
         assert exit_info.value.code == 0
-        assert "example: introspect" in capsys.readouterr().out
+        assert re.search(r"examples?: introspect", capsys.readouterr().out)

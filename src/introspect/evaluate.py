@@ -157,13 +157,25 @@ def _gaussian_hmm(
 
     a, b = reference.ladders(train), reference.ladders(test)
     n_states = reference.state_space_.n_states - 2
-    hmm = GaussianHMM(n_components=n_states, covariance_type="diag", n_iter=50, random_state=seed)
+    # Unit-length feature vectors have small per-field variances; hmmlearn's default
+    # min_covar (1e-3) lets components collapse and its EM then returns NaN parameters.
+    hmm = GaussianHMM(
+        n_components=n_states,
+        covariance_type="diag",
+        n_iter=50,
+        min_covar=1e-2,
+        random_state=seed,
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # hmmlearn warns on degenerate components
-        hmm.fit(a.vectors, a.lengths)
-        states_train = hmm.predict(a.vectors, a.lengths)
-        states_test = hmm.predict(b.vectors, b.lengths)
-        log_likelihood = float(hmm.score(b.vectors, b.lengths)) / max(b.vectors.shape[0], 1)
+        try:
+            hmm.fit(a.vectors, a.lengths)
+            states_train = hmm.predict(a.vectors, a.lengths)
+            states_test = hmm.predict(b.vectors, b.lengths)
+            log_likelihood = float(hmm.score(b.vectors, b.lengths)) / max(b.vectors.shape[0], 1)
+        except ValueError:  # the peer's EM diverged: record a failed fit, not a crash
+            missing = np.full(b.vectors.shape[0], -1, dtype=np.int64)
+            return _Outcome(missing, missing, None, float("nan"), 0, n_states)
     nomark = train.label_set.index(NOMARK)
     n_labels = len(train.label_set.all)
     marked = a.labels != nomark

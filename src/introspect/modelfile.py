@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ._version import __version__
 from ._io import atomic_path
+from ._version import __version__
 from .codebook import StateSpace
 from .errors import ConfigError, IntrospectError, ModelError, ModelFileError
 from .features import FeatureExtractor, FeatureSpec
