@@ -316,18 +316,53 @@ def _cmd_import(args: argparse.Namespace, ui: _Ui) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace, ui: _Ui) -> int:
+    from ._io import write_table
+    from .evaluate import evaluate
+    from .explain import run_summary, segments_table, windows_table
     from .logs import write_logs
     from .modelfile import save_model
+    from .report import save_results, write_report
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     data = out / "nav.parquet"
+    started = time.perf_counter()
     runs = _simulate(args, ui)
     write_logs(runs, data)
-    model, _ = _learn(data, None, args.seed, ui)
+    model, runs = _learn(data, None, args.seed, ui)
     save_model(model, out / "model")
     ui.table(_model_table(model))
-    ui.info(f"data: {data}\nmodel: {out / 'model'}")
+
+    explained = model.explain(runs)
+    write_table(windows_table(explained), out / "explained.parquet")
+    write_table(segments_table(explained), out / "segments.parquet")
+    for e in explained[:3]:
+        ui.info(run_summary(e))
+
+    with ui.progress() as progress:
+        result = evaluate(
+            runs,
+            folds=args.folds,
+            seeds=[args.seed],
+            methods=("introspect", "paper", "no_split", "ceiling"),
+            n_jobs=args.jobs,
+            progress=lambda d, t: progress("evaluate", d, t, {}),
+        )
+    save_results(result, out / "results")
+    ui.table(_summary_table(result.summary()))
+    report = write_report(
+        out / "report.html",
+        model,
+        trajectories=runs,
+        results=result,
+        title="introspect demo: simulated navigation",
+        sources={"logs": str(data), "model": str(out / "model")},
+    )
+    ui.info(
+        f"done in {time.perf_counter() - started:.0f} s\n"
+        f"data: {data}\nmodel: {out / 'model'}\nexplanations: {out / 'explained.parquet'}\n"
+        f"evaluation: {out / 'results'}\nreport: {report}"
+    )
     return 0
 
 
@@ -443,13 +478,17 @@ def _parser() -> argparse.ArgumentParser:
         "demo",
         parents=[common],
         help="simulate the default data set and learn a model from it",
-        description="The built-in example end to end: simulate, learn, summarise.",
+        description=(
+            "The built-in example end to end: simulate, learn, explain, evaluate on held-out "
+            "runs, and write an HTML report."
+        ),
         epilog="example: introspect demo --out out/demo",
     )
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.add_argument("--runs", type=int, default=58, help="number of runs (default 58)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--folds", type=int, default=3, help="folds of the quick evaluation")
     p.set_defaults(run=_cmd_demo)
     return parser
 
