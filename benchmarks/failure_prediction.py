@@ -22,12 +22,18 @@ Protocol (docs/monitoring.md):
   subject to fewer than ``FA_LIMIT`` false alarms per 10 minutes there; ties go to fewer
   false alarms.
 
-Methods: ``monitor`` fires when P(undesired state within k windows) ≥ θ (k and θ
-chosen); ``monitor+novelty`` also fires on the novelty alarm; ``baseline`` fires when
-the laser's minimum range is below r0, or the speed has stayed below v0 for T s.
+Methods: ``monitor`` fires when P(collision within k_c windows) ≥ θ_c or P(stuck within
+k_s windows) ≥ θ_s, held for m samples (k, θ, m chosen); ``monitor+novelty`` also fires
+on the novelty alarm; ``baseline`` fires when the laser's minimum range is below r0, or
+the speed has stayed below v0 for T s.
 
-Run: ``python benchmarks/failure_prediction.py [--quick]``; it prints the tables
-that docs/monitoring.md quotes.
+Options: ``--spec monitoring`` adds closing-speed fields to the feature spec (net change
+of the front and minimum ranges over the window, minimum front range);
+``--failure-window S`` makes the simulated observer mark the last S seconds before a
+failure as the failure (default 1, the simulator's); ``--quick`` uses small sets.
+
+Run: ``python benchmarks/failure_prediction.py``; it prints the tables that
+docs/monitoring.md quotes.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ from datetime import date
 import numpy as np
 from joblib import Parallel, delayed
 
+from introspect.features import FeatureField, FeatureSpec, navigation_spec
 from introspect.model import BehaviourModel
 from introspect.monitor import FleetMonitor, novelty_reference
 from introspect.simulate import FaultConfig, SimConfig, SimRun, generate_run
@@ -55,7 +62,8 @@ MERGE = 2.0
 FA_LIMIT = 1.0
 RATE = 5.0
 HORIZONS = (10, 25, 50)
-THETAS = tuple(np.round(np.concatenate([np.arange(0.02, 0.2, 0.02), np.arange(0.2, 1.0, 0.05)]), 3))
+THETAS_C = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.01)
+THETAS_S = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 0.7, 1.01)
 
 
 @dataclass
@@ -80,8 +88,7 @@ def make_set(seed: int, n: int, config: SimConfig) -> tuple[list[Run], Trajector
         delayed(generate_run)(i, seed, config) for i in range(n)
     )
     runs = [
-        Run(r.trajectory.id, r.trajectory.t, r.trajectory.raw, r.outcome, r.fault)
-        for r in results
+        Run(r.trajectory.id, r.trajectory.t, r.trajectory.raw, r.outcome, r.fault) for r in results
     ]
     from introspect.labels import NAVIGATION_LABELS
 
@@ -91,12 +98,14 @@ def make_set(seed: int, n: int, config: SimConfig) -> tuple[list[Run], Trajector
     return runs, trajectories
 
 
-def monitor_scores(model: BehaviourModel, reference, runs: list[Run]):  # type: ignore[no-untyped-def]
-    """Per run and horizon: P(undesired within k) per sample; the novelty alarm per sample."""
+def monitor_scores(model: BehaviourModel, reference, runs: list[Run], undesired: str):  # type: ignore[no-untyped-def]
+    """Per horizon k: P(undesired within k) per sample of each run; the novelty alarms."""
     out: dict[int, list[np.ndarray]] = {k: [] for k in HORIZONS}
     novelty: list[np.ndarray] = []
     for k in HORIZONS:
-        fleet = FleetMonitor(model, len(runs), horizon=k, reference=reference)
+        fleet = FleetMonitor(
+            model, len(runs), horizon=k, reference=reference, undesired=[undesired]
+        )
         index = [RAW_COLUMNS.index(c) for c in fleet.columns]
         longest = max(len(r.t) for r in runs)
         p = [np.zeros(len(r.t)) for r in runs]
@@ -196,9 +205,30 @@ def baseline_alarms(runs: list[Run], r0: float, v0: float, hold: float) -> list[
     return out
 
 
+def persist(alarm: np.ndarray, m: int) -> np.ndarray:
+    """Alarms that have held for the last ``m`` samples."""
+    out = alarm.copy()
+    for s in range(1, m):
+        out[s:] &= alarm[:-s]
+        out[:s] = False
+    return out
+
+
+def monitor_alarms(pc, ps, nov, params, with_novelty):  # type: ignore[no-untyped-def]
+    kc, ks, tc, ts, m = params
+    return [
+        persist((c >= tc) | (s >= ts), m) | (n & with_novelty)
+        for c, s, n in zip(pc[kc], ps[ks], nov, strict=True)
+    ]
+
+
 def choose(candidates):  # type: ignore[no-untyped-def]
     """The candidate with the best validation detection under the false-alarm limit."""
-    ok = [(s.detection, -s.fa_per_10min, params) for params, s in candidates if s.fa_per_10min < FA_LIMIT]
+    ok = [
+        (s.detection, -s.fa_per_10min, params)
+        for params, s in candidates
+        if s.fa_per_10min < FA_LIMIT
+    ]
     if not ok:
         return min(candidates, key=lambda c: c[1].fa_per_10min)[0]
     return max(ok, key=lambda x: (x[0], x[1]))[2]
@@ -207,7 +237,7 @@ def choose(candidates):  # type: ignore[no-untyped-def]
 def describe(name: str, params: str, s: Score) -> str:
     lead = f"{np.median(s.leads):5.1f}" if s.leads else "   - "
     return (
-        f"{name:<16} {params:<28} {s.flagged:>3}/{s.failures:<3} {s.detection:6.1%}  "
+        f"{name:<16} {params:<34} {s.flagged:>3}/{s.failures:<3} {s.detection:6.1%}  "
         f"{lead} s   {s.fa_per_10min:5.2f}   {s.fa_clean_per_10min:5.2f}"
     )
 
@@ -226,9 +256,23 @@ def by_cause(runs: list[Run], alarms: list[np.ndarray]) -> dict[str, str]:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="small sets, to try the script")
+    parser.add_argument("--spec", choices=("default", "monitoring"), default="default")
+    parser.add_argument("--failure-window", type=float, default=1.0)
     args = parser.parse_args()
     n_train, n_val, n_test = (30, 20, 20) if args.quick else (120, 60, 120)
-    config = SimConfig(failure_rate=0.12, faults=FaultConfig(rate=0.5))
+    config = SimConfig(
+        failure_rate=0.12, failure_window=args.failure_window, faults=FaultConfig(rate=0.5)
+    )
+    spec = None
+    if args.spec == "monitoring":
+        base = navigation_spec()
+        extra = (
+            FeatureField("front_change", "net_change", ("laser_front",)),
+            FeatureField("min_change", "net_change", ("laser_min",)),
+            FeatureField("front_min", "min", ("laser_front",)),
+        )
+        spec = FeatureSpec(base.fields + extra, base.window)
+    print(f"feature spec {args.spec}, failure window {args.failure_window:g} s")
     start = time.perf_counter()
     print(f"date {date.today()}, {platform.machine()}, python {platform.python_version()}")
     train_runs, train = make_set(31, n_train, config)
@@ -237,29 +281,39 @@ def main() -> None:
     for name, rs in (("train", train_runs), ("validation", val_runs), ("test", test_runs)):
         failed = [r for r in rs if r.failed]
         minutes = sum(float(r.t[-1]) for r in rs) / 60
-        kinds = {c: sum(r.fault == c for r in failed) for c in ("laser", "runaway", "pusher", "blocker", "none")}
+        kinds = {
+            c: sum(r.fault == c for r in failed)
+            for c in ("laser", "runaway", "pusher", "blocker", "none")
+        }
         print(f"{name}: {len(rs)} runs, {minutes:.0f} min, {len(failed)} failures by cause {kinds}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = BehaviourModel(random_state=1).fit(train)
+        model = BehaviourModel(random_state=1, feature_spec=spec).fit(train)
     print(f"model: |Ψ| = {model.params_.n_states}, |ξ| = {model.map_.n_evidence}")
     reference = novelty_reference(model, train)
 
-    val_p, val_nov = monitor_scores(model, reference, val_runs)
-    test_p, test_nov = monitor_scores(model, reference, test_runs)
+    val_c, val_nov = monitor_scores(model, reference, val_runs, "collision")
+    val_s, _ = monitor_scores(model, reference, val_runs, "stuck")
+    test_c, test_nov = monitor_scores(model, reference, test_runs, "collision")
+    test_s, _ = monitor_scores(model, reference, test_runs, "stuck")
 
     results = {}
+    grid = list(itertools.product(HORIZONS, HORIZONS, THETAS_C, THETAS_S, (1, 3)))
     for name, with_novelty in (("monitor", False), ("monitor+novelty", True)):
-        cands = []
-        for k, theta in itertools.product(HORIZONS, THETAS):
-            alarms = [(p >= theta) | (n & with_novelty) for p, n in zip(val_p[k], val_nov, strict=True)]
-            cands.append(((k, theta), score(val_runs, alarms)))
-        k, theta = choose(cands)
-        alarms = [(p >= theta) | (n & with_novelty) for p, n in zip(test_p[k], test_nov, strict=True)]
-        results[name] = (f"k={k}, θ={theta}", score(test_runs, alarms), alarms)
+        cands = [
+            (params, score(val_runs, monitor_alarms(val_c, val_s, val_nov, params, with_novelty)))
+            for params in grid
+        ]
+        params = choose(cands)
+        alarms = monitor_alarms(test_c, test_s, test_nov, params, with_novelty)
+        kc, ks, tc, ts, m = params
+        label = f"c:k={kc},θ={tc} s:k={ks},θ={ts} m={m}"
+        results[name] = (label, score(test_runs, alarms), alarms)
     cands = []
     for r0, v0, hold in itertools.product(
-        (0.32, 0.35, 0.38, 0.4, 0.45, 0.5, 0.6, 0.7), (0.02, 0.05, 0.1), (0.0, 5.0, 10.0, 20.0, 30.0)
+        (0.32, 0.35, 0.38, 0.4, 0.45, 0.5, 0.6, 0.7),
+        (0.02, 0.05, 0.1),
+        (0.0, 5.0, 10.0, 20.0, 30.0),
     ):
         cands.append(((r0, v0, hold), score(val_runs, baseline_alarms(val_runs, r0, v0, hold))))
     r0, v0, hold = choose(cands)
@@ -268,7 +322,7 @@ def main() -> None:
     results["baseline"] = (f"r0={r0}{speed}", score(test_runs, alarms), alarms)
 
     print(f"\nheld-out test set: flagged >= {LEAD:g} s ahead within the last {WARN:g} s")
-    print(f"{'method':<16} {'parameters':<28} flagged  rate    lead     FA/10min  (fault-free)")
+    print(f"{'method':<16} {'parameters':<34} flagged  rate    lead     FA/10min  (fault-free)")
     for name, (params, s, _) in results.items():
         print(describe(name, params, s))
     print("\nflagged failures by cause (test)")
