@@ -303,7 +303,7 @@ def _report(rows: list[dict[str, Any]], info: dict[str, Any], workdir: Path) -> 
     local = {r["scale"]: r for r in rows if r["mode"] == "local"}
     print(
         f"{'mode':<11} {'data':>5} {'part.':>5} {'steps':>9} {'wall s/it':>9} {'CPU s/it':>8} "
-        f"{'CPU/1×':>7} {'peak MB':>8} {'EM +MB':>7} {'max |Δλ|':>9}"
+        f"{'CPU/1×':>7} {'peak MiB':>8} {'EM +MiB':>7} {'max |Δλ|':>9}"
     )
     for r in rows:
         steps = info["steps"] * r["scale"]
@@ -326,15 +326,15 @@ def _report(rows: list[dict[str, Any]], info: dict[str, Any], workdir: Path) -> 
             w = ", ".join(f"{x['peak_mb']:.0f} (+{x['growth_mb']:.0f})" for x in r["workers"])
             c = r["client"]
             print(
-                f"{'':<11} workers' peak MB {w}; client+scheduler peak {c['peak_mb']:.0f} MB "
+                f"{'':<11} workers' peak MiB {w}; client+scheduler peak {c['peak_mb']:.0f} MiB "
                 f"(+{c['growth_mb']:.0f}), CPU {c['cpu_seconds'] / r['iterations']:.3f} s/it"
             )
         if r["mode"] == "local":
             print(f"{'':<11} κ weights built in {r['weights_seconds']:.2f} s (not in s/it)")
     print(
         "wall/CPU s/it: per EM iteration (dask CPU: both workers); CPU/1×: CPU s/it per "
-        "default set of data; peak MB: max RSS of the process doing the E-step (dask: the "
-        "larger worker); EM +MB: that peak over its resident memory before EM; max |Δλ|: "
+        "default set of data; peak MiB: max RSS of the process doing the E-step (dask: the "
+        "larger worker); EM +MiB: that peak over its resident memory before EM; max |Δλ|: "
         "largest difference of δ, θ from the local run of the same size"
     )
     print(f"load average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")

@@ -192,8 +192,9 @@ def _where() -> str:
 
 
 def test_joblib_runs_on_the_cluster_inside_the_block(
-    thread_cluster: LocalCluster, no_env: None
+    thread_cluster: LocalCluster, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    monkeypatch.delenv(SCHEDULER_ENV, raising=False)
     with parallel_backend(thread_cluster.scheduler_address) as client:
         assert client is not None
         assert type(get_active_backend()[0]).__name__ == "DaskDistributedBackend"
@@ -201,6 +202,13 @@ def test_joblib_runs_on_the_cluster_inside_the_block(
     assert all("Dask" in name for name in names)  # the workers' threads, whatever n_jobs
     assert client.status == "closed"
     assert type(get_active_backend()[0]).__name__ == "LokyBackend"
+    monkeypatch.setenv(SCHEDULER_ENV, thread_cluster.scheduler_address)
+    with parallel_backend() as from_env:
+        assert from_env is not None
+        assert from_env.scheduler_info()["address"] == thread_cluster.scheduler_address
+    with parallel_backend("local") as forced_local:
+        assert forced_local is None
+        assert type(get_active_backend()[0]).__name__ == "LokyBackend"
 
 
 @pytest.fixture(scope="module")

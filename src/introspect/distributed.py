@@ -127,7 +127,9 @@ def _probe(address: str, timeout: float) -> None:
         pass
 
 
-def connect_scheduler(address: str, *, timeout: float = DEFAULT_TIMEOUT) -> Client:
+def connect_scheduler(
+    address: str, *, timeout: float = DEFAULT_TIMEOUT, origin: str | None = None
+) -> Client:
     """A ``distributed.Client`` connected to the scheduler at ``address``.
 
     Parameters
@@ -137,6 +139,9 @@ def connect_scheduler(address: str, *, timeout: float = DEFAULT_TIMEOUT) -> Clie
         in-process ``inproc://`` address.
     timeout : float
         Seconds to wait for the scheduler.
+    origin : str, optional
+        Where the address came from (``"--scheduler"``, ``"INTROSPECT_SCHEDULER"``), for
+        the error message.
 
     Returns
     -------
@@ -156,9 +161,7 @@ def connect_scheduler(address: str, *, timeout: float = DEFAULT_TIMEOUT) -> Clie
         raise ConfigError(
             f"running on the Dask scheduler {address!r} needs dask and distributed. {_INSTALL_HINT}"
         ) from err
-    origin = (
-        f" (from {SCHEDULER_ENV})" if os.environ.get(SCHEDULER_ENV, "").strip() == address else ""
-    )
+    origin = "" if origin is None else f" (from {origin})"
     fix = (
         "Start one with `dask scheduler` and workers with `dask worker ADDRESS`, check "
         f"the address, or unset {SCHEDULER_ENV} / pass --scheduler local to run on local "
@@ -228,7 +231,7 @@ def parallel_backend(
 
     Examples
     --------
-    >>> with parallel_backend("tcp://10.0.0.5:8786"):  # doctest: +SKIP
+    >>> with parallel_backend("tcp://scheduler.example:8786"):  # doctest: +SKIP
     ...     result = evaluate(runs, folds=5, seeds=range(20), sizes=(15, 20, 25, 30))
     """
     from joblib import parallel_config
@@ -238,7 +241,8 @@ def parallel_backend(
     if address is None:
         yield None
         return
-    client = connect_scheduler(address, timeout=timeout)
+    origin = SCHEDULER_ENV if scheduler is None else None
+    client = connect_scheduler(address, timeout=timeout, origin=origin)
     with client, parallel_config(backend="dask", client=client):
         yield client
 
