@@ -485,6 +485,8 @@ def test_bad_partitions_are_input_errors(tmp_path: Path, client: Client) -> None
         baum_welch_partitioned(params, [good, missing_key])
     with pytest.raises(InputError, match=r"partition 1 .*bad\.npz.*needs the arrays X and lengths"):
         baum_welch_partitioned(params, [good, missing_key], client=client)
+    with pytest.raises(InputError, match=r"partition 1 .*bad\.npz.*needs the arrays X and lengths"):
+        baum_welch_partitioned(params, [good, missing_key], client=client, persist=True)
     with pytest.raises(InputError, match="no such partition file"):
         load_partition(tmp_path / "absent.npz")
     (tmp_path / "x.csv").write_text("X\n1\n")

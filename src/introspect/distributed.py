@@ -802,6 +802,14 @@ def _describe(source: object) -> str:
     return getattr(source, "__name__", type(source).__name__)
 
 
+def _load_task(source: object, index: int, description: str) -> HistoryPartition:
+    """Load one partition to keep on a worker (``persist=True``)."""
+    try:
+        return load_partition(source)
+    except IntrospectError as err:
+        raise type(err)(f"partition {index} ({description}): {err}") from err
+
+
 def _partition_task(
     params: HMMParams,
     source: object,
@@ -928,7 +936,8 @@ class _DaskMap:
             for i, future in zip(in_memory, futures, strict=True):
                 resolved[i] = future
         if persist:
-            loads = [dask.delayed(load_partition, pure=False)(s) for s in resolved]
+            load = dask.delayed(_load_task, pure=False)
+            loads = [load(s, i, self.descriptions[i]) for i, s in enumerate(resolved)]
             resolved = list(self.client.compute(loads))
         self.sources = resolved
 
