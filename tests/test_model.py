@@ -151,3 +151,12 @@ def test_nan_in_model_file_is_refused(tmp_path: Path, default_model: BehaviourMo
 def test_unfitted_model() -> None:
     with pytest.raises(NotFittedError):
         BehaviourModel().explain(None)  # type: ignore[arg-type]
+
+
+def test_partitioned_em_equals_one_piece(default_set: Trajectories) -> None:
+    runs = default_set.subset(range(8))
+    whole = BehaviourModel(map_dim=12, random_state=5).fit(runs)
+    parts = BehaviourModel(map_dim=12, random_state=5, em_partition_steps=600).fit(runs)
+    assert parts.n_iter_ == whole.n_iter_
+    np.testing.assert_allclose(parts.params_.transmat, whole.params_.transmat, atol=1e-12)
+    np.testing.assert_allclose(parts.params_.emissionprob, whole.params_.emissionprob, atol=1e-12)

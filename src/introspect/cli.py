@@ -213,6 +213,7 @@ def _int_list(text: str) -> list[int]:
 
 def _cmd_evaluate(args: argparse.Namespace, ui: _Ui) -> int:
     from .config import load_config
+    from .distributed import parallel_backend
     from .evaluate import METHODS, evaluate, merge_results
     from .report.results_io import save_results
 
@@ -222,7 +223,7 @@ def _cmd_evaluate(args: argparse.Namespace, ui: _Ui) -> int:
     seeds = list(range(args.seeds))
     params = {**config.model, "feature_spec": config.feature_spec}
     results = []
-    with ui.progress() as progress:
+    with parallel_backend(args.scheduler), ui.progress() as progress:
         if args.baselines:
             baselines = tuple(m for m in METHODS if m != "introspect")
             results.append(
@@ -444,6 +445,13 @@ def _parser() -> argparse.ArgumentParser:
         "--no-baselines", dest="baselines", action="store_false", help="skip the baselines"
     )
     p.add_argument("--jobs", type=int, default=-1, help="worker processes (default: all cores)")
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run folds and sweeps on the Dask scheduler at ADDRESS (tcp://host:8786); "
+        "default: $INTROSPECT_SCHEDULER, else local processes; 'local' forces local",
+    )
     p.add_argument("--config", type=Path, default=None, help="TOML configuration file")
     p.set_defaults(run=_cmd_evaluate)
 

@@ -56,6 +56,7 @@ MODEL_KEYS: dict[str, type | tuple[type, ...]] = {
     "tol": (int, float),
     "evidence": str,
     "n_evidence": int,
+    "em_partition_steps": int,
     "random_state": int,
 }
 """Settings of ``[model]`` and their types (the keyword arguments of ``BehaviourModel``)."""

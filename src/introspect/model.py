@@ -28,7 +28,7 @@ from .codebook import (
 )
 from .errors import ConfigError, NotFittedError
 from .features import FeatureExtractor, FeatureSpec, Ladders
-from .hmm import HMMParams, baum_welch, decode, posteriors
+from .hmm import EMResult, HMMParams, baum_welch, decode, posteriors
 from .labels import NOMARK, LabelSet
 from .som import EvidenceMap, KohonenMap
 from .trajectories import Trajectories
@@ -152,6 +152,10 @@ class BehaviourModel:
         ``n_evidence`` clusters (the evaluation's baseline (b)).
     n_evidence : int or None
         Number of k-means clusters; only with ``evidence="kmeans"``.
+    em_partition_steps : int or None
+        Run EM over partitions of at most this many steps, one at a time, so EM's memory
+        is bounded by a partition, not the data (:mod:`introspect.distributed`); the
+        result equals the one-piece EM to rounding. None: one piece.
     random_state : int or None
         Seed of every random choice.
 
@@ -192,6 +196,7 @@ class BehaviourModel:
         tol: float = 1e-4,
         evidence: str = "map",
         n_evidence: int | None = None,
+        em_partition_steps: int | None = None,
         random_state: int | None = None,
     ) -> None:
         self.feature_spec = feature_spec
@@ -209,6 +214,7 @@ class BehaviourModel:
         self.tol = tol
         self.evidence = evidence
         self.n_evidence = n_evidence
+        self.em_partition_steps = em_partition_steps
         self.random_state = random_state
 
     def get_params(self) -> dict[str, Any]:
@@ -229,6 +235,7 @@ class BehaviourModel:
             "tol": self.tol,
             "evidence": self.evidence,
             "n_evidence": self.n_evidence,
+            "em_partition_steps": self.em_partition_steps,
             "random_state": self.random_state,
         }
 
@@ -280,15 +287,6 @@ class BehaviourModel:
         lap("code book")
 
         X, lengths = wrap_histories(evidence, ladders.lengths, self.map_.n_evidence)
-        weights = None
-        if self.kappa < 1:
-            weights = label_evidence_weights(
-                ladders.labels,
-                ladders.lengths,
-                self.state_space_.ab,
-                self.kappa,
-                self.label_set_.index(NOMARK),
-            )
         initial = HMMParams(
             self.state_space_.startprob, self.state_space_.transmat, self.state_space_.emissionprob
         )
@@ -299,15 +297,24 @@ class BehaviourModel:
             def em_progress(iteration: int, log_likelihood: float) -> None:
                 report("em", iteration, self.max_iter, {"log_likelihood": log_likelihood})
 
-        result = baum_welch(
-            initial,
-            X,
-            lengths,
-            weights=weights,
-            max_iter=self.max_iter,
-            tol=self.tol,
-            progress=em_progress,
-        )
+        nomark = self.label_set_.index(NOMARK)
+        if self.em_partition_steps is None:
+            weights = None
+            if self.kappa < 1:
+                weights = label_evidence_weights(
+                    ladders.labels, ladders.lengths, self.state_space_.ab, self.kappa, nomark
+                )
+            result = baum_welch(
+                initial,
+                X,
+                lengths,
+                weights=weights,
+                max_iter=self.max_iter,
+                tol=self.tol,
+                progress=em_progress,
+            )
+        else:
+            result = self._partitioned_em(initial, X, lengths, ladders, nomark, em_progress)
         self.params_ = self._floored(result.params)
         self.log_likelihoods_ = tuple(float(v) for v in result.log_likelihoods)
         self.n_iter_ = int(result.n_iter)
@@ -317,6 +324,39 @@ class BehaviourModel:
         lap("em")
         self.timings_ = timings
         return self
+
+    def _partitioned_em(
+        self,
+        initial: HMMParams,
+        X: IntArray,
+        lengths: IntArray,
+        ladders: Ladders,
+        nomark: int,
+        progress: Callable[[int, float], None] | None,
+    ) -> EMResult:
+        from .distributed import (
+            LabelEvidence,
+            baum_welch_partitioned,
+            split_histories,
+            wrap_labels,
+        )
+
+        if self.em_partition_steps is None or self.em_partition_steps < 1:
+            raise ConfigError("em_partition_steps must be a positive number of steps")
+        evidence = None
+        labels = None
+        if self.kappa < 1:
+            evidence = LabelEvidence(self.state_space_.ab, self.kappa, nomark)
+            labels = wrap_labels(ladders.labels, ladders.lengths, nomark)
+        parts = split_histories(X, lengths, labels=labels, max_steps=self.em_partition_steps)
+        return baum_welch_partitioned(
+            initial,
+            parts,
+            weights=evidence,
+            max_iter=self.max_iter,
+            tol=self.tol,
+            progress=progress,
+        )
 
     def _fit_map(self, vectors: FloatArray, progress: Progress | None) -> EvidenceMap:
         som = KohonenMap(

@@ -708,9 +708,10 @@ class FleetMonitor:
     novelty_window : int
         Windows averaged in the recent log-likelihood (default 25 = 5 s at 5 Hz).
     reference : Trajectories or NoveltyReference, optional
-        Where the novelty reference comes from: runs (the training runs, computed here),
-        a stored :class:`NoveltyReference`, or, if None, 200 histories drawn from the
-        model (see :func:`model_novelty_reference`).
+        Where the novelty reference comes from: runs (computed here; runs held out
+        from training calibrate the alarm best, since the training runs' likelihood is
+        in-sample), a stored :class:`NoveltyReference`, or, if None, 200 histories
+        drawn from the model (see :func:`model_novelty_reference`).
     alarm_quantile : float
         The novelty alarm fires below this quantile of the reference (default 0.001).
     failure_threshold : float
