@@ -29,6 +29,10 @@ def test_simulate_writes_a_valid_log_and_the_same_bytes_for_the_same_seed(
     assert runs.has_truth
     assert main(["simulate", "--runs", "6", "--seed", "4", "--jobs", "1", "-q",
                  "--out", str(tmp_path / "again.csv")]) == 0  # fmt: skip
+    assert main(["simulate", "--runs", "6", "--seed", "4", "--jobs", "2", "-q",
+                 "--out", str(tmp_path / "again.parquet")]) == 0  # fmt: skip
+    # same seed, same bytes, whatever the number of workers
+    assert (tmp_path / "again.parquet").read_bytes() == (workspace / "nav.parquet").read_bytes()
     csv = pd.read_csv(tmp_path / "again.csv", keep_default_na=False)
     parquet = pd.read_parquet(workspace / "nav.parquet")
     pd.testing.assert_frame_equal(
