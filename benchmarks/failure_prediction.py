@@ -73,6 +73,7 @@ class Run:
     raw: np.ndarray
     outcome: str
     fault: str
+    onset: float
 
     @property
     def failed(self) -> bool:
@@ -88,7 +89,8 @@ def make_set(seed: int, n: int, config: SimConfig) -> tuple[list[Run], Trajector
         delayed(generate_run)(i, seed, config) for i in range(n)
     )
     runs = [
-        Run(r.trajectory.id, r.trajectory.t, r.trajectory.raw, r.outcome, r.fault) for r in results
+        Run(r.trajectory.id, r.trajectory.t, r.trajectory.raw, r.outcome, r.fault, r.fault_onset)
+        for r in results
     ]
     from introspect.labels import NAVIGATION_LABELS
 
@@ -276,7 +278,7 @@ def main() -> None:
     start = time.perf_counter()
     print(f"date {date.today()}, {platform.machine()}, python {platform.python_version()}")
     train_runs, train = make_set(31, n_train, config)
-    val_runs, _ = make_set(32, n_val, config)
+    val_runs, validation = make_set(32, n_val, config)
     test_runs, _ = make_set(33, n_test, config)
     for name, rs in (("train", train_runs), ("validation", val_runs), ("test", test_runs)):
         failed = [r for r in rs if r.failed]
@@ -286,11 +288,23 @@ def main() -> None:
             for c in ("laser", "runaway", "pusher", "blocker", "none")
         }
         print(f"{name}: {len(rs)} runs, {minutes:.0f} min, {len(failed)} failures by cause {kinds}")
+    lags = {
+        c: np.median([r.t_fail - r.onset for r in test_runs if r.failed and r.fault == c])
+        for c in ("laser", "runaway", "pusher", "blocker")
+        if any(r.failed and r.fault == c for r in test_runs)
+    }
+    print(
+        "test: median seconds from fault onset to failure",
+        {c: round(float(v), 1) for c, v in lags.items()},
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = BehaviourModel(random_state=1, feature_spec=spec).fit(train)
     print(f"model: |Ψ| = {model.params_.n_states}, |ξ| = {model.map_.n_evidence}")
-    reference = novelty_reference(model, train)
+    # the novelty reference from held-out runs: the training runs' likelihood is in-sample
+    # and so optimistic (measured: 2.65 novelty alarms per 10 min of fault-free test
+    # running with the training runs as reference, 0.38 with held-out ones)
+    reference = novelty_reference(model, validation)
 
     val_c, val_nov = monitor_scores(model, reference, val_runs, "collision")
     val_s, _ = monitor_scores(model, reference, val_runs, "stuck")
@@ -328,6 +342,16 @@ def main() -> None:
     print("\nflagged failures by cause (test)")
     for name, (_, _, alarms) in results.items():
         print(f"  {name:<16} {by_cause(test_runs, alarms)}")
+    print("\ntrade-off on the test set (descriptive, not chosen on it): flagged / FA per 10 min")
+    for theta in (0.05, 0.1, 0.2, 0.3, 0.5):
+        alarms = monitor_alarms(test_c, test_s, test_nov, (10, 10, theta, theta, 1), False)
+        s = score(test_runs, alarms)
+        print(
+            f"  monitor  P(undesired, k=10) >= {theta:<5} {s.detection:6.1%}  {s.fa_per_10min:6.2f}"
+        )
+    for r0 in (0.35, 0.4, 0.5, 0.6, 0.8):
+        s = score(test_runs, baseline_alarms(test_runs, r0, 0.05, 0.0))
+        print(f"  baseline laser_min < {r0:<12} {s.detection:6.1%}  {s.fa_per_10min:6.2f}")
     print(f"\n{time.perf_counter() - start:.0f} s")
 
 
