@@ -13,7 +13,8 @@ EXPECTED = {
     "__version__", "baum_welch", "build_state_space", "decode", "evaluate", "is_bag",
     "load_config", "load_logs", "load_model", "navigation_spec", "posteriors", "read_bag",
     "save_model", "score", "select_peaks", "summarise_scan", "trajectories_from_frame",
-    "write_logs",
+    "write_logs", "Belief", "FleetBeliefs", "FleetMonitor", "Monitor", "NoveltyReference",
+    "novelty_reference",
 }  # fmt: skip
 
 

@@ -29,6 +29,14 @@ from .labels import NAVIGATION_LABELS, NOMARK, LabelSet
 from .logs import load_logs, trajectories_from_frame, write_logs
 from .model import BehaviourModel, Explanation
 from .modelfile import load_model, save_model
+from .monitor import (
+    Belief,
+    FleetBeliefs,
+    FleetMonitor,
+    Monitor,
+    NoveltyReference,
+    novelty_reference,
+)
 from .rosbag import BagTopics, is_bag, read_bag
 from .scan import SCAN_VARIABLES, summarise_scan
 from .som import EvidenceMap, KohonenMap, select_peaks
@@ -40,6 +48,7 @@ __all__ = [
     "SCAN_VARIABLES",
     "BagTopics",
     "BehaviourModel",
+    "Belief",
     "Config",
     "ConfigError",
     "ConvergenceWarning",
@@ -50,6 +59,8 @@ __all__ = [
     "FeatureExtractor",
     "FeatureField",
     "FeatureSpec",
+    "FleetBeliefs",
+    "FleetMonitor",
     "HMMParams",
     "InputError",
     "IntrospectError",
@@ -59,7 +70,9 @@ __all__ = [
     "Ladders",
     "ModelError",
     "ModelFileError",
+    "Monitor",
     "NotFittedError",
+    "NoveltyReference",
     "StateSpace",
     "Trajectories",
     "Trajectory",
@@ -73,6 +86,7 @@ __all__ = [
     "load_logs",
     "load_model",
     "navigation_spec",
+    "novelty_reference",
     "posteriors",
     "read_bag",
     "save_model",

@@ -223,6 +223,7 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
     from .logs import load_logs
     from .modelfile import load_model
     from .monitor import Monitor, NoveltyReference, model_novelty_reference, novelty_reference
+    from .rosbag import is_bag, read_bag
 
     try:
         model = load_model(args.model)
@@ -256,7 +257,10 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
         session = _Session(make, ui)
         if args.input == "-":
             return _stream(session, columns, stdin if stdin is not None else sys.stdin, ui)
-        runs = load_logs(args.input, label_set=model.label_set_, rate_hz=args.rate)
+        if is_bag(Path(args.input)):
+            runs = read_bag(args.input, label_set=model.label_set_, rate_hz=args.rate)
+        else:
+            runs = load_logs(args.input, label_set=model.label_set_, rate_hz=args.rate)
         return _replay(session, columns, runs, args.realtime, ui)
     except IntrospectError as err:
         _error(ui, f"error: {err}")
