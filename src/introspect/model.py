@@ -132,7 +132,8 @@ class BehaviourModel:
     shuffle_every : int
         Reshuffle the training order once every this many passes.
     peak_exponent : float
-        ν in the peak radius ⌈(H/C)^ν⌉ (1 = the paper).
+        ν in the peak radius ⌈(H/C)^ν⌉ (1 = the paper; 0.5 by default, measured in
+        docs/decisions.md).
     rho : float
         State-splitting angle threshold, degrees.
     split : bool
@@ -186,7 +187,7 @@ class BehaviourModel:
         map_passes: int = 10,
         min_angle: float | None = None,
         shuffle_every: int = 5,
-        peak_exponent: float = 1.0,
+        peak_exponent: float = 0.5,
         rho: float = 40.0,
         split: bool = True,
         epsilon: float = 0.01,
