@@ -40,7 +40,7 @@ from rosbags.typesys import Stores, get_typestore
 from .errors import ConfigError, DataWarning, InputError
 from .labels import NAVIGATION_LABELS, NOMARK, LabelSet
 from .logs import regular_grid, trajectories_from_frame
-from .scan import SCAN_VARIABLES, summarise_scan
+from .scan import POSE_VARIABLES, SCAN_VARIABLES, summarise_scan
 from .trajectories import Trajectories, Trajectory
 
 __all__ = [
@@ -75,18 +75,6 @@ BoolArray = npt.NDArray[np.bool_]
 StrArray = npt.NDArray[np.str_]
 PathLike = str | os.PathLike[str]
 
-POSE_VARIABLES: tuple[str, ...] = (
-    "x",
-    "y",
-    "theta",
-    "vx",
-    "vy",
-    "omega",
-    "dist",
-    "goal_dist",
-    "goal_bearing",
-)
-"""The variables computed from odometry and the goal, in the navigation task's order."""
 
 BAG_VARIABLES: tuple[str, ...] = (*POSE_VARIABLES, *SCAN_VARIABLES)
 """The 16 raw columns :func:`read_bag` produces, in order (design §2)."""

@@ -18,7 +18,20 @@ import numpy.typing as npt
 
 from .errors import InputError
 
-__all__ = ["SCAN_VARIABLES", "summarise_scan"]
+__all__ = ["NAVIGATION_VARIABLES", "POSE_VARIABLES", "SCAN_VARIABLES", "summarise_scan"]
+
+POSE_VARIABLES: tuple[str, ...] = (
+    "x",
+    "y",
+    "theta",
+    "vx",
+    "vy",
+    "omega",
+    "dist",
+    "goal_dist",
+    "goal_bearing",
+)
+"""The navigation task's variables from odometry and the goal, in the task's order."""
 
 ANGLE_TOLERANCE = 1e-6
 """Radians within which a beam counts as lying on a sector edge."""
@@ -33,6 +46,9 @@ SCAN_VARIABLES: tuple[str, ...] = (
     "gaps",
 )
 """Names of the laser summary variables, in the order :func:`summarise_scan` returns them."""
+
+NAVIGATION_VARIABLES: tuple[str, ...] = (*POSE_VARIABLES, *SCAN_VARIABLES)
+"""The 16 raw variables of the navigation task (design §2), in order."""
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]

@@ -24,7 +24,7 @@ import pandas as pd
 
 from ..errors import ConfigError, InputError
 from ..labels import NAVIGATION_LABELS, NOMARK
-from ..scan import SCAN_VARIABLES, summarise_scan
+from ..scan import NAVIGATION_VARIABLES, SCAN_VARIABLES, summarise_scan
 from ..trajectories import Trajectories, Trajectory
 from .controller import Controller, ControllerConfig
 from .faults import FaultConfig, degrade_scan, move_person, runaway_velocity, spawn_person
@@ -45,18 +45,7 @@ __all__ = [
 
 FloatArray = npt.NDArray[np.float64]
 
-RAW_COLUMNS: tuple[str, ...] = (
-    "x",
-    "y",
-    "theta",
-    "vx",
-    "vy",
-    "omega",
-    "dist",
-    "goal_dist",
-    "goal_bearing",
-    *SCAN_VARIABLES,
-)
+RAW_COLUMNS: tuple[str, ...] = NAVIGATION_VARIABLES
 """The 16 raw variables the simulator records, in order."""
 
 BEHAVIOURS: tuple[str, ...] = (
