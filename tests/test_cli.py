@@ -98,3 +98,17 @@ def test_help_has_examples(capsys: pytest.CaptureFixture[str]) -> None:
             main([command, "--help"])
         assert exit_info.value.code == 0
         assert re.search(r"examples?: introspect", capsys.readouterr().out)
+
+
+def test_evaluate_writes_a_results_folder(workspace: Path, tmp_path: Path) -> None:
+    from introspect.report import load_results
+
+    out = tmp_path / "results"
+    code = main(["evaluate", str(workspace / "nav.parquet"), "--folds", "2", "--sizes", "8",
+                 "--jobs", "1", "-q", "--out", str(out)])  # fmt: skip
+    assert code == 0
+    result = load_results(out)
+    methods = set(result.table["method"])
+    assert methods == {"introspect", "paper", "no_split", "kmeans", "gaussian_hmm", "ceiling"}
+    assert len(result.table) == 2 * len(methods)  # one row per method and fold
+    assert result.table["accuracy"].between(0, 1).all()

@@ -8,6 +8,7 @@ prints it as one line on stderr with exit code 2; warnings are shown as
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
 import warnings
@@ -222,36 +223,26 @@ def _cmd_evaluate(args: argparse.Namespace, ui: _Ui) -> int:
     splitting = {"both": (True, False), "on": (True,), "off": (False,)}[args.splitting]
     seeds = list(range(args.seeds))
     params = {**config.model, "feature_spec": config.feature_spec}
+    plan: list[tuple[str, list[int], tuple[bool, ...], tuple[str, ...]]] = []
+    if args.baselines:
+        size = args.sizes[0] if len(args.sizes) == 1 else args.default_size
+        plan.append(("baselines", [size], (True,), METHODS))
+    if len(args.sizes) > 1 or splitting != (True,) or not args.baselines:
+        plan.append(("sweep", args.sizes, splitting, ("introspect",)))
     results = []
     with parallel_backend(args.scheduler), ui.progress() as progress:
-        if args.baselines:
-            baselines = tuple(m for m in METHODS if m != "introspect")
+        for stage, sizes, split_settings, methods in plan:
             results.append(
                 evaluate(
                     runs,
                     folds=args.folds,
                     seeds=seeds,
-                    sizes=[args.sizes[0] if len(args.sizes) == 1 else args.default_size],
-                    splitting=(True,),
-                    methods=("introspect", *baselines),
+                    sizes=sizes,
+                    splitting=split_settings,
+                    methods=methods,
                     params=params,
                     n_jobs=args.jobs,
-                    progress=lambda d, t: progress("baselines", d, t, {}),
-                )
-            )
-        sweep = len(args.sizes) > 1 or splitting != (True,) or not args.baselines
-        if sweep:
-            results.append(
-                evaluate(
-                    runs,
-                    folds=args.folds,
-                    seeds=seeds,
-                    sizes=args.sizes,
-                    splitting=splitting,
-                    methods=("introspect",),
-                    params=params,
-                    n_jobs=args.jobs,
-                    progress=lambda d, t: progress("sweep", d, t, {}),
+                    progress=functools.partial(_stage_progress, progress, stage),
                 )
             )
     result = merge_results(results)
@@ -259,6 +250,12 @@ def _cmd_evaluate(args: argparse.Namespace, ui: _Ui) -> int:
     ui.table(_summary_table(result.summary()))
     ui.info(f"results written to {args.out}")
     return 0
+
+
+def _stage_progress(
+    progress: Callable[[str, int, int, dict[str, Any]], None], stage: str, done: int, total: int
+) -> None:
+    progress(stage, done, total, {})
 
 
 def _summary_table(summary: Any) -> Table:
