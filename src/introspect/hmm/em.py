@@ -117,6 +117,10 @@ def _expected_counts(
     return log_probs, params.transmat * trans_t.T, np.ascontiguousarray(obs_t.T)
 
 
+PROBABILITY_FLOOR = 1e-150
+"""The smallest positive probability EM keeps in δ and θ (see :func:`_normalise_rows`)."""
+
+
 def _normalise_rows(counts: FloatArray, previous: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Rows of ``counts`` normalised; rows with no mass keep ``previous``. Zeros stay zero."""
     mass = counts.sum(axis=1)
@@ -126,6 +130,14 @@ def _normalise_rows(counts: FloatArray, previous: FloatArray) -> tuple[FloatArra
     # Structural zeros: their counts are exactly zero already (ξ carries the factor
     # A(i, j); γ_t(s) is zero where θ_s(e_t) is); this keeps it so by construction.
     out[previous == 0.0] = 0.0
+    # EM drives unused entries towards 0 through subnormal numbers (< 2.2e-308), and
+    # arithmetic on subnormals is 10-100x slower: on a fitted navigation model one
+    # iteration took 25x longer. Raise positive entries to PROBABILITY_FLOOR (still
+    # possible, never structural zeros) and renormalise; rows move by < N * 1e-150.
+    tiny = (out > 0.0) & (out < PROBABILITY_FLOOR)
+    if tiny.any():
+        out[tiny] = PROBABILITY_FLOOR
+        out /= out.sum(axis=1, keepdims=True)
     return out, mass
 
 
