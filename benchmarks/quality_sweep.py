@@ -38,6 +38,7 @@ from introspect.codebook import (
     wrap_histories,
 )
 from introspect.errors import ConfigError
+from introspect.evaluate import EvaluationResult, evaluate
 from introspect.features import (
     AGGREGATIONS,
     FeatureExtractor,
@@ -337,8 +338,8 @@ class TunedModel(BehaviourModel):
             )
             som.fit(ladders.vectors)
             self.map_ = (
-                som.map_ if self.classify == "peak" else CellEvidence(som.map_, self.classify)
-            )  # type: ignore[assignment]
+                som.map_ if self.classify == "peak" else CellEvidence(som.map_, self.classify)  # type: ignore[assignment]
+            )
         evidence = self.map_.classify(ladders.vectors)
         n_labels = len(self.label_set_.all)
         counts = code_book_counts(evidence, ladders.labels, self.map_.n_evidence, n_labels)
@@ -406,9 +407,9 @@ def _tuned_task(*args: Any) -> list[dict[str, Any]]:
     # BehaviourModel (every method of the task is built from the same parameters).
     evaluation = importlib.import_module("introspect.evaluate")
     install_aggregations()
-    original = evaluation.__dict__.get("_original_run_task", evaluation._run_task)
-    evaluation.BehaviourModel = TunedModel  # type: ignore[misc]
-    return original(*args)  # type: ignore[no-any-return]
+    original = evaluation.__dict__.get("_original_run_task", evaluation.__dict__["_run_task"])
+    setattr(evaluation, "BehaviourModel", TunedModel)  # noqa: B010
+    return original(*args)
 
 
 def run(
@@ -422,10 +423,10 @@ def run(
     splitting: Sequence[bool] = (True,),
     tuned: bool = True,
     n_jobs: int = 2,
-) -> ev.EvaluationResult:
+) -> EvaluationResult:
     """``evaluate`` with ``TunedModel`` (``tuned=True``) or the library's own model."""
     if not tuned:
-        return ev.evaluate(
+        return evaluate(
             runs,
             folds=folds,
             seeds=seeds,
@@ -435,11 +436,11 @@ def run(
             params=dict(params),
             n_jobs=n_jobs,
         )
-    original = ev._run_task
-    ev._original_run_task = original  # type: ignore[attr-defined]
-    ev._run_task = _tuned_task  # type: ignore[assignment]
+    original = ev.__dict__["_run_task"]
+    setattr(ev, "_original_run_task", original)  # noqa: B010
+    setattr(ev, "_run_task", _tuned_task)  # noqa: B010
     try:
-        return ev.evaluate(
+        return evaluate(
             runs,
             folds=folds,
             seeds=seeds,
@@ -450,7 +451,7 @@ def run(
             n_jobs=n_jobs,
         )
     finally:
-        ev._run_task = original  # type: ignore[assignment]
+        setattr(ev, "_run_task", original)  # noqa: B010
 
 
 COLUMNS = [
@@ -463,7 +464,7 @@ COLUMNS = [
 ]
 
 
-def tidy(result: ev.EvaluationResult, name: str) -> pd.DataFrame:
+def tidy(result: EvaluationResult, name: str) -> pd.DataFrame:
     s = result.summary()
     out = pd.DataFrame(
         {"setting": name, "method": s["method"], "map_dim": s["map_dim"], "split": s["split"]}
