@@ -79,13 +79,14 @@ ENDED = END
 IMPOSSIBLE_LOG_LIKELIHOOD = float(np.log(_kernels.TINY))
 """Log-likelihood (about -708.4) counted for a window the model finds impossible."""
 
-UNDERFLOW_GUARD = 1e-150
-"""Transition probabilities and belief entries below this are taken as 0 by the filter.
+UNDERFLOW_GUARD = _kernels.UNDERFLOW_GUARD
+"""Transition probabilities below this are taken as 0 by the filter, as belief entries are.
 
 Products of two such numbers fall into the subnormal range, where arithmetic is many
 times slower (measured: the ``(1000, 50)`` filter step 4.4 times slower on a fitted
 model, whose δ holds hundreds of entries below 1e-150). Dropping them changes the
-belief by less than 1e-140, far below the 1e-10 agreement with batch filtering.
+belief by less than 1e-140, far below the 1e-10 agreement with batch filtering. The
+filter kernels flush belief entries below the same value themselves.
 """
 
 DEFAULT_Z_MAX = 5.0
@@ -1076,7 +1077,6 @@ class FleetMonitor:
             bad = ~np.isfinite(log_norm)
             if bad.any():
                 new[bad], log_norm[bad] = self._reset_rows(frames[bad])
-            new[new < UNDERFLOW_GUARD] = 0.0
             self._beliefs[ready] = new
             self._log_likelihood[ready] += log_norm
             slot = self._windows[ready] % self.novelty_window
@@ -1116,6 +1116,7 @@ class FleetMonitor:
         rows = self._reset_prior[None, :] * frames
         norm = rows.sum(axis=1, keepdims=True)
         rows = np.where(norm > 0.0, rows / np.where(norm > 0.0, norm, 1.0), self._reset_prior)
+        rows[rows < UNDERFLOW_GUARD] = 0.0
         return rows, np.full(frames.shape[0], IMPOSSIBLE_LOG_LIKELIHOOD)
 
     def _report(

@@ -196,6 +196,51 @@ def test_long_history_does_not_underflow() -> None:
     assert vit <= log_prob
 
 
+def _log_space_posteriors(
+    startprob: np.ndarray, transmat: np.ndarray, frameprob: np.ndarray
+) -> tuple[float, np.ndarray]:
+    """Log-space forward-backward (logsumexp), an independent reference with no scaling."""
+    from scipy.special import logsumexp
+
+    with np.errstate(divide="ignore"):
+        la, lt, lf = np.log(startprob), np.log(transmat), np.log(frameprob)
+    n_steps, n_states = frameprob.shape
+    fwd = np.empty((n_steps, n_states))
+    bwd = np.zeros((n_steps, n_states))
+    fwd[0] = la + lf[0]
+    for t in range(1, n_steps):
+        fwd[t] = logsumexp(fwd[t - 1][:, None] + lt, axis=0) + lf[t]
+    for t in range(n_steps - 2, -1, -1):
+        bwd[t] = logsumexp(lt + (lf[t + 1] + bwd[t + 1])[None, :], axis=1)
+    log_prob = float(logsumexp(fwd[-1]))
+    return log_prob, np.exp(fwd + bwd - log_prob)
+
+
+def test_underflow_guard_flushes_implausible_states_without_changing_results() -> None:
+    # State 2 explains the evidence 1e-200 times worse than the others: its belief would
+    # sink into the subnormal range within a few steps, and the kernels flush it to 0.
+    rng = np.random.default_rng(11)
+    params = random_params(rng, 4, 3)
+    frameprob = rng.random((400, 4)) + 0.1
+    frameprob[:, 2] *= 1e-200
+    log_prob, filtered, smoothed = k.posteriors(params.startprob, params.transmat, frameprob)
+    reference_lp, reference_smoothed = _log_space_posteriors(
+        params.startprob, params.transmat, frameprob
+    )
+    for lattice in (filtered, smoothed):
+        assert not np.any((lattice > 0.0) & (lattice < k.UNDERFLOW_GUARD))
+    assert np.all(filtered[1:, 2] == 0.0)  # the guard did act
+    np.testing.assert_allclose(log_prob, reference_lp, rtol=1e-12)
+    np.testing.assert_allclose(smoothed, reference_smoothed, atol=1e-12)
+    lp_stats, trans_counts, _, gamma = k.sufficient_statistics(
+        params.startprob, params.transmat, frameprob, rng.integers(0, 3, 400), 3
+    )
+    assert lp_stats == log_prob
+    np.testing.assert_allclose(gamma, reference_smoothed, atol=1e-12)
+    assert np.all(np.isfinite(trans_counts))
+    np.testing.assert_allclose(trans_counts.sum(), 399.0, rtol=1e-12)
+
+
 # --------------------------------------------------------------------------- properties
 
 

@@ -21,6 +21,15 @@ the one-step predictive probability and ``c_t = 1 / n_t`` Rabiner's scaling fact
   equation 3 divides by ``Σ α̂β̂``, which we replace by the standard ``Σ γ``);
 * ``ξ_t(i, j) = α̂_t(i) A(i, j) f_{t+1}(j) β̂_{t+1}(j)``, exactly, with no ``1/P`` term.
 
+Underflow guard. Entries of a belief ``α̂_t`` or of a backward vector ``f ∘ β̂`` below
+:data:`UNDERFLOW_GUARD` (1e-150) are set to 0 before they enter the next
+matrix-vector product. Without it, a fitted model drives the beliefs of implausible
+states through the subnormal range (< 2.2e-308), where each multiplication is 10-100
+times slower: measured on the default navigation set, one EM iteration went from
+0.05 s to 0.45 s as training progressed. With the factors of every product kept at or
+above 1e-150 (EM keeps positive probabilities at or above the same value), no product
+is subnormal. The change is below 1e-140 relative, far under any tolerance here.
+
 A step whose predictive probability ``n_t`` is below the smallest normal double
 (:data:`TINY`, about 2.2e-308) counts as impossible: the sequence gets log-probability
 ``-inf`` and the filter returns an all-zero belief. No kernel ever returns NaN for a
@@ -42,6 +51,7 @@ import numpy.typing as npt
 
 __all__ = [
     "TINY",
+    "UNDERFLOW_GUARD",
     "backward",
     "block_bounds",
     "estep_block",
@@ -59,6 +69,9 @@ IntArray = npt.NDArray[np.int64]
 
 TINY = float(np.finfo(np.float64).tiny)
 """Predictive probabilities below this count as zero (hmmlearn's scaling pass does the same)."""
+
+UNDERFLOW_GUARD = 1e-150
+"""Belief and backward entries below this are set to 0 (the module's underflow guard)."""
 
 _F = TypeVar("_F", bound=Callable[..., Any])
 
@@ -112,8 +125,9 @@ def _vecmat_into(vector: FloatArray, matrix: FloatArray, out: FloatArray) -> Non
 def _condition_into(predicted: FloatArray, frame: FloatArray, out: FloatArray) -> float:
     """``out ← normalise(predicted ∘ frame)``; returns the norm (0.0 and zeros if impossible).
 
-    ``out`` may alias ``predicted``. The norm is summed in four interleaved partial sums
-    (a fixed order) to shorten the chain of dependent additions.
+    Entries of ``out`` below :data:`UNDERFLOW_GUARD` are set to 0. ``out`` may alias
+    ``predicted``. The norm is summed in four interleaved partial sums (a fixed order)
+    to shorten the chain of dependent additions.
     """
     n = predicted.shape[0]
     s0 = 0.0
@@ -147,7 +161,8 @@ def _condition_into(predicted: FloatArray, frame: FloatArray, out: FloatArray) -
         return 0.0
     inv = 1.0 / norm
     for j in range(n):
-        out[j] *= inv
+        v = out[j] * inv
+        out[j] = v if v >= UNDERFLOW_GUARD else 0.0
     return norm
 
 
@@ -325,9 +340,13 @@ def forward(
 def _backward_step_into(
     transmat_t: FloatArray, frame: FloatArray, beta_next: FloatArray, g: FloatArray, out: FloatArray
 ) -> None:
-    """``g ← frame ∘ beta_next``; ``out ← transmat @ g`` (unscaled). ``transmat_t`` = Aᵀ."""
+    """``g ← frame ∘ beta_next``; ``out ← transmat @ g`` (unscaled). ``transmat_t`` = Aᵀ.
+
+    Entries of ``g`` below :data:`UNDERFLOW_GUARD` are set to 0.
+    """
     for j in range(g.shape[0]):
-        g[j] = frame[j] * beta_next[j]
+        v = frame[j] * beta_next[j]
+        g[j] = v if v >= UNDERFLOW_GUARD else 0.0
     _vecmat_into(g, transmat_t, out)
 
 

@@ -117,7 +117,7 @@ def _expected_counts(
     return log_probs, params.transmat * trans_t.T, np.ascontiguousarray(obs_t.T)
 
 
-PROBABILITY_FLOOR = 1e-150
+PROBABILITY_FLOOR = _kernels.UNDERFLOW_GUARD
 """The smallest positive probability EM keeps in δ and θ (see :func:`_normalise_rows`)."""
 
 
