@@ -327,9 +327,11 @@ class TunedModel(BehaviourModel):
             assert self.n_evidence is not None
             self.map_ = fit_kmeans_evidence(ladders.vectors, self.n_evidence, self.random_state)
         else:
+            n_passes, n_updates = self._map_schedule()
             som = KohonenMap(
                 dim=self.map_dim,
-                n_passes=self.map_passes,
+                n_passes=n_passes,
+                n_updates=n_updates,
                 min_angle="auto" if self.min_angle is None else self.min_angle,
                 shuffle_every=self.shuffle_every,
                 peak_exponent=self.peak_exponent,

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from introspect.errors import ConvergenceWarning, ModelFileError, NotFittedError
+from introspect.errors import ConfigError, ConvergenceWarning, ModelFileError, NotFittedError
 from introspect.labels import NOMARK
-from introspect.model import BehaviourModel
+from introspect.model import MAP_UPDATES_PER_CELL, BehaviourModel
 from introspect.modelfile import load_model, save_model
 from introspect.trajectories import Trajectories
 
@@ -160,3 +160,18 @@ def test_partitioned_em_equals_one_piece(default_set: Trajectories) -> None:
     assert parts.n_iter_ == whole.n_iter_
     np.testing.assert_allclose(parts.params_.transmat, whole.params_.transmat, atol=1e-12)
     np.testing.assert_allclose(parts.params_.emissionprob, whole.params_.emissionprob, atol=1e-12)
+
+
+def test_map_trains_for_a_budget_of_updates_by_default(default_set: Trajectories) -> None:
+    runs = default_set.subset(range(6))
+    fast = {"map_dim": 8, "max_iter": 1, "random_state": 3}
+    with pytest.warns(ConvergenceWarning):
+        default = BehaviourModel(**fast).fit(runs)
+    with pytest.warns(ConvergenceWarning):
+        budget = BehaviourModel(**fast, map_updates=MAP_UPDATES_PER_CELL * 64).fit(runs)
+    with pytest.warns(ConvergenceWarning):
+        passes = BehaviourModel(**fast, map_passes=2).fit(runs)
+    np.testing.assert_array_equal(default.map_.weights, budget.map_.weights)
+    assert not np.array_equal(default.map_.weights, passes.map_.weights)
+    with pytest.raises(ConfigError, match="map_passes or map_updates, not both"):
+        BehaviourModel(map_passes=3, map_updates=100).fit(runs)

@@ -115,24 +115,27 @@ def reference_fit(
     rate_floor: float,
     counts_mode: str,
     seed: int,
+    n_updates: int | None = None,
 ) -> np.ndarray:
     """The whole training as documented: one generator; initial cells, then passes in data
-    order with a fresh permutation at every ``shuffle_every``-th pass."""
+    order with a fresh permutation at every ``shuffle_every``-th pass; with ``n_updates``,
+    training stops after that many single-vector updates."""
     rng = np.random.default_rng(seed)
     n, m = x.shape
     w = initial_cells(dim, m, min_angle, rng)
     counts = np.zeros(dim * dim)
     order = np.arange(n)
-    for p in range(n_passes):
+    total = n_passes * n if n_updates is None else n_updates
+    for p in range(-(-total // n)):
         if shuffle_every is not None and p > 0 and p % shuffle_every == 0:
             order = rng.permutation(n)
         reference_pass(
             w,
             counts,
             x,
-            order,
+            order[: total - p * n],
             p * n,
-            n_passes * n,
+            total,
             sigma0,
             sigma_final,
             kind,
@@ -202,6 +205,22 @@ def test_fit_equals_reference_training() -> None:
     ).fit(x)
     w_ref = reference_fit(x, 5, 4, 15.0, 2.3, 0.6, "gaussian", 2, 0.01, "neighbourhood", SEED)
     np.testing.assert_allclose(km.weights_, w_ref, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("n_updates", [37, 130, 200])
+def test_update_budget_equals_reference_training(n_updates: int) -> None:
+    # 50 vectors: 37 = part of one pass, 130 = two passes and 30 steps, 200 = 4 passes
+    x = clustered(50, 4, 3, 0.4, SEED + 2)[0]
+    options = {"dim": 5, "min_angle": 15.0, "radius0": 2.3, "radius_final": 0.6}
+    km = KohonenMap(**options, shuffle_every=2, n_updates=n_updates, random_state=SEED).fit(x)
+    w_ref = reference_fit(
+        x, 5, 1, 15.0, 2.3, 0.6, "gaussian", 2, 0.001, "neighbourhood", SEED,
+        n_updates=n_updates,
+    )  # fmt: skip
+    np.testing.assert_allclose(km.weights_, w_ref, rtol=0, atol=1e-10)
+    if n_updates == 200:  # a whole number of passes is the same as n_passes
+        by_passes = KohonenMap(**options, shuffle_every=2, n_passes=4, random_state=SEED).fit(x)
+        np.testing.assert_array_equal(km.weights_, by_passes.weights_)
 
 
 # --------------------------------------------------------------------------------------
@@ -577,6 +596,7 @@ def test_not_fitted() -> None:
         ),
         ({"dim": 1}, "dim must be an integer >= 2; got 1"),
         ({"n_passes": 0}, "n_passes must be an integer >= 1; got 0"),
+        ({"n_updates": 0}, "n_updates must be an integer >= 1 or None; got 0"),
         ({"shuffle_every": 0}, "shuffle_every must be an integer >= 1 or None; got 0"),
         ({"min_angle": "wide"}, "min_angle must be 'auto' or degrees in \\[0, 180\\); got 'wide'"),
         ({"min_angle": 180}, "min_angle must be 'auto' or degrees"),

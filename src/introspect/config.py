@@ -44,6 +44,7 @@ __all__ = ["MODEL_KEYS", "Config", "load_config"]
 MODEL_KEYS: dict[str, type | tuple[type, ...]] = {
     "map_dim": int,
     "map_passes": int,
+    "map_updates": int,
     "min_angle": (int, float),
     "shuffle_every": int,
     "peak_exponent": (int, float),

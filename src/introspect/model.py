@@ -33,7 +33,10 @@ from .labels import NOMARK, LabelSet
 from .som import EvidenceMap, KohonenMap
 from .trajectories import Trajectories
 
-__all__ = ["BehaviourModel", "Explanation", "Progress"]
+__all__ = ["MAP_UPDATES_PER_CELL", "BehaviourModel", "Explanation", "Progress"]
+
+MAP_UPDATES_PER_CELL = 175
+"""Default length of the map's training, in updates per cell of the grid."""
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -125,8 +128,16 @@ class BehaviourModel:
         Fields and window length; default the navigation spec.
     map_dim : int
         The Kohonen map is ``map_dim × map_dim`` (paper: 25–30 best).
-    map_passes : int
-        Passes over the training vectors.
+    map_passes : int or None
+        Train the map for this many whole passes over the training vectors (the
+        paper's way), instead of a number of updates.
+    map_updates : int or None
+        Train the map for this many single-vector updates. When neither this nor
+        ``map_passes`` is given: :data:`MAP_UPDATES_PER_CELL` per cell (157,500 on a
+        30×30 map, about 10 passes over the default set). A budget, unlike passes,
+        does not grow with the logs: the number of evidence items follows the number
+        of updates, so 10 passes over 10 copies of the same runs found 71 items
+        instead of 40 and made learning 33 times slower (docs/decisions.md).
     min_angle : float or None
         Minimum pairwise angle (degrees) of the initial cells; None lets the map choose.
     shuffle_every : int
@@ -184,7 +195,8 @@ class BehaviourModel:
         *,
         feature_spec: FeatureSpec | None = None,
         map_dim: int = 30,
-        map_passes: int = 10,
+        map_passes: int | None = None,
+        map_updates: int | None = None,
         min_angle: float | None = None,
         shuffle_every: int = 5,
         peak_exponent: float = 0.5,
@@ -203,6 +215,7 @@ class BehaviourModel:
         self.feature_spec = feature_spec
         self.map_dim = map_dim
         self.map_passes = map_passes
+        self.map_updates = map_updates
         self.min_angle = min_angle
         self.shuffle_every = shuffle_every
         self.peak_exponent = peak_exponent
@@ -224,6 +237,7 @@ class BehaviourModel:
             "feature_spec": self.feature_spec,
             "map_dim": self.map_dim,
             "map_passes": self.map_passes,
+            "map_updates": self.map_updates,
             "min_angle": self.min_angle,
             "shuffle_every": self.shuffle_every,
             "peak_exponent": self.peak_exponent,
@@ -359,10 +373,25 @@ class BehaviourModel:
             progress=progress,
         )
 
+    def _map_schedule(self) -> tuple[int, int | None]:
+        """``(n_passes, n_updates)`` for :class:`KohonenMap` from the two options."""
+        if self.map_passes is not None and self.map_updates is not None:
+            raise ConfigError("give map_passes or map_updates, not both")
+        if self.map_passes is not None:
+            return self.map_passes, None
+        if self.map_updates is not None:
+            return 1, self.map_updates
+        dim = self.map_dim
+        if isinstance(dim, bool) or not isinstance(dim, int) or dim < 2:
+            raise ConfigError(f"map_dim must be an integer >= 2; got {dim!r}")
+        return 1, MAP_UPDATES_PER_CELL * dim * dim
+
     def _fit_map(self, vectors: FloatArray, progress: Progress | None) -> EvidenceMap:
+        n_passes, n_updates = self._map_schedule()
         som = KohonenMap(
             dim=self.map_dim,
-            n_passes=self.map_passes,
+            n_passes=n_passes,
+            n_updates=n_updates,
             min_angle="auto" if self.min_angle is None else self.min_angle,
             shuffle_every=self.shuffle_every,
             peak_exponent=self.peak_exponent,

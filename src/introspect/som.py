@@ -627,7 +627,7 @@ class KohonenMap:
     dim : int, default 30
         Side of the square grid (the paper: 15–45 tried, 25–30 best).
     n_passes : int, default 10
-        Passes over the training vectors.
+        Passes over the training vectors (ignored when ``n_updates`` is given).
     min_angle : float, "auto" or None, default "auto"
         Minimum pairwise angle, in degrees, between the initial cells (the paper's d);
         "auto" (or None) is :func:`auto_min_angle` (about 32° for 10 features, 49° for
@@ -652,6 +652,12 @@ class KohonenMap:
         of the wide-neighbourhood phase still follow their inputs late in training.
     rate_counts : {"neighbourhood", "winner"}, default "neighbourhood"
         What n counts (see :data:`RATE_COUNTS`).
+    n_updates : int, optional
+        Length of the training in single-vector updates, instead of ``n_passes``
+        whole passes: ``ceil(n_updates / n)`` passes, the last one cut short. The
+        number of evidence items follows the number of updates, not the amount of
+        data (docs/som.md), so a fixed budget gives the same map for the same
+        behaviour however long the logs are.
     random_state : int, numpy.random.Generator or None
         Seed of the one generator used for the initial cells and the shuffles.
 
@@ -685,7 +691,8 @@ class KohonenMap:
     ``w ← (w + a h x) / ‖w + a h x‖`` with ``a = max(1/(1+n), rate_floor)`` and n the
     cell's accumulated neighbourhood weight Σh (MacQueen's averaging law, the initial
     vector counting as one observation), so cells stay on the unit sphere. The radius σ
-    of h decays as σ0 (σ_final/σ0)^(t/(T-1)) over the T = n_passes · n_vectors steps.
+    of h decays as σ0 (σ_final/σ0)^(t/(T-1)) over the T = n_passes · n_vectors steps
+    (or T = n_updates).
 
     References
     ----------
@@ -707,6 +714,7 @@ class KohonenMap:
         peak_metric: str = "chebyshev",
         rate_floor: float = 0.001,
         rate_counts: str = "neighbourhood",
+        n_updates: int | None = None,
     ) -> None:
         self.dim = dim
         self.n_passes = n_passes
@@ -720,6 +728,7 @@ class KohonenMap:
         self.peak_metric = peak_metric
         self.rate_floor = rate_floor
         self.rate_counts = rate_counts
+        self.n_updates = n_updates
 
     # ---- validation -------------------------------------------------------------------
 
@@ -731,6 +740,11 @@ class KohonenMap:
         n_passes = self.n_passes
         if isinstance(n_passes, bool) or not isinstance(n_passes, int | np.integer) or n_passes < 1:
             raise ConfigError(f"n_passes must be an integer >= 1; got {n_passes!r}")
+        nu = self.n_updates
+        if nu is not None and (
+            isinstance(nu, bool) or not isinstance(nu, int | np.integer) or nu < 1
+        ):
+            raise ConfigError(f"n_updates must be an integer >= 1 or None; got {nu!r}")
         if self.neighbourhood not in NEIGHBOURHOODS:
             raise _name_error("neighbourhood", self.neighbourhood, NEIGHBOURHOODS)
         if self.peak_metric not in PEAK_METRICS:
@@ -783,7 +797,8 @@ class KohonenMap:
         X : array_like of shape (n_vectors, n_features)
             Feature vectors in data (trajectory) order, z-scored and of unit length.
         progress : callable, optional
-            Called as ``progress(done_passes, n_passes)`` after each pass.
+            Called as ``progress(done_passes, n_passes)`` after each pass (the last one
+            possibly partial when ``n_updates`` is set).
 
         Returns
         -------
@@ -808,8 +823,8 @@ class KohonenMap:
         _k.renormalise_all(ut, sqnorm)
         counts = np.zeros(dim * dim, dtype=np.float64)
         kind = NEIGHBOURHOODS[self.neighbourhood]
-        n_passes = int(self.n_passes)
-        total = n_passes * n
+        total = int(self.n_passes) * n if self.n_updates is None else int(self.n_updates)
+        n_passes = -(-total // n)
         order = np.arange(n, dtype=np.int64)
         se = self.shuffle_every
         for p in range(n_passes):
@@ -820,7 +835,7 @@ class KohonenMap:
                 sqnorm,
                 counts,
                 x,
-                order,
+                order[: total - p * n],
                 p * n,
                 total,
                 r0,

@@ -241,15 +241,22 @@ def baum_welch(
     log_likelihoods: list[float] = []
     empty: set[int] = set()
     converged = False
+    buffer: FloatArray | None = None
     pool = ThreadPoolExecutor(threads) if threads > 1 and bounds.shape[0] > 2 else None
     try:
         for iteration in range(1, int(max_iter) + 1):
             if iteration == 1:
                 frameprob = data.frameprob
             else:  # the same product as frame_probabilities, without re-checking the weights
-                frameprob = np.ascontiguousarray(params.emissionprob.T[data.symbols])
+                # into one buffer for all iterations: a fresh (T, N) array each time cost
+                # as much in page faults as a third of the E-step on 10x the default set
+                if buffer is None:
+                    buffer = np.empty_like(data.frameprob)
+                frameprob = np.take(
+                    params.emissionprob.T, data.symbols, axis=0, out=buffer, mode="clip"
+                )
                 if weight_array is not None:
-                    frameprob *= weight_array
+                    np.multiply(frameprob, weight_array, out=frameprob)
             log_probs, trans_counts, obs_counts = _expected_counts(
                 params, frameprob, data, bounds, pool
             )
