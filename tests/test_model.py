@@ -8,9 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from introspect.codebook import wrap_histories
 from introspect.errors import ConfigError, ConvergenceWarning, ModelFileError, NotFittedError
+from introspect.hmm import posteriors
 from introspect.labels import NOMARK
-from introspect.model import MAP_UPDATES_PER_CELL, BehaviourModel
+from introspect.model import MAP_UPDATES_PER_CELL, BehaviourModel, posterior_interpretation
 from introspect.modelfile import load_model, save_model
 from introspect.trajectories import Trajectories
 
@@ -175,3 +177,43 @@ def test_map_trains_for_a_budget_of_updates_by_default(default_set: Trajectories
     assert not np.array_equal(default.map_.weights, passes.map_.weights)
     with pytest.raises(ConfigError, match="map_passes or map_updates, not both"):
         BehaviourModel(map_passes=3, map_updates=100).fit(runs)
+
+
+def test_posterior_interpretation_reads_nomark_substates_by_observer_labels(
+    default_set: Trajectories,
+) -> None:
+    runs = default_set.subset(range(10))
+    model = BehaviourModel(map_dim=10, tol=1e-3, random_state=2).fit(runs)
+    structural = BehaviourModel(map_dim=10, tol=1e-3, random_state=2, interpret="structure").fit(
+        runs
+    )
+    space = model.state_space_
+    ladders = model.ladders(runs)
+    X, lengths = wrap_histories(
+        model.evidence_items(ladders), ladders.lengths, model.map_.n_evidence
+    )
+    # independent reading: one posterior pass over all histories, masks built per window
+    gamma = posteriors(model.params_, X, lengths).smoothed
+    is_window = np.ones(X.shape[0], dtype=bool)
+    is_window[np.cumsum(lengths) - 1] = False
+    is_window[np.cumsum(lengths) - lengths] = False
+    gamma = gamma[is_window]
+    nomark = space.label_set.index(NOMARK)
+    expected = structural.interpretation_.copy()
+    for s in np.flatnonzero(space.ab == nomark):
+        mass = [
+            gamma[ladders.labels == lab, s].sum() if lab != nomark else 0.0
+            for lab in range(len(space.label_set.all))
+        ]
+        if sum(mass) > 0:
+            expected[s] = int(np.argmax(mass))
+    np.testing.assert_array_equal(model.interpretation_, expected)
+    assert np.any(model.interpretation_ != structural.interpretation_)
+    labelled = space.ab != nomark
+    np.testing.assert_array_equal(model.interpretation_[labelled], space.ab[labelled])
+    chunked = posterior_interpretation(
+        model.params_, X, lengths, ladders.labels, space, structural.interpretation_, 100
+    )
+    np.testing.assert_array_equal(chunked, model.interpretation_)
+    with pytest.raises(ConfigError, match="unknown interpret 'vote'"):
+        BehaviourModel(interpret="vote").fit(runs)

@@ -33,7 +33,15 @@ from .labels import NOMARK, LabelSet
 from .som import EvidenceMap, KohonenMap
 from .trajectories import Trajectories
 
-__all__ = ["MAP_UPDATES_PER_CELL", "BehaviourModel", "Explanation", "Progress"]
+__all__ = [
+    "INTERPRETATIONS",
+    "MAP_UPDATES_PER_CELL",
+    "BehaviourModel",
+    "Explanation",
+    "Progress",
+    "interpret_states",
+    "posterior_interpretation",
+]
 
 MAP_UPDATES_PER_CELL = 175
 """Default length of the map's training, in updates per cell of the grid."""
@@ -119,6 +127,76 @@ def interpret_states(space: StateSpace, characteristic_vectors: FloatArray) -> I
     return out
 
 
+def posterior_interpretation(
+    params: HMMParams,
+    X: IntArray,
+    lengths: IntArray,
+    labels: IntArray,
+    space: StateSpace,
+    fallback: IntArray,
+    chunk_steps: int = 200_000,
+) -> IntArray:
+    """Read each ``nomark`` substate as the observer label it explains most in training.
+
+    For state s and label l, sum the smoothed posterior P(q_t = s | history) over the
+    training windows whose sequence-vector label is l. A ``nomark`` substate takes the
+    label of the largest sum; one never on a labelled window keeps ``fallback``
+    (:func:`interpret_states`). Other states keep ab. Only the observer's labels are
+    used, never the truth. Measured (docs/quality.md §4): +0.014 held-out interpreted
+    accuracy over the structural reading, for one forward-backward pass.
+
+    Parameters
+    ----------
+    params : HMMParams
+        The learned λ.
+    X, lengths : int arrays of shape (sum(lengths),) and (n_histories,)
+        The wrapped training histories (:func:`wrap_histories`).
+    labels : int array of shape (sum(lengths) - 2 * n_histories,)
+        The training windows' sequence-vector labels, histories back to back.
+    space : StateSpace
+    fallback : int array of shape (n_states,)
+    chunk_steps : int
+        Histories are decoded in groups of about this many steps, so memory stays
+        bounded by a group.
+
+    Returns
+    -------
+    int array of shape (n_states,)
+    """
+    nomark = space.label_set.index(NOMARK)
+    n_labels = len(space.label_set.all)
+    mass = np.zeros((space.n_states, n_labels))
+    ends = np.cumsum(lengths)
+    first = 0
+    while first < lengths.shape[0]:
+        stop = first + 1
+        while (
+            stop < lengths.shape[0] and ends[stop] - (ends[first] - lengths[first]) <= chunk_steps
+        ):
+            stop += 1
+        lo, hi = int(ends[first] - lengths[first]), int(ends[stop - 1])
+        part = lengths[first:stop]
+        smoothed = posteriors(params, X[lo:hi], part).smoothed
+        inside = np.ones(hi - lo, dtype=bool)
+        part_ends = np.cumsum(part)
+        inside[part_ends - 1] = False  # e_end
+        inside[part_ends - part] = False  # e_start
+        w_lo = lo - 2 * first
+        window_labels = labels[w_lo : w_lo + int(inside.sum())]
+        labelled = window_labels != nomark
+        np.add.at(mass.T, window_labels[labelled], smoothed[inside][labelled])
+        first = stop
+    out = fallback.copy()
+    for s in range(space.n_states):
+        if space.ab[s] == nomark and mass[s].sum() > 0:
+            out[s] = int(np.argmax(mass[s]))
+    return out
+
+
+INTERPRETATIONS = ("posterior", "structure")
+"""How ``nomark`` substates are read: :func:`posterior_interpretation`, :func:`interpret_states`."""
+
+
 class BehaviourModel:
     """Learn a behaviour HMM from partially labelled trajectories (Fox et al. 2006).
 
@@ -145,6 +223,10 @@ class BehaviourModel:
     peak_exponent : float
         ν in the peak radius ⌈(H/C)^ν⌉ (1 = the paper; 0.5 by default, measured in
         docs/decisions.md).
+    rate_counts : {"winner", "neighbourhood"}
+        What n counts in the map's learning rate 1/(1+n) (see
+        :data:`introspect.som.RATE_COUNTS`); "winner" (the default) gives more and
+        purer evidence items (docs/decisions.md).
     rho : float
         State-splitting angle threshold, degrees.
     split : bool
@@ -157,6 +239,11 @@ class BehaviourModel:
     kappa : float
         Weight of a state whose label disagrees with an observer label during EM
         (1 = the paper's unsupervised EM; design §6).
+    interpret : {"posterior", "structure"}
+        How a ``nomark`` substate is read (design §7): by the observer's labels of the
+        training windows it explains after EM (:func:`posterior_interpretation`, the
+        default, measured better in docs/quality.md §4), or by shared evidence sets and
+        the nearest labelled substate alone (:func:`interpret_states`).
     max_iter, tol : int, float
         Baum–Welch limits.
     evidence : {"map", "kmeans"}
@@ -200,11 +287,13 @@ class BehaviourModel:
         min_angle: float | None = None,
         shuffle_every: int = 5,
         peak_exponent: float = 0.5,
+        rate_counts: str = "winner",
         rho: float = 40.0,
         split: bool = True,
         epsilon: float = 0.01,
         emission_floor: float = 1e-3,
         kappa: float = 0.1,
+        interpret: str = "posterior",
         max_iter: int = 100,
         tol: float = 1e-4,
         evidence: str = "map",
@@ -219,11 +308,13 @@ class BehaviourModel:
         self.min_angle = min_angle
         self.shuffle_every = shuffle_every
         self.peak_exponent = peak_exponent
+        self.rate_counts = rate_counts
         self.rho = rho
         self.split = split
         self.epsilon = epsilon
         self.emission_floor = emission_floor
         self.kappa = kappa
+        self.interpret = interpret
         self.max_iter = max_iter
         self.tol = tol
         self.evidence = evidence
@@ -241,11 +332,13 @@ class BehaviourModel:
             "min_angle": self.min_angle,
             "shuffle_every": self.shuffle_every,
             "peak_exponent": self.peak_exponent,
+            "rate_counts": self.rate_counts,
             "rho": self.rho,
             "split": self.split,
             "epsilon": self.epsilon,
             "emission_floor": self.emission_floor,
             "kappa": self.kappa,
+            "interpret": self.interpret,
             "max_iter": self.max_iter,
             "tol": self.tol,
             "evidence": self.evidence,
@@ -260,6 +353,11 @@ class BehaviourModel:
         """Learn λ from ``trajectories`` (their labels are the observer's partial labels)."""
         if not 0 <= self.kappa <= 1:
             raise ConfigError(f"kappa must be in [0, 1]; got {self.kappa}")
+        if self.interpret not in INTERPRETATIONS:
+            raise ConfigError(
+                f"unknown interpret {self.interpret!r}; valid names are "
+                + ", ".join(INTERPRETATIONS)
+            )
         timings: dict[str, float] = {}
         clock = time.perf_counter()
 
@@ -337,6 +435,11 @@ class BehaviourModel:
         self.empty_states_ = tuple(int(s) for s in result.empty_states)
         self.n_windows_ = int(ladders.vectors.shape[0])
         lap("em")
+        if self.interpret == "posterior":
+            self.interpretation_ = posterior_interpretation(
+                self.params_, X, lengths, ladders.labels, self.state_space_, self.interpretation_
+            )
+            lap("interpretation")
         self.timings_ = timings
         return self
 
@@ -395,6 +498,7 @@ class BehaviourModel:
             min_angle="auto" if self.min_angle is None else self.min_angle,
             shuffle_every=self.shuffle_every,
             peak_exponent=self.peak_exponent,
+            rate_counts=self.rate_counts,
             random_state=self.random_state,
         )
         map_progress = None
