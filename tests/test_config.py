@@ -76,3 +76,34 @@ def test_bad_configs(tmp_path: Path, text: str, message: str) -> None:
 def test_missing_file(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="no such configuration file"):
         load_config(tmp_path / "nope.toml")
+
+
+def test_configuration_doc_lists_every_model_key_with_its_default() -> None:
+    import inspect
+    import re
+    from pathlib import Path
+
+    from introspect.config import MODEL_KEYS
+    from introspect.model import MAP_UPDATES_PER_CELL, BehaviourModel
+
+    doc = (Path(__file__).parents[1] / "docs" / "configuration.md").read_text()
+    rows = dict(re.findall(r"^\| `(\w+)` \| ([^|]+) \|", doc, flags=re.MULTILINE))
+    assert set(rows) == set(MODEL_KEYS)
+    defaults = inspect.signature(BehaviourModel).parameters
+    for key, shown in rows.items():
+        value = defaults[key].default
+        shown = shown.strip()
+        if key == "map_updates":
+            assert value is None
+            assert shown == f"{MAP_UPDATES_PER_CELL} per cell"
+        elif key == "min_angle":
+            assert value is None
+            assert shown == "auto"
+        elif value is None or key == "feature_spec":
+            assert shown == "–", key
+        elif isinstance(value, bool):
+            assert shown == str(value).lower(), key
+        elif isinstance(value, str):
+            assert shown == f'`"{value}"`', key
+        else:
+            assert float(shown) == value, key
