@@ -1,14 +1,25 @@
 """Model files: a folder with ``model.json`` (settings, names, labels) and ``arrays.npz`` (numbers).
 
 Model files are data, never pickle: arrays are read with ``allow_pickle=False`` and
-everything is validated on load (schema version, shapes, stochastic rows, finite
-values), so a truncated, tampered or foreign file gives a :class:`ModelFileError`,
-never a wrong model. Both files are written to temporary names and renamed.
+everything is validated on load (schema version, value types, dtypes, shapes, stochastic
+rows, finite values, indices in range), so a truncated, tampered or foreign file gives a
+:class:`ModelFileError`, never a wrong model.
+
+Both files are written in full to temporary names, then renamed one after the other, so
+a run killed midway leaves the previous model as it was. ``model.json`` records the
+SHA-256 digest of ``arrays.npz``; a pair from two different saves (a kill between the
+two renames) is refused on load rather than read as one model. The files hold no
+wall-clock data (the stage timings stay in memory), so the same data and seed give
+byte-identical files.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
+import math
+import sys
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -19,6 +30,7 @@ import numpy.typing as npt
 from ._io import atomic_path
 from ._version import __version__
 from .codebook import StateSpace
+from .config import MODEL_KEYS
 from .errors import ConfigError, IntrospectError, ModelError, ModelFileError
 from .features import FeatureExtractor, FeatureSpec
 from .hmm import HMMParams
@@ -62,7 +74,6 @@ def save_model(model: BehaviourModel, folder: str | Path) -> Path:
             "converged": model.converged_,
             "empty_states": list(model.empty_states_),
             "n_windows": model.n_windows_,
-            "timings": model.timings_,
         },
     }
     arrays: dict[str, npt.NDArray[Any]] = {
@@ -79,21 +90,54 @@ def save_model(model: BehaviourModel, folder: str | Path) -> Path:
         "emissionprob": model.params_.emissionprob,
     }
     arrays.update({f"map_{k}": v for k, v in map_arrays.items()})
-    with atomic_path(folder / NPZ_NAME) as tmp, tmp.open("wb") as fh:
-        np.savez(fh, allow_pickle=False, **arrays)
-    with atomic_path(folder / JSON_NAME) as tmp:
-        tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    # Both files are complete before either is renamed: the npz goes to its temporary
+    # name, its digest into the JSON, then the JSON is renamed, then the npz.
+    with atomic_path(folder / NPZ_NAME) as npz_tmp:
+        with npz_tmp.open("wb") as fh:
+            np.savez(fh, allow_pickle=False, **arrays)
+        meta["arrays_sha256"] = hashlib.sha256(npz_tmp.read_bytes()).hexdigest()
+        try:  # a NaN or inf would make the file unreadable: refuse to write it
+            text = json.dumps(meta, indent=2, sort_keys=True, allow_nan=False)
+        except ValueError as err:
+            raise ModelError(
+                f"cannot save the model: a setting or statistic is not finite ({err})"
+            ) from err
+        with atomic_path(folder / JSON_NAME) as json_tmp:
+            json_tmp.write_text(text + "\n", encoding="utf-8")
     return folder
 
 
-def _read(folder: Path) -> tuple[dict[str, Any], dict[str, npt.NDArray[Any]]]:
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number a model file may hold")
+
+
+def _check_finite(value: Any, where: str = "") -> None:
+    """Raise ModelFileError on a number in a parsed JSON value that no float can hold.
+
+    NaN and ±inf (``1e400`` parses as inf), and integers beyond the float range.
+    """
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ModelFileError(f"{JSON_NAME}: {where or 'a value'} is {value!r}; expected finite")
+    if isinstance(value, int) and abs(value) > sys.float_info.max:
+        raise ModelFileError(f"{JSON_NAME}: {where or 'a value'} is an integer beyond floats")
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _check_finite(v, f"{where}.{k}" if where else str(k))
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            _check_finite(v, f"{where}[{i}]")
+
+
+def _read(folder: Path) -> tuple[dict[str, Any], dict[str, npt.NDArray[Any]], bool]:
+    """The parsed JSON, the arrays, and whether the npz is the one the JSON was saved with."""
     if not folder.is_dir():
         raise ModelFileError(f"{folder}: not a model folder (expected {JSON_NAME} and {NPZ_NAME})")
     try:
-        meta = json.loads((folder / JSON_NAME).read_text(encoding="utf-8"))
+        text = (folder / JSON_NAME).read_text(encoding="utf-8")
+        meta = json.loads(text, parse_constant=_no_constant)
     except FileNotFoundError as err:
         raise ModelFileError(f"{folder}: no {JSON_NAME}; is this an introspect model?") from err
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as err:
         raise ModelFileError(f"{folder / JSON_NAME}: not valid JSON ({err})") from err
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ModelFileError(f"{folder / JSON_NAME}: not an introspect model file")
@@ -104,17 +148,31 @@ def _read(folder: Path) -> tuple[dict[str, Any], dict[str, npt.NDArray[Any]]]:
             f"{__version__} (supports 1..{SCHEMA_VERSION}); upgrade introspect"
         )
     try:
-        # numpy leaves its own handle open when the zip is corrupt; own the handle.
-        with (folder / NPZ_NAME).open("rb") as fh, np.load(fh, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
+        data = (folder / NPZ_NAME).read_bytes()
     except FileNotFoundError as err:
         raise ModelFileError(f"{folder}: no {NPZ_NAME}") from err
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+    except OSError as err:
+        raise ModelFileError(f"{folder / NPZ_NAME}: unreadable ({err})") from err
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as err:
         raise ModelFileError(f"{folder / NPZ_NAME}: unreadable or truncated ({err})") from err
-    return meta, arrays
+    _check_finite(meta)
+    digest = meta.get("arrays_sha256")  # absent from files of earlier versions
+    return meta, arrays, digest is None or digest == hashlib.sha256(data).hexdigest()
 
 
-def _need(arrays: dict[str, npt.NDArray[Any]], name: str, shape: tuple[int | None, ...]) -> Any:
+_KINDS = {"f": ("real numbers", "fiu"), "i": ("integers", "iu")}
+
+
+def _need(
+    arrays: dict[str, npt.NDArray[Any]],
+    name: str,
+    shape: tuple[int | None, ...],
+    kind: str = "f",
+) -> Any:
+    """Array ``name`` checked for shape, dtype (``kind`` "f": real, "i": integer), finiteness."""
     if name not in arrays:
         raise ModelFileError(f"{NPZ_NAME}: missing array {name!r}")
     a = arrays[name]
@@ -122,35 +180,107 @@ def _need(arrays: dict[str, npt.NDArray[Any]], name: str, shape: tuple[int | Non
         s is not None and s != d for s, d in zip(shape, a.shape, strict=True)
     ):
         raise ModelFileError(f"{NPZ_NAME}: array {name!r} has shape {a.shape}, expected {shape}")
+    what, kinds = _KINDS[kind]
+    if a.dtype.kind not in kinds:
+        raise ModelFileError(f"{NPZ_NAME}: array {name!r} has dtype {a.dtype}; expected {what}")
     if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
         raise ModelFileError(f"{NPZ_NAME}: array {name!r} holds NaN or infinite values")
-    return a
+    return a.astype(np.float64 if kind == "f" else np.int64)
 
 
 def load_model(folder: str | Path) -> BehaviourModel:
-    """Read and validate a model folder written by :func:`save_model`."""
+    """Read and validate a model folder written by :func:`save_model`.
+
+    Raises
+    ------
+    ModelFileError
+        A missing, truncated, tampered or foreign file, a schema version from a later
+        introspect, or an ``arrays.npz`` that is not the one ``model.json`` was saved
+        with (two different saves, e.g. after a kill between the two renames).
+    """
     folder = Path(folder)
-    meta, arrays = _read(folder)
+    meta, arrays, paired = _read(folder)
+    mismatch = (
+        f"{NPZ_NAME} is not the one {JSON_NAME} was saved with (its SHA-256 digest "
+        "differs): the files come from two different saves or were altered. Save or "
+        "learn the model again"
+    )
+    hint = "" if paired else f" ({mismatch})"
     try:
-        return _build(meta, arrays)
+        model = _build(meta, arrays)
     except ModelFileError as err:
-        raise ModelFileError(f"{folder}: {err}") from err
-    except (IntrospectError, KeyError, TypeError, ValueError) as err:
-        raise ModelFileError(f"{folder}: invalid model file ({type(err).__name__}: {err})") from err
+        raise ModelFileError(f"{folder}: {err}{hint}") from err
+    except (
+        IntrospectError,
+        KeyError,
+        TypeError,
+        ValueError,
+        AttributeError,
+        IndexError,
+        OverflowError,
+    ) as err:  # a tampered value of the wrong type or size, wherever it is used
+        raise ModelFileError(
+            f"{folder}: invalid model file ({type(err).__name__}: {err}){hint}"
+        ) from err
+    if not paired:
+        raise ModelFileError(f"{folder}: {mismatch}")
+    return model
+
+
+def _mapping(value: Any, name: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ModelFileError(f"{JSON_NAME}: {name!r} must be an object; got {value!r:.60}")
+    return value
+
+
+def _integer(value: Any, name: str, low: int = 0) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ModelFileError(f"{JSON_NAME}: {name} must be an integer >= {low}; got {value!r:.60}")
+    return value
+
+
+def _hyperparameters(value: Any) -> dict[str, Any]:
+    """The saved settings, each of the type a config file's [model] table would need.
+
+    A name ``BehaviourModel`` does not take is refused when the model is built.
+    """
+    hyper = _mapping(value, "hyperparameters")
+    for key, v in hyper.items():
+        expected = MODEL_KEYS.get(key)
+        if expected is None or v is None:
+            continue
+        if (isinstance(v, bool) and expected is not bool) or not isinstance(v, expected):
+            raise ModelFileError(f"{JSON_NAME}: hyperparameter {key} has the wrong type: {v!r:.60}")
+    return dict(hyper)
 
 
 def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> BehaviourModel:
-    label_set = LabelSet.from_mapping(meta["labels"])
-    spec = FeatureSpec.from_mapping(meta["feature_spec"])
-    names = tuple(str(n) for n in meta["states"]["names"])
-    ev = tuple(tuple(int(i) for i in e) for e in meta["states"]["ev"])
+    label_set = LabelSet.from_mapping(_mapping(meta["labels"], "labels"))
+    spec = FeatureSpec.from_mapping(_mapping(meta["feature_spec"], "feature_spec"))
+    states = _mapping(meta["states"], "states")
+    if not isinstance(states["names"], list) or not isinstance(states["ev"], list):
+        raise ModelFileError(f"{JSON_NAME}: states.names and states.ev must be lists")
+    if not all(isinstance(n, str) for n in states["names"]):
+        raise ModelFileError(f"{JSON_NAME}: states.names must be strings")
+    names = tuple(states["names"])
+    if len(set(names)) != len(names):
+        raise ModelFileError(f"{JSON_NAME}: states.names repeat a name")
+    if not all(isinstance(e, list) for e in states["ev"]):
+        raise ModelFileError(f"{JSON_NAME}: states.ev must be lists of evidence items")
+    ev = tuple(tuple(_integer(i, "an evidence item of states.ev") for i in e) for e in states["ev"])
     n = len(names)
     if len(ev) != n:
         raise ModelFileError(f"{JSON_NAME}: {len(ev)} evidence sets for {n} states")
-    evidence_map = EvidenceMap.from_arrays(
-        meta["map"], {k[4:]: v for k, v in arrays.items() if k.startswith("map_")}
-    )
+    map_arrays = {k[4:]: v for k, v in arrays.items() if k.startswith("map_")}
+    for name, kind in (("weights", "f"), ("hits", "i"), ("peaks", "i")):
+        if name in map_arrays:
+            map_arrays[name] = _need(arrays, f"map_{name}", (None,) * map_arrays[name].ndim, kind)
+    map_scalars = _mapping(meta["map"], "map")
+    _integer(map_scalars.get("dim"), "map.dim", low=1)
+    evidence_map = EvidenceMap.from_arrays(map_scalars, map_arrays)
     m = evidence_map.n_evidence
+    if any(i >= m for e in ev for i in e):
+        raise ModelFileError(f"{JSON_NAME}: states.ev names evidence items beyond the map's {m}")
     nf = len(spec.fields)
     if evidence_map.characteristic_vectors.shape[1] != nf:
         raise ModelFileError(
@@ -169,26 +299,31 @@ def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Behavio
         )
     except ModelError as err:
         raise ModelFileError(f"{NPZ_NAME}: {err}") from err
-    ab = _need(arrays, "ab", (n,)).astype(np.int64)
-    interpretation = _need(arrays, "interpretation", (n,)).astype(np.int64)
+    ab = _need(arrays, "ab", (n,), "i")
+    interpretation = _need(arrays, "interpretation", (n,), "i")
     n_labels = len(label_set.all)
     for name, values in (("ab", ab), ("interpretation", interpretation)):
         if np.any(values < -1) or np.any(values >= n_labels):
             raise ModelFileError(f"{NPZ_NAME}: {name} names labels outside the label set")
-    counts = _need(arrays, "counts", (n_labels, m)).astype(np.int64)
+    counts = _need(arrays, "counts", (n_labels, m), "i")
+    if np.any(counts < 0):
+        raise ModelFileError(f"{NPZ_NAME}: counts must be non-negative")
 
-    hyper = dict(meta["hyperparameters"])
+    hyper = _hyperparameters(meta["hyperparameters"])
     model = BehaviourModel(feature_spec=spec, **hyper)
     features = FeatureExtractor(spec)
-    features.mean_ = _need(arrays, "feature_mean", (nf,)).astype(np.float64)
-    features.scale_ = _need(arrays, "feature_scale", (nf,)).astype(np.float64)
+    features.mean_ = _need(arrays, "feature_mean", (nf,))
+    features.scale_ = _need(arrays, "feature_scale", (nf,))
     if np.any(features.scale_ <= 0):
         raise ModelFileError(f"{NPZ_NAME}: feature_scale must be positive")
     features.columns_ = spec.raw_columns
     model.features_ = features
     model.label_set_ = label_set
     model.map_ = evidence_map
-    model.map_quality_ = dict(meta.get("map_quality", {}))
+    quality = _mapping(meta.get("map_quality", {}), "map_quality")
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in quality.values()):
+        raise ModelFileError(f"{JSON_NAME}: map_quality must map names to numbers")
+    model.map_quality_ = {str(k): float(v) for k, v in quality.items()}
     model.state_space_ = StateSpace(
         names=names,
         ab=ab,
@@ -201,11 +336,25 @@ def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Behavio
     )
     model.interpretation_ = interpretation
     model.params_ = params
-    training = meta["training"]
-    model.log_likelihoods_ = tuple(float(v) for v in training["log_likelihoods"])
-    model.n_iter_ = int(training["n_iter"])
-    model.converged_ = bool(training["converged"])
-    model.empty_states_ = tuple(int(s) for s in training["empty_states"])
-    model.n_windows_ = int(training["n_windows"])
-    model.timings_ = {str(k): float(v) for k, v in training["timings"].items()}
+    training = _mapping(meta["training"], "training")
+    history = training["log_likelihoods"]
+    if not isinstance(history, list) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in history
+    ):
+        raise ModelFileError(f"{JSON_NAME}: training.log_likelihoods must be a list of numbers")
+    model.log_likelihoods_ = tuple(float(v) for v in history)
+    model.n_iter_ = _integer(training["n_iter"], "training.n_iter")
+    if not isinstance(training["converged"], bool):
+        raise ModelFileError(f"{JSON_NAME}: training.converged must be true or false")
+    model.converged_ = training["converged"]
+    empty = training["empty_states"]
+    if not isinstance(empty, list) or any(_integer(s, "training.empty_states") >= n for s in empty):
+        raise ModelFileError(f"{JSON_NAME}: training.empty_states must list states (< {n})")
+    model.empty_states_ = tuple(empty)
+    model.n_windows_ = _integer(training["n_windows"], "training.n_windows")
+    # Files of earlier versions hold the stage timings; they are read but no longer written.
+    timings = _mapping(training.get("timings", {}), "training.timings")
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in timings.values()):
+        raise ModelFileError(f"{JSON_NAME}: training.timings must map stages to seconds")
+    model.timings_ = {str(k): float(v) for k, v in timings.items()}
     return model
