@@ -20,7 +20,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, Protocol, TextIO
 
@@ -151,25 +151,52 @@ def _parse_line(line: str, columns: Sequence[str]) -> tuple[str | None, float, l
         obj = json.loads(line)
     except json.JSONDecodeError as err:
         raise ValueError(f"not valid JSON ({err.msg} at column {err.colno})") from err
+    except RecursionError:
+        raise ValueError("not valid JSON here (nested too deeply)") from None
     if not isinstance(obj, dict):
         raise ValueError(f"expected a JSON object per line; got {type(obj).__name__}")
     traj = obj.get("trajectory")
     trajectory = None if traj is None else str(traj)
     if "t" not in obj:
         raise ValueError("no 't' (the sample time in seconds)")
-    t = obj["t"]
-    if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
-        raise ValueError(f"'t' must be a finite number; got {t!r}")
+    t = _finite(obj["t"], "'t'")
     missing = [c for c in columns if c not in obj]
     if missing:
         raise ValueError(f"missing raw columns {missing}; the model reads {list(columns)}")
-    values = []
-    for c in columns:
-        v = obj[c]
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ValueError(f"column {c!r} must be a finite number; got {v!r}")
-        values.append(float(v))
-    return trajectory, float(t), values
+    values = [_finite(obj[c], f"column {c!r}") for c in columns]
+    return trajectory, t, values
+
+
+def _finite(value: Any, what: str) -> float:
+    """A JSON number as a finite float; ValueError naming ``what`` otherwise.
+
+    JSON integers have no size limit: one beyond the float range is refused here, not
+    left to raise OverflowError later.
+    """
+    shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:40] + "…"
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{what} must be a finite number; got {shown}")
+    try:
+        number = float(value)
+    except OverflowError:
+        raise ValueError(f"{what} must be a finite number; got {shown}, beyond floats") from None
+    if not math.isfinite(number):
+        raise ValueError(f"{what} must be a finite number; got {shown}")
+    return number
+
+
+def _lines(stream: TextIO) -> Iterator[str]:
+    """The lines of ``stream``; bytes that are not UTF-8 are replaced, never fatal.
+
+    A text stream decoding strictly (stdin under most locales) would raise
+    UnicodeDecodeError mid-stream; reading its bytes keeps one bad line one bad line.
+    """
+    buffer = getattr(stream, "buffer", None)
+    if buffer is None:
+        yield from stream
+        return
+    for raw in buffer:
+        yield raw.decode("utf-8", errors="replace")
 
 
 def _stream(session: _Session, columns: Sequence[str], lines: Iterable[str], ui: _UiLike) -> int:
@@ -256,7 +283,7 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
         columns = make().columns
         session = _Session(make, ui)
         if args.input == "-":
-            return _stream(session, columns, stdin if stdin is not None else sys.stdin, ui)
+            return _stream(session, columns, _lines(stdin or sys.stdin), ui)
         if is_bag(Path(args.input)):
             runs = read_bag(args.input, label_set=model.label_set_, rate_hz=args.rate)
         else:

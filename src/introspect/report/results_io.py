@@ -23,13 +23,20 @@ A results folder holds:
     :meth:`~introspect.evaluate.EvaluationResult.summary` (mean and sd over seeds), for
     reading in a spreadsheet; derived, not read back.
 
-Every file is written to a temporary name and renamed (:func:`introspect._io.atomic_path`);
-``evaluation.json`` is written last, and its row count catches a folder whose files
-come from two different runs. Arrays are read with ``allow_pickle=False``.
+Every file is written in full to a temporary name before any is renamed
+(:func:`introspect._io.atomic_path`), so a failed save leaves the previous folder as it
+was. ``evaluation.json`` also holds ``sha256``, the digest of each file it goes with
+(``results.csv``, ``evidence.npz`` when written); on load, a file whose digest differs
+(a folder mixing two saves, e.g. after a kill between the renames) is refused, and an
+``evidence.npz`` the manifest does not list is ignored. Folders written before the
+digests existed load with the row-count check alone. Arrays are read with
+``allow_pickle=False``.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
 import math
 import os
@@ -98,46 +105,62 @@ def save_results(result: EvaluationResult, folder: str | os.PathLike[str]) -> Pa
         )
     folder.mkdir(parents=True, exist_ok=True)
     flat = table.drop(columns=["evidence"], errors="ignore").reset_index(drop=True)
-    with atomic_path(folder / TABLE_NAME) as tmp:
-        flat.to_csv(tmp, index=False)
-
     evidence_path = folder / EVIDENCE_NAME
-    if "evidence" in table.columns:
+    digests: dict[str, str] = {}
+    # Every file is complete under a temporary name before any is renamed: a failure
+    # leaves the previous folder as it was, and the digests in the manifest catch a
+    # folder mixing two saves (a kill between the renames).
+    with contextlib.ExitStack() as stack:
+
+        def stage(name: str) -> Path:
+            tmp: Path = stack.enter_context(atomic_path(folder / name))
+            return tmp
+
+        tmp = stage(TABLE_NAME)
+        flat.to_csv(tmp, index=False)
+        digests[TABLE_NAME] = _sha256(tmp)
+
         rows, parts = [], []
-        for k, value in enumerate(table["evidence"]):
-            if value is not None and not (isinstance(value, float) and math.isnan(value)):
-                rows.append(k)
-                parts.append(np.asarray(value, dtype=np.int64).ravel())
+        if "evidence" in table.columns:
+            for k, value in enumerate(table["evidence"]):
+                if value is not None and not (isinstance(value, float) and math.isnan(value)):
+                    rows.append(k)
+                    parts.append(np.asarray(value, dtype=np.int64).ravel())
         if rows:
             lengths = [p.shape[0] for p in parts]
-            with atomic_path(evidence_path) as tmp, open(tmp, "wb") as fh:
+            tmp = stage(EVIDENCE_NAME)
+            with open(tmp, "wb") as fh:
                 np.savez_compressed(
                     fh,
                     rows=np.array(rows, dtype=np.int64),
                     offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
                     items=np.concatenate(parts),
                 )
-        elif evidence_path.exists():
-            evidence_path.unlink()
-    elif evidence_path.exists():
-        evidence_path.unlink()
+            digests[EVIDENCE_NAME] = _sha256(tmp)
 
-    with atomic_path(folder / SUMMARY_NAME) as tmp:
+        tmp = stage(SUMMARY_NAME)
         result.summary().to_csv(tmp, index=False)
 
-    manifest = {
-        "format": RESULTS_FORMAT,
-        "version": RESULTS_VERSION,
-        "labels": list(result.labels),
-        "rows": len(flat),
-        "confusion": {
-            str(method): np.asarray(matrix, dtype=np.int64).tolist()
-            for method, matrix in sorted(result.confusion.items())
-        },
-    }
-    with atomic_path(folder / MANIFEST_NAME) as tmp:
+        manifest = {
+            "format": RESULTS_FORMAT,
+            "version": RESULTS_VERSION,
+            "labels": list(result.labels),
+            "rows": len(flat),
+            "confusion": {
+                str(method): np.asarray(matrix, dtype=np.int64).tolist()
+                for method, matrix in sorted(result.confusion.items())
+            },
+            "sha256": digests,
+        }
+        tmp = stage(MANIFEST_NAME)
         tmp.write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+    if not rows and evidence_path.exists():  # a stale file; the manifest does not list it
+        evidence_path.unlink()
     return folder
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _bad(path: Path, problem: str) -> InputError:
@@ -172,7 +195,24 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
         raise _bad(path, "'rows' must be an integer")
     if not isinstance(manifest.get("confusion"), dict):
         raise _bad(path, "'confusion' must map methods to matrices")
+    digests = manifest.get("sha256", {})  # absent from folders of earlier versions
+    if not isinstance(digests, dict) or not all(isinstance(v, str) for v in digests.values()):
+        raise _bad(path, "'sha256' must map file names to digests")
     return manifest
+
+
+def _check_digests(folder: Path, manifest: dict[str, Any]) -> None:
+    """Refuse files that are not the ones the manifest was written with."""
+    for name, digest in manifest.get("sha256", {}).items():
+        path = folder / str(name)
+        if not path.is_file():
+            raise _bad(path, f"missing, but {MANIFEST_NAME} lists it")
+        if _sha256(path) != digest:
+            raise _bad(
+                path,
+                f"not the file {MANIFEST_NAME} was written with (its SHA-256 digest "
+                "differs): the folder mixes two saves or was altered",
+            )
 
 
 def _confusion(path: Path, manifest: dict[str, Any]) -> dict[str, npt.NDArray[np.int64]]:
@@ -222,11 +262,15 @@ def _read_table(folder: Path, n_rows: int) -> pd.DataFrame:
     return table
 
 
-def _read_evidence(folder: Path, n_rows: int) -> list[npt.NDArray[np.int64] | None]:
+def _read_evidence(
+    folder: Path, n_rows: int, manifest: dict[str, Any]
+) -> list[npt.NDArray[np.int64] | None]:
     out: list[npt.NDArray[np.int64] | None] = [None] * n_rows
     path = folder / EVIDENCE_NAME
     if not path.exists():
         return out
+    if "sha256" in manifest and EVIDENCE_NAME not in manifest["sha256"]:
+        return out  # a stale file the manifest does not list
     try:
         with np.load(path, allow_pickle=False) as data:
             rows, offsets, items = data["rows"], data["offsets"], data["items"]
@@ -272,5 +316,6 @@ def load_results(folder: str | os.PathLike[str]) -> EvaluationResult:
     manifest = _read_manifest(folder)
     confusion = _confusion(folder / MANIFEST_NAME, manifest)
     table = _read_table(folder, manifest["rows"])
-    table["evidence"] = pd.Series(_read_evidence(folder, len(table)), dtype=object)
+    table["evidence"] = pd.Series(_read_evidence(folder, len(table), manifest), dtype=object)
+    _check_digests(folder, manifest)
     return EvaluationResult(table=table, confusion=confusion, labels=tuple(manifest["labels"]))
