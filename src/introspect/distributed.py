@@ -31,7 +31,6 @@ import itertools
 import math
 import os
 import socket
-import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -43,9 +42,9 @@ import numpy as np
 import numpy.typing as npt
 
 from ._io import atomic_path
-from .errors import ConfigError, ConvergenceWarning, InputError, IntrospectError, ModelError
+from .errors import ConfigError, InputError, IntrospectError, ModelError
 from .hmm import _kernels
-from .hmm.em import N_BLOCKS, EMResult, _expected_counts, _m_step, default_threads
+from .hmm.em import N_BLOCKS, EMResult, _expected_counts, default_threads, em_loop
 from .hmm.inference import Histories, impossible_history_error, prepare
 from .hmm.params import HMMParams
 
@@ -1121,36 +1120,8 @@ def _em_loop(
     progress: Callable[[int, float], object] | None,
 ) -> EMResult:
     """The loop of :func:`~introspect.hmm.baum_welch` with a partitioned E-step."""
-    log_likelihoods: list[float] = []
-    empty: set[int] = set()
-    converged = False
-    for iteration in range(1, max_iter + 1):
-        stats = estep(params, evidence, iteration == 1, iteration)
-        log_likelihood, trans_counts, obs_counts = _reduce(stats, iteration)
-        log_likelihoods.append(log_likelihood)
-        if progress is not None:
-            progress(iteration, log_likelihood)
-        params, occupancy = _m_step(params, trans_counts, obs_counts)
-        empty.update(int(s) for s in np.flatnonzero(occupancy < _kernels.TINY))
-        if len(log_likelihoods) >= 2:
-            previous = log_likelihoods[-2]
-            if log_likelihood - previous <= tol * abs(previous):
-                converged = True
-                break
-    if not converged:
-        warnings.warn(
-            f"Baum-Welch stopped at max_iter={max_iter} before the relative log-likelihood "
-            f"gain fell to tol={tol} (last log-likelihoods: {log_likelihoods[-2:]}). "
-            "Raise max_iter or tol.",
-            ConvergenceWarning,
-            stacklevel=3,
-        )
-    history = np.array(log_likelihoods)
-    history.flags.writeable = False
-    return EMResult(
-        params=params,
-        log_likelihoods=history,
-        n_iter=len(log_likelihoods),
-        converged=converged,
-        empty_states=tuple(sorted(empty)),
-    )
+
+    def reduced(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
+        return _reduce(estep(current, evidence, iteration == 1, iteration), iteration)
+
+    return em_loop(params, reduced, max_iter, tol, progress, stacklevel=4)

@@ -28,7 +28,7 @@ from . import _kernels
 from .inference import Histories, impossible_history_error, prepare
 from .params import HMMParams
 
-__all__ = ["N_BLOCKS", "EMResult", "baum_welch", "default_threads"]
+__all__ = ["N_BLOCKS", "EMResult", "baum_welch", "default_threads", "em_loop"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -238,54 +238,92 @@ def baum_welch(
     data = prepare(params, X, lengths, weights)
     bounds = _kernels.block_bounds(data.offsets, N_BLOCKS)
     weight_array = None if weights is None else np.asarray(weights, dtype=np.float64)
-    log_likelihoods: list[float] = []
-    empty: set[int] = set()
-    converged = False
     buffer: FloatArray | None = None
+
+    def estep(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
+        nonlocal buffer
+        if iteration == 1:
+            frameprob = data.frameprob
+        else:  # the same product as frame_probabilities, without re-checking the weights
+            # into one buffer for all iterations: a fresh (T, N) array each time cost
+            # as much in page faults as a third of the E-step on 10x the default set
+            if buffer is None:
+                buffer = np.empty_like(data.frameprob)
+            frameprob = np.take(
+                current.emissionprob.T, data.symbols, axis=0, out=buffer, mode="clip"
+            )
+            if weight_array is not None:
+                np.multiply(frameprob, weight_array, out=frameprob)
+        log_probs, trans_counts, obs_counts = _expected_counts(
+            current, frameprob, data, bounds, pool
+        )
+        if not np.all(np.isfinite(log_probs)):
+            raise impossible_history_error(
+                current,
+                replace(data, frameprob=frameprob),
+                log_probs,
+                f"Baum-Welch iteration {iteration}",
+            )
+        return float(np.sum(log_probs)), trans_counts, obs_counts
+
     pool = ThreadPoolExecutor(threads) if threads > 1 and bounds.shape[0] > 2 else None
     try:
-        for iteration in range(1, int(max_iter) + 1):
-            if iteration == 1:
-                frameprob = data.frameprob
-            else:  # the same product as frame_probabilities, without re-checking the weights
-                # into one buffer for all iterations: a fresh (T, N) array each time cost
-                # as much in page faults as a third of the E-step on 10x the default set
-                if buffer is None:
-                    buffer = np.empty_like(data.frameprob)
-                frameprob = np.take(
-                    params.emissionprob.T, data.symbols, axis=0, out=buffer, mode="clip"
-                )
-                if weight_array is not None:
-                    np.multiply(frameprob, weight_array, out=frameprob)
-            log_probs, trans_counts, obs_counts = _expected_counts(
-                params, frameprob, data, bounds, pool
-            )
-            if not np.all(np.isfinite(log_probs)):
-                current = replace(data, frameprob=frameprob)
-                raise impossible_history_error(
-                    params, current, log_probs, f"Baum-Welch iteration {iteration}"
-                )
-            log_likelihood = float(np.sum(log_probs))
-            log_likelihoods.append(log_likelihood)
-            if progress is not None:
-                progress(iteration, log_likelihood)
-            params, occupancy = _m_step(params, trans_counts, obs_counts)
-            empty.update(int(s) for s in np.flatnonzero(occupancy < _kernels.TINY))
-            if len(log_likelihoods) >= 2:
-                previous = log_likelihoods[-2]
-                if log_likelihood - previous <= tol * abs(previous):
-                    converged = True
-                    break
+        return em_loop(params, estep, int(max_iter), float(tol), progress, stacklevel=3)
     finally:
         if pool is not None:
             pool.shutdown()
+
+
+def em_loop(
+    params: HMMParams,
+    estep: Callable[[HMMParams, int], tuple[float, FloatArray, FloatArray]],
+    max_iter: int,
+    tol: float,
+    progress: Callable[[int, float], object] | None,
+    stacklevel: int = 3,
+) -> EMResult:
+    """The Baum–Welch loop around any E-step: M-step, convergence test, warning.
+
+    Parameters
+    ----------
+    params : HMMParams
+        λ0.
+    estep : callable ``(params, iteration) -> (log_likelihood, trans_counts, obs_counts)``
+        Expected counts of all histories under ``params`` (shapes (N, N) and (N, M)),
+        raising if a history is impossible; ``iteration`` counts from 1. The local E-step
+        of :func:`baum_welch` and the partitioned one of :mod:`introspect.distributed`.
+    max_iter, tol, progress
+        As in :func:`baum_welch`.
+    stacklevel : int
+        Of the :class:`ConvergenceWarning`, as :func:`warnings.warn` counts it from
+        here (3 points at the caller of a function that calls this one).
+
+    Returns
+    -------
+    EMResult
+    """
+    log_likelihoods: list[float] = []
+    empty: set[int] = set()
+    converged = False
+    for iteration in range(1, max_iter + 1):
+        log_likelihood, trans_counts, obs_counts = estep(params, iteration)
+        log_likelihoods.append(log_likelihood)
+        if progress is not None:
+            progress(iteration, log_likelihood)
+        params, occupancy = _m_step(params, trans_counts, obs_counts)
+        empty.update(int(s) for s in np.flatnonzero(occupancy < _kernels.TINY))
+        if len(log_likelihoods) >= 2:
+            previous = log_likelihoods[-2]
+            if log_likelihood - previous <= tol * abs(previous):
+                converged = True
+                break
     if not converged:
         warnings.warn(
             f"Baum-Welch stopped at max_iter={max_iter} before the relative log-likelihood "
             f"gain fell to tol={tol} (last log-likelihoods: {log_likelihoods[-2:]}). "
             "Raise max_iter or tol.",
             ConvergenceWarning,
-            stacklevel=2,
+            stacklevel=stacklevel,
         )
     history = np.array(log_likelihoods)
     history.flags.writeable = False
