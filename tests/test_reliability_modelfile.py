@@ -237,7 +237,10 @@ def _mutate(a: np.ndarray, op: str, where: float, value: float) -> np.ndarray | 
                 wide = a.astype(np.int64)  # wrap around as C would
                 wrapped = (wide + 128) % 256 - 128 if op[6:] == "int8" else wide % 256
                 return wrapped.astype(op[6:])
-            return a.astype(op[6:])
+            try:
+                return a.astype(op[6:])
+            except (ValueError, OverflowError, TypeError):  # e.g. text that is no number
+                return a
     if op == "flatten":
         return a.ravel()
     if op == "add_axis":
@@ -266,7 +269,7 @@ def _mutate(a: np.ndarray, op: str, where: float, value: float) -> np.ndarray | 
             flat[i] = min(max(number, int(info.min)), int(info.max))
         else:  # bool, str
             flat[i] = flat[i] if out.dtype.kind == "U" else not flat[i]
-    elif op == "scale":
+    elif op == "scale" and out.dtype.kind in "biufc":
         with np.errstate(all="ignore"):
             out = (out * value).astype(out.dtype)
     return out

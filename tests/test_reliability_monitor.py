@@ -187,7 +187,7 @@ def test_fuzzed_json_lines_give_one_finite_belief_or_one_error_per_line(
     for line, sample in zip(lines, samples, strict=True):
         if not isinstance(line, dict):
             kind.append("bad" if line.strip() else "blank")
-        elif line == sample:
+        elif json.dumps(line) == json.dumps(sample):  # not ==: False == 0.0 in Python
             kind.append("good")
         elif all(is_number(line.get(c)) for c in ("t", *stream.columns)):
             kind.append("either")
