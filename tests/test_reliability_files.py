@@ -309,10 +309,15 @@ def _wait_for(process: subprocess.Popen[bytes], text: bytes, timeout: float = 60
         seen += line
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+posix_only = pytest.mark.skipif(os.name != "posix", reason="POSIX signals")
+
+
+@posix_only
+@pytest.mark.parametrize("name", ["SIGKILL", "SIGTERM"])
 def test_learn_killed_in_its_long_stage_leaves_the_earlier_model(
-    workspace: Path, earlier: Path, sig: signal.Signals
+    workspace: Path, earlier: Path, name: str
 ) -> None:
+    sig = getattr(signal, name)
     before = _snapshot(earlier.parent)
     process = subprocess.Popen(
         _learn(workspace, earlier, "endless.toml", "-v"),
@@ -361,6 +366,7 @@ _SIGNAL_IN_WRITE = textwrap.dedent(
 )
 
 
+@posix_only
 @pytest.mark.parametrize("name", ["SIGKILL", "SIGTERM", "SIGINT"])
 def test_learn_killed_inside_the_model_write_leaves_the_earlier_model(
     workspace: Path, earlier: Path, name: str

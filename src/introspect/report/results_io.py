@@ -198,6 +198,8 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
     digests = manifest.get("sha256", {})  # absent from folders of earlier versions
     if not isinstance(digests, dict) or not all(isinstance(v, str) for v in digests.values()):
         raise _bad(path, "'sha256' must map file names to digests")
+    if not set(digests) <= {TABLE_NAME, EVIDENCE_NAME}:
+        raise _bad(path, f"'sha256' names files other than {TABLE_NAME} and {EVIDENCE_NAME}")
     return manifest
 
 
