@@ -125,7 +125,11 @@ def _usable_or_refused(folder: Path, run: _Run) -> BehaviourModel | None:
         assert np.all(np.isfinite(array))
     assert np.all(model.features_.scale_ > 0)
     try:
-        explained = model.explain(run.runs)
+        # Feature statistics far from the data overflow the z-scores (inf, then inf/inf)
+        # with numpy warnings (features.py, an open issue in docs/reliability.md); the
+        # map then refuses the vectors with an InputError. The results must be finite.
+        with np.errstate(over="ignore", invalid="ignore"):
+            explained = model.explain(run.runs)
     except IntrospectError:
         return model
     for e in explained:

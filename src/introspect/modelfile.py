@@ -20,7 +20,6 @@ import io
 import json
 import math
 import sys
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -156,8 +155,14 @@ def _read(folder: Path) -> tuple[dict[str, Any], dict[str, npt.NDArray[Any]], bo
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as err:
-        raise ModelFileError(f"{folder / NPZ_NAME}: unreadable or truncated ({err})") from err
+    # Damaged zip structures and .npy headers fail in many ways inside zipfile, zlib and
+    # numpy (BadZipFile, zlib.error, NotImplementedError for an unknown compression,
+    # tokenize.TokenError from a header, MemoryError for an absurd size, ...): these
+    # bytes are all the call reads, so any failure means an unreadable file.
+    except Exception as err:
+        raise ModelFileError(
+            f"{folder / NPZ_NAME}: unreadable or truncated ({type(err).__name__}: {err})"
+        ) from err
     _check_finite(meta)
     digest = meta.get("arrays_sha256")  # absent from files of earlier versions
     return meta, arrays, digest is None or digest == hashlib.sha256(data).hexdigest()
@@ -275,6 +280,11 @@ def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Behavio
     for name, kind in (("weights", "f"), ("hits", "i"), ("peaks", "i")):
         if name in map_arrays:
             map_arrays[name] = _need(arrays, f"map_{name}", (None,) * map_arrays[name].ndim, kind)
+    # cells are unit vectors, so no entry exceeds 1 (nor can squaring one overflow)
+    if "weights" in map_arrays and np.any(np.abs(map_arrays["weights"]) > 1.0 + 1e-6):
+        raise ModelFileError(
+            f"{NPZ_NAME}: map_weights holds entries beyond ±1; cells are unit vectors"
+        )
     map_scalars = _mapping(meta["map"], "map")
     _integer(map_scalars.get("dim"), "map.dim", low=1)
     evidence_map = EvidenceMap.from_arrays(map_scalars, map_arrays)
@@ -286,16 +296,26 @@ def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Behavio
         raise ModelFileError(
             f"the map's vectors have {evidence_map.n_features} fields; the spec has {nf}"
         )
+
+    def probabilities(name: str, shape: tuple[int, ...]) -> Any:
+        values = _need(arrays, name, shape)
+        if np.any(values < 0) or np.any(values > 1):
+            raise ModelFileError(
+                f"{NPZ_NAME}: the rows of {name!r} must hold probabilities in [0, 1] that sum "
+                "to 1; some values lie outside [0, 1]"
+            )
+        return values
+
     try:
         params = HMMParams(
-            _need(arrays, "startprob", (n,)),
-            _need(arrays, "transmat", (n, n)),
-            _need(arrays, "emissionprob", (n, m + 2)),
+            probabilities("startprob", (n,)),
+            probabilities("transmat", (n, n)),
+            probabilities("emissionprob", (n, m + 2)),
         )
         initial = HMMParams(
-            _need(arrays, "initial_startprob", (n,)),
-            _need(arrays, "initial_transmat", (n, n)),
-            _need(arrays, "initial_emissionprob", (n, m + 2)),
+            probabilities("initial_startprob", (n,)),
+            probabilities("initial_transmat", (n, n)),
+            probabilities("initial_emissionprob", (n, m + 2)),
         )
     except ModelError as err:
         raise ModelFileError(f"{NPZ_NAME}: {err}") from err
@@ -314,8 +334,8 @@ def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Behavio
     features = FeatureExtractor(spec)
     features.mean_ = _need(arrays, "feature_mean", (nf,))
     features.scale_ = _need(arrays, "feature_scale", (nf,))
-    if np.any(features.scale_ <= 0):
-        raise ModelFileError(f"{NPZ_NAME}: feature_scale must be positive")
+    if np.any(features.scale_ < 1e-12):  # fitting makes a spread below 1e-12 into 1
+        raise ModelFileError(f"{NPZ_NAME}: feature_scale must be positive (at least 1e-12)")
     features.columns_ = spec.raw_columns
     model.features_ = features
     model.label_set_ = label_set
