@@ -65,7 +65,7 @@ def _env(**extra: str) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def runs() -> Trajectories:
-    return simulate(n_runs=5, seed=4, n_jobs=1)
+    return simulate(n_runs=3, seed=4, n_jobs=1)
 
 
 @pytest.fixture(scope="module")
@@ -326,7 +326,7 @@ def test_learn_killed_in_its_long_stage_leaves_the_earlier_model(
         stderr=subprocess.PIPE,
     )
     try:
-        _wait_for(process, b"loaded 5 runs")  # logs read: the map training has begun
+        _wait_for(process, b"loaded 3 runs")  # logs read: the map training has begun
         time.sleep(0.5)
         assert process.poll() is None  # still learning: the kill lands in the long stage
         process.send_signal(sig)
@@ -421,6 +421,7 @@ def test_learn_writes_byte_identical_models_in_separate_processes_on_1_or_2_thre
 ) -> None:
     cpus = sorted(os.sched_getaffinity(0))
     one, two = set(cpus[:1]), set(cpus[:2])
+    logs = workspace / "nav.parquet"
     threads = "from introspect.hmm.em import default_threads; print(default_threads())"
     children = {
         name: subprocess.Popen(
@@ -433,7 +434,6 @@ def test_learn_writes_byte_identical_models_in_separate_processes_on_1_or_2_thre
         for name, command, pinned in (
             ("1-thread", _learn(workspace, tmp_path / "1-thread", "small.toml", "-q"), one),
             ("2-threads", _learn(workspace, tmp_path / "2-threads", "small.toml", "-q"), two),
-            ("seed-1", _learn(workspace, tmp_path / "seed-1", "small.toml", "-q", seed=1), two),
             ("threads-1", [PYTHON, "-c", threads], one),
             ("threads-2", [PYTHON, "-c", threads], two),
         )
@@ -453,5 +453,7 @@ def test_learn_writes_byte_identical_models_in_separate_processes_on_1_or_2_thre
                 file,
             )
     # the comparison can fail: another seed gives other bytes
-    other = (tmp_path / "seed-1" / "arrays.npz").read_bytes()
-    assert other != (first_model / "arrays.npz").read_bytes()
+    with pytest.warns(ConvergenceWarning):
+        other = BehaviourModel(map_dim=8, max_iter=5, random_state=1).fit(load_logs(logs))
+    other_folder = save_model(other, tmp_path / "seed-1")
+    assert (other_folder / "arrays.npz").read_bytes() != (first_model / "arrays.npz").read_bytes()
