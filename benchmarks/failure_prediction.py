@@ -25,12 +25,20 @@ Protocol (docs/monitoring.md):
 Methods: ``monitor`` fires when P(collision within k_c windows) ≥ θ_c or P(stuck within
 k_s windows) ≥ θ_s, held for m samples (k, θ, m chosen); ``monitor+novelty`` also fires
 on the novelty alarm; ``baseline`` fires when the laser's minimum range is below r0, or
-the speed has stayed below v0 for T s.
+the speed has stayed below v0 for T s; ``hazard`` fires when the learned failure hazard
+(:class:`introspect.hazard.FailureHazard`, fitted on ``train`` with the navigation
+hazard spec) is at least θ, held for m samples: its horizon T, lead, regularisation C,
+θ and m are chosen on ``validation``, and its test values come from the live monitor
+(checked against the batch computation). ``hazard (monitor only)`` is the same
+estimator without raw-signal fields (the chosen T, lead and C; θ and m chosen again).
+With ``--trees``, ``hazard (trees)`` fits scikit-learn's HistGradientBoostingClassifier
+on the same features and targets (θ and m chosen on validation), for comparison.
 
 Options: ``--spec monitoring`` adds closing-speed fields to the feature spec (net change
 of the front and minimum ranges over the window, minimum front range);
 ``--failure-window S`` makes the simulated observer mark the last S seconds before a
-failure as the failure (default 1, the simulator's); ``--quick`` uses small sets.
+failure as the failure (default 1, the simulator's); ``--quick`` uses small sets;
+``--trees`` adds the gradient-boosted comparison.
 
 Run: ``python benchmarks/failure_prediction.py``; it prints the tables that
 docs/monitoring.md quotes.
@@ -50,6 +58,7 @@ import numpy as np
 from joblib import Parallel, delayed
 
 from introspect.features import FeatureField, FeatureSpec, navigation_spec
+from introspect.hazard import FailureHazard, HazardSpec, navigation_hazard_spec
 from introspect.model import BehaviourModel
 from introspect.monitor import FleetMonitor, novelty_reference
 from introspect.simulate import FaultConfig, SimConfig, SimRun, generate_run
@@ -64,6 +73,11 @@ RATE = 5.0
 HORIZONS = (10, 25, 50)
 THETAS_C = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.01)
 THETAS_S = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 0.7, 1.01)
+HAZARD_HORIZONS_S = (5.0, 8.0, 10.0)
+HAZARD_LEADS_S = (0.0, 2.0)
+HAZARD_CS = (0.01, 0.1, 1.0)
+THETAS_H = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98)
+HOLDS = (1, 3)
 
 
 @dataclass
@@ -236,10 +250,40 @@ def choose(candidates):  # type: ignore[no-untyped-def]
     return max(ok, key=lambda x: (x[0], x[1]))[2]
 
 
+def per_sample(values: dict[str, np.ndarray], runs: list[Run], window: int) -> list[np.ndarray]:
+    """Per-window values (batch) as one value per sample: 0 while the monitor warms up."""
+    return [np.concatenate([np.zeros(window - 1), values[r.id]]) for r in runs]
+
+
+def choose_threshold(runs: list[Run], values: list[np.ndarray]):  # type: ignore[no-untyped-def]
+    """(θ, m) with the best detection under the false-alarm limit, and its score."""
+    cands = [
+        ((theta, m), score(runs, [persist(v >= theta, m) for v in values]))
+        for theta, m in itertools.product(THETAS_H, HOLDS)
+    ]
+    best = choose(cands)
+    return best, dict(cands)[best]
+
+
+def hazard_online(model, hazard, reference, runs: list[Run]) -> list[np.ndarray]:  # type: ignore[no-untyped-def]
+    """The hazard per sample of each run, from the live monitor (all runs as one fleet)."""
+    fleet = FleetMonitor(model, len(runs), reference=reference, hazard=hazard)
+    index = [RAW_COLUMNS.index(c) for c in fleet.columns]
+    out = [np.zeros(len(r.t)) for r in runs]
+    for i in range(max(len(r.t) for r in runs)):
+        robots = [j for j, r in enumerate(runs) if i < len(r.t)]
+        samples = np.array([runs[j].raw[i, index] for j in robots])
+        beliefs = fleet.update(samples, [float(runs[j].t[i]) for j in robots], robots)
+        assert beliefs.hazard is not None
+        for row, j in enumerate(robots):
+            out[j][i] = beliefs.hazard[row]
+    return out
+
+
 def describe(name: str, params: str, s: Score) -> str:
     lead = f"{np.median(s.leads):5.1f}" if s.leads else "   - "
     return (
-        f"{name:<16} {params:<34} {s.flagged:>3}/{s.failures:<3} {s.detection:6.1%}  "
+        f"{name:<22} {params:<34} {s.flagged:>3}/{s.failures:<3} {s.detection:6.1%}  "
         f"{lead} s   {s.fa_per_10min:5.2f}   {s.fa_clean_per_10min:5.2f}"
     )
 
@@ -260,6 +304,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="small sets, to try the script")
     parser.add_argument("--spec", choices=("default", "monitoring"), default="default")
     parser.add_argument("--failure-window", type=float, default=1.0)
+    parser.add_argument("--trees", action="store_true", help="add gradient-boosted trees")
     args = parser.parse_args()
     n_train, n_val, n_test = (30, 20, 20) if args.quick else (120, 60, 120)
     config = SimConfig(
@@ -279,7 +324,7 @@ def main() -> None:
     print(f"date {date.today()}, {platform.machine()}, python {platform.python_version()}")
     train_runs, train = make_set(31, n_train, config)
     val_runs, validation = make_set(32, n_val, config)
-    test_runs, _ = make_set(33, n_test, config)
+    test_runs, test = make_set(33, n_test, config)
     for name, rs in (("train", train_runs), ("validation", val_runs), ("test", test_runs)):
         failed = [r for r in rs if r.failed]
         minutes = sum(float(r.t[-1]) for r in rs) / 60
@@ -335,13 +380,87 @@ def main() -> None:
     speed = f", v0={v0}, T={hold:g}s" if hold else ""
     results["baseline"] = (f"r0={r0}{speed}", score(test_runs, alarms), alarms)
 
+    # the learned failure hazard: fitted on train, everything else chosen on validation
+    c = model.features_.spec_.window
+    hazard_start = time.perf_counter()
+    best = None
+    for horizon_s, lead_s, cost in itertools.product(HAZARD_HORIZONS_S, HAZARD_LEADS_S, HAZARD_CS):
+        hazard = FailureHazard(
+            horizon_s=horizon_s,
+            lead_s=lead_s,
+            C=cost,
+            spec=navigation_hazard_spec(),
+            random_state=1,
+        ).fit(model, train)
+        values = per_sample(hazard.predict(model, validation), val_runs, c)
+        (theta, m), s = choose_threshold(val_runs, values)
+        key = (s.fa_per_10min < FA_LIMIT, s.detection, -s.fa_per_10min)
+        print(
+            f"  hazard T={horizon_s:g} s lead={lead_s:g} s C={cost:g}: θ={theta} m={m}, "
+            f"validation {s.flagged}/{s.failures}, {s.fa_per_10min:.2f} FA/10 min"
+        )
+        if best is None or key > best[0]:
+            best = (key, hazard, theta, m)
+    assert best is not None
+    _, hazard, theta, m = best
+    live = hazard_online(model, hazard, reference, test_runs)
+    batch = per_sample(hazard.predict(model, test), test_runs, c)
+    gap = max(float(np.abs(a - b).max()) for a, b in zip(live, batch, strict=True))
+    print(
+        f"hazard: {len(HAZARD_HORIZONS_S) * len(HAZARD_LEADS_S) * len(HAZARD_CS)} fits and the "
+        f"test pass in {time.perf_counter() - hazard_start:.0f} s; live vs batch on the test "
+        f"set: max |difference| {gap:.1e}"
+    )
+    label = f"T={hazard.horizon_s:g}s lead={hazard.lead_s:g}s C={hazard.C:g} θ={theta} m={m}"
+    alarms = [persist(v >= theta, m) for v in live]
+    results["hazard"] = (label, score(test_runs, alarms), alarms)
+    hazard_live = live
+
+    plain = FailureHazard(
+        horizon_s=hazard.horizon_s,
+        lead_s=hazard.lead_s,
+        C=hazard.C,
+        spec=HazardSpec(),
+        random_state=1,
+    ).fit(model, train)
+    (theta_p, m_p), _ = choose_threshold(
+        val_runs, per_sample(plain.predict(model, validation), val_runs, c)
+    )
+    alarms = [
+        persist(v >= theta_p, m_p) for v in per_sample(plain.predict(model, test), test_runs, c)
+    ]
+    results["hazard (monitor only)"] = (
+        f"θ={theta_p} m={m_p}",
+        score(test_runs, alarms),
+        alarms,
+    )
+
+    if args.trees:
+        from sklearn.ensemble import HistGradientBoostingClassifier
+
+        rows = hazard.features(model, train)
+        targets = hazard.targets(model, train)
+        x = np.concatenate([rows[k][targets[k][1]] for k in rows])
+        y = np.concatenate([targets[k][0][targets[k][1]] for k in rows])
+        trees = HistGradientBoostingClassifier(
+            max_iter=100, max_leaf_nodes=15, early_stopping=False, random_state=1
+        ).fit(x, y)
+
+        def tree_values(trajectories: Trajectories, runs: list[Run]) -> list[np.ndarray]:
+            feats = hazard.features(model, trajectories)
+            return per_sample({k: trees.predict_proba(v)[:, 1] for k, v in feats.items()}, runs, c)
+
+        (theta_t, m_t), _ = choose_threshold(val_runs, tree_values(validation, val_runs))
+        alarms = [persist(v >= theta_t, m_t) for v in tree_values(test, test_runs)]
+        results["hazard (trees)"] = (f"θ={theta_t} m={m_t}", score(test_runs, alarms), alarms)
+
     print(f"\nheld-out test set: flagged >= {LEAD:g} s ahead within the last {WARN:g} s")
-    print(f"{'method':<16} {'parameters':<34} flagged  rate    lead     FA/10min  (fault-free)")
+    print(f"{'method':<22} {'parameters':<34} flagged  rate    lead     FA/10min  (fault-free)")
     for name, (params, s, _) in results.items():
         print(describe(name, params, s))
     print("\nflagged failures by cause (test)")
     for name, (_, _, alarms) in results.items():
-        print(f"  {name:<16} {by_cause(test_runs, alarms)}")
+        print(f"  {name:<22} {by_cause(test_runs, alarms)}")
     print("\ntrade-off on the test set (descriptive, not chosen on it): flagged / FA per 10 min")
     for theta in (0.05, 0.1, 0.2, 0.3, 0.5):
         alarms = monitor_alarms(test_c, test_s, test_nov, (10, 10, theta, theta, 1), False)
@@ -352,6 +471,9 @@ def main() -> None:
     for r0 in (0.35, 0.4, 0.5, 0.6, 0.8):
         s = score(test_runs, baseline_alarms(test_runs, r0, 0.05, 0.0))
         print(f"  baseline laser_min < {r0:<12} {s.detection:6.1%}  {s.fa_per_10min:6.2f}")
+    for theta in (0.3, 0.5, 0.7, 0.9):
+        s = score(test_runs, [persist(v >= theta, 1) for v in hazard_live])
+        print(f"  hazard >= {theta:<23} {s.detection:6.1%}  {s.fa_per_10min:6.2f}")
     print(f"\n{time.perf_counter() - start:.0f} s")
 
 

@@ -37,7 +37,7 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -48,6 +48,9 @@ from .features import AGGREGATIONS, window_features
 from .hmm import _kernels, filter_start, filter_step
 from .model import BehaviourModel
 from .trajectories import Trajectories
+
+if TYPE_CHECKING:
+    from .hazard import FailureHazard
 
 __all__ = [
     "DEFAULT_Z_MAX",
@@ -575,6 +578,10 @@ class Belief:
         as usual (the window still has a nearest evidence item), but for the novelty
         score the window counts :data:`IMPOSSIBLE_LOG_LIKELIHOOD`: a map classifies
         unit vectors, so without this a window of absurd magnitude could look ordinary.
+    hazard : float or None
+        The failure hazard's probability of a failure within its horizon (seconds), if
+        the monitor has a :class:`~introspect.hazard.FailureHazard`; 0 while warming up.
+        None without a hazard.
     """
 
     t: float
@@ -603,6 +610,7 @@ class Belief:
     failure_warning: bool
     impossible: bool
     unseen: bool
+    hazard: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (``inf`` becomes ``None``)."""
@@ -638,6 +646,7 @@ class Belief:
             "failure_warning": self.failure_warning,
             "impossible": self.impossible,
             "unseen": self.unseen,
+            "hazard": None if self.hazard is None else float(self.hazard),
         }
 
 
@@ -660,6 +669,8 @@ class FleetBeliefs:
         Over the monitor's ``forecast_keys`` (the label set, then :data:`ENDED`).
     undesired_probability, expected_windows_left : arrays of shape (R,)
     log_likelihood_step, log_likelihood, recent_log_likelihood, novelty : arrays of shape (R,)
+    hazard : array of shape (R,), or None
+        The failure hazard, if the monitor has one.
 
     See :class:`Belief` for the meaning of each quantity.
     """
@@ -684,6 +695,7 @@ class FleetBeliefs:
     failure_warning: BoolArray
     impossible: BoolArray
     unseen: BoolArray
+    hazard: FloatArray | None = None
 
     def __len__(self) -> int:
         return int(self.robots.shape[0])
@@ -722,12 +734,15 @@ class FleetMonitor:
         in the reference (:attr:`NoveltyReference.z_max`, else :data:`DEFAULT_Z_MAX`).
     rate_hz : float
         Sampling rate, only to express ``expected_windows_left`` in seconds.
+    hazard : FailureHazard, optional
+        A failure hazard fitted on ``model`` (:mod:`introspect.hazard`); each update then
+        reports its probability of a failure within its horizon (``hazard``).
 
     Attributes
     ----------
     columns : tuple of str
-        The raw columns a sample must give, in the order of an array sample (the model's
-        feature spec's ``raw_columns``).
+        The raw columns a sample must give, in the order of an array sample: the model's
+        feature spec's ``raw_columns``, then those only the hazard reads.
     state_names : tuple of str
     forecast_keys : tuple of str
         The label set's labels, then :data:`ENDED`.
@@ -762,6 +777,7 @@ class FleetMonitor:
         failure_threshold: float = 0.5,
         unseen_factor: float = 2.0,
         rate_hz: float = 5.0,
+        hazard: FailureHazard | None = None,
     ) -> None:
         model._check_fitted()
         if not unseen_factor > 0:
@@ -813,7 +829,10 @@ class FleetMonitor:
 
         self.state_names = names
         self.window = model.features_.spec_.window
-        self.columns = model.features_.spec_.raw_columns
+        model_columns = model.features_.spec_.raw_columns
+        self._n_model_columns = len(model_columns)
+        extra = () if hazard is None else hazard.spec_.raw_columns
+        self.columns = tuple(dict.fromkeys((*model_columns, *extra)))
         self._spec = model.features_.spec_
         self._col = {name: i for i, name in enumerate(self.columns)}
 
@@ -913,7 +932,16 @@ class FleetMonitor:
         self.unseen_factor = float(unseen_factor)
         self._z_limit = self.unseen_factor * np.maximum(z_max, 1e-12)
 
-        r, c, k = self.n_robots, self.window, len(self.columns)
+        self.hazard = hazard
+        self._hazard = (
+            None if hazard is None else hazard.tracker(model, self.n_robots, self.columns)
+        )
+
+        self._no_rows = np.empty((0, n))
+        self._no_fields = np.empty((0, len(self._spec.fields)))
+        self._no_steps = np.empty(0)
+
+        r, c, k = self.n_robots, self.window, self._n_model_columns
         self._buffer = np.zeros((k, r, c))  # per column, so each (R, c) block is contiguous
         self._count = np.zeros(r, dtype=np.int64)
         self._last_t = np.full(r, -np.inf)
@@ -934,6 +962,8 @@ class FleetMonitor:
         self._log_likelihood[idx] = self._start_ll
         self._ring[idx] = 0.0
         self._windows[idx] = 0
+        if self._hazard is not None:
+            self._hazard.reset(idx)
 
     def finish(self, robots: Sequence[int] | IntArray | None = None) -> FloatArray:
         """End the runs of ``robots``: fold in ``e_end``; return their log-likelihoods; reset.
@@ -970,7 +1000,7 @@ class FleetMonitor:
             missing = [c for c in self.columns if c not in samples]
             if missing:
                 raise InputError(
-                    f"samples lack raw columns {missing}; the model reads {list(self.columns)}"
+                    f"samples lack raw columns {missing}; the monitor reads {list(self.columns)}"
                 )
             try:
                 cols = [np.asarray(samples[c], dtype=np.float64).reshape(-1) for c in self.columns]
@@ -1055,12 +1085,13 @@ class FleetMonitor:
 
         # shift the window buffers and append the new samples
         buf = self._buffer
+        xm = x[:, : self._n_model_columns]
         if n == self.n_robots and np.array_equal(idx, self._all):
             buf[:, :, :-1] = buf[:, :, 1:]
-            buf[:, :, -1] = x.T
+            buf[:, :, -1] = xm.T
         else:
             buf[:, idx, :-1] = buf[:, idx, 1:]
-            buf[:, idx, -1] = x.T
+            buf[:, idx, -1] = xm.T
         self._count[idx] += 1
         self._last_t[idx] = times
 
@@ -1070,8 +1101,11 @@ class FleetMonitor:
         unseen = np.zeros(n, dtype=bool)
         evidence = np.full(n, -1, dtype=np.int64)
         step_ll = np.zeros(n)
+        new: FloatArray = self._no_rows
+        z: FloatArray = self._no_fields
+        log_norm: FloatArray = self._no_steps
         if ready.size:
-            e, out = self._evidence(buf if ready.size == self.n_robots else buf[:, ready])
+            e, out, z = self._evidence(buf if ready.size == self.n_robots else buf[:, ready])
             frames = self._frames[e]
             new, log_norm = filter_step(self._beliefs[ready], self._transmat, frames)
             bad = ~np.isfinite(log_norm)
@@ -1086,10 +1120,13 @@ class FleetMonitor:
             impossible[ready_mask] = bad
             unseen[ready_mask] = out
             step_ll[ready_mask] = log_norm
-        return self._report(idx, times, evidence, step_ll, impossible, unseen)
+        hazard = None
+        if self._hazard is not None:
+            hazard = self._hazard.update(idx, times, x, ready_mask, new, z, log_norm)
+        return self._report(idx, times, evidence, step_ll, impossible, unseen, hazard)
 
-    def _evidence(self, windows: FloatArray) -> tuple[IntArray, BoolArray]:
-        """Evidence items of raw windows (k, R, c), and whether each is unseen.
+    def _evidence(self, windows: FloatArray) -> tuple[IntArray, BoolArray, FloatArray]:
+        """Evidence items of raw windows (k, R, c), whether each is unseen, and the z-scores.
 
         The spec's aggregations, then the model's normalisation and map.
 
@@ -1107,9 +1144,9 @@ class FleetMonitor:
             features[:, j] = func(a, b)
         extractor = self.model.features_
         vectors = extractor.normalise(features)
-        z = np.abs(features - extractor.mean_) / extractor.scale_
-        unseen = (z > self._z_limit).any(axis=1)
-        return np.asarray(self.model.map_.classify(vectors), dtype=np.int64), unseen
+        z = (features - extractor.mean_) / extractor.scale_
+        unseen = (np.abs(z) > self._z_limit).any(axis=1)
+        return np.asarray(self.model.map_.classify(vectors), dtype=np.int64), unseen, z
 
     def _reset_rows(self, frames: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Beliefs after impossible windows: the reset prior conditioned on each frame."""
@@ -1127,6 +1164,7 @@ class FleetMonitor:
         step_ll: FloatArray,
         impossible: BoolArray,
         unseen: BoolArray,
+        hazard: FloatArray | None = None,
     ) -> FleetBeliefs:
         beliefs = self._beliefs[idx]
         windows = self._windows[idx]
@@ -1163,6 +1201,7 @@ class FleetMonitor:
             failure_warning=_frozen(undesired >= self.failure_threshold),
             impossible=_frozen(impossible),
             unseen=_frozen(unseen),
+            hazard=None if hazard is None else _frozen(hazard),
         )
 
     def belief(self, beliefs: FleetBeliefs, i: int) -> Belief:
@@ -1199,6 +1238,7 @@ class FleetMonitor:
             failure_warning=bool(beliefs.failure_warning[i]),
             impossible=bool(beliefs.impossible[i]),
             unseen=bool(beliefs.unseen[i]),
+            hazard=None if beliefs.hazard is None else float(beliefs.hazard[i]),
         )
 
 
@@ -1210,7 +1250,7 @@ class Monitor:
     model : BehaviourModel
     horizon, undesired, novelty_window, reference, alarm_quantile, failure_threshold
         As in :class:`FleetMonitor`.
-    unseen_factor, rate_hz
+    unseen_factor, rate_hz, hazard
         As in :class:`FleetMonitor`.
 
     Examples
@@ -1234,6 +1274,7 @@ class Monitor:
         failure_threshold: float = 0.5,
         unseen_factor: float = 2.0,
         rate_hz: float = 5.0,
+        hazard: FailureHazard | None = None,
     ) -> None:
         self.fleet = FleetMonitor(
             model,
@@ -1246,6 +1287,7 @@ class Monitor:
             failure_threshold=failure_threshold,
             unseen_factor=unseen_factor,
             rate_hz=rate_hz,
+            hazard=hazard,
         )
         self._k = len(self.fleet.columns)
 
@@ -1271,7 +1313,8 @@ class Monitor:
             missing = [c for c in self.columns if c not in sample]
             if missing:
                 raise InputError(
-                    f"the sample lacks raw columns {missing}; the model reads {list(self.columns)}"
+                    f"the sample lacks raw columns {missing}; the monitor reads "
+                    f"{list(self.columns)}"
                 )
             try:
                 row = [float(sample[c]) for c in self.columns]

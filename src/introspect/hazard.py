@@ -1,0 +1,1332 @@
+"""A failure hazard learned on top of the monitor: P(failure within the next T seconds).
+
+The behaviour model's own forecast (P(an undesired state within k windows)) stays at its
+base rate until the robot is already failing: EM enters the failure states from the
+ordinary ones with a small constant probability (docs/monitoring.md). The hazard here is
+a discriminative model of "a failure within the next ``horizon_s`` seconds", fitted on
+training runs whose failures the observer marked, from what the monitor has at each
+update:
+
+* the filtered belief, summed by interpreted label, and the model's forecast
+  P(failure label within k windows) for a few ``k``;
+* the window's z-scored feature vector (the model's feature spec) and the step and
+  recent log-likelihoods;
+* history the monitor keeps online in O(1) per update: seconds since the run started,
+  since the belief's interpreted label was last each label, and since a raw column last
+  reached a new minimum (a *stall timer*, e.g. no progress towards the goal), each with
+  a hinge basis so a linear model can learn a deadline;
+* optional raw-signal fields of a hazard-specific spec (:class:`HazardSpec`): window
+  aggregations of raw columns, including slopes and contact rates (speed over range,
+  the inverse of a time to contact).
+
+The classifier is a logistic regression on the standardised features (scikit-learn).
+Training targets come from the observer's labels alone: a window is positive when a
+failure label is marked within the next ``horizon_s`` seconds; never the simulator's
+truth.
+
+What lives here:
+
+* pure kernels (no validation): :data:`HAZARD_AGGREGATIONS`, :func:`stall_timer`,
+  :func:`label_timers`, :func:`hinge_basis`, :func:`failure_targets`;
+* the values :class:`HazardField`, :class:`StallTimer`, :class:`HazardSpec` and the
+  navigation task's :func:`navigation_hazard_spec`;
+* the estimator :class:`FailureHazard` (``fit(model, runs)``; batch :meth:`~FailureHazard.
+  features` and :meth:`~FailureHazard.predict`) and its online state
+  :class:`HazardTracker`, which :class:`~introspect.monitor.FleetMonitor` drives;
+* persistence :func:`save_hazard` / :func:`load_hazard` (JSON + npz, never pickle).
+
+Nothing here prints.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import warnings
+import zipfile
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from numpy.lib.stride_tricks import sliding_window_view
+
+from ._io import atomic_path
+from ._version import __version__
+from .codebook import wrap_histories
+from .errors import ConfigError, ConvergenceWarning, InputError, ModelFileError, NotFittedError
+from .features import AGGREGATIONS, FeatureSpec, window_features
+from .hmm import _kernels
+from .labels import LabelSet
+from .model import BehaviourModel
+from .monitor import absorbing_transmat, recent_means
+from .trajectories import Trajectories, Trajectory
+
+__all__ = [
+    "HAZARD_AGGREGATIONS",
+    "FailureHazard",
+    "HazardField",
+    "HazardSpec",
+    "HazardTracker",
+    "StallTimer",
+    "failure_targets",
+    "hinge_basis",
+    "label_timers",
+    "load_hazard",
+    "model_digest",
+    "navigation_hazard_spec",
+    "save_hazard",
+    "stall_timer",
+]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+HazardAggregation = Callable[..., FloatArray]
+
+RANGE_FLOOR = 0.05
+"""Ranges below this (metres, or the column's unit) count as this in contact rates."""
+
+STEADY_TOLERANCE = 1e-3
+"""A turn rate whose standard deviation over the window is at most this is steady."""
+
+LOG_STD_FLOOR = 1e-6
+"""Added to a standard deviation before its logarithm (``log_std``)."""
+
+STEP_LOG_LIKELIHOOD_FLOOR = -50.0
+"""Step log-likelihoods are clipped at this (an impossible window counts about -708)."""
+
+ENDED_KEY = "s_end"
+"""Name of the belief column "the run has ended" (the supplementary end state)."""
+
+FORMAT = "introspect-failure-hazard"
+SCHEMA_VERSION = 1
+JSON_NAME = "hazard.json"
+NPZ_NAME = "hazard.npz"
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+def _speed(vx: FloatArray, vy: FloatArray) -> FloatArray:
+    return np.asarray(np.hypot(vx[:, -1], vy[:, -1]), dtype=np.float64)
+
+
+def _slope(a: FloatArray) -> FloatArray:
+    """Least-squares slope per sample of each row (0 for a window of one sample)."""
+    w = a.shape[-1]
+    if w < 2:
+        return np.zeros(a.shape[0])
+    x = np.arange(w, dtype=np.float64) - (w - 1) / 2.0
+    return np.asarray(a @ x / float(x @ x), dtype=np.float64)
+
+
+def _contact_rate(r: FloatArray, vx: FloatArray, vy: FloatArray) -> FloatArray:
+    return _speed(vx, vy) / np.maximum(r[:, -1], RANGE_FLOOR)
+
+
+def _steady_contact_rate(
+    r: FloatArray, vx: FloatArray, vy: FloatArray, omega: FloatArray
+) -> FloatArray:
+    steady = omega.std(axis=-1) <= STEADY_TOLERANCE
+    return np.where(steady, _contact_rate(r, vx, vy), 0.0)
+
+
+def _log_std(a: FloatArray) -> FloatArray:
+    return np.asarray(np.log10(a.std(axis=-1) + LOG_STD_FLOOR), dtype=np.float64)
+
+
+def _lift(func: Callable[[FloatArray, FloatArray | None], FloatArray], arity: int) -> Any:
+    if arity == 1:
+        return lambda a: func(a, None)
+    return lambda a, b: func(a, b)
+
+
+HAZARD_AGGREGATIONS: dict[str, tuple[int, HazardAggregation]] = {
+    **{name: (arity, _lift(func, arity)) for name, (arity, func) in AGGREGATIONS.items()},
+    "slope": (1, _slope),
+    "log_std": (1, _log_std),
+    "contact_rate": (3, _contact_rate),
+    "steady_contact_rate": (4, _steady_contact_rate),
+}
+"""Aggregation name → (number of raw columns, function) for hazard fields.
+
+Every function takes one array of shape ``(R, w)`` per column (``w`` samples of ``R``
+windows, oldest first) and returns ``(R,)``. The feature spec's
+:data:`~introspect.features.AGGREGATIONS` are all here, plus:
+
+``slope``
+    least-squares slope per sample of the column over the window;
+``log_std``
+    ``log10(std + 1e-6)`` of the column (how steady it is);
+``contact_rate`` (range, vx, vy)
+    the last speed over the last range (floored at :data:`RANGE_FLOOR`): the inverse of
+    the time to contact at the current speed, in 1/s;
+``steady_contact_rate`` (range, vx, vy, omega)
+    ``contact_rate`` while the turn rate has been steady over the window (standard
+    deviation at most :data:`STEADY_TOLERANCE`), else 0: closing in on something on a
+    straight course, without turning away.
+"""
+
+
+def stall_timer(values: FloatArray, times: FloatArray, margin: float) -> FloatArray:
+    """Seconds since ``values`` last fell ``margin`` below its best (lowest) value so far.
+
+    Parameters
+    ----------
+    values, times : arrays of shape (n,)
+        One run's column and sample times.
+    margin : float
+        A new best needs to be at least this much below the previous best.
+
+    Returns
+    -------
+    array of shape (n,)
+        0 at the first sample (its value is the first best).
+    """
+    out = np.empty(values.shape[0])
+    best = math.inf
+    t_best = float(times[0]) if values.shape[0] else 0.0
+    for i in range(values.shape[0]):
+        if values[i] < best - margin:
+            best, t_best = float(values[i]), float(times[i])
+        out[i] = times[i] - t_best
+    return out
+
+
+def label_timers(labels: IntArray, times: FloatArray, n_labels: int, start: float) -> FloatArray:
+    """Seconds since each label was last the current one (since ``start`` if never).
+
+    Parameters
+    ----------
+    labels : int array of shape (T,)
+        The current label at each step (an index below ``n_labels``).
+    times : array of shape (T,)
+    n_labels : int
+    start : float
+        The run's start time.
+
+    Returns
+    -------
+    array of shape (T, n_labels)
+        0 in the column of the current label.
+    """
+    out = np.empty((labels.shape[0], n_labels))
+    for j in range(n_labels):
+        last = np.maximum.accumulate(np.where(labels == j, times, start))
+        out[:, j] = times - last
+    return out
+
+
+def hinge_basis(x: FloatArray, knots: Sequence[float]) -> FloatArray:
+    """``x`` and ``max(x - k, 0)`` for each knot ``k``: a piecewise-linear basis.
+
+    Parameters
+    ----------
+    x : array of shape (n, m)
+    knots : sequence of float
+
+    Returns
+    -------
+    array of shape (n, m * (1 + len(knots)))
+        For each column of ``x``: the column, then its hinges, in knot order.
+    """
+    parts = []
+    for j in range(x.shape[1]):
+        parts.append(x[:, j : j + 1])
+        parts.extend(np.maximum(x[:, j : j + 1] - k, 0.0) for k in knots)
+    return np.concatenate(parts, axis=1) if parts else np.empty((x.shape[0], 0))
+
+
+def failure_targets(
+    times: FloatArray, failed: BoolArray, horizon: float, lead: float
+) -> tuple[BoolArray, BoolArray]:
+    """Which samples precede a marked failure by at most ``horizon`` seconds.
+
+    Parameters
+    ----------
+    times : array of shape (n,)
+        One run's sample times (increasing).
+    failed : bool array of shape (n,)
+        The samples the observer marked with a failure label.
+    horizon : float
+        T: a sample is positive when a failure mark lies in ``[t, t + horizon]``.
+    lead : float
+        Samples with a failure mark in ``[t, t + lead)`` (failing already, or about to
+        within ``lead`` seconds) are left out of training: they are neither normal nor
+        early enough to be a warning.
+
+    Returns
+    -------
+    positive, keep : bool arrays of shape (n,)
+    """
+    marks = times[failed]
+    if marks.size == 0:
+        return np.zeros(times.shape[0], dtype=bool), np.ones(times.shape[0], dtype=bool)
+    # the first mark at or after each sample
+    nxt = np.searchsorted(marks, times, side="left")
+    has = nxt < marks.size
+    gap = np.where(has, marks[np.minimum(nxt, marks.size - 1)] - times, np.inf)
+    positive = gap <= horizon
+    keep = ~(gap < lead) if lead > 0 else np.ones(times.shape[0], dtype=bool)
+    return positive, keep
+
+
+def _sigmoid(z: FloatArray) -> FloatArray:
+    out = np.empty_like(z)
+    pos = z >= 0
+    out[pos] = 1.0 / (1.0 + np.exp(-z[pos]))
+    ez = np.exp(z[~pos])
+    out[~pos] = ez / (1.0 + ez)
+    return out
+
+
+# --------------------------------------------------------------------------- values
+
+
+@dataclass(frozen=True)
+class HazardField:
+    """One raw-signal field of the hazard: ``agg`` of ``columns`` over the last ``window`` samples.
+
+    At the start of a run, before ``window`` samples have arrived, the window is padded
+    with copies of the run's first sample.
+    """
+
+    name: str
+    agg: str
+    columns: tuple[str, ...]
+    window: int = 1
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "columns", tuple(self.columns))
+        if self.agg not in HAZARD_AGGREGATIONS:
+            raise ConfigError(
+                f"hazard field {self.name!r}: unknown aggregation {self.agg!r}; valid names "
+                f"are {sorted(HAZARD_AGGREGATIONS)}"
+            )
+        arity = HAZARD_AGGREGATIONS[self.agg][0]
+        if len(self.columns) != arity:
+            raise ConfigError(
+                f"hazard field {self.name!r}: aggregation {self.agg!r} takes {arity} "
+                f"column(s), got {list(self.columns)}"
+            )
+        if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
+            raise ConfigError(
+                f"hazard field {self.name!r}: window must be a whole number of samples >= 1; "
+                f"got {self.window!r}"
+            )
+
+
+@dataclass(frozen=True)
+class StallTimer:
+    """Seconds since ``column`` last reached a new minimum by at least ``margin``."""
+
+    column: str
+    margin: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.margin) and self.margin >= 0):
+            raise ConfigError(
+                f"stall timer {self.column!r}: margin must be a finite number >= 0; "
+                f"got {self.margin!r}"
+            )
+
+
+@dataclass(frozen=True)
+class HazardSpec:
+    """The hazard's task-specific inputs: raw-signal fields and stall timers.
+
+    The empty spec (the default) uses only what the monitor has from the model.
+    """
+
+    fields: tuple[HazardField, ...] = ()
+    stall: tuple[StallTimer, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "fields", tuple(self.fields))
+        object.__setattr__(self, "stall", tuple(self.stall))
+        names = [f.name for f in self.fields]
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise ConfigError(f"hazard field names must be unique; repeated: {repeated}")
+
+    @property
+    def raw_columns(self) -> tuple[str, ...]:
+        """Every raw column the spec reads, in first-use order."""
+        seen: dict[str, None] = {}
+        for f in self.fields:
+            for c in f.columns:
+                seen.setdefault(c, None)
+        for s in self.stall:
+            seen.setdefault(s.column, None)
+        return tuple(seen)
+
+    @property
+    def window(self) -> int:
+        """The longest field window (1 without fields)."""
+        return max((f.window for f in self.fields), default=1)
+
+    def to_mapping(self) -> dict[str, Any]:
+        """JSON-ready form (see :meth:`from_mapping`)."""
+        return {
+            "fields": [
+                {"name": f.name, "agg": f.agg, "columns": list(f.columns), "window": f.window}
+                for f in self.fields
+            ],
+            "stall": [{"column": s.column, "margin": s.margin} for s in self.stall],
+        }
+
+    @classmethod
+    def from_mapping(cls, table: Mapping[str, Any]) -> HazardSpec:
+        """Build from :meth:`to_mapping`'s output (or the same table in a config file)."""
+        unknown = set(table) - {"fields", "stall"}
+        if unknown:
+            raise ConfigError(
+                f"hazard spec: unknown keys {sorted(unknown)}; expected fields, stall"
+            )
+        try:
+            fields = tuple(
+                HazardField(str(f["name"]), str(f["agg"]), tuple(f["columns"]), f["window"])
+                for f in table.get("fields", ())
+            )
+            stall = tuple(
+                StallTimer(str(s["column"]), float(s["margin"])) for s in table.get("stall", ())
+            )
+        except (KeyError, TypeError, ValueError) as err:
+            raise ConfigError(
+                "hazard spec: each field needs name, agg, columns, window and each stall "
+                f"timer column, margin ({type(err).__name__}: {err})"
+            ) from err
+        return cls(fields, stall)
+
+
+def navigation_hazard_spec() -> HazardSpec:
+    """Raw-signal fields of the navigation task for the hazard (docs/monitoring.md).
+
+    Laser summaries the model's spec does not read (mean, left and right ranges), range
+    slopes over 1 s, contact rates (speed over the front and minimum ranges), the same on
+    a steady course, how steady the turn rate is, and a stall timer on the distance to
+    the goal (no progress by 0.3 m, as the navigator counts it before it gives up).
+    """
+    f = HazardField
+    return HazardSpec(
+        fields=(
+            f("laser_mean", "last", ("laser_mean",)),
+            f("laser_left", "min", ("laser_left",), 5),
+            f("laser_right", "min", ("laser_right",), 5),
+            f("laser_min", "last", ("laser_min",)),
+            f("laser_front", "last", ("laser_front",)),
+            f("min_slope", "slope", ("laser_min",), 5),
+            f("front_slope", "slope", ("laser_front",), 5),
+            f("left_slope", "slope", ("laser_left",), 5),
+            f("right_slope", "slope", ("laser_right",), 5),
+            f("speed", "norm_mean", ("vx", "vy"), 1),
+            f("turn_steadiness", "log_std", ("omega",), 10),
+            f("front_contact", "contact_rate", ("laser_front", "vx", "vy")),
+            f("min_contact", "contact_rate", ("laser_min", "vx", "vy")),
+            f(
+                "front_contact_steady",
+                "steady_contact_rate",
+                ("laser_front", "vx", "vy", "omega"),
+                10,
+            ),
+            f("min_contact_steady", "steady_contact_rate", ("laser_min", "vx", "vy", "omega"), 10),
+        ),
+        stall=(StallTimer("goal_dist", 0.3),),
+    )
+
+
+# --------------------------------------------------------------------------- the model's side
+
+
+def model_digest(model: BehaviourModel) -> str:
+    """SHA-256 of what the hazard's features depend on in a fitted model.
+
+    The learned parameters, the feature normalisation, the characteristic vectors, the
+    state labels and interpretation, the label set and the feature spec. A model saved
+    and loaded again has the same digest; another model (or the same data refitted with
+    another seed) has another.
+    """
+    model._check_fitted()
+    h = hashlib.sha256()
+    arrays = (
+        model.params_.startprob,
+        model.params_.transmat,
+        model.params_.emissionprob,
+        model.features_.mean_,
+        model.features_.scale_,
+        model.map_.characteristic_vectors,
+        np.asarray(model.state_space_.ab, dtype=np.int64),
+        np.asarray(model.interpretation_, dtype=np.int64),
+    )
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    text = json.dumps(
+        [model.label_set_.to_mapping(), model.features_.spec_.to_mapping()], sort_keys=True
+    )
+    h.update(text.encode())
+    return h.hexdigest()
+
+
+@dataclass(frozen=True, eq=False)
+class _ModelView:
+    """The arrays of a fitted model the hazard's features need (built once)."""
+
+    transmat: FloatArray
+    startprob: FloatArray
+    frames: FloatArray  # (M + 2, N): emission probability of each evidence item per state
+    interpretation: IntArray  # (N,): interpreted label per state, -1 for supplementary
+    grouping: FloatArray  # (N, L + 1): state -> interpreted label, s_end -> "ended"
+    within: FloatArray  # (N, n_failure * n_horizons): P(failure label within k) per state
+    mean: FloatArray
+    scale: FloatArray
+    n_evidence: int
+    window: int
+    model_columns: tuple[str, ...]
+
+
+def _model_view(
+    model: BehaviourModel, failure_labels: Sequence[str], horizons: Sequence[int]
+) -> _ModelView:
+    params = model.params_
+    n = params.n_states
+    label_set = model.label_set_
+    n_labels = len(label_set.all)
+    interp = np.asarray(model.interpretation_, dtype=np.int64)
+    grouping = np.zeros((n, n_labels + 1))
+    for s in range(1, n - 1):
+        if interp[s] >= 0:
+            grouping[s, interp[s]] = 1.0
+    grouping[n - 1, n_labels] = 1.0
+    ab = np.asarray(model.state_space_.ab, dtype=np.int64)
+    columns = []
+    for label in failure_labels:
+        code = label_set.index(label)
+        states = np.array([s for s in range(1, n - 1) if ab[s] == code], dtype=np.int64)
+        hit = np.zeros(n)
+        hit[states] = 1.0
+        absorbing = absorbing_transmat(params.transmat, states)
+        for k in horizons:
+            columns.append(np.linalg.matrix_power(absorbing, int(k)) @ hit)
+    within = np.ascontiguousarray(np.column_stack(columns)) if columns else np.zeros((n, 0))
+    spec = model.features_.spec_
+    return _ModelView(
+        transmat=params.transmat,
+        startprob=params.startprob,
+        frames=np.ascontiguousarray(params.emissionprob.T),
+        interpretation=interp,
+        grouping=grouping,
+        within=within,
+        mean=model.features_.mean_,
+        scale=model.features_.scale_,
+        n_evidence=model.map_.n_evidence,
+        window=spec.window,
+        model_columns=spec.raw_columns,
+    )
+
+
+# --------------------------------------------------------------------------- the estimator
+
+
+class FailureHazard:
+    """P(a failure within the next ``horizon_s`` seconds), learned on top of the monitor.
+
+    Parameters
+    ----------
+    horizon_s : float
+        T: a window is a positive example when the observer marked a failure label at
+        most this many seconds after it.
+    lead_s : float
+        Windows less than this many seconds before a marked failure (or during it) are
+        left out of training: they are neither normal running nor an early warning.
+    failure_labels : sequence of str, optional
+        The failure labels; default the label set's ``undesired`` labels (as the monitor
+        watches them).
+    spec : HazardSpec, optional
+        Raw-signal fields and stall timers; default none (the monitor's quantities only).
+        :func:`navigation_hazard_spec` is the navigation task's.
+    horizons : sequence of int
+        The ``k`` (windows) of the forecast features P(failure label within k).
+    timer_knots : sequence of float
+        Knots (seconds) of the hinge basis of every timer.
+    timer_cap : float
+        Timers stop counting at this many seconds.
+    z_clip : float
+        The window's z-scores are clipped to ``[-z_clip, z_clip]``.
+    recent_window : int
+        Windows averaged in the recent log-likelihood feature.
+    C : float
+        Inverse L2 regularisation strength of the logistic regression.
+    class_weight : {None, "balanced"}
+        Passed to scikit-learn's ``LogisticRegression``.
+    max_iter : int
+        Iterations of the solver (lbfgs).
+    random_state : int or None
+        Seed; the solver's own seed is drawn from it.
+
+    Attributes
+    ----------
+    coef_ : array of shape (n_features,)
+        Logistic-regression weights on the standardised features.
+    intercept_ : float
+    mean_, scale_ : arrays of shape (n_features,)
+        The standardisation fitted on the training windows.
+    feature_names_ : tuple of str
+    failure_labels_ : tuple of str
+    spec_ : HazardSpec
+    label_names_ : tuple of str
+        The model's label set (``LabelSet.all``).
+    model_fields_ : tuple of str
+        The model's feature-spec field names.
+    model_digest_ : str
+        :func:`model_digest` of the model the hazard was fitted on; the monitor refuses
+        another model.
+    n_features_in_ : int
+    n_windows_, n_positive_ : int
+        Training windows used, and how many of them were positive.
+
+    Notes
+    -----
+    The feature vector at window ``t`` of a run, in :attr:`feature_names_` order:
+
+    1. the filtered belief summed by interpreted label (over ``LabelSet.all``), plus
+       the belief in ``s_end``;
+    2. ``log(P(failure label f within k windows) + 1e-6)`` for each failure label and
+       each ``k`` in ``horizons``, the monitor's forecast with f's states absorbing;
+    3. the model's z-scored window features, clipped to ``±z_clip``;
+    4. the step log-likelihood ``log P(e_t | past)`` (clipped at
+       :data:`STEP_LOG_LIKELIHOOD_FLOOR`) and its mean over the last ``recent_window``
+       windows;
+    5. timers in seconds, each capped at ``timer_cap`` and expanded by
+       :func:`hinge_basis` over ``timer_knots``: time since the run's first sample, the
+       spec's stall timers, and for each label the time since the belief's most probable
+       state was last interpreted as that label (since the run's start if never);
+    6. the spec's raw-signal fields.
+
+    Each is standardised with the training statistics; the hazard is
+    ``sigmoid(w · x + b)``. While the monitor warms up (no window yet) the hazard is 0.
+    """
+
+    def __init__(
+        self,
+        horizon_s: float = 8.0,
+        lead_s: float = 2.0,
+        failure_labels: Sequence[str] | None = None,
+        spec: HazardSpec | None = None,
+        horizons: Sequence[int] = (10, 25, 50),
+        timer_knots: Sequence[float] = (10.0, 20.0, 30.0, 40.0),
+        timer_cap: float = 120.0,
+        z_clip: float = 10.0,
+        recent_window: int = 25,
+        C: float = 0.1,
+        class_weight: str | None = None,
+        max_iter: int = 2000,
+        random_state: int | None = None,
+    ) -> None:
+        self.horizon_s = horizon_s
+        self.lead_s = lead_s
+        self.failure_labels = failure_labels
+        self.spec = spec
+        self.horizons = horizons
+        self.timer_knots = timer_knots
+        self.timer_cap = timer_cap
+        self.z_clip = z_clip
+        self.recent_window = recent_window
+        self.C = C
+        self.class_weight = class_weight
+        self.max_iter = max_iter
+        self.random_state = random_state
+
+    _PARAMS = (
+        "horizon_s",
+        "lead_s",
+        "failure_labels",
+        "spec",
+        "horizons",
+        "timer_knots",
+        "timer_cap",
+        "z_clip",
+        "recent_window",
+        "C",
+        "class_weight",
+        "max_iter",
+        "random_state",
+    )
+
+    def get_params(self) -> dict[str, Any]:
+        """The hyperparameters, as given to ``__init__``."""
+        return {name: getattr(self, name) for name in self._PARAMS}
+
+    # ------------------------------------------------------------------ checks
+
+    def _validate(self) -> None:
+        if not (math.isfinite(self.horizon_s) and self.horizon_s > 0):
+            raise ConfigError(
+                f"horizon_s must be a positive number of seconds; got {self.horizon_s}"
+            )
+        if not (math.isfinite(self.lead_s) and 0 <= self.lead_s < self.horizon_s):
+            raise ConfigError(
+                f"lead_s must be in [0, horizon_s) = [0, {self.horizon_s}); got {self.lead_s}"
+            )
+        if not all(isinstance(k, int | np.integer) and k >= 1 for k in self.horizons):
+            raise ConfigError(
+                f"horizons must be whole numbers of windows >= 1; got {self.horizons}"
+            )
+        knots = list(self.timer_knots)
+        if any(not math.isfinite(k) or k <= 0 for k in knots) or knots != sorted(set(knots)):
+            raise ConfigError(
+                f"timer_knots must be increasing positive seconds; got {self.timer_knots}"
+            )
+        if not (math.isfinite(self.timer_cap) and self.timer_cap > 0):
+            raise ConfigError(f"timer_cap must be positive seconds; got {self.timer_cap}")
+        if not (math.isfinite(self.z_clip) and self.z_clip > 0):
+            raise ConfigError(f"z_clip must be positive; got {self.z_clip}")
+        if int(self.recent_window) < 1:
+            raise ConfigError(f"recent_window must be at least 1 window; got {self.recent_window}")
+        if not (math.isfinite(self.C) and self.C > 0):
+            raise ConfigError(f"C must be positive; got {self.C}")
+        if self.class_weight not in (None, "balanced"):
+            raise ConfigError(f"class_weight must be None or 'balanced'; got {self.class_weight!r}")
+        if int(self.max_iter) < 1:
+            raise ConfigError(f"max_iter must be at least 1; got {self.max_iter}")
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "coef_"):
+            raise NotFittedError("FailureHazard is not fitted; call fit(model, runs) first")
+
+    def _check_model(self, model: BehaviourModel) -> None:
+        self._check_fitted()
+        digest = model_digest(model)
+        if digest != self.model_digest_:
+            raise ConfigError(
+                "the hazard was fitted on another behaviour model (model digest "
+                f"{self.model_digest_[:12]}…, this model's is {digest[:12]}…); fit the "
+                "hazard on this model, or load the model it was fitted with"
+            )
+
+    @staticmethod
+    def _failure_labels(label_set: LabelSet, wanted: Sequence[str] | None) -> tuple[str, ...]:
+        labels = label_set.undesired if wanted is None else tuple(wanted)
+        if not labels:
+            raise ConfigError(
+                "the hazard needs failure labels: the label set declares no undesired "
+                "labels; pass failure_labels=[...]"
+            )
+        unknown = [u for u in labels if u not in label_set.names]
+        if unknown:
+            raise ConfigError(
+                f"failure labels {unknown} are not in the model's label set {list(label_set.names)}"
+            )
+        return labels
+
+    # ------------------------------------------------------------------ features
+
+    def _feature_names(self) -> tuple[str, ...]:
+        names = [f"belief[{label}]" for label in self.label_names_]
+        names.append(f"belief[{ENDED_KEY}]")
+        names += [
+            f"log_p_within[{label},k={k}]" for label in self.failure_labels_ for k in self.horizons_
+        ]
+        names += [f"z[{field}]" for field in self.model_fields_]
+        names += ["log_likelihood_step", "log_likelihood_recent"]
+        timers = ["elapsed"]
+        timers += [f"stall[{s.column}]" for s in self.spec_.stall]
+        timers += [f"since[{label}]" for label in self.label_names_]
+        for timer in timers:
+            names.append(f"{timer}")
+            names += [f"{timer}>{k:g}s" for k in self.timer_knots_]
+        names += [f"field[{f.name}]" for f in self.spec_.fields]
+        return tuple(names)
+
+    def _assemble(
+        self,
+        view: _ModelView,
+        belief: FloatArray,
+        z: FloatArray,
+        step_ll: FloatArray,
+        recent_ll: FloatArray,
+        timers: FloatArray,
+        fields: FloatArray,
+    ) -> FloatArray:
+        """The feature rows (R, n_features) from the monitor's quantities of R windows."""
+        with np.errstate(divide="ignore"):
+            within = np.log(np.clip(belief @ view.within, 0.0, 1.0) + 1e-6)
+        return np.concatenate(
+            [
+                belief @ view.grouping,
+                within,
+                np.clip(z, -self.z_clip, self.z_clip),
+                step_ll[:, None],
+                recent_ll[:, None],
+                hinge_basis(np.minimum(timers, self.timer_cap), self.timer_knots_),
+                fields,
+            ],
+            axis=1,
+        )
+
+    def _decision(self, features: FloatArray) -> FloatArray:
+        """The hazard of feature rows (R, n_features): ``sigmoid(w · standardised + b)``."""
+        return _sigmoid(features @ self._weights + self._bias)
+
+    def _fold(self) -> None:
+        self._weights = np.ascontiguousarray(self.coef_ / self.scale_)
+        self._bias = float(self.intercept_ - self.mean_ @ self._weights)
+
+    def _run_features(
+        self,
+        view: _ModelView,
+        run: Trajectory,
+        where: Mapping[str, int],
+        belief: FloatArray,
+        step_ll: FloatArray,
+        model_spec: FeatureSpec,
+    ) -> FloatArray:
+        """Feature rows of one run's windows from its batch-filtered beliefs."""
+        c = view.window
+        t = run.t[c - 1 :]
+        model_index = [where[name] for name in model_spec.raw_columns]
+        z = (window_features(run.raw, model_index, model_spec) - view.mean) / view.scale
+        step = np.maximum(step_ll, STEP_LOG_LIKELIHOOD_FLOOR)
+        recent = recent_means(
+            step, np.array([0, step.shape[0]], dtype=np.int64), int(self.recent_window)
+        )
+        t0 = float(run.t[0])
+        stall = [
+            stall_timer(run.raw[:, where[s.column]], run.t, s.margin)[c - 1 :]
+            for s in self.spec_.stall
+        ]
+        labels = view.interpretation[np.argmax(belief, axis=1)]
+        since = label_timers(np.maximum(labels, 0), t, len(self.label_names_), t0)
+        timers = np.column_stack([t - t0, *stall, since])
+        fields = self._batch_fields(run, where, c)
+        return self._assemble(view, belief, z, step, recent, timers, fields)
+
+    def _batch_fields(self, run: Trajectory, where: Mapping[str, int], c: int) -> FloatArray:
+        """The spec's fields at each window's last sample, the run's start edge-padded."""
+        spec = self.spec_
+        out = np.empty((len(run) - c + 1, len(spec.fields)))
+        if not spec.fields:
+            return out
+        w = spec.window
+        windows = {}
+        for name in spec.raw_columns:
+            col = run.raw[:, where[name]]
+            padded = np.concatenate([np.full(w - 1, col[0]), col])
+            windows[name] = sliding_window_view(padded, w)[c - 1 :]  # (n - c + 1, w)
+        for j, f in enumerate(spec.fields):
+            func = HAZARD_AGGREGATIONS[f.agg][1]
+            out[:, j] = func(*(windows[col][:, w - f.window :] for col in f.columns))
+        return out
+
+    def features(self, model: BehaviourModel, trajectories: Trajectories) -> dict[str, FloatArray]:
+        """The hazard's feature rows of every window of each run (batch computation).
+
+        Parameters
+        ----------
+        model : BehaviourModel
+            The model the hazard was (or is being) fitted on.
+        trajectories : Trajectories
+            Runs with the model's raw columns and the spec's.
+
+        Returns
+        -------
+        dict of run id to array of shape (n_windows, n_features)
+            Runs shorter than the model's window have no window and are left out. Row
+            ``i`` is window ``i`` (samples ``i .. i + c - 1``), as the monitor's update at
+            the window's last sample sees it.
+        """
+        if not hasattr(self, "spec_"):
+            raise NotFittedError("FailureHazard is not fitted; call fit(model, runs) first")
+        return self._features(model, trajectories)
+
+    def _features(self, model: BehaviourModel, trajectories: Trajectories) -> dict[str, FloatArray]:
+        view = _model_view(model, self.failure_labels_, self.horizons_)
+        spec = model.features_.spec_
+        needed = [*spec.raw_columns, *self.spec_.raw_columns]
+        missing = [c for c in dict.fromkeys(needed) if c not in trajectories.columns]
+        if missing:
+            raise InputError(
+                f"the runs lack raw columns {missing}, which the model or the hazard spec "
+                f"read; the runs have {list(trajectories.columns)}"
+            )
+        where = {name: trajectories.column(name) for name in dict.fromkeys(needed)}
+        ladders = model.ladders(trajectories)
+        evidence = model.evidence_items(ladders)
+        symbols, lengths = wrap_histories(evidence, ladders.lengths, view.n_evidence)
+        offsets = np.concatenate([[0], np.cumsum(lengths)])
+        out: dict[str, FloatArray] = {}
+        for k, run_id in enumerate(ladders.ids):
+            frame = np.ascontiguousarray(view.frames[symbols[offsets[k] : offsets[k + 1]]])
+            _, alpha, scaling = _kernels.forward(view.startprob, view.transmat, frame)
+            belief = alpha[1:-1]
+            with np.errstate(divide="ignore"):
+                step_ll = -np.log(scaling[1:-1])
+            step_ll = np.where(np.isfinite(step_ll), step_ll, STEP_LOG_LIKELIHOOD_FLOOR)
+            out[run_id] = self._run_features(
+                view, trajectories[run_id], where, belief, step_ll, spec
+            )
+        return out
+
+    def predict(self, model: BehaviourModel, trajectories: Trajectories) -> dict[str, FloatArray]:
+        """The hazard at every window of each run (batch; equals the monitor's live value).
+
+        Returns
+        -------
+        dict of run id to array of shape (n_windows,)
+            As :meth:`features`: runs shorter than the model's window are left out.
+        """
+        self._check_model(model)
+        return {k: self._decision(v) for k, v in self._features(model, trajectories).items()}
+
+    def targets(
+        self, model: BehaviourModel, trajectories: Trajectories
+    ) -> dict[str, tuple[BoolArray, BoolArray]]:
+        """The training target of every window: (positive, kept in training) per run.
+
+        From the observer's labels only (:func:`failure_targets` on the samples marked
+        with a failure label), at each window's last sample.
+        """
+        if not hasattr(self, "failure_labels_"):
+            raise NotFittedError("FailureHazard is not fitted; call fit(model, runs) first")
+        return self._targets(model, trajectories)
+
+    def _targets(
+        self, model: BehaviourModel, trajectories: Trajectories
+    ) -> dict[str, tuple[BoolArray, BoolArray]]:
+        c = model.features_.spec_.window
+        out = {}
+        for run in trajectories:
+            if len(run) < c:
+                continue
+            failed = np.isin(run.labels, self.failure_labels_)
+            positive, keep = failure_targets(run.t, failed, self.horizon_s, self.lead_s)
+            out[run.id] = (positive[c - 1 :], keep[c - 1 :])
+        return out
+
+    # ------------------------------------------------------------------ fit
+
+    def fit(self, model: BehaviourModel, trajectories: Trajectories) -> FailureHazard:
+        """Fit the hazard on runs the observer labelled, with a fitted behaviour model.
+
+        Parameters
+        ----------
+        model : BehaviourModel
+            Fitted; the monitor that uses the hazard must use this model.
+        trajectories : Trajectories
+            Training runs, with observer labels (failures marked where they happened).
+            Runs the model was fitted on are fine; held-out runs give less optimistic
+            beliefs.
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        ConfigError
+            Bad hyperparameters, failure labels outside the model's label set, or runs
+            with no marked failure (nothing to learn) or nothing but failures.
+        """
+        from sklearn.exceptions import ConvergenceWarning as SkConvergenceWarning
+        from sklearn.linear_model import LogisticRegression
+
+        self._validate()
+        model._check_fitted()
+        rng = np.random.default_rng(self.random_state)
+        label_set = model.label_set_
+        if tuple(trajectories.label_set.all) != tuple(label_set.all):
+            raise ConfigError(
+                f"the runs' label set {list(trajectories.label_set.all)} is not the model's "
+                f"{list(label_set.all)}"
+            )
+        self.failure_labels_ = self._failure_labels(label_set, self.failure_labels)
+        self.spec_ = self.spec if self.spec is not None else HazardSpec()
+        self.horizons_ = tuple(int(k) for k in self.horizons)
+        self.timer_knots_ = tuple(float(k) for k in self.timer_knots)
+        self.label_names_ = tuple(label_set.all)
+        self.model_fields_ = model.features_.spec_.names
+        self.feature_names_ = self._feature_names()
+        rows = self._features(model, trajectories)
+        targets = self._targets(model, trajectories)
+        xs, ys = [], []
+        for run_id, phi in rows.items():
+            positive, keep = targets[run_id]
+            xs.append(phi[keep])
+            ys.append(positive[keep])
+        x = np.concatenate(xs) if xs else np.empty((0, len(self.feature_names_)))
+        y = np.concatenate(ys) if ys else np.empty(0, dtype=bool)
+        n_pos = int(y.sum())
+        if n_pos == 0 or n_pos == y.shape[0]:
+            raise ConfigError(
+                f"the training runs hold {n_pos} windows within {self.horizon_s:g} s before a "
+                f"marked failure ({list(self.failure_labels_)}) out of {y.shape[0]}; the hazard "
+                "needs runs that fail and runs (or stretches) that do not"
+            )
+        mean = x.mean(axis=0)
+        std = x.std(axis=0)
+        scale = np.where(std > 1e-12, std, 1.0)
+        clf = LogisticRegression(
+            C=float(self.C),
+            class_weight=self.class_weight,
+            max_iter=int(self.max_iter),
+            random_state=int(rng.integers(2**31 - 1)),
+        )
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", SkConvergenceWarning)
+            clf.fit((x - mean) / scale, y)
+        if any(issubclass(w.category, SkConvergenceWarning) for w in caught):
+            warnings.warn(
+                f"the hazard's logistic regression stopped at max_iter={self.max_iter} before "
+                "converging; raise max_iter or lower C",
+                ConvergenceWarning,
+                stacklevel=2,
+            )
+        self.mean_ = mean
+        self.scale_ = scale
+        self.coef_ = np.asarray(clf.coef_[0], dtype=np.float64)
+        self.intercept_ = float(clf.intercept_[0])
+        self.model_digest_ = model_digest(model)
+        self.n_features_in_ = len(self.feature_names_)
+        self.n_windows_ = int(y.shape[0])
+        self.n_positive_ = n_pos
+        self._fold()
+        return self
+
+    # ------------------------------------------------------------------ online
+
+    def tracker(
+        self, model: BehaviourModel, n_robots: int, columns: Sequence[str]
+    ) -> HazardTracker:
+        """The online state for ``n_robots`` robots whose samples hold ``columns`` in order."""
+        self._check_model(model)
+        return HazardTracker(self, model, n_robots, columns)
+
+
+class HazardTracker:
+    """The hazard's online state for a fleet of robots: O(1) work per robot and update.
+
+    Built by :meth:`FailureHazard.tracker` and driven by
+    :class:`~introspect.monitor.FleetMonitor`, which calls :meth:`update` with every
+    sample and the filter's results. Per robot it keeps the spec's raw columns over the
+    longest field window, the stall timers' best values, the time each label was last
+    the belief's, the run's start, and a ring of recent step log-likelihoods.
+
+    Parameters
+    ----------
+    hazard : FailureHazard
+        Fitted.
+    model : BehaviourModel
+        The model the hazard was fitted on.
+    n_robots : int
+    columns : sequence of str
+        The columns of the samples :meth:`update` receives, in order; they must hold the
+        spec's raw columns.
+    """
+
+    def __init__(
+        self,
+        hazard: FailureHazard,
+        model: BehaviourModel,
+        n_robots: int,
+        columns: Sequence[str],
+    ) -> None:
+        hazard._check_model(model)
+        self.hazard = hazard
+        self._view = _model_view(model, hazard.failure_labels_, hazard.horizons_)
+        spec = hazard.spec_
+        columns = tuple(columns)
+        missing = [c for c in spec.raw_columns if c not in columns]
+        if missing:
+            raise ConfigError(
+                f"the hazard reads raw columns {missing}, which the samples do not hold "
+                f"(they hold {list(columns)})"
+            )
+        self.columns = spec.raw_columns
+        self._index = np.array([columns.index(c) for c in spec.raw_columns], dtype=np.int64)
+        position = {c: i for i, c in enumerate(spec.raw_columns)}
+        self._fields = [
+            (HAZARD_AGGREGATIONS[f.agg][1], [position[c] for c in f.columns], f.window)
+            for f in spec.fields
+        ]
+        self._stall = np.array([position[s.column] for s in spec.stall], dtype=np.int64)
+        self._margin = np.array([s.margin for s in spec.stall], dtype=np.float64)
+        r = int(n_robots)
+        self.n_robots = r
+        self._w = spec.window
+        self._buffer = np.zeros((len(spec.raw_columns), r, self._w))
+        self._count = np.zeros(r, dtype=np.int64)
+        self._t0 = np.zeros(r)
+        self._best = np.full((r, len(spec.stall)), np.inf)
+        self._t_best = np.zeros((r, len(spec.stall)))
+        self._last_label = np.zeros((r, len(hazard.label_names_)))
+        self._ring = np.zeros((r, int(hazard.recent_window)))
+        self._windows = np.zeros(r, dtype=np.int64)
+
+    def reset(self, idx: IntArray) -> None:
+        """Start new runs for the robots ``idx``."""
+        self._count[idx] = 0
+        self._best[idx] = np.inf
+        self._ring[idx] = 0.0
+        self._windows[idx] = 0
+
+    def update(
+        self,
+        idx: IntArray,
+        times: FloatArray,
+        samples: FloatArray,
+        ready: BoolArray,
+        belief: FloatArray,
+        z: FloatArray,
+        step_ll: FloatArray,
+    ) -> FloatArray:
+        """Fold one sample per robot in; the hazard of the robots with a window.
+
+        Parameters
+        ----------
+        idx : int array of shape (n,)
+            The robots updated.
+        times : array of shape (n,)
+        samples : array of shape (n, len(columns given at construction))
+        ready : bool array of shape (n,)
+            Robots whose sample completed a window (the monitor filtered them).
+        belief : array of shape (n_ready, N)
+            Their filtered beliefs after this window.
+        z : array of shape (n_ready, n_model_fields)
+            Their windows' z-scored feature vectors.
+        step_ll : array of shape (n_ready,)
+            Their step log-likelihoods.
+
+        Returns
+        -------
+        array of shape (n,)
+            The hazard; 0 for robots without a window yet.
+        """
+        x = samples[:, self._index]
+        first = self._count[idx] == 0
+        if self._buffer.shape[0]:
+            buf = self._buffer
+            buf[:, idx, :-1] = buf[:, idx, 1:]
+            buf[:, idx, -1] = x.T
+            if first.any():
+                buf[:, idx[first], :] = x[first].T[:, :, None]
+        if first.any():
+            rows = idx[first]
+            self._t0[rows] = times[first]
+            self._last_label[rows] = times[first][:, None]
+        if self._stall.size:
+            values = x[:, self._stall]
+            best = self._best[idx]
+            better = values < best - self._margin
+            self._best[idx] = np.where(better, values, best)
+            self._t_best[idx] = np.where(better, times[:, None], self._t_best[idx])
+        self._count[idx] += 1
+        out = np.zeros(idx.shape[0])
+        if not ready.any():
+            return out
+        rows = idx[ready]
+        t = times[ready]
+        view = self._view
+        labels = np.maximum(view.interpretation[np.argmax(belief, axis=1)], 0)
+        self._last_label[rows, labels] = t
+        since = t[:, None] - self._last_label[rows]
+        step = np.maximum(step_ll, STEP_LOG_LIKELIHOOD_FLOOR)
+        window = self._ring.shape[1]
+        self._ring[rows, self._windows[rows] % window] = step
+        self._windows[rows] += 1
+        recent = self._ring[rows].sum(axis=1) / np.minimum(self._windows[rows], window)
+        timers = np.column_stack([t - self._t0[rows], t[:, None] - self._t_best[rows], since])
+        fields = np.empty((rows.shape[0], len(self._fields)))
+        if self._fields:
+            block = self._buffer[:, rows, :]
+            for j, (func, cols, w) in enumerate(self._fields):
+                fields[:, j] = func(*(block[c][:, self._w - w :] for c in cols))
+        phi = self.hazard._assemble(view, belief, z, step, recent, timers, fields)
+        out[ready] = self.hazard._decision(phi)
+        return out
+
+
+# --------------------------------------------------------------------------- persistence
+
+
+def _json_safe(hyper: Mapping[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, v in hyper.items():
+        if k == "spec":
+            continue
+        if isinstance(v, tuple | list):
+            v = list(v)
+        out[k] = v
+    return out
+
+
+def save_hazard(hazard: FailureHazard, folder: str | Path) -> Path:
+    """Write a fitted hazard to ``folder`` (``hazard.json`` + ``hazard.npz``); returns it.
+
+    Data only (no pickle). Both files are written to temporary names and renamed; the
+    JSON records the SHA-256 of the npz, so a pair from two different saves is refused
+    on load.
+    """
+    hazard._check_fitted()
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    np.savez(
+        buffer,
+        allow_pickle=False,
+        mean=hazard.mean_,
+        scale=hazard.scale_,
+        coef=hazard.coef_,
+        intercept=np.array([hazard.intercept_]),
+    )
+    data = buffer.getvalue()
+    hyper = _json_safe(hazard.get_params())
+    hyper["failure_labels"] = None if hazard.failure_labels is None else list(hazard.failure_labels)
+    meta = {
+        "format": FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "introspect_version": __version__,
+        "hyperparameters": hyper,
+        "spec": hazard.spec_.to_mapping(),
+        "spec_given": hazard.spec is not None,
+        "failure_labels": list(hazard.failure_labels_),
+        "label_names": list(hazard.label_names_),
+        "model_fields": list(hazard.model_fields_),
+        "model_digest": hazard.model_digest_,
+        "feature_names": list(hazard.feature_names_),
+        "n_windows": hazard.n_windows_,
+        "n_positive": hazard.n_positive_,
+        "npz_sha256": hashlib.sha256(data).hexdigest(),
+    }
+    with atomic_path(folder / NPZ_NAME) as tmp:
+        tmp.write_bytes(data)
+    with atomic_path(folder / JSON_NAME) as tmp:
+        tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    return folder
+
+
+def load_hazard(folder: str | Path) -> FailureHazard:
+    """Read and validate a hazard folder written by :func:`save_hazard`.
+
+    Raises
+    ------
+    ModelFileError
+        A missing, truncated, tampered or foreign file: the message says which and why.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ModelFileError(f"{folder}: not a hazard folder (expected {JSON_NAME} and {NPZ_NAME})")
+    try:
+        meta = json.loads((folder / JSON_NAME).read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise ModelFileError(f"{folder}: no {JSON_NAME}; is this a failure hazard?") from err
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
+        raise ModelFileError(f"{folder / JSON_NAME}: not valid JSON ({err})") from err
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ModelFileError(f"{folder / JSON_NAME}: not an introspect failure-hazard file")
+    version = meta.get("schema_version")
+    if (
+        not isinstance(version, int)
+        or isinstance(version, bool)
+        or not 1 <= version <= SCHEMA_VERSION
+    ):
+        raise ModelFileError(
+            f"{folder / JSON_NAME}: schema version {version!r} is not supported by introspect "
+            f"{__version__} (supports 1..{SCHEMA_VERSION}); upgrade introspect"
+        )
+    try:
+        data = (folder / NPZ_NAME).read_bytes()
+    except FileNotFoundError as err:
+        raise ModelFileError(f"{folder}: no {NPZ_NAME}") from err
+    except OSError as err:
+        raise ModelFileError(f"{folder / NPZ_NAME}: unreadable ({err})") from err
+    if hashlib.sha256(data).hexdigest() != meta.get("npz_sha256"):
+        raise ModelFileError(
+            f"{folder}: {NPZ_NAME} does not match {JSON_NAME} (its SHA-256 differs from the "
+            "one recorded): the files come from different saves or were changed; save the "
+            "hazard again"
+        )
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+        raise ModelFileError(f"{folder / NPZ_NAME}: unreadable or truncated ({err})") from err
+    try:
+        return _build_hazard(meta, arrays)
+    except ModelFileError as err:
+        raise ModelFileError(f"{folder}: {err}") from err
+    except (ConfigError, KeyError, TypeError, ValueError, AttributeError) as err:
+        raise ModelFileError(
+            f"{folder}: invalid hazard file ({type(err).__name__}: {err})"
+        ) from err
+
+
+def _strings(value: Any, what: str) -> tuple[str, ...]:
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise ModelFileError(f"{JSON_NAME}: {what} must be a list of strings; got {value!r}")
+    return tuple(value)
+
+
+def _build_hazard(meta: Mapping[str, Any], arrays: Mapping[str, npt.NDArray[Any]]) -> FailureHazard:
+    hyper = dict(meta["hyperparameters"])
+    expected = sorted(set(FailureHazard._PARAMS) - {"spec"})
+    if not isinstance(hyper, dict) or sorted(hyper) != expected:
+        raise ModelFileError(f"{JSON_NAME}: hyperparameters must be exactly {expected}")
+    spec = HazardSpec.from_mapping(meta["spec"])
+    for key in ("horizons", "timer_knots"):
+        hyper[key] = tuple(hyper[key])
+    if hyper["failure_labels"] is not None:
+        hyper["failure_labels"] = _strings(hyper["failure_labels"], "failure_labels")
+    hazard = FailureHazard(spec=spec if meta.get("spec_given") else None, **hyper)
+    hazard._validate()
+    hazard.spec_ = spec
+    hazard.horizons_ = tuple(int(k) for k in hazard.horizons)
+    hazard.timer_knots_ = tuple(float(k) for k in hazard.timer_knots)
+    hazard.failure_labels_ = _strings(meta["failure_labels"], "failure_labels")
+    hazard.label_names_ = _strings(meta["label_names"], "label_names")
+    hazard.model_fields_ = _strings(meta["model_fields"], "model_fields")
+    unknown = [f for f in hazard.failure_labels_ if f not in hazard.label_names_]
+    if unknown or not hazard.failure_labels_:
+        raise ModelFileError(
+            f"{JSON_NAME}: failure labels {list(hazard.failure_labels_)} must be labels of "
+            f"{list(hazard.label_names_)}"
+        )
+    names = hazard._feature_names()
+    if _strings(meta["feature_names"], "feature_names") != names:
+        raise ModelFileError(
+            f"{JSON_NAME}: the feature names do not follow from the settings (expected "
+            f"{len(names)} features starting {list(names[:3])}); the file was changed"
+        )
+    digest = meta["model_digest"]
+    if not isinstance(digest, str) or len(digest) != 64:
+        raise ModelFileError(f"{JSON_NAME}: model_digest must be a SHA-256 hex digest")
+    n = len(names)
+    for key, shape in (("mean", (n,)), ("scale", (n,)), ("coef", (n,)), ("intercept", (1,))):
+        if key not in arrays:
+            raise ModelFileError(f"{NPZ_NAME}: missing array {key!r}")
+        a = arrays[key]
+        if a.dtype != np.float64 or a.shape != shape:
+            raise ModelFileError(
+                f"{NPZ_NAME}: array {key!r} must be float64 of shape {shape}; got "
+                f"{a.dtype} {a.shape}"
+            )
+        if not np.all(np.isfinite(a)):
+            raise ModelFileError(f"{NPZ_NAME}: array {key!r} holds NaN or infinite values")
+    if np.any(arrays["scale"] <= 0):
+        raise ModelFileError(f"{NPZ_NAME}: scale must be positive")
+    hazard.mean_ = np.array(arrays["mean"])
+    hazard.scale_ = np.array(arrays["scale"])
+    hazard.coef_ = np.array(arrays["coef"])
+    hazard.intercept_ = float(arrays["intercept"][0])
+    hazard.model_digest_ = digest
+    hazard.feature_names_ = names
+    hazard.n_features_in_ = n
+    hazard.n_windows_ = int(meta["n_windows"])
+    hazard.n_positive_ = int(meta["n_positive"])
+    hazard._fold()
+    return hazard

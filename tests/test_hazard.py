@@ -1,0 +1,445 @@
+"""The failure hazard: live equals batch, determinism, files, kernels against brute force,
+and that it ranks the windows before a failure above normal running."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from sklearn.metrics import roc_auc_score
+
+from introspect.errors import ConfigError, InputError, ModelFileError, NotFittedError
+from introspect.hazard import (
+    HAZARD_AGGREGATIONS,
+    FailureHazard,
+    HazardField,
+    HazardSpec,
+    StallTimer,
+    failure_targets,
+    hinge_basis,
+    label_timers,
+    load_hazard,
+    model_digest,
+    navigation_hazard_spec,
+    save_hazard,
+    stall_timer,
+)
+from introspect.labels import NOMARK
+from introspect.model import BehaviourModel
+from introspect.monitor import FleetMonitor, Monitor, novelty_reference
+from introspect.simulate import FaultConfig, SimConfig, simulate
+from introspect.trajectories import Trajectories, Trajectory
+
+N_TRAIN = 18
+
+
+@pytest.fixture(scope="module")
+def runs() -> Trajectories:
+    config = SimConfig(failure_rate=0.12, faults=FaultConfig(rate=0.5))
+    return simulate(n_runs=26, seed=7, config=config, n_jobs=2)
+
+
+@pytest.fixture(scope="module")
+def train(runs: Trajectories) -> Trajectories:
+    return runs.subset(range(N_TRAIN))
+
+
+@pytest.fixture(scope="module")
+def held_out(runs: Trajectories) -> Trajectories:
+    return runs.subset(range(N_TRAIN, len(runs)))
+
+
+@pytest.fixture(scope="module")
+def model(train: Trajectories) -> BehaviourModel:
+    return BehaviourModel(map_dim=12, random_state=0).fit(train)
+
+
+@pytest.fixture(scope="module")
+def hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
+    # a small training set: stronger regularisation than the default generalises better
+    return FailureHazard(spec=navigation_hazard_spec(), C=0.03, random_state=0).fit(model, train)
+
+
+def _raw(runs: Trajectories, run: Trajectory, columns: tuple[str, ...]) -> np.ndarray:
+    return run.raw[:, [runs.column(c) for c in columns]]
+
+
+# ------------------------------------------------------------------ live == batch
+
+
+def test_live_hazard_equals_the_batch_computation(
+    model: BehaviourModel, hazard: FailureHazard, held_out: Trajectories
+) -> None:
+    batch = hazard.predict(model, held_out)
+    c = model.features_.spec_.window
+    reference = novelty_reference(model, held_out)
+    monitor = Monitor(model, reference=reference, hazard=hazard)
+    assert set(hazard.spec_.raw_columns) <= set(monitor.columns)
+    for run in held_out:
+        raw = _raw(held_out, run, monitor.columns)
+        live = [monitor.update(raw[i], float(run.t[i])) for i in range(len(run))]
+        monitor.finish()  # resets, so the next run starts afresh
+        assert all(b.hazard == 0.0 for b in live[: c - 1])  # warming up
+        values = np.array([b.hazard for b in live[c - 1 :]], dtype=np.float64)
+        assert values.shape == batch[run.id].shape
+        np.testing.assert_allclose(values, batch[run.id], rtol=0, atol=1e-10)
+        assert values.min() > 0.0
+        assert values.max() < 1.0
+
+
+def test_fleet_hazard_with_interleaved_robots_equals_batch(
+    model: BehaviourModel, hazard: FailureHazard, held_out: Trajectories
+) -> None:
+    batch = hazard.predict(model, held_out)
+    chosen = list(held_out)[:4]
+    fleet = FleetMonitor(
+        model, len(chosen), reference=novelty_reference(model, held_out), hazard=hazard
+    )
+    raws = [_raw(held_out, r, fleet.columns) for r in chosen]
+    c = model.features_.spec_.window
+    got: list[list[float]] = [[] for _ in chosen]
+    step = [0] * len(chosen)
+    rng = np.random.default_rng(3)
+    while any(step[j] < len(chosen[j]) for j in range(len(chosen))):
+        live = [j for j in range(len(chosen)) if step[j] < len(chosen[j])]
+        robots = sorted(rng.choice(live, size=rng.integers(1, len(live) + 1), replace=False))
+        samples = np.array([raws[j][step[j]] for j in robots])
+        times = [float(chosen[j].t[step[j]]) for j in robots]
+        beliefs = fleet.update(samples, times, robots)
+        assert beliefs.hazard is not None
+        for row, j in enumerate(robots):
+            got[j].append(float(beliefs.hazard[row]))
+            step[j] += 1
+    for j, run in enumerate(chosen):
+        np.testing.assert_allclose(got[j][c - 1 :], batch[run.id], rtol=0, atol=1e-10)
+
+
+def test_monitor_without_hazard_reports_none(model: BehaviourModel, held_out: Trajectories) -> None:
+    monitor = Monitor(model, reference=novelty_reference(model, held_out))
+    run = held_out[0]
+    raw = _raw(held_out, run, monitor.columns)
+    belief = [monitor.update(raw[i], float(run.t[i])) for i in range(12)][-1]
+    assert belief.hazard is None
+    assert belief.to_dict()["hazard"] is None
+    assert monitor.columns == model.features_.spec_.raw_columns
+
+
+def test_monitor_needs_the_hazard_columns(
+    model: BehaviourModel, hazard: FailureHazard, held_out: Trajectories
+) -> None:
+    monitor = Monitor(model, reference=novelty_reference(model, held_out), hazard=hazard)
+    run = held_out[0]
+    sample = {c: float(run.raw[0, held_out.column(c)]) for c in model.features_.spec_.raw_columns}
+    with pytest.raises(InputError, match="laser_mean"):
+        monitor.update(sample, 0.0)
+
+
+def test_a_hazard_of_another_model_is_refused(hazard: FailureHazard, train: Trajectories) -> None:
+    other = BehaviourModel(map_dim=12, random_state=1).fit(train)
+    assert model_digest(other) != hazard.model_digest_
+    with pytest.raises(ConfigError, match="another behaviour model"):
+        FleetMonitor(other, 2, hazard=hazard)
+    with pytest.raises(ConfigError, match="another behaviour model"):
+        hazard.predict(other, train)
+
+
+# ------------------------------------------------------------------ fit
+
+
+def test_fit_is_deterministic_by_seed(
+    model: BehaviourModel, hazard: FailureHazard, train: Trajectories
+) -> None:
+    again = FailureHazard(spec=navigation_hazard_spec(), C=0.03, random_state=0).fit(model, train)
+    np.testing.assert_array_equal(again.coef_, hazard.coef_)
+    np.testing.assert_array_equal(again.mean_, hazard.mean_)
+    assert again.intercept_ == hazard.intercept_
+    assert again.feature_names_ == hazard.feature_names_
+    # a different target gives a different hazard: the comparison is not vacuous
+    other = FailureHazard(horizon_s=4.0, spec=navigation_hazard_spec(), C=0.03, random_state=0)
+    assert not np.array_equal(other.fit(model, train).coef_, hazard.coef_)
+
+
+def test_the_target_comes_from_the_observer_labels(
+    model: BehaviourModel, hazard: FailureHazard, train: Trajectories
+) -> None:
+    """Hiding the truth changes nothing; hiding the observer's failure marks does."""
+    no_truth = Trajectories(
+        tuple(Trajectory(r.id, r.t, r.raw, r.labels) for r in train),
+        train.columns,
+        train.label_set,
+        train.rate_hz,
+    )
+    fitted = FailureHazard(spec=navigation_hazard_spec(), C=0.03, random_state=0)
+    fitted.fit(model, no_truth)
+    np.testing.assert_array_equal(fitted.coef_, hazard.coef_)
+    unmarked = Trajectories(
+        tuple(
+            Trajectory(
+                r.id,
+                r.t,
+                r.raw,
+                np.where(np.isin(r.labels, ["collision", "stuck"]), NOMARK, r.labels),
+            )
+            for r in train
+        ),
+        train.columns,
+        train.label_set,
+        train.rate_hz,
+    )
+    with pytest.raises(ConfigError, match="needs runs that fail"):
+        FailureHazard(random_state=0).fit(model, unmarked)
+
+
+def test_bad_settings_are_refused(model: BehaviourModel, train: Trajectories) -> None:
+    with pytest.raises(ConfigError, match="lead_s"):
+        FailureHazard(horizon_s=2.0, lead_s=3.0).fit(model, train)
+    with pytest.raises(ConfigError, match="timer_knots"):
+        FailureHazard(timer_knots=(20.0, 10.0)).fit(model, train)
+    with pytest.raises(ConfigError, match="not in the model's label set"):
+        FailureHazard(failure_labels=["fall"]).fit(model, train)
+    with pytest.raises(NotFittedError):
+        FailureHazard().predict(model, train)
+    with pytest.raises(ConfigError, match="unknown aggregation"):
+        HazardField("x", "median", ("laser_min",))
+    with pytest.raises(ConfigError, match="takes 3 column"):
+        HazardField("x", "contact_rate", ("laser_min",))
+
+
+# ------------------------------------------------------------------ it predicts
+
+
+def _auc(
+    hazard: FailureHazard, model: BehaviourModel, runs: Trajectories
+) -> tuple[float, float, int]:
+    """AUC of the hazard and of the monitor's own forecast, on the training windows."""
+    values = hazard.predict(model, runs)
+    targets = hazard.targets(model, runs)
+    features = hazard.features(model, runs)
+    columns = [
+        hazard.feature_names_.index(f"log_p_within[{f},k=10]") for f in hazard.failure_labels_
+    ]
+    y = np.concatenate([targets[k][0][targets[k][1]] for k in values])
+    scores = np.concatenate([values[k][targets[k][1]] for k in values])
+    forecast = np.concatenate([features[k][targets[k][1]][:, columns].max(axis=1) for k in values])
+    return roc_auc_score(y, scores), roc_auc_score(y, forecast), int(y.sum())
+
+
+def test_the_hazard_ranks_pre_failure_windows_above_normal_ones(
+    model: BehaviourModel, hazard: FailureHazard, train: Trajectories, held_out: Trajectories
+) -> None:
+    """Windows less than T before a marked failure rank above normal running.
+
+    A random hazard has an AUC of 0.5. On held-out runs the learned hazard must also
+    beat the behaviour model's own forecast P(failure label within 10 windows), which
+    the hazard is meant to improve on (docs/monitoring.md).
+    """
+    auc, _, positives = _auc(hazard, model, train)
+    assert positives > 100
+    assert auc > 0.9
+    auc, forecast_auc, positives = _auc(hazard, model, held_out)
+    assert positives > 50
+    assert auc > 0.78
+    assert auc > forecast_auc
+
+
+# ------------------------------------------------------------------ files
+
+
+def test_save_load_round_trip(
+    model: BehaviourModel, hazard: FailureHazard, held_out: Trajectories, tmp_path: Path
+) -> None:
+    save_hazard(hazard, tmp_path / "a")
+    loaded = load_hazard(tmp_path / "a")
+    np.testing.assert_array_equal(loaded.coef_, hazard.coef_)
+    np.testing.assert_array_equal(loaded.scale_, hazard.scale_)
+    assert loaded.intercept_ == hazard.intercept_
+    assert loaded.feature_names_ == hazard.feature_names_
+    assert loaded.spec_ == hazard.spec_
+    assert loaded.get_params().keys() == hazard.get_params().keys()
+    a, b = hazard.predict(model, held_out), loaded.predict(model, held_out)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    # the same hazard saved twice gives the same bytes
+    save_hazard(loaded, tmp_path / "b")
+    for name in ("hazard.json", "hazard.npz"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+
+
+def _rewrite_npz(folder: Path, **arrays: np.ndarray) -> None:
+    """Replace arrays in hazard.npz and record the new digest, as a consistent forgery."""
+    import hashlib
+
+    with np.load(folder / "hazard.npz", allow_pickle=False) as npz:
+        data = {k: npz[k] for k in npz.files}
+    data.update(arrays)
+    buffer = io.BytesIO()
+    np.savez(buffer, allow_pickle=True, **data)  # a forgery may hold pickles
+    (folder / "hazard.npz").write_bytes(buffer.getvalue())
+    meta = json.loads((folder / "hazard.json").read_text())
+    meta["npz_sha256"] = hashlib.sha256(buffer.getvalue()).hexdigest()
+    (folder / "hazard.json").write_text(json.dumps(meta))
+
+
+def _edit_json(folder: Path, change: Any) -> None:
+    meta = json.loads((folder / "hazard.json").read_text())
+    change(meta)
+    (folder / "hazard.json").write_text(json.dumps(meta))
+
+
+CORRUPTIONS = {
+    "no folder": (lambda f: shutil.rmtree(f), "not a hazard folder"),
+    "no json": (lambda f: (f / "hazard.json").unlink(), "no hazard.json"),
+    "no npz": (lambda f: (f / "hazard.npz").unlink(), "no hazard.npz"),
+    "json garbage": (lambda f: (f / "hazard.json").write_text("{"), "not valid JSON"),
+    "foreign json": (
+        lambda f: (f / "hazard.json").write_text('{"format": "something"}'),
+        "not an introspect failure-hazard file",
+    ),
+    "future schema": (
+        lambda f: _edit_json(f, lambda m: m.update(schema_version=99)),
+        "schema version 99",
+    ),
+    "truncated npz": (
+        lambda f: (f / "hazard.npz").write_bytes((f / "hazard.npz").read_bytes()[:100]),
+        "does not match",
+    ),
+    "npz from another save": (
+        lambda f: (f / "hazard.npz").write_bytes((f / "hazard.npz").read_bytes()[::-1]),
+        "does not match",
+    ),
+    "nan weight": (
+        lambda f: _rewrite_npz(
+            f,
+            coef=np.full(
+                json.loads((f / "hazard.json").read_text())["feature_names"].__len__(), np.nan
+            ),
+        ),
+        "NaN or infinite",
+    ),
+    "short weights": (lambda f: _rewrite_npz(f, coef=np.zeros(3)), "shape"),
+    "zero scale": (
+        lambda f: _rewrite_npz(
+            f, scale=np.zeros(len(json.loads((f / "hazard.json").read_text())["feature_names"]))
+        ),
+        "scale must be positive",
+    ),
+    "pickled array": (
+        lambda f: _rewrite_npz(f, coef=np.array([object()], dtype=object)),
+        "unreadable",
+    ),
+    "feature names changed": (
+        lambda f: _edit_json(f, lambda m: m["feature_names"].reverse()),
+        "feature names do not follow",
+    ),
+    "unknown setting": (
+        lambda f: _edit_json(f, lambda m: m["hyperparameters"].update(extra=1)),
+        "hyperparameters must be exactly",
+    ),
+    "bad setting": (
+        lambda f: _edit_json(f, lambda m: m["hyperparameters"].update(horizon_s=-1)),
+        "horizon_s",
+    ),
+    "bad digest": (
+        lambda f: _edit_json(f, lambda m: m.update(model_digest=3)),
+        "model_digest",
+    ),
+    "failure label outside the labels": (
+        lambda f: _edit_json(f, lambda m: m.update(failure_labels=["fall"])),
+        "failure labels",
+    ),
+    "bad spec": (
+        lambda f: _edit_json(f, lambda m: m["spec"]["fields"][0].update(agg="nope")),
+        "unknown aggregation",
+    ),
+}
+
+
+@pytest.mark.parametrize("name", list(CORRUPTIONS))
+def test_a_bad_hazard_file_is_refused(hazard: FailureHazard, tmp_path: Path, name: str) -> None:
+    folder = save_hazard(hazard, tmp_path / "h")
+    corrupt, message = CORRUPTIONS[name]
+    corrupt(folder)
+    with pytest.raises(ModelFileError, match=message):
+        load_hazard(folder)
+
+
+# ------------------------------------------------------------------ kernels
+
+
+def test_stall_timer_against_a_plain_loop() -> None:
+    rng = np.random.default_rng(0)
+    values = np.cumsum(rng.normal(-0.05, 0.3, 200))
+    times = np.arange(200) * 0.2
+    got = stall_timer(values, times, 0.3)
+    best, since = math.inf, 0.0
+    for i in range(200):
+        if values[i] < best - 0.3:
+            best, since = values[i], times[i]
+        assert got[i] == pytest.approx(times[i] - since)
+    assert got[0] == 0.0
+    assert got.max() > 1.0
+
+
+def test_label_timers_against_a_plain_loop() -> None:
+    rng = np.random.default_rng(1)
+    labels = rng.integers(0, 4, 100)
+    times = 3.0 + np.arange(100) * 0.2
+    got = label_timers(labels, times, 5, start=1.0)
+    for i in range(100):
+        for j in range(5):
+            seen = [times[k] for k in range(i + 1) if labels[k] == j]
+            expected = times[i] - (seen[-1] if seen else 1.0)
+            assert got[i, j] == pytest.approx(expected)
+
+
+def test_failure_targets_against_a_plain_loop() -> None:
+    times = np.arange(100) * 0.2
+    failed = np.zeros(100, dtype=bool)
+    failed[[40, 41, 95, 96, 97]] = True
+    positive, keep = failure_targets(times, failed, horizon=3.0, lead=1.0)
+    for i in range(100):
+        gaps = [times[k] - times[i] for k in range(i, 100) if failed[k]]
+        assert positive[i] == (bool(gaps) and gaps[0] <= 3.0 + 1e-12)
+        assert keep[i] == (not gaps or gaps[0] >= 1.0 - 1e-12)
+    # 3 s = 15 samples before each block's first mark, and the block: 25..41 and 80..97
+    assert positive.sum() == 17 + 18
+
+
+def test_hinge_basis_and_slope() -> None:
+    x = np.array([[0.0, 5.0], [12.0, 30.0]])
+    out = hinge_basis(x, (10.0, 20.0))
+    np.testing.assert_array_equal(out, [[0, 0, 0, 5, 0, 0], [12, 2, 0, 30, 20, 10]])
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(6, 5))
+    slope = HAZARD_AGGREGATIONS["slope"][1](a)
+    expected = [np.polyfit(np.arange(5), row, 1)[0] for row in a]
+    np.testing.assert_allclose(slope, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_contact_rates() -> None:
+    r = np.array([[2.0, 1.0], [2.0, 0.01]])
+    vx = np.array([[0.3, 0.3], [0.0, 0.4]])
+    vy = np.array([[0.0, 0.4], [0.0, 0.3]])
+    omega = np.array([[0.1, 0.1], [0.0, 0.5]])
+    rate = HAZARD_AGGREGATIONS["contact_rate"][1](r, vx, vy)
+    np.testing.assert_allclose(rate, [0.5 / 1.0, 0.5 / 0.05])
+    steady = HAZARD_AGGREGATIONS["steady_contact_rate"][1](r, vx, vy, omega)
+    np.testing.assert_allclose(steady, [0.5, 0.0])  # the second robot is turning
+
+
+def test_spec_round_trip() -> None:
+    spec = navigation_hazard_spec()
+    assert HazardSpec.from_mapping(spec.to_mapping()) == spec
+    assert "laser_mean" in spec.raw_columns
+    assert "goal_dist" in spec.raw_columns
+    assert spec.window == 10
+    with pytest.raises(ConfigError, match="margin"):
+        StallTimer("goal_dist", -1.0)
+    with pytest.raises(ConfigError, match="unique"):
+        HazardSpec((HazardField("a", "last", ("x",)), HazardField("a", "min", ("x",))))
