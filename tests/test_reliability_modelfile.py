@@ -318,20 +318,21 @@ def test_fuzzed_arrays_with_a_matching_digest_are_refused_or_harmless(
 
 def test_every_kind_of_tampered_array_is_refused(pristine: Path) -> None:
     """The checks the fuzzing relies on, one by one (each would load wrongly without it)."""
-    cases = {
-        ("transmat", "dtype:complex128"): "dtype complex128; expected real numbers",
-        ("ab", "dtype:float64"): "array 'ab' has dtype float64; expected integers",
-        ("counts", "set"): "counts must be non-negative",
-        ("map_hits", "dtype:float64"): "array 'map_hits' has dtype float64",
-        ("emissionprob", "scale"): "rows",
-        ("feature_scale", "zeros"): "feature_scale must be positive",
-        ("interpretation", "delete"): "missing array 'interpretation'",
-        ("map_weights", "set"): "holds NaN",
-    }
-    values = {"set": -1.0, "scale": 3.0}
-    for (name, op), message in cases.items():
+    cases = [
+        ("transmat", "dtype:complex128", 0.0, "dtype complex128; expected real numbers"),
+        ("ab", "dtype:float64", 0.0, "array 'ab' has dtype float64; expected integers"),
+        ("counts", "set", -1.0, "counts must be non-negative"),
+        ("map_hits", "dtype:float64", 0.0, "array 'map_hits' has dtype float64"),
+        ("emissionprob", "scale", 3.0, "rows"),
+        ("transmat", "set", 1e308, r"outside \[0, 1\]"),  # before a row sum overflows
+        ("feature_scale", "zeros", 0.0, "feature_scale must be positive"),
+        ("feature_scale", "set", 1e-300, "at least 1e-12"),
+        ("interpretation", "delete", 0.0, "missing array 'interpretation'"),
+        ("map_weights", "set", np.nan, "holds NaN"),
+        ("map_weights", "set", 1e308, "beyond ±1; cells are unit vectors"),
+    ]
+    for name, op, value, message in cases:
         meta, arrays = _meta(pristine), _arrays(pristine)
-        value = np.nan if name == "map_weights" else values.get(op, 0.0)
         changed = _mutate(arrays[name], op, 0.5, value)
         if changed is None:
             del arrays[name]
