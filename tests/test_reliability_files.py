@@ -30,7 +30,7 @@ import pandas as pd
 import pytest
 
 from introspect import _io
-from introspect.errors import ConvergenceWarning
+from introspect.errors import ConvergenceWarning, InputError
 from introspect.evaluate import EvaluationResult
 from introspect.labels import NAVIGATION_LABELS
 from introspect.logs import load_logs, write_logs
@@ -243,11 +243,11 @@ def test_results_folder_mixing_two_saves_is_refused(tmp_path: Path) -> None:
     old = save_results(_result(0), tmp_path / "old")
     new = save_results(_result(1), tmp_path / "new")
     (old / "results.csv").write_bytes((new / "results.csv").read_bytes())  # same row count
-    with pytest.raises(Exception, match=r"results\.csv: not the file evaluation\.json was"):
+    with pytest.raises(InputError, match=r"results\.csv: not the file evaluation\.json was"):
         load_results(old)
     save_results(_result(0), old)
     (old / "evidence.npz").write_bytes((new / "evidence.npz").read_bytes())
-    with pytest.raises(Exception, match=r"evidence\.npz: not the file evaluation\.json was"):
+    with pytest.raises(InputError, match=r"evidence\.npz: not the file evaluation\.json was"):
         load_results(old)
 
 
