@@ -5,6 +5,10 @@ which gives about 50 states (|Ψ| ≈ 50). Robots replay the simulated runs (rob
 replays run ``r mod 58``), so every update does the whole work: window features,
 normalisation, evidence classification, the filter step, forecasts, novelty.
 
+With the failure hazard (:mod:`introspect.hazard`, fitted on the same runs with the
+navigation hazard spec) the same updates also carry its probability; the tables give the
+rate with and without it.
+
 Peers:
 
 * a naive per-robot numpy loop: ``window_features`` on each robot's last ``c`` samples,
@@ -32,6 +36,7 @@ import numpy as np
 
 from introspect.codebook import wrap_histories
 from introspect.features import window_features
+from introspect.hazard import FailureHazard, navigation_hazard_spec
 from introspect.model import BehaviourModel
 from introspect.monitor import FleetMonitor, Monitor, novelty_reference
 from introspect.simulate import simulate
@@ -48,8 +53,8 @@ def replay_arrays(runs, columns, n_steps):  # type: ignore[no-untyped-def]
     return out
 
 
-def bench_fleet(model, reference, data, n_robots, n_steps):  # type: ignore[no-untyped-def]
-    fleet = FleetMonitor(model, n_robots, reference=reference)
+def bench_fleet(model, reference, data, n_robots, n_steps, hazard=None):  # type: ignore[no-untyped-def]
+    fleet = FleetMonitor(model, n_robots, reference=reference, hazard=hazard)
     rows = np.arange(n_robots) % data.shape[0]
     warm = fleet.window + 5
     for s in range(warm):  # fill the windows (numba loads its cache here)
@@ -91,8 +96,8 @@ def bench_naive(model, data, n_robots, n_steps):  # type: ignore[no-untyped-def]
     return n_robots * n_steps / (time.perf_counter() - start)
 
 
-def bench_single(model, reference, runs, columns):  # type: ignore[no-untyped-def]
-    monitor = Monitor(model, reference=reference)
+def bench_single(model, reference, runs, columns, hazard=None):  # type: ignore[no-untyped-def]
+    monitor = Monitor(model, reference=reference, hazard=hazard)
     run = max(runs, key=len)
     raw = run.raw[:, [runs.column(col) for col in columns]]
     for i in range(20):
@@ -137,25 +142,39 @@ def main() -> None:
         model = BehaviourModel(random_state=1, peak_exponent=0.75).fit(runs)
     print(f"model: |Ψ| = {model.params_.n_states} states, |ξ| = {model.map_.n_evidence} items")
     reference = novelty_reference(model, runs)
+    hazard = FailureHazard(spec=navigation_hazard_spec(), random_state=1).fit(model, runs)
+    print(f"hazard: {hazard.n_features_in_} features")
     columns = FleetMonitor(model, 1, reference=reference).columns
     data = replay_arrays(runs, columns, 260)
+    hazard_columns = FleetMonitor(model, 1, reference=reference, hazard=hazard).columns
+    hazard_data = replay_arrays(runs, hazard_columns, 260)
 
     print("\nmany robots updated together (FleetMonitor.update)")
-    print(f"{'robots':>8} {'ours (updates/s)':>18} {'naive loop':>12} {'ratio':>7}")
+    print(
+        f"{'robots':>8} {'ours (updates/s)':>18} {'with hazard':>12} {'naive loop':>12} "
+        f"{'ratio':>7}"
+    )
     for n_robots, steps in ((100, 200), (1000, 100), (10000, 30)):
         ours = bench_fleet(model, reference, data, n_robots, steps)
+        with_hazard = bench_fleet(model, reference, hazard_data, n_robots, steps, hazard)
         naive_robots = min(n_robots, 200)
         naive = bench_naive(model, data, naive_robots, 10)
-        print(f"{n_robots:>8} {ours:>18,.0f} {naive:>12,.0f} {ours / naive:>6.0f}x")
+        print(
+            f"{n_robots:>8} {ours:>18,.0f} {with_hazard:>12,.0f} {naive:>12,.0f} "
+            f"{ours / naive:>6.0f}x"
+        )
 
-    times, run = bench_single(model, reference, runs, columns)
     warm = model.features_.spec_.window
+    for name, cols, h in (("", columns, None), (" with the hazard", hazard_columns, hazard)):
+        times, run = bench_single(model, reference, runs, cols, h)
+        live = times[warm - 1 :]
+        print(f"\none robot{name} (Monitor.update, a Belief per sample), run of {len(run)} samples")
+        print(
+            f"  mean {live.mean() * 1e6:.0f} µs, median {np.median(live) * 1e6:.0f} µs, "
+            f"p99 {np.quantile(live, 0.99) * 1e6:.0f} µs per update"
+        )
+    times, run = bench_single(model, reference, runs, columns)
     live = times[warm - 1 :]
-    print(f"\none robot (Monitor.update, a Belief per sample), run of {len(run)} samples")
-    print(
-        f"  mean {live.mean() * 1e6:.0f} µs, median {np.median(live) * 1e6:.0f} µs, "
-        f"p99 {np.quantile(live, 0.99) * 1e6:.0f} µs per update"
-    )
     per_update, last = bench_hmmlearn(model, runs, run)
     monitor = Monitor(model, reference=reference)
     raw = run.raw[:, [runs.column(col) for col in columns]]

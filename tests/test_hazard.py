@@ -3,6 +3,7 @@ and that it ranks the windows before a failure above normal running."""
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 import math
@@ -12,8 +13,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from rich.console import Console
 from sklearn.metrics import roc_auc_score
 
+from introspect import _cli_monitor
 from introspect.errors import ConfigError, InputError, ModelFileError, NotFittedError
 from introspect.hazard import (
     HAZARD_AGGREGATIONS,
@@ -31,7 +34,9 @@ from introspect.hazard import (
     stall_timer,
 )
 from introspect.labels import NOMARK
+from introspect.logs import write_logs
 from introspect.model import BehaviourModel
+from introspect.modelfile import save_model
 from introspect.monitor import FleetMonitor, Monitor, novelty_reference
 from introspect.simulate import FaultConfig, SimConfig, simulate
 from introspect.trajectories import Trajectories, Trajectory
@@ -367,6 +372,63 @@ def test_a_bad_hazard_file_is_refused(hazard: FailureHazard, tmp_path: Path, nam
     corrupt(folder)
     with pytest.raises(ModelFileError, match=message):
         load_hazard(folder)
+
+
+# ------------------------------------------------------------------ command line
+
+
+class _Ui:
+    def __init__(self) -> None:
+        self.buffer = io.StringIO()
+        self.err = Console(file=self.buffer, highlight=False, soft_wrap=True, width=400)
+        self.out = Console(file=io.StringIO())
+
+
+def _monitor_args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    _cli_monitor.add_parser(parser.add_subparsers(), [])
+    return parser.parse_args(["monitor", *argv])
+
+
+def test_cli_monitor_prints_the_hazard(
+    model: BehaviourModel,
+    hazard: FailureHazard,
+    held_out: Trajectories,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    save_model(model, tmp_path / "model")
+    save_hazard(hazard, tmp_path / "hazard")
+    run = held_out[0]
+    write_logs(held_out.subset([run.id]), tmp_path / "run.parquet")
+    write_logs(held_out, tmp_path / "reference.parquet")
+    ui = _Ui()
+    args = _monitor_args(
+        str(tmp_path / "model"),
+        "--input",
+        str(tmp_path / "run.parquet"),
+        "--reference",
+        str(tmp_path / "reference.parquet"),
+        "--hazard",
+        str(tmp_path / "hazard"),
+        "--hazard-threshold",
+        "0.0",
+    )
+    assert _cli_monitor.cmd(args, ui) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert len(lines) == len(run)
+    c = model.features_.spec_.window
+    printed = np.array([line["hazard"] for line in lines[c - 1 :]], dtype=np.float64)
+    np.testing.assert_allclose(printed, hazard.predict(model, held_out)[run.id], atol=1e-10)
+    assert "failure hazard" in ui.buffer.getvalue()
+
+    (tmp_path / "hazard" / "hazard.npz").write_bytes(b"not a zip")
+    ui = _Ui()
+    assert _cli_monitor.cmd(args, ui) == 2
+    message = ui.buffer.getvalue().strip().splitlines()
+    assert len(message) == 1
+    assert message[0].startswith("error: ")
+    assert "hazard.npz" in message[0]
 
 
 # ------------------------------------------------------------------ kernels

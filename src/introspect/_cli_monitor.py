@@ -6,7 +6,10 @@ stdin, one object per line with the same columns as a log (``trajectory`` option
 ``t``, the raw columns; others ignored). Either way each update becomes one JSON line on
 stdout (the :meth:`~introspect.monitor.Belief.to_dict` of the belief plus
 ``trajectory``), written with ``sys.stdout.write`` and flushed, never through rich.
-Alarms and failure warnings are also reported on stderr when they start. A malformed
+Alarms and failure warnings are also reported on stderr when they start; with
+``--hazard DIR`` (a :class:`~introspect.hazard.FailureHazard` saved by
+:func:`~introspect.hazard.save_hazard`, fitted on the same model) each line also holds
+the hazard, and a hazard warning starts when it reaches ``--hazard-threshold``. A malformed
 line gets one error line on stderr (its number and what was wrong) and is skipped; the
 stream goes on. Interleaved trajectories are monitored separately.
 
@@ -93,6 +96,19 @@ def add_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> N
         default=0.5,
         help="warn when P(undesired within horizon) reaches this (default 0.5)",
     )
+    p.add_argument(
+        "--hazard",
+        type=Path,
+        default=None,
+        help="a failure-hazard folder fitted on this model: each line gains 'hazard', "
+        "P(failure within its horizon)",
+    )
+    p.add_argument(
+        "--hazard-threshold",
+        type=float,
+        default=0.5,
+        help="warn when the hazard reaches this (default 0.5)",
+    )
     p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
     p.set_defaults(run=cmd)
 
@@ -109,22 +125,25 @@ def _error(ui: _UiLike, message: str) -> None:
 class _Session:
     """One monitor per trajectory id; prints beliefs and the start of alarms."""
 
-    def __init__(self, make: Callable[[], Any], ui: _UiLike) -> None:
+    def __init__(
+        self, make: Callable[[], Any], ui: _UiLike, hazard_threshold: float = math.inf
+    ) -> None:
         self._make = make
         self._ui = ui
+        self._hazard_threshold = hazard_threshold
         self._monitors: dict[str | None, Any] = {}
-        self._alarmed: dict[str | None, tuple[bool, bool]] = {}
+        self._alarmed: dict[str | None, tuple[bool, bool, bool]] = {}
 
     def monitor(self, trajectory: str | None) -> Any:
         if trajectory not in self._monitors:
             self._monitors[trajectory] = self._make()
-            self._alarmed[trajectory] = (False, False)
+            self._alarmed[trajectory] = (False, False, False)
         return self._monitors[trajectory]
 
     def emit(self, trajectory: str | None, belief: Any) -> None:
         record = {"trajectory": trajectory, **belief.to_dict()}
         _write(record)
-        alarm, warning = self._alarmed[trajectory]
+        alarm, warning, hazard_warning = self._alarmed[trajectory]
         name = "" if trajectory is None else f"trajectory {trajectory} "
         if belief.alarm and not alarm:
             _error(
@@ -139,7 +158,14 @@ class _Session:
                 f"warning: {name}t={belief.t:g}: P(undesired state within the horizon) = "
                 f"{belief.undesired_probability:.2f} (now {belief.interpreted_label})",
             )
-        self._alarmed[trajectory] = (belief.alarm, belief.failure_warning)
+        hazardous = belief.hazard is not None and belief.hazard >= self._hazard_threshold
+        if hazardous and not hazard_warning:
+            _error(
+                self._ui,
+                f"warning: {name}t={belief.t:g}: failure hazard {belief.hazard:.2f} (now "
+                f"{belief.interpreted_label})",
+            )
+        self._alarmed[trajectory] = (belief.alarm, belief.failure_warning, hazardous)
 
 
 def _parse_line(line: str, columns: Sequence[str]) -> tuple[str | None, float, list[float]]:
@@ -162,7 +188,7 @@ def _parse_line(line: str, columns: Sequence[str]) -> tuple[str | None, float, l
     t = _finite(obj["t"], "'t'")
     missing = [c for c in columns if c not in obj]
     if missing:
-        raise ValueError(f"missing raw columns {missing}; the model reads {list(columns)}")
+        raise ValueError(f"missing raw columns {missing}; the monitor reads {list(columns)}")
     values = [_finite(obj[c], f"column {c!r}") for c in columns]
     return trajectory, t, values
 
@@ -224,7 +250,7 @@ def _replay(
     if missing:
         _error(
             ui,
-            f"error: the log lacks raw columns {missing} that the model reads; it has "
+            f"error: the log lacks raw columns {missing} that the monitor reads; it has "
             f"{list(runs.columns)}",
         )
         return EXIT_ERROR
@@ -247,6 +273,7 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
 
     ``stdin`` replaces ``sys.stdin`` for ``--input -`` (tests).
     """
+    from .hazard import FailureHazard, load_hazard
     from .logs import load_logs
     from .modelfile import load_model
     from .monitor import Monitor, NoveltyReference, model_novelty_reference, novelty_reference
@@ -268,6 +295,12 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
         else:
             train = load_logs(args.reference, label_set=model.label_set_, rate_hz=args.rate)
             reference = novelty_reference(model, train, window)
+        hazard: FailureHazard | None = None
+        if args.hazard is not None:
+            hazard = load_hazard(args.hazard)
+        if not 0.0 <= args.hazard_threshold <= 1.0:
+            _error(ui, f"error: --hazard-threshold must be in [0, 1]; got {args.hazard_threshold}")
+            return EXIT_ERROR
 
         def make() -> Monitor:
             return Monitor(
@@ -278,10 +311,11 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
                 alarm_quantile=args.alarm_quantile,
                 failure_threshold=args.failure_threshold,
                 rate_hz=args.rate,
+                hazard=hazard,
             )
 
         columns = make().columns
-        session = _Session(make, ui)
+        session = _Session(make, ui, args.hazard_threshold if hazard is not None else math.inf)
         if args.input == "-":
             return _stream(session, columns, _lines(stdin or sys.stdin), ui)
         if is_bag(Path(args.input)):

@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from numpy.lib.stride_tricks import sliding_window_view
+from scipy.special import expit
 
 from ._io import atomic_path
 from ._version import __version__
@@ -235,11 +236,11 @@ def hinge_basis(x: FloatArray, knots: Sequence[float]) -> FloatArray:
     array of shape (n, m * (1 + len(knots)))
         For each column of ``x``: the column, then its hinges, in knot order.
     """
-    parts = []
-    for j in range(x.shape[1]):
-        parts.append(x[:, j : j + 1])
-        parts.extend(np.maximum(x[:, j : j + 1] - k, 0.0) for k in knots)
-    return np.concatenate(parts, axis=1) if parts else np.empty((x.shape[0], 0))
+    k = np.asarray(knots, dtype=np.float64)
+    out = np.empty((x.shape[0], x.shape[1], 1 + k.shape[0]))
+    out[:, :, 0] = x
+    np.maximum(x[:, :, None] - k, 0.0, out=out[:, :, 1:])
+    return out.reshape(x.shape[0], -1)
 
 
 def failure_targets(
@@ -274,15 +275,6 @@ def failure_targets(
     positive = gap <= horizon
     keep = ~(gap < lead) if lead > 0 else np.ones(times.shape[0], dtype=bool)
     return positive, keep
-
-
-def _sigmoid(z: FloatArray) -> FloatArray:
-    out = np.empty_like(z)
-    pos = z >= 0
-    out[pos] = 1.0 / (1.0 + np.exp(-z[pos]))
-    ez = np.exp(z[~pos])
-    out[~pos] = ez / (1.0 + ez)
-    return out
 
 
 # --------------------------------------------------------------------------- values
@@ -482,8 +474,8 @@ class _ModelView:
     startprob: FloatArray
     frames: FloatArray  # (M + 2, N): emission probability of each evidence item per state
     interpretation: IntArray  # (N,): interpreted label per state, -1 for supplementary
-    grouping: FloatArray  # (N, L + 1): state -> interpreted label, s_end -> "ended"
-    within: FloatArray  # (N, n_failure * n_horizons): P(failure label within k) per state
+    beliefs: FloatArray  # (N, L + 1 + n_within): the grouping, then the forecasts
+    n_groups: int  # L + 1: state -> interpreted label, s_end -> "ended"
     mean: FloatArray
     scale: FloatArray
     n_evidence: int
@@ -521,8 +513,8 @@ def _model_view(
         startprob=params.startprob,
         frames=np.ascontiguousarray(params.emissionprob.T),
         interpretation=interp,
-        grouping=grouping,
-        within=within,
+        beliefs=np.ascontiguousarray(np.concatenate([grouping, within], axis=1)),
+        n_groups=n_labels + 1,
         mean=model.features_.mean_,
         scale=model.features_.scale_,
         n_evidence=model.map_.n_evidence,
@@ -755,24 +747,25 @@ class FailureHazard:
         fields: FloatArray,
     ) -> FloatArray:
         """The feature rows (R, n_features) from the monitor's quantities of R windows."""
-        with np.errstate(divide="ignore"):
-            within = np.log(np.clip(belief @ view.within, 0.0, 1.0) + 1e-6)
-        return np.concatenate(
-            [
-                belief @ view.grouping,
-                within,
-                np.clip(z, -self.z_clip, self.z_clip),
-                step_ll[:, None],
-                recent_ll[:, None],
-                hinge_basis(np.minimum(timers, self.timer_cap), self.timer_knots_),
-                fields,
-            ],
-            axis=1,
-        )
+        out = np.empty((belief.shape[0], self.n_features_in_))
+        g, nb = view.n_groups, view.beliefs.shape[1]
+        projected = belief @ view.beliefs
+        out[:, :g] = projected[:, :g]
+        np.clip(projected[:, g:], 0.0, 1.0, out=out[:, g:nb])
+        out[:, g:nb] += 1e-6
+        np.log(out[:, g:nb], out=out[:, g:nb])
+        a = nb + z.shape[1]
+        np.clip(z, -self.z_clip, self.z_clip, out=out[:, nb:a])
+        out[:, a] = step_ll
+        out[:, a + 1] = recent_ll
+        b = a + 2 + timers.shape[1] * (1 + len(self.timer_knots_))
+        out[:, a + 2 : b] = hinge_basis(np.minimum(timers, self.timer_cap), self.timer_knots_)
+        out[:, b:] = fields
+        return out
 
     def _decision(self, features: FloatArray) -> FloatArray:
         """The hazard of feature rows (R, n_features): ``sigmoid(w · standardised + b)``."""
-        return _sigmoid(features @ self._weights + self._bias)
+        return np.asarray(expit(features @ self._weights + self._bias), dtype=np.float64)
 
     def _fold(self) -> None:
         self._weights = np.ascontiguousarray(self.coef_ / self.scale_)
@@ -952,6 +945,7 @@ class FailureHazard:
         self.label_names_ = tuple(label_set.all)
         self.model_fields_ = model.features_.spec_.names
         self.feature_names_ = self._feature_names()
+        self.n_features_in_ = len(self.feature_names_)
         rows = self._features(model, trajectories)
         targets = self._targets(model, trajectories)
         xs, ys = [], []
@@ -992,7 +986,6 @@ class FailureHazard:
         self.coef_ = np.asarray(clf.coef_[0], dtype=np.float64)
         self.intercept_ = float(clf.intercept_[0])
         self.model_digest_ = model_digest(model)
-        self.n_features_in_ = len(self.feature_names_)
         self.n_windows_ = int(y.shape[0])
         self.n_positive_ = n_pos
         self._fold()
@@ -1050,16 +1043,21 @@ class HazardTracker:
         self.columns = spec.raw_columns
         self._index = np.array([columns.index(c) for c in spec.raw_columns], dtype=np.int64)
         position = {c: i for i, c in enumerate(spec.raw_columns)}
+        r = int(n_robots)
+        self.n_robots = r
+        # per column, the samples its longest field needs (a stall-timer column needs none)
+        depth = {
+            c: max((f.window for f in spec.fields if c in f.columns), default=0)
+            for c in spec.raw_columns
+        }
+        self._buffered = [(position[c], d) for c, d in depth.items() if d > 0]
+        self._buffers = {position[c]: np.zeros((r, d)) for c, d in depth.items() if d > 0}
         self._fields = [
             (HAZARD_AGGREGATIONS[f.agg][1], [position[c] for c in f.columns], f.window)
             for f in spec.fields
         ]
         self._stall = np.array([position[s.column] for s in spec.stall], dtype=np.int64)
         self._margin = np.array([s.margin for s in spec.stall], dtype=np.float64)
-        r = int(n_robots)
-        self.n_robots = r
-        self._w = spec.window
-        self._buffer = np.zeros((len(spec.raw_columns), r, self._w))
         self._count = np.zeros(r, dtype=np.int64)
         self._t0 = np.zeros(r)
         self._best = np.full((r, len(spec.stall)), np.inf)
@@ -1067,6 +1065,7 @@ class HazardTracker:
         self._last_label = np.zeros((r, len(hazard.label_names_)))
         self._ring = np.zeros((r, int(hazard.recent_window)))
         self._windows = np.zeros(r, dtype=np.int64)
+        self._all = np.arange(r, dtype=np.int64)
 
     def reset(self, idx: IntArray) -> None:
         """Start new runs for the robots ``idx``."""
@@ -1107,45 +1106,62 @@ class HazardTracker:
         array of shape (n,)
             The hazard; 0 for robots without a window yet.
         """
-        x = samples[:, self._index]
-        first = self._count[idx] == 0
-        if self._buffer.shape[0]:
-            buf = self._buffer
-            buf[:, idx, :-1] = buf[:, idx, 1:]
-            buf[:, idx, -1] = x.T
-            if first.any():
-                buf[:, idx[first], :] = x[first].T[:, :, None]
-        if first.any():
+        n = idx.shape[0]
+        everyone = n == self.n_robots and np.array_equal(idx, self._all)
+        sel: Any = slice(None) if everyone else idx
+        first = self._count[sel] == 0
+        any_first = bool(first.any())
+        for j, _ in self._buffered:
+            buf = self._buffers[j]
+            value = samples[:, self._index[j]]
+            if everyone:
+                buf[:, :-1] = buf[:, 1:]
+                buf[:, -1] = value
+            else:
+                buf[idx, :-1] = buf[idx, 1:]
+                buf[idx, -1] = value
+            if any_first:  # a run's first sample fills its whole window
+                buf[idx[first]] = value[first, None]
+        if any_first:
             rows = idx[first]
             self._t0[rows] = times[first]
             self._last_label[rows] = times[first][:, None]
         if self._stall.size:
-            values = x[:, self._stall]
-            best = self._best[idx]
+            values = samples[:, self._index[self._stall]]
+            best = self._best[sel]
             better = values < best - self._margin
-            self._best[idx] = np.where(better, values, best)
-            self._t_best[idx] = np.where(better, times[:, None], self._t_best[idx])
-        self._count[idx] += 1
-        out = np.zeros(idx.shape[0])
+            self._best[sel] = np.where(better, values, best)
+            self._t_best[sel] = np.where(better, times[:, None], self._t_best[sel])
+        self._count[sel] += 1
+        out = np.zeros(n)
         if not ready.any():
             return out
-        rows = idx[ready]
-        t = times[ready]
+        all_ready = everyone and bool(ready.all())
+        rows_sel: Any = slice(None) if all_ready else idx[ready]
+        t = times if all_ready else times[ready]
         view = self._view
         labels = np.maximum(view.interpretation[np.argmax(belief, axis=1)], 0)
-        self._last_label[rows, labels] = t
-        since = t[:, None] - self._last_label[rows]
+        last = self._last_label[rows_sel]
+        last[np.arange(labels.shape[0]), labels] = t
+        self._last_label[rows_sel] = last
+        since = t[:, None] - last
         step = np.maximum(step_ll, STEP_LOG_LIKELIHOOD_FLOOR)
         window = self._ring.shape[1]
-        self._ring[rows, self._windows[rows] % window] = step
-        self._windows[rows] += 1
-        recent = self._ring[rows].sum(axis=1) / np.minimum(self._windows[rows], window)
-        timers = np.column_stack([t - self._t0[rows], t[:, None] - self._t_best[rows], since])
-        fields = np.empty((rows.shape[0], len(self._fields)))
+        windows = self._windows[rows_sel]
+        ring = self._ring[rows_sel]
+        ring[np.arange(windows.shape[0]), windows % window] = step
+        self._ring[rows_sel] = ring
+        windows += 1
+        self._windows[rows_sel] = windows
+        recent = ring.sum(axis=1) / np.minimum(windows, window)
+        timers = np.concatenate(
+            [(t - self._t0[rows_sel])[:, None], t[:, None] - self._t_best[rows_sel], since], axis=1
+        )
+        fields = np.empty((t.shape[0], len(self._fields)))
         if self._fields:
-            block = self._buffer[:, rows, :]
-            for j, (func, cols, w) in enumerate(self._fields):
-                fields[:, j] = func(*(block[c][:, self._w - w :] for c in cols))
+            blocks = {j: buf[rows_sel] for j, buf in self._buffers.items()}
+            for k, (func, cols, w) in enumerate(self._fields):
+                fields[:, k] = func(*(blocks[c][:, blocks[c].shape[1] - w :] for c in cols))
         phi = self.hazard._assemble(view, belief, z, step, recent, timers, fields)
         out[ready] = self.hazard._decision(phi)
         return out
