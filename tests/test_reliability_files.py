@@ -330,7 +330,8 @@ def test_learn_killed_in_its_long_stage_leaves_the_earlier_model(
         time.sleep(0.5)
         assert process.poll() is None  # still learning: the kill lands in the long stage
         process.send_signal(sig)
-        assert process.wait(timeout=30) == -sig
+        # SIGTERM: the CLI's handler unwinds and exits 128 + 15, like a shell would show
+        assert process.wait(timeout=30) == (-sig if name == "SIGKILL" else 128 + sig)
     finally:
         if process.poll() is None:
             process.kill()
@@ -383,6 +384,9 @@ def test_learn_killed_inside_the_model_write_leaves_the_earlier_model(
     if name == "SIGINT":  # Python turns it into KeyboardInterrupt: the CLI's exit code
         assert done.returncode == 130, done.stderr
         assert b"interrupted" in done.stderr
+    elif name == "SIGTERM":  # the CLI's handler unwinds like an interrupt
+        assert done.returncode == 128 + sig, done.stderr
+        assert b"terminated" in done.stderr
     else:
         assert done.returncode == -sig, done.stderr
     after = _snapshot(earlier.parent)
@@ -390,11 +394,11 @@ def test_learn_killed_inside_the_model_write_leaves_the_earlier_model(
     assert {k: v for k, v in after.items() if not Path(k).name.startswith(".")} == before
     load_model(earlier)
     leftovers = [Path(k).name for k in after if k not in before]
-    if name == "SIGINT":
+    if name in ("SIGINT", "SIGTERM"):
         assert leftovers == []  # the interrupt ran the clean-up
     else:
-        # No process can clean up after SIGKILL (nor after Python's default SIGTERM):
-        # at most the hidden temporary file is left, never under a name anything reads.
+        # No process can clean up after SIGKILL: at most the hidden temporary file is
+        # left, never under a name anything reads.
         assert len(leftovers) <= 1
         assert all(n.startswith(".arrays.npz.") and ".tmp" in n for n in leftovers)
 

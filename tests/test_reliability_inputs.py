@@ -355,3 +355,37 @@ def test_damaged_bags_load_or_raise_input_error(
         for run in logs:
             assert np.all(np.isfinite(run.raw))
             assert np.all(np.diff(run.t) > 0)
+
+
+def test_features_that_overflow_are_an_input_error_naming_run_and_field() -> None:
+    runs = simulate(n_runs=3, seed=4, n_jobs=1)
+    huge = Trajectories(
+        tuple(Trajectory(r.id, r.t, r.raw * 1e300, r.labels) for r in runs),
+        runs.columns,
+        runs.label_set,
+    )
+    first = runs[0].id
+    with pytest.raises(InputError, match=rf"run '{first}': feature field '\w+' .* window 1 "):
+        BehaviourModel(map_dim=8, max_iter=5, random_state=0).fit(huge)
+    # large but finite features whose spread overflows are refused by field
+    big = Trajectories(
+        tuple(Trajectory(r.id, r.t, r.raw * 1e153, r.labels) for r in runs),
+        runs.columns,
+        runs.label_set,
+    )
+    with pytest.raises(InputError, match=r"too large"):
+        BehaviourModel(map_dim=8, max_iter=5, random_state=0).fit(big)
+
+
+def test_explaining_only_runs_shorter_than_the_window_gives_no_explanations() -> None:
+    runs = simulate(n_runs=3, seed=4, n_jobs=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        model = BehaviourModel(map_dim=8, max_iter=5, random_state=0).fit(runs)
+    first = runs[0]
+    short = Trajectories(
+        (Trajectory("short", first.t[:5], first.raw[:5], first.labels[:5]),),
+        runs.columns,
+        runs.label_set,
+    )
+    assert model.explain(short) == []

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import functools
+import signal
 import sys
+import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -509,17 +511,42 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     previous = warnings.showwarning
     warnings.showwarning = show
+    previous_term = _terminate_cleanly()
     try:
         code: int = args.run(args, ui)
         return code
     except IntrospectError as err:
         ui.err.print(f"error: {err}", markup=False)
         return EXIT_ERROR
+    except _Terminated:
+        ui.err.print("terminated", markup=False)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         ui.err.print("interrupted", markup=False)
         return 130
     finally:
         warnings.showwarning = previous
+        if previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)
+
+
+class _Terminated(Exception):
+    """Raised by the SIGTERM handler, so writes in progress clean up as on Ctrl-C."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise _Terminated
+
+
+def _terminate_cleanly() -> Any:
+    """Turn SIGTERM into :class:`_Terminated` (main thread only); returns the old handler.
+
+    Python's default SIGTERM ends the process without unwinding, so a write in progress
+    would leave its hidden temporary file behind (docs/reliability.md).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _raise_terminated)
 
 
 if __name__ == "__main__":

@@ -310,6 +310,21 @@ def _label_indices(values: npt.NDArray[np.str_], label_set: LabelSet) -> IntArra
     return np.array([lookup.get(str(v), -1) for v in values], dtype=np.int64)
 
 
+def _check_finite_features(block: FloatArray, run_id: str, spec: FeatureSpec) -> None:
+    """Raise an InputError naming the run, field and window of the first non-finite feature."""
+    bad = ~np.isfinite(block)
+    if not bad.any():
+        return
+    window, field = (int(v) for v in np.argwhere(bad)[0])
+    f = spec.fields[field]
+    raise InputError(
+        f"run {run_id!r}: feature field {f.name!r} ({f.agg} of {list(f.columns)}) is not a "
+        f"finite number in window {window + 1} (samples {window + 1}..{window + spec.window}); "
+        "the raw values are too large for this aggregation (it overflows a double); "
+        "rescale those raw columns"
+    )
+
+
 class FeatureExtractor:
     """Windows → feature vectors → z-score (fitted) → unit length, with sequence-vector labels.
 
@@ -343,7 +358,13 @@ class FeatureExtractor:
                 f"the logs have {list(trajectories.columns)}"
             )
         index = [trajectories.column(c) for c in spec.raw_columns]
-        return [window_features(run.raw, index, spec) for run in trajectories]
+        blocks = []
+        for run in trajectories:
+            with np.errstate(over="ignore", invalid="ignore"):
+                block = window_features(run.raw, index, spec)
+            _check_finite_features(block, run.id, spec)
+            blocks.append(block)
+        return blocks
 
     def fit(self, trajectories: Trajectories) -> FeatureExtractor:
         """Fit the z-score statistics on the training windows."""
@@ -353,8 +374,16 @@ class FeatureExtractor:
             raise InputError(
                 f"no run is at least {self.spec_.window} samples long, so there are no windows"
             )
-        self.mean_ = features.mean(axis=0)
-        std = features.std(axis=0)
+        with np.errstate(over="ignore", invalid="ignore"):
+            self.mean_ = features.mean(axis=0)
+            std = features.std(axis=0)
+        bad = np.flatnonzero(~(np.isfinite(self.mean_) & np.isfinite(std)))
+        if bad.size:
+            names = [self.spec_.fields[i].name for i in bad]
+            raise InputError(
+                f"feature field(s) {names} have values too large to standardise (their "
+                "mean or spread overflows a double); rescale the raw columns they read"
+            )
         self.scale_ = np.where(std > 1e-12, std, 1.0)
         self.columns_ = self.spec_.raw_columns
         return self

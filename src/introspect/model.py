@@ -549,6 +549,8 @@ class BehaviourModel:
         """Viterbi explanation of every run (runs shorter than the window are left out)."""
         self._check_fitted()
         ladders = self.ladders(trajectories)
+        if not ladders.ids:
+            return []
         evidence = self.evidence_items(ladders)
         X, lengths = wrap_histories(evidence, ladders.lengths, self.map_.n_evidence)
         label_names = np.array(self.label_set_.all)
