@@ -17,7 +17,13 @@ from rich.console import Console
 from sklearn.metrics import roc_auc_score
 
 from introspect import _cli_monitor
-from introspect.errors import ConfigError, InputError, ModelFileError, NotFittedError
+from introspect.errors import (
+    ConfigError,
+    ConvergenceWarning,
+    InputError,
+    ModelFileError,
+    NotFittedError,
+)
 from introspect.hazard import (
     HAZARD_AGGREGATIONS,
     FailureHazard,
@@ -125,6 +131,26 @@ def test_fleet_hazard_with_interleaved_robots_equals_batch(
         np.testing.assert_allclose(got[j][c - 1 :], batch[run.id], rtol=0, atol=1e-10)
 
 
+def test_feature_columns_hold_what_their_names_say(
+    model: BehaviourModel, hazard: FailureHazard, held_out: Trajectories
+) -> None:
+    run = max(held_out, key=len)
+    rows = hazard.features(model, held_out.subset([run.id]))[run.id]
+    names = hazard.feature_names_
+    c = model.features_.spec_.window
+    elapsed = np.minimum(run.t[c - 1 :] - run.t[0], hazard.timer_cap)
+    np.testing.assert_allclose(rows[:, names.index("elapsed")], elapsed, atol=1e-12)
+    for knot in hazard.timer_knots:
+        np.testing.assert_allclose(
+            rows[:, names.index(f"elapsed>{knot:g}s")], np.maximum(elapsed - knot, 0), atol=1e-12
+        )
+    mean = run.raw[c - 1 :, held_out.column("laser_mean")]
+    np.testing.assert_array_equal(rows[:, names.index("field[laser_mean]")], mean)
+    beliefs = [names.index(f"belief[{label}]") for label in hazard.label_names_]
+    total = rows[:, beliefs].sum(axis=1) + rows[:, names.index("belief[s_end]")]
+    np.testing.assert_allclose(total, 1.0, atol=1e-9)
+
+
 def test_monitor_without_hazard_reports_none(model: BehaviourModel, held_out: Trajectories) -> None:
     monitor = Monitor(model, reference=novelty_reference(model, held_out))
     run = held_out[0]
@@ -214,6 +240,11 @@ def test_bad_settings_are_refused(model: BehaviourModel, train: Trajectories) ->
         HazardField("x", "median", ("laser_min",))
     with pytest.raises(ConfigError, match="takes 3 column"):
         HazardField("x", "contact_rate", ("laser_min",))
+
+
+def test_an_unfinished_solver_warns(model: BehaviourModel, train: Trajectories) -> None:
+    with pytest.warns(ConvergenceWarning, match="max_iter=1"):
+        FailureHazard(max_iter=1, random_state=0).fit(model, train)
 
 
 # ------------------------------------------------------------------ it predicts

@@ -30,8 +30,8 @@ What lives here:
   :func:`label_timers`, :func:`hinge_basis`, :func:`failure_targets`;
 * the values :class:`HazardField`, :class:`StallTimer`, :class:`HazardSpec` and the
   navigation task's :func:`navigation_hazard_spec`;
-* the estimator :class:`FailureHazard` (``fit(model, runs)``; batch :meth:`~FailureHazard.
-  features` and :meth:`~FailureHazard.predict`) and its online state
+* the estimator :class:`FailureHazard` (``fit(model, runs)``; batch
+  :meth:`~FailureHazard.features` and :meth:`~FailureHazard.predict`) and its online state
   :class:`HazardTracker`, which :class:`~introspect.monitor.FleetMonitor` drives;
 * persistence :func:`save_hazard` / :func:`load_hazard` (JSON + npz, never pickle).
 
@@ -758,8 +758,11 @@ class FailureHazard:
         np.clip(z, -self.z_clip, self.z_clip, out=out[:, nb:a])
         out[:, a] = step_ll
         out[:, a + 1] = recent_ll
-        b = a + 2 + timers.shape[1] * (1 + len(self.timer_knots_))
-        out[:, a + 2 : b] = hinge_basis(np.minimum(timers, self.timer_cap), self.timer_knots_)
+        knots = self._knots
+        b = a + 2 + timers.shape[1] * (1 + knots.shape[0])
+        basis = out[:, a + 2 : b].reshape(timers.shape[0], timers.shape[1], 1 + knots.shape[0])
+        np.minimum(timers, self.timer_cap, out=basis[:, :, 0])
+        np.maximum(basis[:, :, :1] - knots, 0.0, out=basis[:, :, 1:])  # hinge_basis, in place
         out[:, b:] = fields
         return out
 
@@ -768,6 +771,7 @@ class FailureHazard:
         return np.asarray(expit(features @ self._weights + self._bias), dtype=np.float64)
 
     def _fold(self) -> None:
+        self._knots = np.asarray(self.timer_knots_, dtype=np.float64)
         self._weights = np.ascontiguousarray(self.coef_ / self.scale_)
         self._bias = float(self.intercept_ - self.mean_ @ self._weights)
 
@@ -946,6 +950,7 @@ class FailureHazard:
         self.model_fields_ = model.features_.spec_.names
         self.feature_names_ = self._feature_names()
         self.n_features_in_ = len(self.feature_names_)
+        self._knots = np.asarray(self.timer_knots_, dtype=np.float64)
         rows = self._features(model, trajectories)
         targets = self._targets(model, trajectories)
         xs, ys = [], []
@@ -974,6 +979,9 @@ class FailureHazard:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", SkConvergenceWarning)
             clf.fit((x - mean) / scale, y)
+        for w in caught:
+            if not issubclass(w.category, SkConvergenceWarning):
+                warnings.warn(w.message, w.category, stacklevel=2)
         if any(issubclass(w.category, SkConvergenceWarning) for w in caught):
             warnings.warn(
                 f"the hazard's logistic regression stopped at max_iter={self.max_iter} before "
