@@ -462,6 +462,30 @@ def test_cli_monitor_prints_the_hazard(
     assert "hazard.npz" in message[0]
 
 
+def test_cli_hazard_fits_what_the_api_fits(
+    model: BehaviourModel, hazard: FailureHazard, train: Trajectories, tmp_path: Path
+) -> None:
+    save_model(model, tmp_path / "model")
+    write_logs(train, tmp_path / "train.parquet")
+    parser = argparse.ArgumentParser()
+    _cli_monitor.add_hazard_parser(parser.add_subparsers(), [])
+    argv = ["hazard", str(tmp_path / "model"), "--train", str(tmp_path / "train.parquet")]
+    argv += ["--out", str(tmp_path / "hazard"), "--C", "0.03", "--seed", "0"]
+    ui = _Ui()
+    assert _cli_monitor.cmd_hazard(parser.parse_args(argv), ui) == 0
+    assert "hazard written to" in ui.buffer.getvalue()
+    loaded = load_hazard(tmp_path / "hazard")
+    np.testing.assert_array_equal(loaded.coef_, hazard.coef_)
+    assert loaded.model_digest_ == hazard.model_digest_
+
+    ui = _Ui()
+    bad = parser.parse_args([*argv[:-4], "--out", str(tmp_path / "h2"), "--failure-labels", "fall"])
+    assert _cli_monitor.cmd_hazard(bad, ui) == 2
+    message = ui.buffer.getvalue().strip().splitlines()
+    assert len(message) == 1
+    assert "fall" in message[0]
+
+
 # ------------------------------------------------------------------ kernels
 
 

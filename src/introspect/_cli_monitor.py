@@ -14,6 +14,11 @@ line gets one error line on stderr (its number and what was wrong) and is skippe
 stream goes on. Interleaved trajectories are monitored separately.
 
 :func:`add_parser` adds the command to the ``introspect`` parser; :func:`cmd` runs it.
+
+``introspect hazard MODEL --train LOGS --out DIR`` fits the failure hazard the monitor's
+``--hazard`` takes (:class:`~introspect.hazard.FailureHazard`) on labelled logs whose
+failures the observer marked, and saves it; :func:`add_hazard_parser` and
+:func:`cmd_hazard`.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ from typing import Any, Protocol, TextIO
 
 from .errors import IntrospectError
 
-__all__ = ["add_parser", "cmd", "main"]
+__all__ = ["add_hazard_parser", "add_parser", "cmd", "cmd_hazard", "main"]
 
 EXIT_ERROR = 2
 
@@ -111,6 +116,84 @@ def add_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> N
     )
     p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
     p.set_defaults(run=cmd)
+
+
+def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
+    """Add ``hazard`` (fit a failure hazard for ``monitor --hazard``) to the sub-commands."""
+    p = subparsers.add_parser(
+        "hazard",
+        parents=list(parents),
+        help="fit a failure hazard on top of a model: P(failure within T seconds)",
+        description=(
+            "Fit a logistic model of 'a failure within the next T seconds' on labelled logs "
+            "(failures marked by the observer), from what the monitor has at each update; "
+            "save it for 'introspect monitor --hazard'."
+        ),
+        epilog="example: introspect hazard out/model --train train.parquet --out out/hazard",
+    )
+    p.add_argument("model", type=Path, help="a model folder written by 'introspect learn'")
+    p.add_argument(
+        "--train",
+        type=Path,
+        required=True,
+        help="labelled logs (.parquet, .csv or a folder) with the failures marked",
+    )
+    p.add_argument("--out", type=Path, required=True, help="output hazard folder")
+    p.add_argument("--horizon", type=float, default=8.0, help="T in seconds (default 8)")
+    p.add_argument(
+        "--lead",
+        type=float,
+        default=2.0,
+        help="seconds before a failure left out of training (default 2)",
+    )
+    p.add_argument("--C", type=float, default=0.1, help="inverse regularisation (default 0.1)")
+    p.add_argument(
+        "--spec",
+        choices=("navigation", "none"),
+        default="navigation",
+        help="raw-signal fields: the navigation task's, or none (the monitor's own quantities)",
+    )
+    p.add_argument(
+        "--failure-labels",
+        default=None,
+        help="comma-separated failure labels (default: the label set's undesired labels)",
+    )
+    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
+    p.set_defaults(run=cmd_hazard)
+
+
+def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
+    """Run ``introspect hazard``; returns the exit code (2 for a bad model, logs or settings)."""
+    from .hazard import FailureHazard, HazardSpec, navigation_hazard_spec, save_hazard
+    from .logs import load_logs
+    from .modelfile import load_model
+
+    try:
+        model = load_model(args.model)
+        runs = load_logs(args.train, label_set=model.label_set_, rate_hz=args.rate)
+        labels = None
+        if args.failure_labels is not None:
+            labels = [x.strip() for x in args.failure_labels.split(",") if x.strip()]
+        hazard = FailureHazard(
+            horizon_s=args.horizon,
+            lead_s=args.lead,
+            failure_labels=labels,
+            spec=navigation_hazard_spec() if args.spec == "navigation" else HazardSpec(),
+            C=args.C,
+            random_state=args.seed,
+        ).fit(model, runs)
+        save_hazard(hazard, args.out)
+    except IntrospectError as err:
+        _error(ui, f"error: {err}")
+        return EXIT_ERROR
+    _error(
+        ui,
+        f"hazard written to {args.out}: {hazard.n_features_in_} features, "
+        f"{hazard.n_windows_} training windows, {hazard.n_positive_} within "
+        f"{hazard.horizon_s:g} s before a marked failure {list(hazard.failure_labels_)}",
+    )
+    return 0
 
 
 def _write(record: dict[str, Any]) -> None:
