@@ -827,7 +827,7 @@ class FailureHazard:
         Parameters
         ----------
         model : BehaviourModel
-            The model the hazard was (or is being) fitted on.
+            The model the hazard was fitted on.
         trajectories : Trajectories
             Runs with the model's raw columns and the spec's.
 
@@ -838,8 +838,7 @@ class FailureHazard:
             ``i`` is window ``i`` (samples ``i .. i + c - 1``), as the monitor's update at
             the window's last sample sees it.
         """
-        if not hasattr(self, "spec_"):
-            raise NotFittedError("FailureHazard is not fitted; call fit(model, runs) first")
+        self._check_model(model)
         return self._features(model, trajectories)
 
     def _features(self, model: BehaviourModel, trajectories: Trajectories) -> dict[str, FloatArray]:
