@@ -24,6 +24,16 @@ from .errors import (
 )
 from .evaluate import EvaluationResult, evaluate
 from .features import FeatureExtractor, FeatureField, FeatureSpec, Ladders, navigation_spec
+from .hazard import (
+    FailureHazard,
+    HazardField,
+    HazardSpec,
+    StallTimer,
+    load_hazard,
+    model_digest,
+    navigation_hazard_spec,
+    save_hazard,
+)
 from .hmm import HMMParams, baum_welch, decode, posteriors, score
 from .labels import NAVIGATION_LABELS, NOMARK, LabelSet
 from .logs import load_logs, trajectories_from_frame, write_logs
@@ -56,12 +66,15 @@ __all__ = [
     "EvaluationResult",
     "EvidenceMap",
     "Explanation",
+    "FailureHazard",
     "FeatureExtractor",
     "FeatureField",
     "FeatureSpec",
     "FleetBeliefs",
     "FleetMonitor",
     "HMMParams",
+    "HazardField",
+    "HazardSpec",
     "InputError",
     "IntrospectError",
     "IntrospectWarning",
@@ -73,6 +86,7 @@ __all__ = [
     "Monitor",
     "NotFittedError",
     "NoveltyReference",
+    "StallTimer",
     "StateSpace",
     "Trajectories",
     "Trajectory",
@@ -83,12 +97,16 @@ __all__ = [
     "evaluate",
     "is_bag",
     "load_config",
+    "load_hazard",
     "load_logs",
     "load_model",
+    "model_digest",
+    "navigation_hazard_spec",
     "navigation_spec",
     "novelty_reference",
     "posteriors",
     "read_bag",
+    "save_hazard",
     "save_model",
     "score",
     "select_peaks",

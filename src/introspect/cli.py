@@ -475,11 +475,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output .parquet or .csv")
     p.set_defaults(run=_cmd_import)
 
+    from ._cli_monitor import add_hazard_parser
     from ._cli_monitor import add_parser as add_monitor_parser
     from ._cli_report import add_parser as add_report_parser
 
     add_report_parser(sub, [common])
     add_monitor_parser(sub, [common])
+    add_hazard_parser(sub, [common])
 
     p = sub.add_parser(
         "demo",
