@@ -29,7 +29,7 @@ from rich.console import Console
 
 from introspect import _cli_monitor
 from introspect.codebook import wrap_histories
-from introspect.errors import ConvergenceWarning
+from introspect.errors import ConvergenceWarning, InputError
 from introspect.hmm import posteriors
 from introspect.model import BehaviourModel
 from introspect.monitor import Monitor, NoveltyReference, novelty_reference
@@ -309,3 +309,41 @@ def test_the_least_emitted_evidence_item_repeated_keeps_the_history_possible(
     assert post.log_likelihoods[0] <= 500 * np.log(emission[:, rarest].max()) + 1e-6
     np.testing.assert_allclose(post.smoothed.sum(axis=1), 1.0, atol=1e-12)
     assert np.all(np.isfinite(post.filtered))
+
+
+def test_a_refused_huge_sample_leaves_the_monitor_unchanged(
+    runs: Trajectories, model: BehaviourModel
+) -> None:
+    run = runs[3]
+    clean, dirty = Monitor(model), Monitor(model)
+    index = [runs.column(c) for c in clean.columns]
+    for i in range(15):
+        clean.update(run.raw[i, index], float(run.t[i]))
+        dirty.update(run.raw[i, index], float(run.t[i]))
+    bad = run.raw[15, index].copy()
+    bad[0] = 1e308  # finite, but its square overflows inside the window features
+    with pytest.raises(InputError, match=r"within ±1e\+150"):
+        dirty.update(bad, float(run.t[15]))
+    for i in (16, 17):
+        a = clean.update(run.raw[i, index], float(run.t[i]))
+        b = dirty.update(run.raw[i, index], float(run.t[i]))
+        np.testing.assert_array_equal(a.probabilities, b.probabilities)
+
+
+@pytest.mark.parametrize("where", ["mapping", "array", "t"])
+def test_numbers_beyond_floats_are_input_errors_in_the_monitor(
+    runs: Trajectories, model: BehaviourModel, where: str
+) -> None:
+    monitor = Monitor(model)
+    row = runs[0].raw[0, [runs.column(c) for c in monitor.columns]].tolist()
+    sample: Any = row
+    t: Any = 0.0
+    if where == "mapping":
+        sample = {**dict(zip(monitor.columns, row, strict=True)), monitor.columns[0]: 10**400}
+    elif where == "array":
+        sample = [10**400, *row[1:]]
+    else:
+        t = 10**400
+    with pytest.raises(InputError):
+        monitor.update(sample, t)
+    assert monitor.update(row, 0.0).warming_up  # and the monitor goes on

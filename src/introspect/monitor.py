@@ -56,6 +56,7 @@ __all__ = [
     "DEFAULT_Z_MAX",
     "ENDED",
     "IMPOSSIBLE_LOG_LIKELIHOOD",
+    "MAX_RAW_VALUE",
     "UNDERFLOW_GUARD",
     "Belief",
     "FleetBeliefs",
@@ -91,6 +92,10 @@ model, whose δ holds hundreds of entries below 1e-150). Dropping them changes t
 belief by less than 1e-140, far below the 1e-10 agreement with batch filtering. The
 filter kernels flush belief entries below the same value themselves.
 """
+
+MAX_RAW_VALUE = 1e150
+"""Raw values beyond ± this are refused before they enter a window: squared by the window
+features, larger ones overflow a double and would poison the next ``c - 1`` windows."""
 
 DEFAULT_Z_MAX = 5.0
 """The envelope ``|z|`` assumed per field when the novelty reference has none."""
@@ -1004,7 +1009,7 @@ class FleetMonitor:
                 )
             try:
                 cols = [np.asarray(samples[c], dtype=np.float64).reshape(-1) for c in self.columns]
-            except (TypeError, ValueError) as err:
+            except (TypeError, ValueError, OverflowError) as err:
                 raise InputError(f"raw values must be numbers: {err}") from err
             lens = {col.shape[0] for col in cols}
             if lens != {n}:
@@ -1013,19 +1018,20 @@ class FleetMonitor:
         else:
             try:
                 x = np.asarray(samples, dtype=np.float64)
-            except (TypeError, ValueError) as err:
+            except (TypeError, ValueError, OverflowError) as err:
                 raise InputError(f"raw values must be numbers: {err}") from err
             if x.shape != (n, k):
                 raise InputError(
                     f"samples must have shape (n_robots, n_columns) = ({n}, {k}), columns "
                     f"{list(self.columns)}; got {x.shape}"
                 )
-        bad = ~np.isfinite(x)
+        with np.errstate(invalid="ignore"):
+            bad = ~(np.abs(x) <= MAX_RAW_VALUE)  # also NaN and inf
         if bad.any():
             i, j = (int(v) for v in np.argwhere(bad)[0])
             raise InputError(
                 f"raw column {self.columns[j]!r} of robot row {i} is {x[i, j]!r}; raw values "
-                "must be finite numbers"
+                f"must be finite numbers within ±{MAX_RAW_VALUE:g}"
             )
         return x
 
@@ -1065,7 +1071,7 @@ class FleetMonitor:
         x = self._samples(samples, n)
         try:
             times = np.asarray(t, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError) as err:
+        except (TypeError, ValueError, OverflowError) as err:
             raise InputError(f"t must be a number or one number per robot: {err}") from err
         if times.shape[0] == 1 and n != 1:
             times = np.full(n, times[0])
@@ -1318,13 +1324,13 @@ class Monitor:
                 )
             try:
                 row = [float(sample[c]) for c in self.columns]
-            except (TypeError, ValueError) as err:
+            except (TypeError, ValueError, OverflowError) as err:
                 raise InputError(f"raw values must be numbers: {err}") from err
             x: Any = [row]
         else:
             try:
                 x = np.asarray(sample, dtype=np.float64).reshape(1, -1)
-            except (TypeError, ValueError) as err:
+            except (TypeError, ValueError, OverflowError) as err:
                 raise InputError(f"raw values must be numbers: {err}") from err
         beliefs = self.fleet.update(x, [t])
         return self.fleet.belief(beliefs, 0)
