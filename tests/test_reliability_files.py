@@ -351,6 +351,10 @@ _SIGNAL_IN_WRITE = textwrap.dedent(
     import numpy as np
     from introspect.cli import main
 
+    # a shell that starts jobs in the background hands them SIGINT ignored; Python then
+    # keeps it ignored, and Ctrl-C is what this case is about
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
     real = np.savez
 
     def savez(file, *args, **kwargs):
