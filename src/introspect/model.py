@@ -223,10 +223,11 @@ class BehaviourModel:
     peak_exponent : float
         ν in the peak radius ⌈(H/C)^ν⌉ (1 = the paper; 0.5 by default, measured in
         docs/decisions.md).
-    rate_counts : {"winner", "neighbourhood"}
+    rate_counts : {"neighbourhood", "winner"}
         What n counts in the map's learning rate 1/(1+n) (see
-        :data:`introspect.som.RATE_COUNTS`); "winner" (the default) gives more and
-        purer evidence items (docs/decisions.md).
+        :data:`introspect.som.RATE_COUNTS`). "winner" gives more and purer evidence
+        items (+0.018 held-out accuracy) but about 2.8 times the learning time, so it
+        is not the default (docs/decisions.md).
     rho : float
         State-splitting angle threshold, degrees.
     split : bool
@@ -287,7 +288,7 @@ class BehaviourModel:
         min_angle: float | None = None,
         shuffle_every: int = 5,
         peak_exponent: float = 0.5,
-        rate_counts: str = "winner",
+        rate_counts: str = "neighbourhood",
         rho: float = 40.0,
         split: bool = True,
         epsilon: float = 0.01,
