@@ -101,6 +101,25 @@ Each function takes arrays of shape ``(n_windows, c)`` (one per column) and retu
 """
 
 
+def check_aggregation(
+    kind: str,
+    name: str,
+    agg: str,
+    columns: tuple[str, ...],
+    table: Mapping[str, tuple[int, Any]],
+) -> None:
+    """Raise a ConfigError unless ``agg`` is in ``table`` and takes ``len(columns)`` columns."""
+    if agg not in table:
+        raise ConfigError(
+            f"{kind} {name!r}: unknown aggregation {agg!r}; valid names are {sorted(table)}"
+        )
+    arity = table[agg][0]
+    if len(columns) != arity:
+        raise ConfigError(
+            f"{kind} {name!r}: aggregation {agg!r} takes {arity} column(s), got {list(columns)}"
+        )
+
+
 @dataclass(frozen=True)
 class FeatureField:
     """One field of the feature vector: ``agg`` applied to ``columns`` over the window."""
@@ -111,17 +130,7 @@ class FeatureField:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "columns", tuple(self.columns))
-        if self.agg not in AGGREGATIONS:
-            raise ConfigError(
-                f"feature field {self.name!r}: unknown aggregation {self.agg!r}; "
-                f"valid names are {sorted(AGGREGATIONS)}"
-            )
-        arity = AGGREGATIONS[self.agg][0]
-        if len(self.columns) != arity:
-            raise ConfigError(
-                f"feature field {self.name!r}: aggregation {self.agg!r} takes {arity} "
-                f"column(s), got {list(self.columns)}"
-            )
+        check_aggregation("feature field", self.name, self.agg, self.columns, AGGREGATIONS)
 
 
 @dataclass(frozen=True)

@@ -60,7 +60,7 @@ from ._io import atomic_path
 from ._version import __version__
 from .codebook import wrap_histories
 from .errors import ConfigError, ConvergenceWarning, InputError, ModelFileError, NotFittedError
-from .features import AGGREGATIONS, FeatureSpec, window_features
+from .features import AGGREGATIONS, FeatureSpec, check_aggregation, window_features
 from .hmm import _kernels
 from .labels import LabelSet
 from .model import BehaviourModel
@@ -295,17 +295,7 @@ class HazardField:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "columns", tuple(self.columns))
-        if self.agg not in HAZARD_AGGREGATIONS:
-            raise ConfigError(
-                f"hazard field {self.name!r}: unknown aggregation {self.agg!r}; valid names "
-                f"are {sorted(HAZARD_AGGREGATIONS)}"
-            )
-        arity = HAZARD_AGGREGATIONS[self.agg][0]
-        if len(self.columns) != arity:
-            raise ConfigError(
-                f"hazard field {self.name!r}: aggregation {self.agg!r} takes {arity} "
-                f"column(s), got {list(self.columns)}"
-            )
+        check_aggregation("hazard field", self.name, self.agg, self.columns, HAZARD_AGGREGATIONS)
         if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
             raise ConfigError(
                 f"hazard field {self.name!r}: window must be a whole number of samples >= 1; "
