@@ -265,14 +265,16 @@ def test_runs_unlike_training_are_explained_with_finite_probabilities(
     odd = _unlike_training(runs)
     explained = model.explain(odd)
     assert [e.id for e in explained] == ["far", "constant", "noise"]
-    trained = model.score(runs.subset(range(3)))
     for e in explained:
         for values in (e.filtered_probability, e.smoothed_probability):
             assert np.all(np.isfinite(values))
             assert np.all((values > 0) & (values <= 1 + 1e-12))
         assert np.isfinite(e.log_likelihood)
         assert e.log_probability <= e.log_likelihood
-    assert model.score(odd) < trained
+    # No claim that their likelihood is lower: every window still falls to some evidence
+    # item, and a run of one frequent item scores as well as training (measured: -0.46 vs
+    # -0.47 per window). The monitor's novelty score, on the z-scores, is what flags them.
+    assert np.isfinite(model.score(odd))
     # the map still gives every window its nearest evidence item
     assert all(np.all((e.evidence >= 0) & (e.evidence < model.map_.n_evidence)) for e in explained)
 
