@@ -7,16 +7,20 @@ half-written file.
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
+import numpy as np
+import numpy.typing as npt
 import pandas as pd
 
-from .errors import ConfigError
+from .errors import ConfigError, ModelFileError
 
-__all__ = ["atomic_path", "write_table"]
+__all__ = ["atomic_path", "read_npz", "write_table"]
 
 
 @contextlib.contextmanager
@@ -59,3 +63,38 @@ def write_table(frame: pd.DataFrame, target: str | os.PathLike[str]) -> Path:
         else:
             frame.to_parquet(tmp, index=False)
     return target
+
+
+def read_npz(
+    path: Path, check: Callable[[bytes], object] | None = None
+) -> tuple[bytes, dict[str, npt.NDArray[Any]]]:
+    """The bytes of an ``.npz`` file (for its digest) and its arrays, never unpickled.
+
+    ``check``, if given, sees the bytes before they are parsed (to refuse a file whose
+    digest is not the recorded one before reading anything from it).
+
+    Raises
+    ------
+    ModelFileError
+        If the file is missing, unreadable, truncated or not an npz archive.
+    """
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError as err:
+        raise ModelFileError(f"{path.parent}: no {path.name}") from err
+    except OSError as err:
+        raise ModelFileError(f"{path}: unreadable ({err})") from err
+    if check is not None:
+        check(data)
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    # Damaged zip structures and .npy headers fail in many ways inside zipfile, zlib and
+    # numpy (BadZipFile, zlib.error, NotImplementedError for an unknown compression,
+    # tokenize.TokenError from a header, MemoryError for an absurd size, ...): these
+    # bytes are all the call reads, so any failure means an unreadable file.
+    except Exception as err:
+        raise ModelFileError(
+            f"{path}: unreadable or truncated ({type(err).__name__}: {err})"
+        ) from err
+    return data, arrays

@@ -45,7 +45,6 @@ import io
 import json
 import math
 import warnings
-import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,7 +55,7 @@ import numpy.typing as npt
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.special import expit
 
-from ._io import atomic_path
+from ._io import atomic_path, read_npz
 from ._version import __version__
 from .codebook import wrap_histories
 from .errors import ConfigError, ConvergenceWarning, InputError, ModelFileError, NotFittedError
@@ -1252,23 +1251,16 @@ def load_hazard(folder: str | Path) -> FailureHazard:
             f"{folder / JSON_NAME}: schema version {version!r} is not supported by introspect "
             f"{__version__} (supports 1..{SCHEMA_VERSION}); upgrade introspect"
         )
-    try:
-        data = (folder / NPZ_NAME).read_bytes()
-    except FileNotFoundError as err:
-        raise ModelFileError(f"{folder}: no {NPZ_NAME}") from err
-    except OSError as err:
-        raise ModelFileError(f"{folder / NPZ_NAME}: unreadable ({err})") from err
-    if hashlib.sha256(data).hexdigest() != meta.get("npz_sha256"):
-        raise ModelFileError(
-            f"{folder}: {NPZ_NAME} does not match {JSON_NAME} (its SHA-256 differs from the "
-            "one recorded): the files come from different saves or were changed; save the "
-            "hazard again"
-        )
-    try:
-        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
-        raise ModelFileError(f"{folder / NPZ_NAME}: unreadable or truncated ({err})") from err
+
+    def same_save(data: bytes) -> None:
+        if hashlib.sha256(data).hexdigest() != meta.get("npz_sha256"):
+            raise ModelFileError(
+                f"{folder}: {NPZ_NAME} does not match {JSON_NAME} (its SHA-256 differs from "
+                "the one recorded): the files come from different saves or were changed; "
+                "save the hazard again"
+            )
+
+    _, arrays = read_npz(folder / NPZ_NAME, same_save)
     try:
         return _build_hazard(meta, arrays)
     except ModelFileError as err:

@@ -16,7 +16,6 @@ byte-identical files.
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import math
 import sys
@@ -26,7 +25,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ._io import atomic_path
+from ._io import atomic_path, read_npz
 from ._version import __version__
 from .codebook import StateSpace
 from .config import MODEL_KEYS
@@ -146,23 +145,7 @@ def _read(folder: Path) -> tuple[dict[str, Any], dict[str, npt.NDArray[Any]], bo
             f"{folder / JSON_NAME}: schema version {version!r} is not supported by introspect "
             f"{__version__} (supports 1..{SCHEMA_VERSION}); upgrade introspect"
         )
-    try:
-        data = (folder / NPZ_NAME).read_bytes()
-    except FileNotFoundError as err:
-        raise ModelFileError(f"{folder}: no {NPZ_NAME}") from err
-    except OSError as err:
-        raise ModelFileError(f"{folder / NPZ_NAME}: unreadable ({err})") from err
-    try:
-        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    # Damaged zip structures and .npy headers fail in many ways inside zipfile, zlib and
-    # numpy (BadZipFile, zlib.error, NotImplementedError for an unknown compression,
-    # tokenize.TokenError from a header, MemoryError for an absurd size, ...): these
-    # bytes are all the call reads, so any failure means an unreadable file.
-    except Exception as err:
-        raise ModelFileError(
-            f"{folder / NPZ_NAME}: unreadable or truncated ({type(err).__name__}: {err})"
-        ) from err
+    data, arrays = read_npz(folder / NPZ_NAME)
     _check_finite(meta)
     digest = meta.get("arrays_sha256")  # absent from files of earlier versions
     return meta, arrays, digest is None or digest == hashlib.sha256(data).hexdigest()
