@@ -263,25 +263,54 @@ def _run_task(
     params: dict[str, Any],
     methods: tuple[str, ...],
     map_dim: int,
-    split: bool,
+    splits: tuple[bool, ...],
     seed: int,
     fold: int,
 ) -> list[dict[str, Any]]:
+    """Every method at one (grid size, seed, fold), for each splitting setting.
+
+    One map serves every splitting setting and the ``no_split`` baseline, and one set of
+    k-means items both ``kmeans`` rows: :meth:`BehaviourModel.refit_states` redoes only
+    the stages after the evidence, which is what a fresh fit with the same seed would do.
+    """
     train_ids, test_ids = folds[fold]
     train, test = runs.subset(train_ids), runs.subset(test_ids)
     label_set = runs.label_set
     nomark = label_set.index(NOMARK)
     n_labels = len(label_set.all)
-    base = {**params, "map_dim": map_dim, "split": split, "random_state": seed}
-    rows = []
+    rows: list[dict[str, Any]] = []
 
-    reference = BehaviourModel(**base).fit(train)
-    ladders = reference.ladders(test)
+    base = {**params, "map_dim": map_dim, "random_state": seed}
+    first = BehaviourModel(**{**base, "split": splits[0]}).fit(train)
+    ladders = first.ladders(test)
     if ladders.truth is None:
         raise InputError("evaluation needs a 'truth' column in the logs")
     truth, observer = ladders.truth, ladders.labels
+    by_split: dict[bool, BehaviourModel] = {splits[0]: first}
+    kmeans_by_split: dict[bool, BehaviourModel] = {}
 
-    def record(method: str, outcome: _Outcome) -> None:
+    def on_map(split: bool) -> BehaviourModel:
+        if split not in by_split:
+            by_split[split] = first.refit_states(train, split=split)
+        return by_split[split]
+
+    def on_kmeans(split: bool) -> BehaviourModel:
+        if not kmeans_by_split:
+            kmeans_by_split[split] = BehaviourModel(
+                **{
+                    **base,
+                    "split": split,
+                    "evidence": "kmeans",
+                    "n_evidence": first.map_.n_evidence,
+                }
+            ).fit(train)
+        elif split not in kmeans_by_split:
+            kmeans_by_split[split] = next(iter(kmeans_by_split.values())).refit_states(
+                train, split=split
+            )
+        return kmeans_by_split[split]
+
+    def record(method: str, split: bool, outcome: _Outcome) -> None:
         s = score_windows(truth, outcome.strict, outcome.interpreted, observer, n_labels, nomark)
         rows.append(
             {
@@ -304,25 +333,23 @@ def _run_task(
             }
         )
 
-    builders: dict[str, Callable[[], _Outcome]] = {
-        "introspect": lambda: _explain_with(reference, test),
-        "paper": lambda: _explain_with(
-            BehaviourModel(**{**base, "peak_exponent": 1.0, "kappa": 1.0}).fit(train), test
-        ),
-        "no_split": lambda: _explain_with(
-            BehaviourModel(**{**base, "split": False}).fit(train), test
-        ),
-        "kmeans": lambda: _explain_with(
-            BehaviourModel(
-                **{**base, "evidence": "kmeans", "n_evidence": reference.map_.n_evidence}
-            ).fit(train),
-            test,
-        ),
-        "gaussian_hmm": lambda: _gaussian_hmm(reference, train, test, seed),
-        "ceiling": lambda: _ceiling(reference, train, test),
-    }
-    for method in methods:
-        record(method, builders[method]())
+    def outcome(method: str, split: bool) -> _Outcome:
+        if method == "introspect":
+            return _explain_with(on_map(split), test)
+        if method == "paper":
+            paper = {**base, "split": split, "peak_exponent": 1.0, "kappa": 1.0}
+            return _explain_with(BehaviourModel(**paper).fit(train), test)
+        if method == "no_split":
+            return _explain_with(on_map(False), test)
+        if method == "kmeans":
+            return _explain_with(on_kmeans(split), test)
+        if method == "gaussian_hmm":
+            return _gaussian_hmm(on_map(split), train, test, seed)
+        return _ceiling(on_map(split), train, test)
+
+    for split in splits:
+        for method in methods:
+            record(method, split, outcome(method, split))
     return rows
 
 
@@ -369,18 +396,13 @@ def evaluate(
         params.pop(fixed, None)
     split_folds = kfold_runs(list(runs.ids), folds, fold_seed)
     sizes, splitting, seeds = list(sizes), list(splitting), list(seeds)
-    tasks = [
-        (tuple(methods), size, split, seed, fold)
-        for size in sizes
-        for split in splitting
-        for seed in seeds
-        for fold in range(folds)
-    ]
+    splits = tuple(dict.fromkeys(bool(s) for s in splitting))
+    tasks = [(size, seed, fold) for size in sizes for seed in seeds for fold in range(folds)]
     total = len(tasks)
     rows: list[dict[str, Any]] = []
     jobs = (
-        delayed(_run_task)(runs, split_folds, params, chosen, size, split, seed, fold)
-        for chosen, size, split, seed, fold in tasks
+        delayed(_run_task)(runs, split_folds, params, tuple(methods), size, splits, seed, fold)
+        for size, seed, fold in tasks
     )
     runner = Parallel(n_jobs=n_jobs, return_as="generator")
     for done, result in enumerate(runner(jobs), start=1):

@@ -36,6 +36,7 @@ from .trajectories import Trajectories
 __all__ = [
     "INTERPRETATIONS",
     "MAP_UPDATES_PER_CELL",
+    "STATE_PARAMETERS",
     "BehaviourModel",
     "Explanation",
     "Progress",
@@ -197,6 +198,33 @@ INTERPRETATIONS = ("posterior", "structure")
 """How ``nomark`` substates are read: :func:`posterior_interpretation`, :func:`interpret_states`."""
 
 
+STATE_PARAMETERS: tuple[str, ...] = (
+    "rho",
+    "split",
+    "epsilon",
+    "emission_floor",
+    "kappa",
+    "interpret",
+    "max_iter",
+    "tol",
+    "em_partition_steps",
+)
+"""The parameters :meth:`BehaviourModel.refit_states` may change: none of them touches the map."""
+
+
+class _Stopwatch:
+    """Seconds per stage of a fit, lap by lap."""
+
+    def __init__(self) -> None:
+        self.timings: dict[str, float] = {}
+        self._clock = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.timings[stage] = now - self._clock
+        self._clock = now
+
+
 class BehaviourModel:
     """Learn a behaviour HMM from partially labelled trajectories (Fox et al. 2006).
 
@@ -352,26 +380,12 @@ class BehaviourModel:
 
     def fit(self, trajectories: Trajectories, progress: Progress | None = None) -> BehaviourModel:
         """Learn λ from ``trajectories`` (their labels are the observer's partial labels)."""
-        if not 0 <= self.kappa <= 1:
-            raise ConfigError(f"kappa must be in [0, 1]; got {self.kappa}")
-        if self.interpret not in INTERPRETATIONS:
-            raise ConfigError(
-                f"unknown interpret {self.interpret!r}; valid names are "
-                + ", ".join(INTERPRETATIONS)
-            )
-        timings: dict[str, float] = {}
-        clock = time.perf_counter()
-
-        def lap(stage: str) -> None:
-            nonlocal clock
-            now = time.perf_counter()
-            timings[stage] = now - clock
-            clock = now
-
+        self._check_state_settings()
+        clock = _Stopwatch()
         self.label_set_ = trajectories.label_set
         self.features_ = FeatureExtractor(self.feature_spec).fit(trajectories)
         ladders = self.features_.transform(trajectories)
-        lap("features")
+        clock.lap("features")
 
         self.map_: EvidenceMap | KMeansEvidence
         self.map_quality_: dict[str, float] = {}
@@ -384,8 +398,63 @@ class BehaviourModel:
         else:
             raise ConfigError(f"unknown evidence {self.evidence!r}; valid names are map, kmeans")
         evidence = self.map_.classify(ladders.vectors)
-        lap("map")
+        clock.lap("map")
+        self._fit_states(ladders, evidence, progress, clock)
+        return self
 
+    def refit_states(
+        self, trajectories: Trajectories, progress: Progress | None = None, **changes: Any
+    ) -> BehaviourModel:
+        """A new model on this one's evidence items, with code book, Ψ and λ learned again.
+
+        The feature normalisation and the evidence map (the costly, seeded part of
+        ``fit``) are shared, not copied; the code book, the state splitting, λ0,
+        Baum–Welch and the interpretation are redone on ``trajectories`` under
+        ``changes``, any of :data:`STATE_PARAMETERS`. Refitting on the runs this model
+        was fitted on gives exactly the model a fresh ``fit`` with those parameters
+        gives, so a sweep over splitting on/off trains each map once.
+        """
+        self._check_fitted()
+        unknown = sorted(set(changes) - set(STATE_PARAMETERS))
+        if unknown:
+            raise ConfigError(
+                f"refit_states can change only {', '.join(STATE_PARAMETERS)}; got {unknown}"
+            )
+        if trajectories.label_set != self.label_set_:
+            raise ConfigError(
+                "refit_states needs runs with the label set this model was fitted on; got "
+                f"{list(trajectories.label_set.all)}, expected {list(self.label_set_.all)}"
+            )
+        other = BehaviourModel(**{**self.get_params(), **changes})
+        other._check_state_settings()
+        clock = _Stopwatch()
+        other.label_set_ = self.label_set_
+        other.features_ = self.features_
+        other.map_ = self.map_
+        other.map_quality_ = dict(self.map_quality_)
+        ladders = other.features_.transform(trajectories)
+        evidence = other.map_.classify(ladders.vectors)
+        clock.lap("map")
+        other._fit_states(ladders, evidence, progress, clock)
+        return other
+
+    def _check_state_settings(self) -> None:
+        if not 0 <= self.kappa <= 1:
+            raise ConfigError(f"kappa must be in [0, 1]; got {self.kappa}")
+        if self.interpret not in INTERPRETATIONS:
+            raise ConfigError(
+                f"unknown interpret {self.interpret!r}; valid names are "
+                + ", ".join(INTERPRETATIONS)
+            )
+
+    def _fit_states(
+        self,
+        ladders: Ladders,
+        evidence: IntArray,
+        progress: Progress | None,
+        clock: _Stopwatch,
+    ) -> None:
+        """Code book, state splitting, λ0, Baum–Welch and interpretation (Fig. 4 after the map)."""
         n_labels = len(self.label_set_.all)
         counts = code_book_counts(evidence, ladders.labels, self.map_.n_evidence, n_labels)
         self.state_space_ = build_state_space(
@@ -398,7 +467,7 @@ class BehaviourModel:
             emission_floor=self.emission_floor,
         )
         self.interpretation_ = interpret_states(self.state_space_, self.map_.characteristic_vectors)
-        lap("code book")
+        clock.lap("code book")
 
         X, lengths = wrap_histories(evidence, ladders.lengths, self.map_.n_evidence)
         initial = HMMParams(
@@ -435,14 +504,13 @@ class BehaviourModel:
         self.converged_ = bool(result.converged)
         self.empty_states_ = tuple(int(s) for s in result.empty_states)
         self.n_windows_ = int(ladders.vectors.shape[0])
-        lap("em")
+        clock.lap("em")
         if self.interpret == "posterior":
             self.interpretation_ = posterior_interpretation(
                 self.params_, X, lengths, ladders.labels, self.state_space_, self.interpretation_
             )
-            lap("interpretation")
-        self.timings_ = timings
-        return self
+            clock.lap("interpretation")
+        self.timings_ = clock.timings
 
     def _partitioned_em(
         self,

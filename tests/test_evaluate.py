@@ -1,0 +1,91 @@
+"""The evaluation protocol: folds by trajectory, window scores, shared maps in a sweep."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.metrics import accuracy_score, f1_score
+
+from introspect.errors import ConfigError
+from introspect.evaluate import evaluate, kfold_runs, score_windows
+from introspect.model import BehaviourModel
+from introspect.simulate import simulate
+from introspect.trajectories import Trajectories
+
+SMALL = {"map_dim": 8, "tol": 1e-2}
+
+
+@pytest.fixture(scope="module")
+def runs() -> Trajectories:
+    return simulate(n_runs=8, seed=3)
+
+
+def test_folds_partition_the_runs_and_never_test_on_training_runs() -> None:
+    ids = [f"run{i}" for i in range(11)]
+    folds = kfold_runs(ids, 4, seed=5)
+    tests = [set(test) for _, test in folds]
+    assert sorted(x for t in tests for x in t) == sorted(ids)
+    assert all(not (a & b) for i, a in enumerate(tests) for b in tests[i + 1 :])
+    for train, test in folds:
+        assert set(train) | set(test) == set(ids)
+        assert not set(train) & set(test)
+    assert kfold_runs(ids, 4, seed=5) == folds
+
+
+def test_window_scores_match_scikit_learn() -> None:
+    rng = np.random.default_rng(0)
+    truth = rng.integers(0, 5, 400)
+    strict = np.where(rng.random(400) < 0.6, truth, rng.integers(0, 6, 400))
+    interpreted = np.where(rng.random(400) < 0.7, truth, rng.integers(0, 6, 400))
+    observer = np.where(rng.random(400) < 0.5, truth, 5)
+    s = score_windows(truth, strict, interpreted, observer, n_labels=6, nomark=5)
+    classes = np.unique(truth)
+    assert s.accuracy == pytest.approx(accuracy_score(truth, strict))
+    assert s.accuracy_interpreted == pytest.approx(accuracy_score(truth, interpreted))
+    assert s.macro_f1 == pytest.approx(
+        f1_score(truth, strict, labels=classes, average="macro", zero_division=0)
+    )
+    assert s.macro_f1_interpreted == pytest.approx(
+        f1_score(truth, interpreted, labels=classes, average="macro", zero_division=0)
+    )
+    marked = observer != 5
+    assert s.observer_agreement == pytest.approx(np.mean(interpreted[marked] == observer[marked]))
+    assert s.confusion.sum() == 400
+    assert np.trace(s.confusion) == np.sum(interpreted == truth)
+
+
+def test_refit_states_is_a_fresh_fit_that_reuses_the_map(runs: Trajectories) -> None:
+    split = BehaviourModel(random_state=2, **SMALL).fit(runs)
+    refit = split.refit_states(runs, split=False)
+    fresh = BehaviourModel(random_state=2, split=False, **SMALL).fit(runs)
+    assert refit.map_ is split.map_
+    assert refit.split is False and split.split is True
+    assert refit.state_space_.n_states == fresh.state_space_.n_states
+    for name in ("startprob", "transmat", "emissionprob"):
+        np.testing.assert_array_equal(getattr(refit.params_, name), getattr(fresh.params_, name))
+    np.testing.assert_array_equal(refit.interpretation_, fresh.interpretation_)
+    assert refit.log_likelihoods_ == fresh.log_likelihoods_
+
+
+def test_refit_states_refuses_map_parameters(runs: Trajectories) -> None:
+    model = BehaviourModel(random_state=2, **SMALL).fit(runs)
+    with pytest.raises(ConfigError, match="map_dim"):
+        model.refit_states(runs, map_dim=10)
+
+
+def test_a_sweep_over_splitting_equals_one_run_per_setting(runs: Trajectories) -> None:
+    settings = {"folds": 2, "seeds": (0,), "sizes": (8,), "params": {"tol": 1e-2}}
+    methods = ("introspect", "no_split", "kmeans", "ceiling")
+    both = evaluate(runs, splitting=(True, False), methods=methods, **settings).table
+    for split in (True, False):
+        alone = evaluate(runs, splitting=(split,), methods=methods, **settings).table
+        mine = both[both["split"] == split].reset_index(drop=True)
+        metrics = ["accuracy", "macro_f1", "accuracy_interpreted", "log_likelihood", "n_states"]
+        assert list(mine["method"]) == list(alone["method"])
+        assert list(mine["fold"]) == list(alone["fold"])
+        for column in metrics:  # the ceiling has no log-likelihood (NaN)
+            np.testing.assert_array_equal(mine[column], alone[column], err_msg=column)
+    # the no_split baseline is the introspect model without splitting, on the same map
+    no_split = both[(both["method"] == "no_split") & both["split"]]["accuracy"].to_numpy()
+    plain = both[(both["method"] == "introspect") & ~both["split"]]["accuracy"].to_numpy()
+    np.testing.assert_array_equal(no_split, plain)
