@@ -159,12 +159,15 @@ def _gaussian_hmm(
     n_states = reference.state_space_.n_states - 2
     # Unit-length feature vectors have small per-field variances; hmmlearn's default
     # min_covar (1e-3) lets components collapse and its EM then returns NaN parameters.
+    # Its scaled recursions give the log-space ones' log-likelihoods (to 1e-12) in less
+    # than half the time.
     hmm = GaussianHMM(
         n_components=n_states,
         covariance_type="diag",
         n_iter=50,
         min_covar=1e-2,
         random_state=seed,
+        implementation="scaling",
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # hmmlearn warns on degenerate components

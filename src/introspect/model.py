@@ -274,7 +274,10 @@ class BehaviourModel:
         default, measured better in docs/quality.md §4), or by shared evidence sets and
         the nearest labelled substate alone (:func:`interpret_states`).
     max_iter, tol : int, float
-        Baum–Welch limits.
+        Baum–Welch limits: stop once the relative log-likelihood gain of an iteration
+        falls to ``tol``. 1e-3 (not 1e-4) by default: it halves the iterations (28 vs 84
+        on a 40×40 map) at the same held-out accuracy and a better held-out
+        log-likelihood (docs/decisions.md).
     evidence : {"map", "kmeans"}
         How evidence items are found: the paper's Kohonen map, or k-means with
         ``n_evidence`` clusters (the evaluation's baseline (b)).
@@ -324,7 +327,7 @@ class BehaviourModel:
         kappa: float = 0.1,
         interpret: str = "posterior",
         max_iter: int = 100,
-        tol: float = 1e-4,
+        tol: float = 1e-3,
         evidence: str = "map",
         n_evidence: int | None = None,
         em_partition_steps: int | None = None,
