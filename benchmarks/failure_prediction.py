@@ -3,9 +3,13 @@
 Data: simulated runs with injected faults (``FaultConfig(rate=0.5)``: laser failure,
 runaway drive, a person walking into the robot, a person blocking the way; see
 :mod:`introspect.simulate.faults`) on top of the ordinary runs, which fail by themselves
-at about 12 % (the hazards of ``failure_rate`` are off: ``failure_rate = 0.12``). Three
-disjoint sets: ``train`` (the model is fitted on it), ``validation`` (every method's
-thresholds are chosen on it) and ``test`` (the numbers reported).
+at about 12 % (the hazards of ``failure_rate`` are off: ``failure_rate = 0.12``), with the
+navigator's velocity commands logged (``log_commands=True``: ``cmd_v``, ``cmd_omega``; the
+behaviour model's feature spec does not read them). Three disjoint sets: ``train`` (120
+runs, seed 31; the model and the hazard are fitted on it), ``validation`` (240 runs, seed
+32, about 210 minutes of normal running, so that one false alarm there is 0.05 per 10
+minutes; every method's thresholds are chosen on it; its first 60 runs are the 60 of the
+first measurements) and ``test`` (120 runs, seed 33: the numbers reported).
 
 Protocol (docs/monitoring.md):
 
@@ -30,7 +34,9 @@ the speed has stayed below v0 for T s; ``hazard`` fires when the learned failure
 hazard spec) is at least θ, held for m samples: its horizon T, lead, regularisation C,
 θ and m are chosen on ``validation``, and its test values come from the live monitor
 (checked against the batch computation). ``hazard (monitor only)`` is the same
-estimator without raw-signal fields (the chosen T, lead and C; θ and m chosen again).
+estimator without raw-signal fields (the chosen T, lead and C; θ and m chosen again);
+``hazard (no commands)`` the navigation spec without the command fields
+(``navigation_hazard_spec(commands=False)``, the same way).
 With ``--trees``, ``hazard (trees)`` fits scikit-learn's HistGradientBoostingClassifier
 on the same features and targets (θ and m chosen on validation), for comparison.
 
@@ -62,7 +68,7 @@ from introspect.hazard import FailureHazard, HazardSpec, navigation_hazard_spec
 from introspect.model import BehaviourModel
 from introspect.monitor import FleetMonitor, novelty_reference
 from introspect.simulate import FaultConfig, SimConfig, SimRun, generate_run
-from introspect.simulate.runner import RAW_COLUMNS
+from introspect.simulate.runner import COMMAND_COLUMNS, RAW_COLUMNS
 from introspect.trajectories import Trajectories
 
 WARN = 10.0
@@ -78,6 +84,8 @@ HAZARD_LEADS_S = (0.0, 2.0)
 HAZARD_CS = (0.01, 0.1, 1.0)
 THETAS_H = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98)
 HOLDS = (1, 3)
+COLUMNS = (*RAW_COLUMNS, *COMMAND_COLUMNS)
+"""The logged columns: the 16 raw variables and the velocity commands (log_commands)."""
 
 
 @dataclass
@@ -109,7 +117,7 @@ def make_set(seed: int, n: int, config: SimConfig) -> tuple[list[Run], Trajector
     from introspect.labels import NAVIGATION_LABELS
 
     trajectories = Trajectories(
-        tuple(r.trajectory for r in results), RAW_COLUMNS, NAVIGATION_LABELS, RATE
+        tuple(r.trajectory for r in results), config.columns, NAVIGATION_LABELS, RATE
     )
     return runs, trajectories
 
@@ -122,7 +130,7 @@ def monitor_scores(model: BehaviourModel, reference, runs: list[Run], undesired:
         fleet = FleetMonitor(
             model, len(runs), horizon=k, reference=reference, undesired=[undesired]
         )
-        index = [RAW_COLUMNS.index(c) for c in fleet.columns]
+        index = [COLUMNS.index(c) for c in fleet.columns]
         longest = max(len(r.t) for r in runs)
         p = [np.zeros(len(r.t)) for r in runs]
         alarm = [np.zeros(len(r.t), dtype=bool) for r in runs]
@@ -203,8 +211,8 @@ def score(runs: list[Run], alarms: list[np.ndarray]) -> Score:
 
 
 def baseline_alarms(runs: list[Run], r0: float, v0: float, hold: float) -> list[np.ndarray]:
-    i_min = RAW_COLUMNS.index("laser_min")
-    i_vx, i_vy = RAW_COLUMNS.index("vx"), RAW_COLUMNS.index("vy")
+    i_min = COLUMNS.index("laser_min")
+    i_vx, i_vy = COLUMNS.index("vx"), COLUMNS.index("vy")
     out = []
     for run in runs:
         close = run.raw[:, i_min] < r0
@@ -268,7 +276,7 @@ def choose_threshold(runs: list[Run], values: list[np.ndarray]):  # type: ignore
 def hazard_online(model, hazard, reference, runs: list[Run]) -> list[np.ndarray]:  # type: ignore[no-untyped-def]
     """The hazard per sample of each run, from the live monitor (all runs as one fleet)."""
     fleet = FleetMonitor(model, len(runs), reference=reference, hazard=hazard)
-    index = [RAW_COLUMNS.index(c) for c in fleet.columns]
+    index = [COLUMNS.index(c) for c in fleet.columns]
     out = [np.zeros(len(r.t)) for r in runs]
     for i in range(max(len(r.t) for r in runs)):
         robots = [j for j, r in enumerate(runs) if i < len(r.t)]
@@ -306,9 +314,12 @@ def main() -> None:
     parser.add_argument("--failure-window", type=float, default=1.0)
     parser.add_argument("--trees", action="store_true", help="add gradient-boosted trees")
     args = parser.parse_args()
-    n_train, n_val, n_test = (30, 20, 20) if args.quick else (120, 60, 120)
+    n_train, n_val, n_test = (30, 20, 20) if args.quick else (120, 240, 120)
     config = SimConfig(
-        failure_rate=0.12, failure_window=args.failure_window, faults=FaultConfig(rate=0.5)
+        failure_rate=0.12,
+        failure_window=args.failure_window,
+        faults=FaultConfig(rate=0.5),
+        log_commands=True,
     )
     spec = None
     if args.spec == "monitoring":
@@ -434,6 +445,21 @@ def main() -> None:
         score(test_runs, alarms),
         alarms,
     )
+
+    blind = FailureHazard(
+        horizon_s=hazard.horizon_s,
+        lead_s=hazard.lead_s,
+        C=hazard.C,
+        spec=navigation_hazard_spec(commands=False),
+        random_state=1,
+    ).fit(model, train)
+    (theta_b, m_b), _ = choose_threshold(
+        val_runs, per_sample(blind.predict(model, validation), val_runs, c)
+    )
+    alarms = [
+        persist(v >= theta_b, m_b) for v in per_sample(blind.predict(model, test), test_runs, c)
+    ]
+    results["hazard (no commands)"] = (f"θ={theta_b} m={m_b}", score(test_runs, alarms), alarms)
 
     if args.trees:
         from sklearn.ensemble import HistGradientBoostingClassifier

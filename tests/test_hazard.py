@@ -52,7 +52,8 @@ N_TRAIN = 18
 
 @pytest.fixture(scope="module")
 def runs() -> Trajectories:
-    config = SimConfig(failure_rate=0.12, faults=FaultConfig(rate=0.5))
+    # with the velocity commands, which the navigation hazard spec compares with the motion
+    config = SimConfig(failure_rate=0.12, faults=FaultConfig(rate=0.5), log_commands=True)
     return simulate(n_runs=26, seed=7, config=config, n_jobs=2)
 
 
@@ -485,6 +486,31 @@ def test_cli_hazard_fits_what_the_api_fits(
     assert len(message) == 1
     assert "fall" in message[0]
 
+    # logs without the velocity commands: the navigation spec says how to do without them
+    columns = [c for c in train.columns if not c.startswith("cmd_")]
+    plain = Trajectories(
+        tuple(
+            Trajectory(r.id, r.t, r.raw[:, [train.column(c) for c in columns]], r.labels, r.truth)
+            for r in train
+        ),
+        tuple(columns),
+        train.label_set,
+        train.rate_hz,
+    )
+    write_logs(plain, tmp_path / "plain.parquet")
+    argv = ["hazard", str(tmp_path / "model"), "--train", str(tmp_path / "plain.parquet")]
+    ui = _Ui()
+    assert (
+        _cli_monitor.cmd_hazard(parser.parse_args([*argv, "--out", str(tmp_path / "h3")]), ui) == 2
+    )
+    assert "navigation-no-commands" in ui.buffer.getvalue()
+    ui = _Ui()
+    args = parser.parse_args(
+        [*argv, "--out", str(tmp_path / "h4"), "--spec", "navigation-no-commands"]
+    )
+    assert _cli_monitor.cmd_hazard(args, ui) == 0
+    assert "cmd_v" not in load_hazard(tmp_path / "h4").spec_.raw_columns
+
 
 # ------------------------------------------------------------------ kernels
 
@@ -560,3 +586,122 @@ def test_spec_round_trip() -> None:
         StallTimer("goal_dist", -1.0)
     with pytest.raises(ConfigError, match="unique"):
         HazardSpec((HazardField("a", "last", ("x",)), HazardField("a", "min", ("x",))))
+
+
+def test_stall_timer_with_resets_against_a_plain_loop() -> None:
+    rng = np.random.default_rng(4)
+    values = np.cumsum(rng.normal(-0.05, 0.3, 300))
+    times = np.arange(300) * 0.2
+    reset = rng.random(300) < 0.03
+    got = stall_timer(values, times, 0.3, reset)
+    best, since = math.inf, 0.0
+    for i in range(300):
+        if values[i] < best - 0.3:
+            best, since = values[i], times[i]
+        assert got[i] == pytest.approx(times[i] - since)
+        if reset[i]:
+            best = math.inf
+    plain = stall_timer(values, times, 0.3)
+    assert np.any(got < plain - 1.0)
+    # after a reset the next sample is a new best: the timer reads 0 there
+    after = np.flatnonzero(reset[:-1]) + 1
+    np.testing.assert_array_equal(got[after], 0.0)
+
+
+def test_command_and_closing_aggregations_against_plain_loops() -> None:
+    rng = np.random.default_rng(5)
+    n, w = 40, 6
+    command = rng.normal(size=(n, w))
+    response = rng.normal(size=(n, w))
+    response[::3] = 0.2 + rng.normal(0.0, 1e-4, size=(len(range(0, n, 3)), w))  # still
+    got = HAZARD_AGGREGATIONS["unfollowed"][1](command, response)
+    for i in range(n):
+        still = np.std(response[i]) <= 3e-3
+        expected = np.mean(np.abs(command[i] - response[i])) if still else 0.0
+        assert got[i] == pytest.approx(expected, abs=1e-12)
+    assert np.count_nonzero(got) == len(range(0, n, 3))
+
+    cmd_v = rng.uniform(0.0, 0.4, size=(n, w))
+    vx, vy = rng.normal(0.0, 0.3, size=(2, n, w))
+    got = HAZARD_AGGREGATIONS["overspeed"][1](cmd_v, vx, vy)
+    for i in range(n):
+        expected = min(math.hypot(vx[i, k], vy[i, k]) - cmd_v[i, k] for k in range(w))
+        assert got[i] == pytest.approx(expected, abs=1e-12)
+
+    r = rng.uniform(0.2, 8.0, size=(n, w))
+    travelled = rng.uniform(0.0, 0.1, size=(n, w))
+    got = HAZARD_AGGREGATIONS["closing_excess"][1](r, travelled)
+    for i in range(n):
+        expected = min(r[i, k - 1] - r[i, k] - travelled[i, k] for k in range(1, w))
+        assert got[i] == pytest.approx(expected, abs=1e-12)
+    one = HAZARD_AGGREGATIONS["closing_excess"][1](r[:, :1], travelled[:, :1])
+    np.testing.assert_array_equal(one, 0.0)
+
+
+def test_closing_excess_sees_a_moving_obstacle_not_a_still_one() -> None:
+    # the robot drives at 0.4 m/s (0.08 m per sample) at a wall 4 m ahead, and at a
+    # person walking at it at 0.7 m/s: only the person's range falls beyond the travel
+    travelled = np.full((1, 5), 0.08)
+    wall = 4.0 - 0.08 * np.arange(5)[None, :]
+    person = 4.0 - (0.08 + 0.14) * np.arange(5)[None, :]
+    closing = HAZARD_AGGREGATIONS["closing_excess"][1]
+    assert closing(wall, travelled)[0] == pytest.approx(0.0, abs=1e-12)
+    assert closing(person, travelled)[0] == pytest.approx(0.14)
+
+
+def test_the_navigation_spec_reads_the_commands_only_when_asked() -> None:
+    with_commands = navigation_hazard_spec()
+    without = navigation_hazard_spec(commands=False)
+    assert {"cmd_v", "cmd_omega"} <= set(with_commands.raw_columns)
+    assert not {"cmd_v", "cmd_omega"} & set(without.raw_columns)
+    assert set(without.fields) < set(with_commands.fields)
+    assert [s.reset_label for s in with_commands.stall] == [None, "search"]
+
+
+def test_the_restarted_stall_timer_follows_the_belief(
+    model: BehaviourModel, hazard: FailureHazard, held_out: Trajectories
+) -> None:
+    names = hazard.feature_names_
+    plain = names.index("stall[goal_dist]")
+    restarted = names.index("stall[goal_dist,reset=search]")
+    searching = names.index("since[search]")
+    rows = hazard.features(model, held_out)
+    c = model.features_.spec_.window
+    for run in held_out:
+        # it restarts after the windows whose most probable state is a search state,
+        # i.e. where the time since the belief's label was last "search" is 0
+        phi = rows[run.id]
+        reset = np.zeros(len(run), dtype=bool)
+        reset[c - 1 :] = phi[:, searching] == 0.0
+        goal = run.raw[:, held_out.column("goal_dist")]
+        expected = np.minimum(stall_timer(goal, run.t, 0.3, reset)[c - 1 :], hazard.timer_cap)
+        np.testing.assert_allclose(phi[:, restarted], expected, rtol=0, atol=1e-12)
+    assert any(np.any(r[:, searching] == 0.0) for r in rows.values())
+    assert any(np.any(r[:, restarted] < r[:, plain] - 1.0) for r in rows.values())
+
+
+def test_the_command_fields_see_a_runaway_drive(
+    model: BehaviourModel, hazard: FailureHazard, runs: Trajectories
+) -> None:
+    # a drive that ignores its commands does not follow the commanded turn
+    names = hazard.feature_names_
+    turn = names.index("field[turn_unfollowed_10]")
+    rows = hazard.features(model, runs)
+    peak = {r.id: float(rows[r.id][:, turn].max()) for r in runs if r.id in rows}
+    assert max(peak.values()) > 0.3
+    assert np.median(list(peak.values())) < 0.1
+
+
+def test_a_reset_label_outside_the_label_set_is_refused(
+    model: BehaviourModel, train: Trajectories
+) -> None:
+    spec = HazardSpec(stall=(StallTimer("goal_dist", 0.3, "nowhere"),))
+    with pytest.raises(ConfigError, match="nowhere"):
+        FailureHazard(spec=spec, random_state=0).fit(model, train)
+    with pytest.raises(ConfigError, match="reset_label"):
+        StallTimer("goal_dist", 0.3, "")
+    with pytest.raises(ConfigError, match="differ"):
+        HazardSpec(stall=(StallTimer("goal_dist", 0.3), StallTimer("goal_dist", 0.1)))
+    # specs written before reset labels existed read as timers without one
+    old = {"fields": [], "stall": [{"column": "goal_dist", "margin": 0.3}]}
+    assert HazardSpec.from_mapping(old).stall == (StallTimer("goal_dist", 0.3),)

@@ -359,3 +359,70 @@ def test_summarise_by_hand() -> None:
     no_truth = Trajectory("c", t, raw, np.array([NOMARK] * 4))
     with pytest.raises(InputError, match="truth"):
         summarise(Trajectories((no_truth,), RAW_COLUMNS, NAVIGATION_LABELS))
+
+
+# ------------------------------------------------------------------ velocity commands
+
+
+DEFAULT_SET_SHA256 = "8547515f247e102ac1505a5bb86415b34831b9ef3579fb7ee5594f396ca62611"
+"""SHA-256 of the default set (raw, t, labels, truth of every run), recorded before the
+command columns were added."""
+
+
+def _set_digest(runs: Trajectories) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for r in runs:
+        assert r.truth is not None
+        h.update(np.ascontiguousarray(r.raw).tobytes())
+        h.update(np.ascontiguousarray(r.t).tobytes())
+        h.update("|".join(r.labels.tolist()).encode())
+        h.update("|".join(np.asarray(r.truth).tolist()).encode())
+    return h.hexdigest()
+
+
+def test_logging_commands_changes_no_existing_column(default_set: Trajectories) -> None:
+    from introspect.simulate.runner import COMMAND_COLUMNS
+
+    assert _set_digest(default_set) == DEFAULT_SET_SHA256
+    assert SimConfig().columns == RAW_COLUMNS
+    with_commands = simulate(n_runs=4, seed=1, config=SimConfig(log_commands=True))
+    assert with_commands.columns == (*RAW_COLUMNS, *COMMAND_COLUMNS)
+    for run in with_commands:
+        plain = default_set[run.id]
+        np.testing.assert_array_equal(run.raw[:, : len(RAW_COLUMNS)], plain.raw)
+        np.testing.assert_array_equal(run.labels, plain.labels)
+        assert run.truth is not None
+        assert plain.truth is not None
+        np.testing.assert_array_equal(run.truth, plain.truth)
+
+
+def test_the_base_follows_the_logged_commands_unless_the_drive_runs_away() -> None:
+    from introspect.simulate import FaultConfig
+
+    config = SimConfig(log_commands=True, faults=FaultConfig(rate=1.0, kinds=("runaway",)))
+    runs = [generate_run(i, seed=2, config=config) for i in range(6)]
+    cols = config.columns
+    iv, iw = cols.index("cmd_v"), cols.index("cmd_omega")
+    ix, iy, io = cols.index("vx"), cols.index("vy"), cols.index("omega")
+    checked = 0
+    for run in runs:
+        raw, t = run.trajectory.raw, run.trajectory.t
+        assert np.all((raw[:, iv] >= 0) & (raw[:, iv] <= 0.4 + 1e-12))
+        assert np.all(np.abs(raw[:, iw]) <= 1.2 + 1e-12)
+        assert raw[-1, iv] == 0.0
+        assert raw[-1, iw] == 0.0
+        before = (t > 3.0) & (t < run.fault_onset - 1.0)
+        after = t > run.fault_onset + 2.0
+        if before.sum() < 20 or after.sum() < 10:
+            continue
+        checked += 1
+        # before the onset the measured turn rate tracks the command one sample later
+        lag = np.abs(raw[1:, io] - raw[:-1, iw])[before[1:]]
+        assert np.median(lag) < 0.05
+        # after it the base keeps its heading at 0.4 m/s whatever the navigator commands
+        speed = np.hypot(raw[:, ix], raw[:, iy])[after]
+        assert np.all(np.abs(raw[after, io]) < 0.01)
+        assert np.median(np.abs(speed - 0.4)) < 0.02
+    assert checked >= 2

@@ -149,9 +149,10 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
     p.add_argument("--C", type=float, default=0.1, help="inverse regularisation (default 0.1)")
     p.add_argument(
         "--spec",
-        choices=("navigation", "none"),
+        choices=("navigation", "navigation-no-commands", "none"),
         default="navigation",
-        help="raw-signal fields: the navigation task's, or none (the monitor's own quantities)",
+        help="raw-signal fields: the navigation task's (with the velocity-command columns "
+        "cmd_v, cmd_omega), the same without commands, or none (the monitor's own quantities)",
     )
     p.add_argument(
         "--failure-labels",
@@ -172,6 +173,20 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
     try:
         model = load_model(args.model)
         runs = load_logs(args.train, label_set=model.label_set_, rate_hz=args.rate)
+        if args.spec == "navigation":
+            missing = [c for c in ("cmd_v", "cmd_omega") if c not in runs.columns]
+            if missing:
+                _error(
+                    ui,
+                    f"error: --spec navigation compares the velocity commands with the motion, "
+                    f"but the logs lack the columns {missing}; log them, or pass "
+                    "--spec navigation-no-commands",
+                )
+                return EXIT_ERROR
+        spec = {
+            "navigation": navigation_hazard_spec(),
+            "navigation-no-commands": navigation_hazard_spec(commands=False),
+        }.get(args.spec, HazardSpec())
         labels = None
         if args.failure_labels is not None:
             labels = [x.strip() for x in args.failure_labels.split(",") if x.strip()]
@@ -179,7 +194,7 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
             horizon_s=args.horizon,
             lead_s=args.lead,
             failure_labels=labels,
-            spec=navigation_hazard_spec() if args.spec == "navigation" else HazardSpec(),
+            spec=spec,
             C=args.C,
             random_state=args.seed,
         ).fit(model, runs)

@@ -94,6 +94,10 @@ RANGE_FLOOR = 0.05
 STEADY_TOLERANCE = 1e-3
 """A turn rate whose standard deviation over the window is at most this is steady."""
 
+RESPONSE_TOLERANCE = 3e-3
+"""A response (e.g. the measured turn rate) whose standard deviation over the window is at
+most this has not moved (``unfollowed``)."""
+
 LOG_STD_FLOOR = 1e-6
 """Added to a standard deviation before its logarithm (``log_std``)."""
 
@@ -140,6 +144,22 @@ def _log_std(a: FloatArray) -> FloatArray:
     return np.asarray(np.log10(a.std(axis=-1) + LOG_STD_FLOOR), dtype=np.float64)
 
 
+def _unfollowed(command: FloatArray, response: FloatArray) -> FloatArray:
+    gap = np.abs(command - response).mean(axis=-1)
+    return np.where(response.std(axis=-1) <= RESPONSE_TOLERANCE, gap, 0.0)
+
+
+def _overspeed(command: FloatArray, vx: FloatArray, vy: FloatArray) -> FloatArray:
+    return np.asarray((np.hypot(vx, vy) - command).min(axis=-1), dtype=np.float64)
+
+
+def _closing_excess(r: FloatArray, travelled: FloatArray) -> FloatArray:
+    if r.shape[-1] < 2:
+        return np.zeros(r.shape[0])
+    fall = r[:, :-1] - r[:, 1:] - travelled[:, 1:]
+    return np.asarray(fall.min(axis=-1), dtype=np.float64)
+
+
 def _lift(func: Callable[[FloatArray, FloatArray | None], FloatArray], arity: int) -> Any:
     if arity == 1:
         return lambda a: func(a, None)
@@ -152,6 +172,9 @@ HAZARD_AGGREGATIONS: dict[str, tuple[int, HazardAggregation]] = {
     "log_std": (1, _log_std),
     "contact_rate": (3, _contact_rate),
     "steady_contact_rate": (4, _steady_contact_rate),
+    "unfollowed": (2, _unfollowed),
+    "overspeed": (3, _overspeed),
+    "closing_excess": (2, _closing_excess),
 }
 """Aggregation name → (number of raw columns, function) for hazard fields.
 
@@ -170,10 +193,27 @@ windows, oldest first) and returns ``(R,)``. The feature spec's
     ``contact_rate`` while the turn rate has been steady over the window (standard
     deviation at most :data:`STEADY_TOLERANCE`), else 0: closing in on something on a
     straight course, without turning away.
+``unfollowed`` (command, response)
+    the mean ``|command - response|`` over the window while the response has not moved
+    (standard deviation at most :data:`RESPONSE_TOLERANCE`), else 0: a command the
+    actuator ignores, e.g. a commanded turn rate against the measured one;
+``overspeed`` (command speed, vx, vy)
+    the smallest ``speed - command`` over the window: positive when the measured speed
+    has exceeded the commanded one at every sample;
+``closing_excess`` (range, travelled)
+    the smallest, over the window's steps, fall of the range beyond the distance
+    travelled in that step (units of the range per sample; 0 for a window of one
+    sample). The range to a still obstacle falls by at most the distance travelled, so a
+    positive value held over the window is something moving at the robot.
 """
 
 
-def stall_timer(values: FloatArray, times: FloatArray, margin: float) -> FloatArray:
+def stall_timer(
+    values: FloatArray,
+    times: FloatArray,
+    margin: float,
+    reset: BoolArray | None = None,
+) -> FloatArray:
     """Seconds since ``values`` last fell ``margin`` below its best (lowest) value so far.
 
     Parameters
@@ -182,6 +222,9 @@ def stall_timer(values: FloatArray, times: FloatArray, margin: float) -> FloatAr
         One run's column and sample times.
     margin : float
         A new best needs to be at least this much below the previous best.
+    reset : bool array of shape (n,), optional
+        After each sample marked here, the best is forgotten: the next sample is a new
+        best (progress counts afresh, as after a navigator's search).
 
     Returns
     -------
@@ -195,6 +238,8 @@ def stall_timer(values: FloatArray, times: FloatArray, margin: float) -> FloatAr
         if values[i] < best - margin:
             best, t_best = float(values[i]), float(times[i])
         out[i] = times[i] - t_best
+        if reset is not None and reset[i]:
+            best = math.inf
     return out
 
 
@@ -304,10 +349,16 @@ class HazardField:
 
 @dataclass(frozen=True)
 class StallTimer:
-    """Seconds since ``column`` last reached a new minimum by at least ``margin``."""
+    """Seconds since ``column`` last reached a new minimum by at least ``margin``.
+
+    With ``reset_label``, the minimum is forgotten at every window the belief's most
+    probable state is interpreted as that label: progress then counts afresh from the
+    first sample after it (the navigator restarts its own progress clock after a search).
+    """
 
     column: str
     margin: float = 0.0
+    reset_label: str | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.margin) and self.margin >= 0):
@@ -315,6 +366,20 @@ class StallTimer:
                 f"stall timer {self.column!r}: margin must be a finite number >= 0; "
                 f"got {self.margin!r}"
             )
+        if self.reset_label is not None and not (
+            isinstance(self.reset_label, str) and self.reset_label
+        ):
+            raise ConfigError(
+                f"stall timer {self.column!r}: reset_label must be a label name or None; "
+                f"got {self.reset_label!r}"
+            )
+
+    @property
+    def key(self) -> str:
+        """The timer's name in the hazard's feature names."""
+        if self.reset_label is None:
+            return self.column
+        return f"{self.column},reset={self.reset_label}"
 
 
 @dataclass(frozen=True)
@@ -334,6 +399,12 @@ class HazardSpec:
         repeated = sorted({n for n in names if names.count(n) > 1})
         if repeated:
             raise ConfigError(f"hazard field names must be unique; repeated: {repeated}")
+        keys = [s.key for s in self.stall]
+        repeated = sorted({k for k in keys if keys.count(k) > 1})
+        if repeated:
+            raise ConfigError(
+                f"stall timers must differ in column or reset label; repeated: {repeated}"
+            )
 
     @property
     def raw_columns(self) -> tuple[str, ...]:
@@ -358,7 +429,10 @@ class HazardSpec:
                 {"name": f.name, "agg": f.agg, "columns": list(f.columns), "window": f.window}
                 for f in self.fields
             ],
-            "stall": [{"column": s.column, "margin": s.margin} for s in self.stall],
+            "stall": [
+                {"column": s.column, "margin": s.margin, "reset_label": s.reset_label}
+                for s in self.stall
+            ],
         }
 
     @classmethod
@@ -375,7 +449,12 @@ class HazardSpec:
                 for f in table.get("fields", ())
             )
             stall = tuple(
-                StallTimer(str(s["column"]), float(s["margin"])) for s in table.get("stall", ())
+                StallTimer(
+                    str(s["column"]),
+                    float(s["margin"]),
+                    None if s.get("reset_label") is None else str(s["reset_label"]),
+                )
+                for s in table.get("stall", ())
             )
         except (KeyError, TypeError, ValueError) as err:
             raise ConfigError(
@@ -385,40 +464,69 @@ class HazardSpec:
         return cls(fields, stall)
 
 
-def navigation_hazard_spec() -> HazardSpec:
+def navigation_hazard_spec(commands: bool = True) -> HazardSpec:
     """Raw-signal fields of the navigation task for the hazard (docs/monitoring.md).
 
     Laser summaries the model's spec does not read (mean, left and right ranges), range
     slopes over 1 s, contact rates (speed over the front and minimum ranges), the same on
-    a steady course, how steady the turn rate is, and a stall timer on the distance to
-    the goal (no progress by 0.3 m, as the navigator counts it before it gives up).
+    a steady course, how steady the turn rate is, the fall of each sector's range beyond
+    the distance travelled, held over 0.4 s and 0.8 s (something moving at the robot),
+    and stall timers on the distance to the goal (no progress by 0.3 m, as the navigator
+    counts it before it gives up), one of them restarted after each search as the
+    navigator restarts its own.
+
+    Parameters
+    ----------
+    commands : bool
+        Also compare the velocity commands with the motion (``cmd_v``, ``cmd_omega``, the
+        optional command columns of docs/input-format.md): a commanded turn the base does
+        not follow over 1 s and 2 s, and a speed above the command over 1 s and 2 s (a
+        drive that ignores its commands). Without them the spec reads only the 16 raw
+        variables.
     """
     f = HazardField
+    fields = [
+        f("laser_mean", "last", ("laser_mean",)),
+        f("laser_left", "min", ("laser_left",), 5),
+        f("laser_right", "min", ("laser_right",), 5),
+        f("laser_min", "last", ("laser_min",)),
+        f("laser_front", "last", ("laser_front",)),
+        f("min_slope", "slope", ("laser_min",), 5),
+        f("front_slope", "slope", ("laser_front",), 5),
+        f("left_slope", "slope", ("laser_left",), 5),
+        f("right_slope", "slope", ("laser_right",), 5),
+        f("speed", "norm_mean", ("vx", "vy"), 1),
+        f("turn_steadiness", "log_std", ("omega",), 10),
+        f("front_contact", "contact_rate", ("laser_front", "vx", "vy")),
+        f("min_contact", "contact_rate", ("laser_min", "vx", "vy")),
+        f("front_contact_steady", "steady_contact_rate", ("laser_front", "vx", "vy", "omega"), 10),
+        f("min_contact_steady", "steady_contact_rate", ("laser_min", "vx", "vy", "omega"), 10),
+    ]
+    for sector in ("min", "front", "left", "right"):
+        for w in (3, 5):
+            fields.append(
+                f(f"{sector}_closing_{w}", "closing_excess", (f"laser_{sector}", "dist"), w)
+            )
+    if commands:
+        fields += [
+            f("turn_unfollowed_5", "unfollowed", ("cmd_omega", "omega"), 5),
+            f("turn_unfollowed_10", "unfollowed", ("cmd_omega", "omega"), 10),
+            f("overspeed_5", "overspeed", ("cmd_v", "vx", "vy"), 5),
+            f("overspeed_10", "overspeed", ("cmd_v", "vx", "vy"), 10),
+        ]
     return HazardSpec(
-        fields=(
-            f("laser_mean", "last", ("laser_mean",)),
-            f("laser_left", "min", ("laser_left",), 5),
-            f("laser_right", "min", ("laser_right",), 5),
-            f("laser_min", "last", ("laser_min",)),
-            f("laser_front", "last", ("laser_front",)),
-            f("min_slope", "slope", ("laser_min",), 5),
-            f("front_slope", "slope", ("laser_front",), 5),
-            f("left_slope", "slope", ("laser_left",), 5),
-            f("right_slope", "slope", ("laser_right",), 5),
-            f("speed", "norm_mean", ("vx", "vy"), 1),
-            f("turn_steadiness", "log_std", ("omega",), 10),
-            f("front_contact", "contact_rate", ("laser_front", "vx", "vy")),
-            f("min_contact", "contact_rate", ("laser_min", "vx", "vy")),
-            f(
-                "front_contact_steady",
-                "steady_contact_rate",
-                ("laser_front", "vx", "vy", "omega"),
-                10,
-            ),
-            f("min_contact_steady", "steady_contact_rate", ("laser_min", "vx", "vy", "omega"), 10),
-        ),
-        stall=(StallTimer("goal_dist", 0.3),),
+        fields=tuple(fields),
+        stall=(StallTimer("goal_dist", 0.3), StallTimer("goal_dist", 0.3, "search")),
     )
+
+
+def _check_reset_labels(spec: HazardSpec, label_names: Sequence[str]) -> None:
+    unknown = [s.reset_label for s in spec.stall if s.reset_label not in (None, *label_names)]
+    if unknown:
+        raise ConfigError(
+            f"stall timers reset on labels {unknown}, which are not in the model's label set "
+            f"{list(label_names)}"
+        )
 
 
 # --------------------------------------------------------------------------- the model's side
@@ -717,7 +825,7 @@ class FailureHazard:
         names += [f"z[{field}]" for field in self.model_fields_]
         names += ["log_likelihood_step", "log_likelihood_recent"]
         timers = ["elapsed"]
-        timers += [f"stall[{s.column}]" for s in self.spec_.stall]
+        timers += [f"stall[{s.key}]" for s in self.spec_.stall]
         timers += [f"since[{label}]" for label in self.label_names_]
         for timer in timers:
             names.append(f"{timer}")
@@ -783,12 +891,15 @@ class FailureHazard:
             step, np.array([0, step.shape[0]], dtype=np.int64), int(self.recent_window)
         )
         t0 = float(run.t[0])
-        stall = [
-            stall_timer(run.raw[:, where[s.column]], run.t, s.margin)[c - 1 :]
-            for s in self.spec_.stall
-        ]
-        labels = view.interpretation[np.argmax(belief, axis=1)]
-        since = label_timers(np.maximum(labels, 0), t, len(self.label_names_), t0)
+        labels = np.maximum(view.interpretation[np.argmax(belief, axis=1)], 0)
+        stall = []
+        for s in self.spec_.stall:
+            reset = None
+            if s.reset_label is not None:
+                reset = np.zeros(len(run), dtype=bool)
+                reset[c - 1 :] = labels == self.label_names_.index(s.reset_label)
+            stall.append(stall_timer(run.raw[:, where[s.column]], run.t, s.margin, reset)[c - 1 :])
+        since = label_timers(labels, t, len(self.label_names_), t0)
         timers = np.column_stack([t - t0, *stall, since])
         fields = self._batch_fields(run, where, c)
         return self._assemble(view, belief, z, step, recent, timers, fields)
@@ -935,6 +1046,7 @@ class FailureHazard:
         self.horizons_ = tuple(int(k) for k in self.horizons)
         self.timer_knots_ = tuple(float(k) for k in self.timer_knots)
         self.label_names_ = tuple(label_set.all)
+        _check_reset_labels(self.spec_, self.label_names_)
         self.model_fields_ = model.features_.spec_.names
         self.feature_names_ = self._feature_names()
         self.n_features_in_ = len(self.feature_names_)
@@ -1054,6 +1166,13 @@ class HazardTracker:
         ]
         self._stall = np.array([position[s.column] for s in spec.stall], dtype=np.int64)
         self._margin = np.array([s.margin for s in spec.stall], dtype=np.float64)
+        names = hazard.label_names_
+        # (stall timer, label) pairs: the timer's best is forgotten after a window of label
+        self._resets = [
+            (k, names.index(s.reset_label))
+            for k, s in enumerate(spec.stall)
+            if s.reset_label is not None
+        ]
         self._count = np.zeros(r, dtype=np.int64)
         self._t0 = np.zeros(r)
         self._best = np.full((r, len(spec.stall)), np.inf)
@@ -1153,6 +1272,11 @@ class HazardTracker:
         timers = np.concatenate(
             [(t - self._t0[rows_sel])[:, None], t[:, None] - self._t_best[rows_sel], since], axis=1
         )
+        if self._resets:
+            best = self._best[rows_sel]
+            for k, label in self._resets:
+                best[labels == label, k] = np.inf
+            self._best[rows_sel] = best
         fields = np.empty((t.shape[0], len(self._fields)))
         if self._fields:
             blocks = {j: buf[rows_sel] for j, buf in self._buffers.items()}
@@ -1295,6 +1419,7 @@ def _build_hazard(meta: Mapping[str, Any], arrays: Mapping[str, npt.NDArray[Any]
     hazard.failure_labels_ = _strings(meta["failure_labels"], "failure_labels")
     hazard.label_names_ = _strings(meta["label_names"], "label_names")
     hazard.model_fields_ = _strings(meta["model_fields"], "model_fields")
+    _check_reset_labels(spec, hazard.label_names_)
     unknown = [f for f in hazard.failure_labels_ if f not in hazard.label_names_]
     if unknown or not hazard.failure_labels_:
         raise ModelFileError(

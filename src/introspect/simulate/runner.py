@@ -34,6 +34,7 @@ from .world import Crowd, World, WorldConfig, clearance, generate_world
 
 __all__ = [
     "BEHAVIOURS",
+    "COMMAND_COLUMNS",
     "RAW_COLUMNS",
     "SimConfig",
     "SimRun",
@@ -47,6 +48,14 @@ FloatArray = npt.NDArray[np.float64]
 
 RAW_COLUMNS: tuple[str, ...] = NAVIGATION_VARIABLES
 """The 16 raw variables the simulator records, in order."""
+
+COMMAND_COLUMNS: tuple[str, ...] = ("cmd_v", "cmd_omega")
+"""The velocity commands logged after :data:`RAW_COLUMNS` with ``SimConfig(log_commands=True)``.
+
+``cmd_v`` is the navigator's commanded translational speed (m/s, the norm of the robot-frame
+command, as ROS ``/cmd_vel`` linear x and y), ``cmd_omega`` its commanded turn rate (rad/s),
+both as decided at the sample's control step; 0 once the run has ended.
+"""
 
 BEHAVIOURS: tuple[str, ...] = (
     "starting",
@@ -92,6 +101,10 @@ class SimConfig:
         Seconds before a failure whose samples take the failure as their truth.
     faults : FaultConfig
         Injected faults (:mod:`introspect.simulate.faults`); off by default.
+    log_commands : bool
+        Also log the navigator's velocity commands, :data:`COMMAND_COLUMNS`, after the 16
+        raw variables (off by default). They are computed from the same steps and draw no
+        random numbers, so the other columns do not change.
     """
 
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -105,6 +118,7 @@ class SimConfig:
     rate_hz: float = 5.0
     failure_window: float = 1.0
     faults: FaultConfig = field(default_factory=FaultConfig)
+    log_commands: bool = False
 
     def __post_init__(self) -> None:
         for name in ("failure_rate", "natural_failure_rate", "collision_share"):
@@ -127,6 +141,11 @@ class SimConfig:
             raise ConfigError(f"failure_window must be >= 0; got {self.failure_window}")
 
     @property
+    def columns(self) -> tuple[str, ...]:
+        """The raw columns of the runs this configuration makes."""
+        return (*RAW_COLUMNS, *COMMAND_COLUMNS) if self.log_commands else RAW_COLUMNS
+
+    @property
     def steps_per_sample(self) -> int:
         """Control steps per recorded sample."""
         return round(1.0 / (self.rate_hz * self.dt))
@@ -145,7 +164,8 @@ class SimRun:
     Attributes
     ----------
     trajectory : Trajectory
-        The recorded run (16 raw variables, observer labels, truth).
+        The recorded run (16 raw variables, and the commands with ``log_commands``;
+        observer labels, truth).
     world : World
         Its layout.
     path : array of shape (n, 3)
@@ -224,6 +244,8 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     sps = config.steps_per_sample
     dt = config.dt
     rows: list[list[float]] = []
+    commands: list[tuple[float, float]] = []  # (cmd_v, cmd_omega) per sample
+    command = (0.0, 0.0)
     modes: list[str] = []
     path: list[FloatArray] = []
     scans: list[FloatArray] = []
@@ -249,11 +271,14 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
             if cmd.done:
                 outcome = "stuck" if cmd.mode == "stuck" else "success"
                 wanted = np.zeros(3)
+                command = (0.0, 0.0)
             else:
                 ch, sh = math.cos(pose[2]), math.sin(pose[2])
                 wanted = np.array([ch * cmd.vx - sh * cmd.vy, sh * cmd.vx + ch * cmd.vy, cmd.omega])
+                command = (math.hypot(cmd.vx, cmd.vy), float(cmd.omega))
         else:
             wanted = np.zeros(3)
+            command = (0.0, 0.0)
         if step % sps == 0:
             dist = float(np.hypot(*(odo_pose[:2] - last_odo))) if rows else 0.0
             last_odo = odo_pose[:2].copy()
@@ -271,6 +296,7 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
                     _wrap(math.atan2(rel[1], rel[0]) - float(odo_pose[2])),
                 ]
             )
+            commands.append(command)
             modes.append(mode)
             path.append(pose.copy())
             scans.append(scan)
@@ -304,6 +330,8 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     assert outcome is not None
     summary = summarise_scan(np.array(scans), angles, max_range=rcfg.max_range)
     raw = np.column_stack([np.array(rows), *(summary[k] for k in SCAN_VARIABLES)])
+    if config.log_commands:
+        raw = np.column_stack([raw, np.array(commands, dtype=np.float64)])
     truth = np.array(modes, dtype="<U18")
     if outcome in ("collision", "stuck"):
         n_fail = max(1, round(config.failure_window * config.rate_hz))
@@ -369,7 +397,8 @@ def simulate(
     Returns
     -------
     Trajectories
-        Columns :data:`RAW_COLUMNS`, label set
+        Columns :data:`RAW_COLUMNS` (then :data:`COMMAND_COLUMNS` with
+        ``config.log_commands``), label set
         :data:`~introspect.labels.NAVIGATION_LABELS`, observer labels (``"nomark"``
         where unmarked) and the controller's modes as truth; ids ``run000``, ...
     """
@@ -394,7 +423,7 @@ def simulate(
             runs.append(run.trajectory)
             if progress is not None:
                 progress(i + 1, n_runs)
-    return Trajectories(tuple(runs), RAW_COLUMNS, NAVIGATION_LABELS, cfg.rate_hz)
+    return Trajectories(tuple(runs), cfg.columns, NAVIGATION_LABELS, cfg.rate_hz)
 
 
 @dataclass(frozen=True)
