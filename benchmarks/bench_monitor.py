@@ -39,7 +39,7 @@ from introspect.features import window_features
 from introspect.hazard import FailureHazard, navigation_hazard_spec
 from introspect.model import BehaviourModel
 from introspect.monitor import FleetMonitor, Monitor, novelty_reference
-from introspect.simulate import simulate
+from introspect.simulate import SimConfig, simulate
 
 
 def replay_arrays(runs, columns, n_steps):  # type: ignore[no-untyped-def]
@@ -136,7 +136,7 @@ def bench_hmmlearn(model, runs, run):  # type: ignore[no-untyped-def]
 def main() -> None:
     print(f"machine: {platform.machine()} {platform.processor() or ''} ".strip())
     print(f"python {platform.python_version()}, numpy {np.__version__}, one thread")
-    runs = simulate(58, seed=1, n_jobs=2)
+    runs = simulate(58, seed=1, config=SimConfig(log_commands=True), n_jobs=2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = BehaviourModel(random_state=1, peak_exponent=0.75).fit(runs)

@@ -10,6 +10,7 @@ import pytest
 
 from introspect.cli import main
 from introspect.logs import load_logs
+from introspect.trajectories import Trajectories
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +41,21 @@ def test_simulate_writes_a_valid_log_and_the_same_bytes_for_the_same_seed(
         parquet.drop(columns=["trajectory", "label", "truth"]),
         check_dtype=False,
     )
+
+
+def test_simulate_can_inject_faults_and_log_commands(tmp_path: Path) -> None:
+    for name, extra in (("plain", []), ("faulty", ["--faults", "1", "--commands"])):
+        assert main(["simulate", "--runs", "8", "--seed", "4", "--jobs", "1", "-q", *extra,
+                     "--out", str(tmp_path / f"{name}.parquet")]) == 0  # fmt: skip
+    plain, faulty = load_logs(tmp_path / "plain.parquet"), load_logs(tmp_path / "faulty.parquet")
+    assert faulty.columns == (*plain.columns, "cmd_v", "cmd_omega")
+
+    def failures(runs: Trajectories) -> int:
+        return sum(r.truth is not None and r.truth[-1] in ("collision", "stuck") for r in runs.runs)
+
+    # every run of the second set has a fault, and most faults end in a failure
+    assert failures(faulty) >= 4
+    assert failures(faulty) > failures(plain)
 
 
 def test_learn_then_explain(workspace: Path, capsys: pytest.CaptureFixture[str]) -> None:

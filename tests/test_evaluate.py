@@ -59,7 +59,8 @@ def test_refit_states_is_a_fresh_fit_that_reuses_the_map(runs: Trajectories) -> 
     refit = split.refit_states(runs, split=False)
     fresh = BehaviourModel(random_state=2, split=False, **SMALL).fit(runs)
     assert refit.map_ is split.map_
-    assert refit.split is False and split.split is True
+    assert refit.split is False
+    assert split.split is True
     assert refit.state_space_.n_states == fresh.state_space_.n_states
     for name in ("startprob", "transmat", "emissionprob"):
         np.testing.assert_array_equal(getattr(refit.params_, name), getattr(fresh.params_, name))

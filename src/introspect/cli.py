@@ -88,11 +88,15 @@ class _Ui:
 def _simulate(args: argparse.Namespace, ui: _Ui) -> Any:
     import dataclasses
 
-    from .simulate import SimConfig, simulate, summarise
+    from .simulate import FaultConfig, SimConfig, simulate, summarise
 
     config = SimConfig()
     if getattr(args, "failure_rate", None) is not None:
         config = dataclasses.replace(config, failure_rate=args.failure_rate)
+    if getattr(args, "faults", None) is not None:
+        config = dataclasses.replace(config, faults=FaultConfig(rate=args.faults))
+    if getattr(args, "commands", False):
+        config = dataclasses.replace(config, log_commands=True)
     with ui.progress() as progress:
         runs = simulate(
             n_runs=args.runs,
@@ -392,6 +396,17 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, default=58, help="number of runs (default 58)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.add_argument("--failure-rate", type=float, default=None, help="share of runs that fail")
+    p.add_argument(
+        "--faults",
+        type=float,
+        default=None,
+        help="share of runs with an injected fault (laser, runaway, pusher, blocker; default 0)",
+    )
+    p.add_argument(
+        "--commands",
+        action="store_true",
+        help="also log the velocity commands cmd_v, cmd_omega (the navigation hazard reads them)",
+    )
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--out", type=Path, required=True, help="output .parquet or .csv")
     p.set_defaults(run=_cmd_simulate)

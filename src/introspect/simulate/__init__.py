@@ -27,6 +27,7 @@ from .observer import ObserverConfig
 from .robot import RobotConfig
 from .runner import (
     BEHAVIOURS,
+    COMMAND_COLUMNS,
     RAW_COLUMNS,
     SimConfig,
     SimRun,
@@ -39,6 +40,7 @@ from .world import WorldConfig
 
 __all__ = [
     "BEHAVIOURS",
+    "COMMAND_COLUMNS",
     "FAULT_KINDS",
     "MODES",
     "RAW_COLUMNS",
