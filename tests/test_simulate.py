@@ -426,3 +426,49 @@ def test_the_base_follows_the_logged_commands_unless_the_drive_runs_away() -> No
         assert np.all(np.abs(raw[after, io]) < 0.01)
         assert np.median(np.abs(speed - 0.4)) < 0.02
     assert checked >= 2
+
+
+def test_a_fault_person_appears_only_in_the_open_and_in_sight() -> None:
+    from introspect.simulate.faults import in_the_open
+
+    robot = np.array([0.0, 0.0])
+    person = np.array([5.0, 0.0])
+    nothing, no_walls = np.zeros((0, 3)), np.zeros((0, 4))
+    assert in_the_open(robot, person, 0.25, nothing, no_walls)
+    table = np.array([[2.5, 0.0, 0.4]])  # between the two
+    assert not in_the_open(robot, person, 0.25, table, no_walls)
+    aside = np.array([[2.5, 1.0, 0.4]])  # beside the line of sight
+    assert in_the_open(robot, person, 0.25, aside, no_walls)
+    under = np.array([[5.1, 0.0, 0.3]])  # the person would stand in it
+    assert not in_the_open(robot, person, 0.25, under, no_walls)
+    wall = np.array([[3.0, -2.0, 3.0, 2.0]])
+    assert not in_the_open(robot, person, 0.25, nothing, wall)
+    behind = np.array([[6.0, -2.0, 6.0, 2.0]])  # beyond the person
+    assert in_the_open(robot, person, 0.25, nothing, behind)
+
+
+def test_a_fault_person_never_walks_into_furniture() -> None:
+    from introspect.simulate import FaultConfig
+    from introspect.simulate.faults import move_person
+
+    config = FaultConfig(rate=1.0)
+    robot, goal = np.array([0.0, 0.0]), np.array([-5.0, 0.0])
+    table = np.array([[2.5, 0.0, 0.4]])
+    no_walls = np.zeros((0, 4))
+    person = np.array([5.0, 0.0])
+    track = [person]
+    for _ in range(200):
+        person = move_person("pusher", person, robot, goal, 0.05, config, 0.25, table, no_walls)
+        track.append(person)
+    gaps = [clearance(p, table, no_walls) for p in track]
+    assert min(gaps) >= 0.25
+    # it walked up to the table (0.7 m/s, no further than the table's far side) and waited
+    assert track[-1][0] == pytest.approx(track[-2][0])
+    assert 2.5 + 0.4 + 0.25 <= track[-1][0] < 2.5 + 0.4 + 0.25 + 0.7 * 0.05
+    # without the table it reaches the robot
+    free = np.array([5.0, 0.0])
+    for _ in range(200):
+        free = move_person(
+            "pusher", free, robot, goal, 0.05, config, 0.25, np.zeros((0, 3)), no_walls
+        )
+    np.testing.assert_allclose(free, robot)

@@ -24,9 +24,12 @@ The kinds, each starting at an onset drawn per run:
     ``blocker_gap`` metres from the robot's centre: the navigator hesitates, searches and
     finally gives up (``stuck``).
 
-People of the faults walk straight through furniture (they are discs of the laser's
-world, not of the floor plan); the walkers of :mod:`introspect.simulate.world` are
-unchanged.
+A fault's person appears only where it stands clear of the furniture and walls and
+the robot has a free line of sight to it (the spawn waits for such a moment), and it
+never walks into furniture (a step that would is not taken). People walking through
+furniture, as they first did, stepped out of a table or a wall 2–3 s before contact:
+no sensor could have seen them coming (docs/simulator.md). The walkers of
+:mod:`introspect.simulate.world` are unchanged.
 """
 
 from __future__ import annotations
@@ -38,11 +41,13 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import ConfigError
+from .world import cast_rays, clearance
 
 __all__ = [
     "FAULT_KINDS",
     "FaultConfig",
     "degrade_scan",
+    "in_the_open",
     "move_person",
     "runaway_velocity",
     "spawn_person",
@@ -154,6 +159,25 @@ def spawn_person(pose: FloatArray, config: FaultConfig) -> FloatArray:
     return np.array([pose[0] + d * math.cos(h), pose[1] + d * math.sin(h)])
 
 
+def in_the_open(
+    robot: FloatArray, person: FloatArray, radius: float, discs: FloatArray, segments: FloatArray
+) -> bool:
+    """Whether a person disc at ``person`` stands clear of the furniture, in the robot's sight.
+
+    ``discs`` and ``segments`` are the world's furniture and walls (not its people): the
+    disc must not overlap them, and the ray from the robot's centre to the person's must
+    reach the disc before any of them.
+    """
+    if clearance(person, discs, segments) < radius:
+        return False
+    offset = person - robot
+    dist = float(np.hypot(*offset))
+    if dist <= radius:
+        return True
+    direction = np.array([math.atan2(offset[1], offset[0])])
+    return not bool(np.isfinite(cast_rays(robot, direction, discs, segments, dist - radius)[0]))
+
+
 def move_person(
     kind: str,
     person: FloatArray,
@@ -161,12 +185,31 @@ def move_person(
     goal: FloatArray,
     dt: float,
     config: FaultConfig,
+    radius: float,
+    discs: FloatArray,
+    segments: FloatArray,
 ) -> FloatArray:
     """One step of a fault's person (world frame).
 
     The ``pusher`` walks straight at the robot's centre; the ``blocker`` heads for the
-    point ``blocker_gap`` from the robot towards the goal, and so stays in the way.
+    point ``blocker_gap`` from the robot towards the goal, and so stays in the way. A
+    step that would bring the person's disc (``radius``) into the furniture or a wall
+    (``discs``, ``segments``) is not taken: the person waits where it is.
     """
+    moved = _walk(kind, person, robot, goal, dt, config)
+    if clearance(moved, discs, segments) < radius:
+        return person
+    return moved
+
+
+def _walk(
+    kind: str,
+    person: FloatArray,
+    robot: FloatArray,
+    goal: FloatArray,
+    dt: float,
+    config: FaultConfig,
+) -> FloatArray:
     if kind == "pusher":
         target, speed = robot, config.pusher_speed
     else:

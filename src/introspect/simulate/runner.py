@@ -27,7 +27,14 @@ from ..labels import NAVIGATION_LABELS, NOMARK
 from ..scan import NAVIGATION_VARIABLES, SCAN_VARIABLES, summarise_scan
 from ..trajectories import Trajectories, Trajectory
 from .controller import Controller, ControllerConfig
-from .faults import FaultConfig, degrade_scan, move_person, runaway_velocity, spawn_person
+from .faults import (
+    FaultConfig,
+    degrade_scan,
+    in_the_open,
+    move_person,
+    runaway_velocity,
+    spawn_person,
+)
 from .observer import ObserverConfig, observe
 from .robot import Odometry, RobotConfig, beam_angles, limit_command, measure_scan
 from .world import Crowd, World, WorldConfig, clearance, generate_world
@@ -255,7 +262,10 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     while True:
         t = step * dt
         if person is None and fault in ("pusher", "blocker") and t >= onset:
-            person = spawn_person(pose, fcfg)
+            candidate = spawn_person(pose, fcfg)
+            radius = config.world.people_radius
+            if in_the_open(pose[:2], candidate, radius, world.discs, world.segments):
+                person = candidate
         if person is not None:
             person_disc = np.array([[person[0], person[1], config.world.people_radius]])
         people = np.vstack((crowd.discs(), person_disc))
@@ -317,7 +327,10 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
         crumbs.append(pose[:2].copy())
         crowd.step(t, dt, pose[:2], rcfg.radius, crumbs)
         if person is not None:
-            person = move_person(fault, person, pose[:2], world.goal, dt, fcfg)
+            person = move_person(
+                fault, person, pose[:2], world.goal, dt, fcfg,
+                config.world.people_radius, world.discs, world.segments,
+            )  # fmt: skip
             person_disc = np.array([[person[0], person[1], config.world.people_radius]])
         if outcome is None:
             people = np.vstack((crowd.discs(), person_disc))
