@@ -67,7 +67,6 @@ def child(scale: int, peer: bool) -> None:
 
 
 def _peer(model, runs) -> dict[str, float]:  # type: ignore[no-untyped-def]
-    from hmmlearn.hmm import CategoricalHMM
     from minisom import MiniSom
 
     from introspect.codebook import wrap_histories
@@ -89,6 +88,18 @@ def _peer(model, runs) -> dict[str, float]:  # type: ignore[no-untyped-def]
 
     evidence = model.evidence_items(ladders)
     X, lengths = wrap_histories(evidence, ladders.lengths, model.map_.n_evidence)
+    em_s = peer_em_seconds(model, X, lengths)
+    return {"peer_som_s": som_s, "peer_em_s": em_s, "peer_s": som_s + em_s}
+
+
+def peer_em_seconds(model, X, lengths) -> float:  # type: ignore[no-untyped-def]
+    """Seconds hmmlearn's ``CategoricalHMM`` takes for ``model``'s EM, from its λ0.
+
+    The same histories, the same number of iterations (``model.n_iter_``), only the
+    transitions and emissions learned, as ``BehaviourModel.fit`` does.
+    """
+    from hmmlearn.hmm import CategoricalHMM
+
     space = model.state_space_
     hmm = CategoricalHMM(
         n_components=space.n_states,
@@ -103,8 +114,7 @@ def _peer(model, runs) -> dict[str, float]:  # type: ignore[no-untyped-def]
     hmm.emissionprob_ = space.emissionprob
     start = time.perf_counter()
     hmm.fit(X.reshape(-1, 1), lengths)
-    em_s = time.perf_counter() - start
-    return {"peer_som_s": som_s, "peer_em_s": em_s, "peer_s": som_s + em_s}
+    return time.perf_counter() - start
 
 
 def main() -> None:

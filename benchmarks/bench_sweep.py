@@ -73,8 +73,9 @@ def _point(runs: Any, peer: bool) -> dict[str, float]:
     if not peer:
         return out
 
-    from hmmlearn.hmm import CategoricalHMM
     from minisom import MiniSom
+
+    from bench_learn import peer_em_seconds  # the same peer EM as the learning benchmark
 
     ladders = split.ladders(train)
     x = ladders.vectors
@@ -85,25 +86,9 @@ def _point(runs: Any, peer: bool) -> dict[str, float]:
     peer_map = time.perf_counter() - start
     evidence = split.evidence_items(ladders)
     X, lengths = wrap_histories(evidence, ladders.lengths, split.map_.n_evidence)
-    peer_em = 0.0
-    for model in (split, plain):
-        space = model.state_space_
-        hmm = CategoricalHMM(
-            n_components=space.n_states,
-            implementation="scaling",
-            params="te",
-            init_params="",
-            n_iter=model.n_iter_,
-            tol=0.0,
-        )
-        hmm.startprob_ = space.startprob
-        hmm.transmat_ = space.transmat
-        hmm.emissionprob_ = space.emissionprob
-        start = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            hmm.fit(X.reshape(-1, 1), lengths)
-        peer_em += time.perf_counter() - start
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        peer_em = sum(peer_em_seconds(model, X, lengths) for model in (split, plain))
     out.update({"peer_map_s": peer_map, "peer_em_s": peer_em, "peer_s": peer_map + peer_em})
     return out
 

@@ -196,20 +196,6 @@ def move_person(
     step that would bring the person's disc (``radius``) into the furniture or a wall
     (``discs``, ``segments``) is not taken: the person waits where it is.
     """
-    moved = _walk(kind, person, robot, goal, dt, config)
-    if clearance(moved, discs, segments) < radius:
-        return person
-    return moved
-
-
-def _walk(
-    kind: str,
-    person: FloatArray,
-    robot: FloatArray,
-    goal: FloatArray,
-    dt: float,
-    config: FaultConfig,
-) -> FloatArray:
     if kind == "pusher":
         target, speed = robot, config.pusher_speed
     else:
@@ -219,9 +205,10 @@ def _walk(
         target, speed = robot + config.blocker_gap * ahead, config.blocker_speed
     step = target - person
     dist = float(np.hypot(*step))
-    if dist <= speed * dt:
-        return np.array(target, dtype=np.float64)
-    return np.asarray(person + step * (speed * dt / dist), dtype=np.float64)
+    moved = target if dist <= speed * dt else person + step * (speed * dt / dist)
+    if clearance(moved, discs, segments) < radius:
+        return person
+    return np.asarray(moved, dtype=np.float64)
 
 
 def runaway_velocity(heading: float, config: FaultConfig) -> FloatArray:
