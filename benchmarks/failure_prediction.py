@@ -427,39 +427,20 @@ def main() -> None:
     results["hazard"] = (label, score(test_runs, alarms), alarms)
     hazard_live = live
 
-    plain = FailureHazard(
-        horizon_s=hazard.horizon_s,
-        lead_s=hazard.lead_s,
-        C=hazard.C,
-        spec=HazardSpec(),
-        random_state=1,
-    ).fit(model, train)
-    (theta_p, m_p), _ = choose_threshold(
-        val_runs, per_sample(plain.predict(model, validation), val_runs, c)
-    )
-    alarms = [
-        persist(v >= theta_p, m_p) for v in per_sample(plain.predict(model, test), test_runs, c)
-    ]
-    results["hazard (monitor only)"] = (
-        f"θ={theta_p} m={m_p}",
-        score(test_runs, alarms),
-        alarms,
-    )
+    def variant(spec: HazardSpec) -> tuple[str, Score, list[np.ndarray]]:
+        """The chosen hazard's T, lead and C on another spec; θ and m chosen again."""
+        other = FailureHazard(
+            horizon_s=hazard.horizon_s, lead_s=hazard.lead_s, C=hazard.C, spec=spec, random_state=1
+        ).fit(model, train)
+        (theta_v, m_v), _ = choose_threshold(
+            val_runs, per_sample(other.predict(model, validation), val_runs, c)
+        )
+        live_v = per_sample(other.predict(model, test), test_runs, c)
+        alarms_v = [persist(v >= theta_v, m_v) for v in live_v]
+        return f"θ={theta_v} m={m_v}", score(test_runs, alarms_v), alarms_v
 
-    blind = FailureHazard(
-        horizon_s=hazard.horizon_s,
-        lead_s=hazard.lead_s,
-        C=hazard.C,
-        spec=navigation_hazard_spec(commands=False),
-        random_state=1,
-    ).fit(model, train)
-    (theta_b, m_b), _ = choose_threshold(
-        val_runs, per_sample(blind.predict(model, validation), val_runs, c)
-    )
-    alarms = [
-        persist(v >= theta_b, m_b) for v in per_sample(blind.predict(model, test), test_runs, c)
-    ]
-    results["hazard (no commands)"] = (f"θ={theta_b} m={m_b}", score(test_runs, alarms), alarms)
+    results["hazard (monitor only)"] = variant(HazardSpec())
+    results["hazard (no commands)"] = variant(navigation_hazard_spec(commands=False))
 
     if args.trees:
         from sklearn.ensemble import HistGradientBoostingClassifier

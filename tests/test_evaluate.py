@@ -90,3 +90,28 @@ def test_a_sweep_over_splitting_equals_one_run_per_setting(runs: Trajectories) -
     no_split = both[(both["method"] == "no_split") & both["split"]]["accuracy"].to_numpy()
     plain = both[(both["method"] == "introspect") & ~both["split"]]["accuracy"].to_numpy()
     np.testing.assert_array_equal(no_split, plain)
+
+
+def test_the_gaussian_hmm_baseline_explains_held_out_runs(runs: Trajectories) -> None:
+    settings = {"folds": 2, "seeds": (0,), "sizes": (8,), "params": {"tol": 1e-2}}
+    table = evaluate(runs, methods=("gaussian_hmm",), **settings).table
+    assert table["accuracy"].notna().all()
+    # better than guessing one label among the label set
+    assert (table["accuracy"] > 1 / len(runs.label_set.all)).all()
+
+
+def test_a_failed_peer_fit_scores_nan_not_zero(
+    runs: Trajectories, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from hmmlearn.hmm import GaussianHMM
+
+    def diverge(self: GaussianHMM, *args: object, **kwargs: object) -> GaussianHMM:
+        raise ValueError("startprob_ must sum to 1 (got nan)")
+
+    monkeypatch.setattr(GaussianHMM, "fit", diverge)
+    settings = {"folds": 2, "seeds": (0,), "sizes": (8,), "params": {"tol": 1e-2}}
+    table = evaluate(runs, methods=("introspect", "gaussian_hmm"), **settings).table
+    peer = table[table["method"] == "gaussian_hmm"]
+    assert peer["accuracy"].isna().all()
+    assert peer["macro_f1_interpreted"].isna().all()
+    assert table[table["method"] == "introspect"]["accuracy"].notna().all()

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -132,6 +132,7 @@ class _Outcome:
     log_likelihood: float
     n_evidence: int
     n_states: int
+    failed: bool = False  # the method gave no explanation (the peer's EM broke down)
 
 
 def _explain_with(model: BehaviourModel, test: Trajectories) -> _Outcome:
@@ -168,6 +169,10 @@ def _gaussian_hmm(
         min_covar=1e-2,
         random_state=seed,
         implementation="scaling",
+        # A state EM stops visiting gets an all-zero row, which hmmlearn's predict then
+        # refuses; a thousandth of a count per entry (a Dirichlet prior) keeps rows valid.
+        startprob_prior=1.001,
+        transmat_prior=1.001,
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # hmmlearn warns on degenerate components
@@ -178,7 +183,7 @@ def _gaussian_hmm(
             log_likelihood = float(hmm.score(b.vectors, b.lengths)) / max(b.vectors.shape[0], 1)
         except ValueError:  # the peer's EM diverged: record a failed fit, not a crash
             missing = np.full(b.vectors.shape[0], -1, dtype=np.int64)
-            return _Outcome(missing, missing, None, float("nan"), 0, n_states)
+            return _Outcome(missing, missing, None, float("nan"), 0, n_states, failed=True)
     nomark = train.label_set.index(NOMARK)
     n_labels = len(train.label_set.all)
     marked = a.labels != nomark
@@ -315,6 +320,10 @@ def _run_task(
 
     def record(method: str, split: bool, outcome: _Outcome) -> None:
         s = score_windows(truth, outcome.strict, outcome.interpreted, observer, n_labels, nomark)
+        if outcome.failed:  # a failed fit has no scores, not scores of 0
+            nan = float("nan")
+            s = replace(s, accuracy=nan, macro_f1=nan, accuracy_interpreted=nan,
+                        macro_f1_interpreted=nan, observer_agreement=nan)  # fmt: skip
         rows.append(
             {
                 "method": method,
