@@ -147,6 +147,34 @@ def test_write_logs_and_tables_fail_without_touching_the_earlier_file(
     assert load_logs(target).ids == (runs[0].id,)
 
 
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_tables_written_together_all_appear_or_none(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, suffix: str
+) -> None:
+    """``explain``'s windows and segments tables: a failure on the second keeps both old."""
+    windows, segments = tmp_path / f"out{suffix}", tmp_path / f"out.segments{suffix}"
+    _io.write_tables([(pd.DataFrame({"a": [1.0]}), windows), (pd.DataFrame({"b": [2]}), segments)])
+    before = _snapshot(tmp_path)
+    method = "to_csv" if suffix == ".csv" else "to_parquet"
+    real = getattr(pd.DataFrame, method)
+    calls = []
+
+    def second_fails(self: pd.DataFrame, path: object, *args: object, **kwargs: object) -> None:
+        calls.append(path)
+        if len(calls) == 2:
+            _full_disk(self, path)
+        real(self, path, *args, **kwargs)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(pd.DataFrame, method, second_fails)
+        with pytest.raises(OSError, match="No space left"):
+            _io.write_tables(
+                [(pd.DataFrame({"a": [9.0]}), windows), (pd.DataFrame({"b": [9]}), segments)]
+            )
+    assert len(calls) == 2  # the first table was written, to its temporary file
+    assert _snapshot(tmp_path) == before
+
+
 def test_save_model_fails_without_touching_the_earlier_model(
     tmp_path: Path, model: BehaviourModel, monkeypatch: pytest.MonkeyPatch
 ) -> None:

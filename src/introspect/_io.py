@@ -10,7 +10,7 @@ import contextlib
 import io
 import os
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +20,7 @@ import pandas as pd
 
 from .errors import ConfigError, ModelFileError
 
-__all__ = ["atomic_path", "read_npz", "write_table"]
+__all__ = ["atomic_path", "read_npz", "write_table", "write_tables"]
 
 
 @contextlib.contextmanager
@@ -53,16 +53,30 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
 
 def write_table(frame: pd.DataFrame, target: str | os.PathLike[str]) -> Path:
     """Write ``frame`` as CSV or Parquet (by the suffix of ``target``), atomically."""
-    target = Path(target)
-    suffix = target.suffix.lower()
-    if suffix not in (".csv", ".parquet"):
-        raise ConfigError(f"{target}: tables are written as .csv or .parquet, not {suffix!r}")
-    with atomic_path(target) as tmp:
-        if suffix == ".csv":
-            frame.to_csv(tmp, index=False)
-        else:
-            frame.to_parquet(tmp, index=False)
-    return target
+    return write_tables([(frame, target)])[0]
+
+
+def write_tables(tables: Sequence[tuple[pd.DataFrame, str | os.PathLike[str]]]) -> list[Path]:
+    """Write several tables (CSV or Parquet by suffix) so that all of them appear or none.
+
+    Every table is written to its temporary file first; only when all are written are
+    they renamed onto their targets, so a failure (or a kill) while writing any of them
+    leaves every target untouched.
+    """
+    targets = [Path(target) for _, target in tables]
+    for target in targets:
+        if target.suffix.lower() not in (".csv", ".parquet"):
+            raise ConfigError(
+                f"{target}: tables are written as .csv or .parquet, not {target.suffix!r}"
+            )
+    with contextlib.ExitStack() as stack:
+        for (frame, _), target in zip(tables, targets, strict=True):
+            tmp = stack.enter_context(atomic_path(target))
+            if target.suffix.lower() == ".csv":
+                frame.to_csv(tmp, index=False)
+            else:
+                frame.to_parquet(tmp, index=False)
+    return targets
 
 
 def read_npz(

@@ -186,7 +186,7 @@ def _cmd_learn(args: argparse.Namespace, ui: _Ui) -> int:
 
 
 def _cmd_explain(args: argparse.Namespace, ui: _Ui) -> int:
-    from ._io import write_table
+    from ._io import write_tables
     from .config import load_config
     from .explain import run_summary, segments_table, windows_table
     from .modelfile import load_model
@@ -197,9 +197,8 @@ def _cmd_explain(args: argparse.Namespace, ui: _Ui) -> int:
     runs = _load_runs(Path(args.logs), config, ui)
     explained = model.explain(runs)
     out = Path(args.out)
-    write_table(windows_table(explained), out)
     segments = out.with_name(f"{out.stem}.segments{out.suffix}")
-    write_table(segments_table(explained), segments)
+    write_tables([(windows_table(explained), out), (segments_table(explained), segments)])
     for e in explained:
         ui.info(run_summary(e))
     ui.info(f"windows: {out}\nsegments: {segments}")
