@@ -120,6 +120,31 @@ def test_atomic_path_replaces_the_target_only_when_complete(tmp_path: Path) -> N
     assert [p.name for p in target.parent.iterdir()] == ["out.json"]
 
 
+def test_atomic_path_flushes_the_data_before_the_rename_and_the_folder_after(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    events: list[tuple[str, str]] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd: int) -> None:
+        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
+        real_fsync(fd)
+
+    def replace(src: object, dst: object) -> None:
+        events.append(("replace", str(dst)))
+        real_replace(src, dst)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    target = tmp_path / "out.json"
+    with _io.atomic_path(target) as tmp:
+        tmp.write_text("new")
+    assert [kind for kind, _ in events] == ["fsync", "replace", "fsync"]
+    assert Path(events[0][1]).name.startswith(".out.json.")  # the temporary file's data
+    assert events[1][1] == str(target)
+    assert Path(events[2][1]) == tmp_path  # then the folder's entry
+
+
 # ------------------------------------------------------------------ every writer
 
 

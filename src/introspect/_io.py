@@ -29,7 +29,9 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
 
     The temporary file keeps ``target``'s suffix so writers that dispatch on it (pandas,
     numpy) behave the same. On any exception the temporary file is removed and
-    ``target`` is untouched.
+    ``target`` is untouched. The file's data is flushed to disk (``fsync``) before the
+    rename and the folder's entry after it, so a power cut leaves the old file or the
+    new one, not an empty one.
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -44,11 +46,30 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
+        _fsync(tmp)
         os.replace(tmp, target)
+        _fsync_folder(target.parent)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+
+
+def _fsync(path: Path) -> None:
+    with open(path, "rb") as handle:
+        os.fsync(handle.fileno())
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Flush a rename in ``folder`` to disk, where the system allows opening folders."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:  # Windows cannot open a folder; its renames need no folder flush
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def write_table(frame: pd.DataFrame, target: str | os.PathLike[str]) -> Path:
