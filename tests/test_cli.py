@@ -63,9 +63,16 @@ def test_learn_then_explain(workspace: Path, capsys: pytest.CaptureFixture[str])
     code = main(["learn", str(workspace / "nav.parquet"), "--out", str(model),
                  "--config", str(workspace / "cfg.toml"), "--seed", "0"])  # fmt: skip
     assert code == 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     assert "evidence items |ξ|" in out
     assert "EM iterations" in out
+    # stderr is not a terminal here: progress comes as plain lines, each stage to its end
+    progress = [line for line in captured.err.splitlines() if re.match(r"\w+: \d+/\d+ \(", line)]
+    stages = {line.split(":")[0] for line in progress}
+    assert {"map", "em"} <= stages
+    assert re.match(r"map: (\d+)/\1 ", [x for x in progress if x.startswith("map")][-1])
+    assert len(progress) <= 40  # a tenth of a stage at a time, not one line per update
     assert (model / "model.json").is_file()
     assert (model / "arrays.npz").is_file()
 

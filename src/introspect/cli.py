@@ -54,7 +54,14 @@ class _Ui:
 
     @contextmanager
     def progress(self) -> Iterator[Callable[[str, int, int, dict[str, Any]], None]]:
-        """A ``progress(stage, done, total, info)`` callback drawing one bar per stage."""
+        """A ``progress(stage, done, total, info)`` callback drawing one bar per stage.
+
+        When stderr is not a terminal (a log file, a CI job) bars cannot redraw, so the
+        callback writes a plain line instead, at each tenth of a stage or every 30 s.
+        """
+        if not self.err.is_terminal:
+            yield self._line_progress()
+            return
         bars = Progress(
             TextColumn("{task.description:<10}"),
             BarColumn(),
@@ -80,6 +87,22 @@ class _Ui:
             for task_id in tasks.values():
                 task = bars.tasks[task_id]
                 bars.update(task_id, total=task.completed)
+
+    def _line_progress(self) -> Callable[[str, int, int, dict[str, Any]], None]:
+        start = time.monotonic()
+        last: dict[str, tuple[int, float]] = {}  # stage -> (tenth reported, when)
+
+        def update(stage: str, done: int, total: int, info: dict[str, Any]) -> None:
+            if self.quiet or total <= 0:
+                return
+            now = time.monotonic()
+            tenth = min(10, 10 * done // total)
+            reported, when = last.get(stage, (-1, start))
+            if tenth > reported or now - when >= 30.0:
+                last[stage] = (tenth, now)
+                self.err.print(f"{stage}: {done}/{total} ({now - start:.0f} s)")
+
+        return update
 
 
 # ---------------------------------------------------------------------------- commands
