@@ -430,7 +430,11 @@ class _Ui:
     def __init__(self) -> None:
         self.buffer = io.StringIO()
         self.err = Console(file=self.buffer, highlight=False, soft_wrap=True, width=400)
-        self.out = Console(file=io.StringIO())
+        self.out_buffer = io.StringIO()
+        self.out = Console(file=self.out_buffer)
+
+    def info(self, message: str) -> None:
+        self.out.print(message)
 
 
 def _monitor_args(*argv: str) -> argparse.Namespace:
@@ -491,7 +495,8 @@ def test_cli_hazard_fits_what_the_api_fits(
     argv += ["--out", str(tmp_path / "hazard"), "--C", "0.03", "--seed", "0"]
     ui = _Ui()
     assert _cli_monitor.cmd_hazard(parser.parse_args(argv), ui) == 0
-    assert "hazard written to" in ui.buffer.getvalue()
+    assert "hazard written to" in ui.out_buffer.getvalue()  # a summary, not a warning
+    assert ui.buffer.getvalue() == ""
     loaded = load_hazard(tmp_path / "hazard")
     np.testing.assert_array_equal(loaded.coef_, hazard.coef_)
     assert loaded.model_digest_ == hazard.model_digest_

@@ -47,6 +47,8 @@ class _UiLike(Protocol):
     @property
     def err(self) -> _Console: ...
 
+    def info(self, message: str) -> None: ...
+
 
 def add_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
     """Add ``monitor`` to the ``introspect`` sub-commands (``subparsers.add_parser``)."""
@@ -202,11 +204,10 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
     except IntrospectError as err:
         _error(ui, f"error: {err}")
         return EXIT_ERROR
-    _error(
-        ui,
+    ui.info(
         f"hazard written to {args.out}: {hazard.n_features_in_} features, "
         f"{hazard.n_windows_} training windows, {hazard.n_positive_} within "
-        f"{hazard.horizon_s:g} s before a marked failure {list(hazard.failure_labels_)}",
+        f"{hazard.horizon_s:g} s before a marked failure ({', '.join(hazard.failure_labels_)})"
     )
     return 0
 
