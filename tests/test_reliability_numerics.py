@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from hmmlearn.hmm import CategoricalHMM
 
+from hmm_helpers import hmmlearn_model
 from introspect.errors import ConvergenceWarning
 from introspect.hmm import HMMParams, baum_welch, decode, score
 from introspect.hmm import _kernels as k
@@ -98,18 +99,7 @@ def test_em_over_a_million_windows_stays_finite_and_never_loses_likelihood(
 
 def _hmmlearn(params: HMMParams, X: np.ndarray, lengths: list[int], n_iter: int) -> CategoricalHMM:
     """hmmlearn's CategoricalHMM from the same start, π fixed, exactly ``n_iter`` iterations."""
-    reference = CategoricalHMM(
-        n_components=params.n_states,
-        n_features=params.n_symbols,
-        implementation="scaling",
-        params="te",
-        init_params="",
-        n_iter=n_iter,
-        tol=-np.inf,
-    )
-    reference.startprob_ = np.array(params.startprob)
-    reference.transmat_ = np.array(params.transmat)
-    reference.emissionprob_ = np.array(params.emissionprob)
+    reference = hmmlearn_model(params, n_iter=n_iter, tol=-np.inf)
     reference.fit(X[:, None], lengths)
     return reference
 

@@ -158,11 +158,7 @@ class FeatureSpec:
     @property
     def raw_columns(self) -> tuple[str, ...]:
         """Every raw column the spec reads, in first-use order."""
-        seen: dict[str, None] = {}
-        for f in self.fields:
-            for c in f.columns:
-                seen.setdefault(c, None)
-        return tuple(seen)
+        return tuple(dict.fromkeys(c for f in self.fields for c in f.columns))
 
     @classmethod
     def from_mapping(cls, table: Mapping[str, Any], *, source: str = "<spec>") -> FeatureSpec:

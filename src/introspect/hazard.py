@@ -409,13 +409,8 @@ class HazardSpec:
     @property
     def raw_columns(self) -> tuple[str, ...]:
         """Every raw column the spec reads, in first-use order."""
-        seen: dict[str, None] = {}
-        for f in self.fields:
-            for c in f.columns:
-                seen.setdefault(c, None)
-        for s in self.stall:
-            seen.setdefault(s.column, None)
-        return tuple(seen)
+        used = [c for f in self.fields for c in f.columns] + [s.column for s in self.stall]
+        return tuple(dict.fromkeys(used))
 
     @property
     def window(self) -> int:
