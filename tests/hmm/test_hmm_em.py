@@ -9,10 +9,10 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
-from hmm_helpers import brute_force, hmmlearn_model, random_params, sample
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hmm_helpers import brute_force, hmmlearn_model, random_params, sample
 from introspect.errors import ConfigError, ConvergenceWarning, ModelError
 from introspect.hmm import HMMParams, baum_welch, score
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hmm_helpers import hmmlearn_model, random_params, sample
 
+from hmm_helpers import hmmlearn_model, random_params, sample
 from introspect.errors import InputError, ModelError
 from introspect.hmm import HMMParams, decode, posteriors, score
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hmm_helpers import brute_force, random_params, random_stochastic
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hmm_helpers import brute_force, random_params, random_stochastic
 from introspect.hmm import _kernels as k
 from introspect.hmm import filter_start, filter_step
 
