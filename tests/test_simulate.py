@@ -472,3 +472,89 @@ def test_a_fault_person_never_walks_into_furniture() -> None:
             "pusher", free, robot, goal, 0.05, config, 0.25, np.zeros((0, 3)), no_walls
         )
     np.testing.assert_allclose(free, robot)
+
+
+# ------------------------------------------------------------------ the range ring
+
+
+def test_the_ring_sees_a_person_behind_the_robot_and_the_laser_does_not() -> None:
+    from introspect.scan import summarise_scan
+    from introspect.simulate import RobotConfig
+    from introspect.simulate.robot import (
+        beam_angles,
+        measure_scan,
+        ring_angles,
+        ring_sector_centres,
+        ring_sector_minima,
+    )
+
+    config = RobotConfig()
+    rng = np.random.default_rng(0)
+    pose = np.array([1.0, 2.0, 0.7])  # heading 0.7 rad
+    behind = pose[:2] - 2.0 * np.array([math.cos(0.7), math.sin(0.7)])
+    person = np.array([[behind[0], behind[1], 0.25]])
+    no_walls = np.zeros((0, 4))
+    laser = measure_scan(rng, config, pose, beam_angles(config), person, no_walls)
+    assert not np.any(np.isfinite(laser))  # the front laser has no return at all
+    summary = summarise_scan(laser, beam_angles(config), max_range=config.max_range)
+    assert float(summary["laser_min"]) == config.max_range
+    angles = ring_angles(360)
+    ring = ring_sector_minima(
+        measure_scan(rng, config, pose, angles, person, no_walls), angles, 12, config.max_range
+    )
+    centres = ring_sector_centres(12)
+    back = int(np.argmin(np.abs(np.abs(centres) - math.pi)))
+    assert back == 6
+    # the surface 1.75 m away, within the laser's noise (0.01 m at 1 m, growing with range)
+    assert ring[back] == pytest.approx(1.75, abs=0.05)
+    others = np.delete(ring, back)
+    np.testing.assert_array_equal(others, config.max_range)
+
+
+def test_ring_sectors_are_equal_and_centred_on_their_bearings() -> None:
+    from introspect.simulate.robot import ring_angles, ring_sector_centres, ring_sector_minima
+
+    angles = ring_angles(360)
+    assert angles.shape == (360,)
+    np.testing.assert_allclose(np.diff(angles), 2 * math.pi / 360)
+    centres = ring_sector_centres(12)
+    np.testing.assert_allclose(centres[:4], np.radians([0.0, 30.0, 60.0, 90.0]))
+    assert centres[6] == pytest.approx(-math.pi)
+    # a brute-force binning: a beam belongs to the sector whose centre is nearest
+    ranges = np.random.default_rng(3).uniform(0.5, 9.0, size=360)
+    ranges[::17] = np.inf
+    got = ring_sector_minima(ranges, angles, 12, 8.0)
+    gap = np.abs((angles[:, None] - centres[None, :] + math.pi) % (2 * math.pi) - math.pi)
+    nearest = np.argmin(gap, axis=1)
+    clipped = np.minimum(np.where(np.isfinite(ranges), ranges, 8.0), 8.0)
+    want = np.array([clipped[nearest == k].min() for k in range(12)])
+    np.testing.assert_array_equal(got, want)
+    assert np.all(np.bincount(nearest, minlength=12) == 30)
+
+
+def test_logging_the_ring_changes_no_other_column() -> None:
+    from introspect.simulate.runner import COMMAND_COLUMNS, ring_columns
+
+    plain = SimConfig(log_commands=True)
+    ringed = SimConfig(log_commands=True, ring_sectors=12)
+    assert ringed.columns == (*RAW_COLUMNS, *COMMAND_COLUMNS, *ring_columns(12))
+    assert ring_columns(3) == ("ring_0", "ring_1", "ring_2")
+    assert SimConfig(ring_sectors=4).columns == (*RAW_COLUMNS, *ring_columns(4))
+    a = simulate(n_runs=3, seed=5, config=plain)
+    b = simulate(n_runs=3, seed=5, config=ringed)
+    i_front = ringed.columns.index("laser_front")
+    for run in b:
+        np.testing.assert_array_equal(run.raw[:, : len(plain.columns)], a[run.id].raw)
+        np.testing.assert_array_equal(run.labels, a[run.id].labels)
+        ring = run.raw[:, len(plain.columns) :]
+        assert ring.shape[1] == 12
+        assert np.all((ring > 0) & (ring <= 8.0))
+        # ring_0 covers the laser's front sector (±15°) with its own beams and noise
+        assert np.median(np.abs(ring[:, 0] - run.raw[:, i_front])) < 0.05
+
+
+def test_ring_settings_are_checked() -> None:
+    with pytest.raises(ConfigError, match="multiple of ring_sectors"):
+        SimConfig(ring_sectors=7, ring_beams=360)
+    with pytest.raises(ConfigError, match="ring_sectors must be a whole number"):
+        SimConfig(ring_sectors=-1)

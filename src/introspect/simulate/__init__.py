@@ -33,6 +33,7 @@ from .runner import (
     SimRun,
     SimSummary,
     generate_run,
+    ring_columns,
     simulate,
     summarise,
 )
@@ -53,6 +54,7 @@ __all__ = [
     "SimSummary",
     "WorldConfig",
     "generate_run",
+    "ring_columns",
     "simulate",
     "summarise",
 ]

@@ -8,6 +8,11 @@ true pose; everything the robot records or decides on comes from odometry and th
 
 The robot mirrors the paper's Nomadic XR4000: holonomic (it moves in any direction
 whatever its heading), ~0.4 m/s, a SICK-like laser over the front 180°.
+
+An optional all-round range ring (a rear laser, a sonar ring: what real bases carry
+besides the front laser) is modelled by :func:`ring_angles` and
+:func:`ring_sector_minima`: beams spread over 360° with the laser's noise model
+(:func:`measure_scan`), summarised as the minimum range of each of ``n`` equal sectors.
 """
 
 from __future__ import annotations
@@ -21,7 +26,16 @@ import numpy.typing as npt
 from ..errors import ConfigError
 from .world import cast_rays
 
-__all__ = ["Odometry", "RobotConfig", "beam_angles", "limit_command", "measure_scan"]
+__all__ = [
+    "Odometry",
+    "RobotConfig",
+    "beam_angles",
+    "limit_command",
+    "measure_scan",
+    "ring_angles",
+    "ring_sector_centres",
+    "ring_sector_minima",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -103,6 +117,57 @@ def beam_angles(config: RobotConfig) -> FloatArray:
     if config.fov >= 2 * math.pi - 1e-9:
         return np.linspace(-math.pi, math.pi, config.n_beams, endpoint=False)
     return np.linspace(-config.fov / 2, config.fov / 2, config.n_beams)
+
+
+def ring_angles(n_beams: int) -> FloatArray:
+    """Beam angles of an all-round ring, shape (n_beams,): evenly over 360°, half a step off 0.
+
+    Beam ``j`` points at ``-π + (j + 1/2) · 2π / n_beams`` in the robot frame (0 ahead,
+    increasing to the left); no beam lies on the boundary of a sector of
+    :func:`ring_sector_minima` when ``n_beams`` is a multiple of the sector count.
+    """
+    step = 2.0 * math.pi / n_beams
+    return -math.pi + (np.arange(n_beams, dtype=np.float64) + 0.5) * step
+
+
+def ring_sector_centres(n_sectors: int) -> FloatArray:
+    """Bearing of each ring sector's centre in the robot frame, shape (n_sectors,).
+
+    Sector ``k`` is centred at ``2πk / n_sectors`` wrapped to ``[-π, π)``: sector 0 ahead,
+    then counter-clockwise (to the left), sector ``n/2`` behind for even ``n``.
+    """
+    centres = 2.0 * math.pi * np.arange(n_sectors, dtype=np.float64) / n_sectors
+    return (centres + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def ring_sector_minima(
+    ranges: FloatArray, angles: FloatArray, n_sectors: int, max_range: float
+) -> FloatArray:
+    """The smallest range in each of ``n_sectors`` equal sectors over 360°.
+
+    Parameters
+    ----------
+    ranges : array of shape (n_beams,)
+        One ring scan; ``inf`` (or anything ``>= max_range``) for no return.
+    angles : array of shape (n_beams,)
+        The beams' bearings in the robot frame.
+    n_sectors : int
+        Sector ``k`` holds the bearings within ``π / n_sectors`` of
+        ``2πk / n_sectors`` (:func:`ring_sector_centres`).
+    max_range : float
+        What a sector without a return reads.
+
+    Returns
+    -------
+    array of shape (n_sectors,)
+    """
+    width = 2.0 * math.pi / n_sectors
+    sector = np.floor(((angles + width / 2.0) % (2.0 * math.pi)) / width).astype(np.int64)
+    sector = np.minimum(sector, n_sectors - 1)
+    r = np.where(np.isfinite(ranges), np.minimum(ranges, max_range), max_range)
+    out = np.full(n_sectors, float(max_range))
+    np.minimum.at(out, sector, r)
+    return out
 
 
 def measure_scan(

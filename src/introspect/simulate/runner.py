@@ -9,7 +9,8 @@ path, for inspection and figures), :func:`simulate` (a set of runs as
 Randomness: run ``i`` of seed ``s`` uses ``numpy.random.SeedSequence(s).spawn(n)[i]``,
 and from it four independent streams (hazard, world, sensors and controller, observer),
 so a run does not depend on how many runs are generated, nor on their order or
-parallelism.
+parallelism. Injected faults draw from a fifth stream and the optional range ring's noise
+from a sixth, so turning either on leaves the other columns of a run unchanged.
 """
 
 from __future__ import annotations
@@ -36,7 +37,15 @@ from .faults import (
     spawn_person,
 )
 from .observer import ObserverConfig, observe
-from .robot import Odometry, RobotConfig, beam_angles, limit_command, measure_scan
+from .robot import (
+    Odometry,
+    RobotConfig,
+    beam_angles,
+    limit_command,
+    measure_scan,
+    ring_angles,
+    ring_sector_minima,
+)
 from .world import Crowd, World, WorldConfig, clearance, generate_world
 
 __all__ = [
@@ -47,6 +56,7 @@ __all__ = [
     "SimRun",
     "SimSummary",
     "generate_run",
+    "ring_columns",
     "simulate",
     "summarise",
 ]
@@ -63,6 +73,18 @@ COMMAND_COLUMNS: tuple[str, ...] = ("cmd_v", "cmd_omega")
 command, as ROS ``/cmd_vel`` linear x and y), ``cmd_omega`` its commanded turn rate (rad/s),
 both as decided at the sample's control step; 0 once the run has ended.
 """
+
+
+def ring_columns(n_sectors: int) -> tuple[str, ...]:
+    """The range ring's columns ``ring_0 … ring_{n-1}`` (``SimConfig(ring_sectors=n)``).
+
+    ``ring_k`` is the smallest range (metres, ``max_range`` without a return) over the
+    bearings within ``180° / n`` of ``360° · k / n`` in the robot frame: ``ring_0`` ahead,
+    then counter-clockwise, ``ring_{n/2}`` behind
+    (:func:`~introspect.simulate.robot.ring_sector_centres`).
+    """
+    return tuple(f"ring_{k}" for k in range(n_sectors))
+
 
 BEHAVIOURS: tuple[str, ...] = (
     "starting",
@@ -112,6 +134,15 @@ class SimConfig:
         Also log the navigator's velocity commands, :data:`COMMAND_COLUMNS`, after the 16
         raw variables (off by default). They are computed from the same steps and draw no
         random numbers, so the other columns do not change.
+    ring_sectors : int
+        With ``n > 0``, also log an all-round range ring, :func:`ring_columns` ``(n)``, last:
+        the minimum range in each of ``n`` equal sectors over 360° around the robot (a rear
+        laser or a sonar ring besides the front laser). Default 0: no ring. It sees what
+        the laser sees (furniture, walls, people) with the laser's range and noise model,
+        its noise drawn from a random stream of its own, so the other columns do not
+        change; the navigator does not read it, and a laser fault does not touch it.
+    ring_beams : int
+        Beams of the ring, evenly over 360°; a multiple of ``ring_sectors``.
     """
 
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -126,8 +157,22 @@ class SimConfig:
     failure_window: float = 1.0
     faults: FaultConfig = field(default_factory=FaultConfig)
     log_commands: bool = False
+    ring_sectors: int = 0
+    ring_beams: int = 360
 
     def __post_init__(self) -> None:
+        for name in ("ring_sectors", "ring_beams"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ConfigError(f"{name} must be a whole number >= 0; got {value!r}")
+        if self.ring_sectors and (
+            self.ring_beams < self.ring_sectors or self.ring_beams % self.ring_sectors
+        ):
+            raise ConfigError(
+                f"ring_beams must be a positive multiple of ring_sectors; got ring_beams="
+                f"{self.ring_beams}, ring_sectors={self.ring_sectors} (e.g. 360 beams for 12 "
+                "sectors)"
+            )
         for name in ("failure_rate", "natural_failure_rate", "collision_share"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:
@@ -150,7 +195,8 @@ class SimConfig:
     @property
     def columns(self) -> tuple[str, ...]:
         """The raw columns of the runs this configuration makes."""
-        return (*RAW_COLUMNS, *COMMAND_COLUMNS) if self.log_commands else RAW_COLUMNS
+        commands = COMMAND_COLUMNS if self.log_commands else ()
+        return (*RAW_COLUMNS, *commands, *ring_columns(self.ring_sectors))
 
     @property
     def steps_per_sample(self) -> int:
@@ -211,6 +257,12 @@ def _fault_stream(seed_seq: np.random.SeedSequence) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed_seq.entropy, spawn_key=(*keys, 4)))
 
 
+def _ring_stream(seed_seq: np.random.SeedSequence) -> np.random.Generator:
+    """A sixth stream, for the range ring's noise only."""
+    keys = tuple(seed_seq.spawn_key)
+    return np.random.default_rng(np.random.SeedSequence(seed_seq.entropy, spawn_key=(*keys, 5)))
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
@@ -234,6 +286,10 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     person_disc = np.zeros((0, 3))
     crowd = Crowd(world, config.world.people_radius, config.world.walker_speed)
     angles = beam_angles(rcfg)
+    n_ring = config.ring_sectors
+    ring_rng = _ring_stream(seed_seq) if n_ring else None
+    ring_beam_angles = ring_angles(config.ring_beams) if n_ring else np.zeros(0)
+    rings: list[FloatArray] = []
     odometry = Odometry(robot_rng, rcfg)
     controller = Controller(ccfg, rcfg.radius, rcfg.max_speed, rcfg.max_range, robot_rng)
 
@@ -310,6 +366,13 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
             modes.append(mode)
             path.append(pose.copy())
             scans.append(scan)
+            if ring_rng is not None:
+                ring_scan = measure_scan(
+                    ring_rng, rcfg, pose, ring_beam_angles, obstacles, world.segments
+                )
+                rings.append(
+                    ring_sector_minima(ring_scan, ring_beam_angles, n_ring, rcfg.max_range)
+                )
             if outcome is not None:
                 break
         if fault == "runaway" and t >= onset:
@@ -345,6 +408,8 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     raw = np.column_stack([np.array(rows), *(summary[k] for k in SCAN_VARIABLES)])
     if config.log_commands:
         raw = np.column_stack([raw, np.array(commands, dtype=np.float64)])
+    if n_ring:
+        raw = np.column_stack([raw, np.array(rings, dtype=np.float64)])
     truth = np.array(modes, dtype="<U18")
     if outcome in ("collision", "stuck"):
         n_fail = max(1, round(config.failure_window * config.rate_hz))
@@ -411,7 +476,8 @@ def simulate(
     -------
     Trajectories
         Columns :data:`RAW_COLUMNS` (then :data:`COMMAND_COLUMNS` with
-        ``config.log_commands``), label set
+        ``config.log_commands``, then the ring's :func:`ring_columns` with
+        ``config.ring_sectors``), label set
         :data:`~introspect.labels.NAVIGATION_LABELS`, observer labels (``"nomark"``
         where unmarked) and the controller's modes as truth; ids ``run000``, ...
     """
