@@ -43,8 +43,7 @@ import numpy.typing as npt
 
 from ._io import atomic_path
 from .errors import ConfigError, InputError, IntrospectError, ModelError
-from .hmm import _kernels
-from .hmm.em import N_BLOCKS, EMResult, _expected_counts, default_threads, em_loop
+from .hmm.em import EMResult, _expected_counts, default_threads, em_loop, plan_estep
 from .hmm.inference import Histories, impossible_history_error, prepare
 from .hmm.params import HMMParams
 
@@ -724,10 +723,9 @@ def _statistics(
     what: str,
 ) -> PartitionStatistics:
     data = _histories(params, partition, _partition_weights(partition, evidence), validate)
-    bounds = _kernels.block_bounds(data.offsets, N_BLOCKS)
-    use_pool = pool if bounds.shape[0] > 2 else None
+    plan = plan_estep(data.offsets)
     log_probs, trans_counts, obs_counts = _expected_counts(
-        params, data.frameprob, data, bounds, use_pool
+        params, data.frameprob[plan.rows], data.symbols[plan.rows], plan, pool
     )
     impossible, first = None, -1
     if not np.all(np.isfinite(log_probs)):
@@ -756,7 +754,7 @@ def partition_statistics(
 
     This is what a worker runs; its statistics are those of
     :func:`~introspect.hmm.baum_welch`'s E-step restricted to the partition's
-    histories (the same compiled block kernel, the same fixed split into blocks).
+    histories (the same compiled lockstep kernel, the same split into blocks).
 
     Parameters
     ----------
@@ -766,7 +764,7 @@ def partition_statistics(
         Make the weights from the partition's labels; ``None``: use the partition's
         weights array if it has one, else no weights.
     n_threads : int
-        Threads for the block kernel (the statistics do not depend on it).
+        Threads for the E-step blocks (the statistics do not depend on it).
     validate : bool
         Check the histories against the model (off only for data already checked).
 

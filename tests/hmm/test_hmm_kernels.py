@@ -277,3 +277,86 @@ def test_block_bounds_split_by_length_not_threads() -> None:
     steps = np.diff(offsets[bounds])
     assert steps.max() <= 83 / 4 + 40  # a block is at most its share plus one history
     assert k.block_bounds(offsets[:2], 16).tolist() == [0, 1]
+
+
+# --------------------------------------------------------------------------- lockstep E-step
+
+
+@settings(max_examples=40, deadline=None)
+@given(lengths=st.lists(st.integers(1, 12), min_size=1, max_size=9), data=st.data())
+def test_lockstep_layout_visits_every_step_of_running_histories_in_order(
+    lengths: list[int], data: st.DataObject
+) -> None:
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    first = data.draw(st.integers(0, len(lengths) - 1))
+    stop = data.draw(st.integers(first + 1, len(lengths)))
+    rows, active, history = k.lockstep_layout(offsets, first, stop)
+    ranked = sorted(range(first, stop), key=lambda h: -lengths[h])  # stable: ties in order
+    expected_rows, expected_history, expected_active = [], [], []
+    for t in range(max(lengths[first:stop])):
+        running = [h for h in ranked if lengths[h] > t]
+        expected_active.append(len(running))
+        expected_rows += [int(offsets[h]) + t for h in running]
+        expected_history += running
+    assert rows.tolist() == expected_rows
+    assert history.tolist() == expected_history
+    assert active.tolist() == expected_active
+
+
+def _lockstep_statistics(startprob, transmat, frameprob, symbols, offsets, n_symbols):
+    rows, active, history = k.lockstep_layout(offsets, 0, offsets.shape[0] - 1)
+    n = transmat.shape[0]
+    log_probs = np.full(offsets.shape[0] - 1, np.nan)
+    trans_t, obs_t = np.zeros((n, n)), np.zeros((n_symbols, n))
+    work = np.empty((rows.size, n)), np.empty(rows.size), np.empty((rows.size, n))
+    k.estep_lockstep(
+        startprob, transmat, np.ascontiguousarray(transmat.T), frameprob[rows], symbols[rows],
+        active, history, work[0], work[1], work[2], log_probs, trans_t, obs_t,
+    )  # fmt: skip
+    return log_probs, transmat * trans_t.T, obs_t.T
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_lockstep_estep_equals_the_per_history_statistics(seed: int) -> None:
+    """Histories of unequal lengths (1 included) run together give each one's own sums."""
+    rng = np.random.default_rng(seed)
+    n_states, n_symbols = int(rng.integers(2, 7)), 3
+    lengths = rng.integers(1, 15, size=int(rng.integers(1, 8)))
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    startprob, transmat, frameprob = _tiny_problem(seed, n_states, int(offsets[-1]))
+    symbols = rng.integers(0, n_symbols, size=int(offsets[-1])).astype(np.int64)
+    log_probs, trans, obs = _lockstep_statistics(
+        startprob, transmat, frameprob, symbols, offsets, n_symbols
+    )
+    expected_trans, expected_obs = np.zeros((n_states, n_states)), np.zeros((n_states, n_symbols))
+    for h in range(lengths.size):
+        lo, hi = offsets[h], offsets[h + 1]
+        lp, tr, ob, _ = k.sufficient_statistics(
+            startprob, transmat, frameprob[lo:hi], symbols[lo:hi], n_symbols
+        )
+        assert log_probs[h] == pytest.approx(lp, rel=1e-12, abs=1e-12)
+        if np.isfinite(lp):
+            expected_trans += tr
+            expected_obs += ob
+    np.testing.assert_allclose(trans, expected_trans, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(obs, expected_obs, rtol=1e-12, atol=1e-15)
+
+
+def test_lockstep_impossible_history_adds_nothing_and_spares_the_others() -> None:
+    startprob, transmat, frameprob = _tiny_problem(3, 3, 17, zero_frac=0.0)
+    symbols = (np.arange(17) % 3).astype(np.int64)
+    offsets = np.array([0, 6, 13, 17], dtype=np.int64)
+    clean = _lockstep_statistics(startprob, transmat, frameprob, symbols, offsets, 3)
+    broken = frameprob.copy()
+    broken[9] = 0.0  # step 3 of history 1 explained by no state
+    log_probs, trans, obs = _lockstep_statistics(startprob, transmat, broken, symbols, offsets, 3)
+    assert log_probs[1] == -np.inf
+    assert np.all(np.isfinite(trans))
+    assert np.all(np.isfinite(obs))
+    np.testing.assert_array_equal(log_probs[[0, 2]], clean[0][[0, 2]])
+    alone = [
+        k.sufficient_statistics(startprob, transmat, frameprob[lo:hi], symbols[lo:hi], 3)
+        for lo, hi in ((0, 6), (13, 17))
+    ]
+    np.testing.assert_allclose(trans, alone[0][1] + alone[1][1], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(obs, alone[0][2] + alone[1][2], rtol=1e-12, atol=1e-15)

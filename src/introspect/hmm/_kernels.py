@@ -54,10 +54,11 @@ __all__ = [
     "UNDERFLOW_GUARD",
     "backward",
     "block_bounds",
-    "estep_block",
+    "estep_lockstep",
     "filter_start",
     "filter_step",
     "forward",
+    "lockstep_layout",
     "log_likelihoods",
     "posteriors",
     "sufficient_statistics",
@@ -593,64 +594,150 @@ def block_bounds(offsets: IntArray, n_blocks: int) -> IntArray:
     return np.concatenate([[0], firsts, [n_hist]]).astype(np.int64)
 
 
+def lockstep_layout(
+    offsets: IntArray, first: int, stop: int
+) -> tuple[IntArray, IntArray, IntArray]:
+    """The time-major order in which :func:`estep_lockstep` visits histories ``first .. stop-1``.
+
+    Histories are ranked by decreasing length (ties in their order), so the ones still
+    running at step ``t`` are always the first ``active[t]``. Row ``r`` of the layout is
+    step ``t`` of the history of rank ``i`` at ``r = Σ_{u<t} active[u] + i``.
+
+    Parameters
+    ----------
+    offsets : int array of shape (K + 1,)
+        History ``k`` is rows ``[offsets[k], offsets[k + 1])``; lengths at least 1.
+    first, stop : int
+        The histories to lay out.
+
+    Returns
+    -------
+    rows : int array of shape (R,)
+        ``rows[r]`` is the row of the original (history-major) layout that goes to ``r``;
+        ``R`` is the histories' total length.
+    active : int array of shape (L,)
+        Histories still running at each step; ``L`` is the longest length. Non-increasing.
+    history : int array of shape (R,)
+        The history (an index in ``[first, stop)``) of each row.
+    """
+    lengths = np.diff(offsets[first : stop + 1]).astype(np.int64)
+    order = np.argsort(-lengths, kind="stable")
+    ranked = lengths[order]
+    active = np.searchsorted(-ranked, -np.arange(ranked[0]), side="left").astype(np.int64)
+    starts = np.concatenate(([0], np.cumsum(active)))
+    rank = np.repeat(np.arange(order.size), ranked)
+    step = np.arange(rank.size) - np.repeat(np.cumsum(ranked) - ranked, ranked)
+    rows = np.empty(rank.size, dtype=np.int64)
+    history = np.empty(rank.size, dtype=np.int64)
+    at = starts[step] + rank
+    rows[at] = offsets[first + order[rank]] + step
+    history[at] = first + order[rank]
+    return rows, active, history
+
+
 @_jit_nogil
-def estep_block(
+def estep_lockstep(
     startprob: FloatArray,
     transmat: FloatArray,
+    transmat_t: FloatArray,
     frameprob: FloatArray,
     symbols: IntArray,
-    offsets: IntArray,
-    first: int,
-    stop: int,
+    active: IntArray,
+    history: IntArray,
+    alpha: FloatArray,
+    scaling: FloatArray,
+    g_lattice: FloatArray,
     log_probs: FloatArray,
     trans_t_acc: FloatArray,
     obs_t_acc: FloatArray,
 ) -> None:
-    """Add the E-step statistics of histories ``first .. stop-1`` to the accumulators.
+    """Add the E-step statistics of a block of histories, run in lockstep, to the accumulators.
 
-    Runs without the GIL, so blocks of histories can run on several Python threads at
-    once; give each block its own accumulators and add them in block order afterwards
-    to get the same sums, bit for bit, whatever the number of threads.
+    The histories advance together, one step at a time, in the layout of
+    :func:`lockstep_layout`: each step of the forward and the backward pass is one
+    matrix product ``(active × N) @ (N × N)`` over every history still running, and
+    the transition statistics are one product ``(N × R) @ (R × N)`` at the end. The
+    products go to BLAS, which multiplies a block of vectors by a matrix several times
+    faster than the same vectors one at a time (measured in docs/hmm.md); the
+    recursions, the scaling and the underflow guard are those of the per-history
+    kernels, and the statistics agree with them to rounding. Runs without the GIL.
 
     Parameters
     ----------
     startprob : array of shape (N,)
-    transmat : array of shape (N, N)
-    frameprob : array of shape (sum(lengths), N)
-        All histories concatenated.
-    symbols : int array of shape (sum(lengths),)
-    offsets : int array of shape (K + 1,)
-        History ``k`` is rows ``[offsets[k], offsets[k + 1])``; lengths at least 1.
-    first, stop : int
-        The histories of this block.
+    transmat, transmat_t : arrays of shape (N, N)
+        ``A`` and a C-contiguous copy of ``Aᵀ``.
+    frameprob : array of shape (R, N)
+        The block's frame likelihoods, rows in the layout's order.
+    symbols : int array of shape (R,)
+        The evidence item of each row.
+    active, history : int arrays
+        From :func:`lockstep_layout`.
+    alpha, g_lattice : arrays of shape (R, N); scaling : array of shape (R,)
+        Work space (overwritten).
     log_probs : array of shape (K,)
-        Output: ``log P(h_k)`` for the block's histories (``-inf`` if impossible; an
+        Output: ``log P(h_k)`` of the block's histories (``-inf`` if impossible; an
         impossible history adds no statistics).
     trans_t_acc : array of shape (N, N)
-        Accumulator of the expected transition counts, *transposed* and not yet
-        multiplied by ``A``: entry ``[j, i]`` gets ``Σ_t α̂_t(i) f_{t+1}(j) β̂_{t+1}(j)``.
+        Accumulator of the expected transition counts, transposed and not yet
+        multiplied by ``A``: ``[j, i]`` gets ``Σ_t α̂_t(i) f_{t+1}(j) β̂_{t+1}(j)``.
         Turn it into ``Σ_t ξ_t(i, j)`` with ``transmat * trans_t_acc.T``.
     obs_t_acc : array of shape (n_symbols, N)
         Accumulator of the expected emission counts, transposed: ``[k, s]`` gets
         ``Σ_{t: e_t = k} γ_t(s)``.
     """
     n_states = transmat.shape[0]
-    transmat_t = np.ascontiguousarray(transmat.T)
-    longest = 0
-    for k in range(first, stop):
-        longest = max(longest, offsets[k + 1] - offsets[k])
-    alpha = np.empty((longest, n_states))
-    scaling = np.empty(longest)
-    g_lattice = np.empty((longest, n_states))
-    dummy = np.zeros((1, n_states))
-    for k in range(first, stop):
-        lo = offsets[k]
-        hi = offsets[k + 1]
-        log_probs[k] = _accumulate_into(
-            startprob, transmat, transmat_t, frameprob[lo:hi], symbols[lo:hi],
-            alpha[: hi - lo], scaling[: hi - lo], g_lattice[: hi - lo], trans_t_acc,
-            obs_t_acc, dummy, False,
-        )  # fmt: skip
+    n_steps = active.shape[0]
+    starts = np.empty(n_steps + 1, dtype=np.int64)
+    starts[0] = 0
+    for t in range(n_steps):
+        starts[t + 1] = starts[t] + active[t]
+    for i in range(active[0]):
+        log_probs[history[i]] = 0.0
+    # forward: α̂_t = normalise((α̂_{t-1} A) ∘ f_t), every running history at once
+    for t in range(n_steps):
+        lo = starts[t]
+        m = active[t]
+        if t > 0:
+            prev = starts[t - 1]
+            np.dot(alpha[prev : prev + m], transmat, alpha[lo : lo + m])
+        for i in range(m):
+            r = lo + i
+            predicted = startprob if t == 0 else alpha[r]
+            norm = _condition_into(predicted, frameprob[r], alpha[r])
+            if norm == 0.0:  # impossible: c = 0 makes β̂, hence γ and ξ, zero
+                scaling[r] = 0.0
+                log_probs[history[r]] = -np.inf
+            else:
+                scaling[r] = 1.0 / norm
+                log_probs[history[r]] += np.log(norm)
+    # backward: β̂ of the running histories; a history's last step has β̂ = c, γ = α̂
+    beta = np.empty((active[0], n_states))
+    ag = np.empty((active[0], n_states))
+    for t in range(n_steps - 1, -1, -1):
+        lo = starts[t]
+        m = active[t + 1] if t + 1 < n_steps else 0
+        if m > 0:
+            nxt = starts[t + 1]
+            for i in range(m):  # g_{t+1} = f_{t+1} ∘ β̂_{t+1}, stored beside α̂_t
+                for j in range(n_states):
+                    v = frameprob[nxt + i, j] * beta[i, j]
+                    g_lattice[lo + i, j] = v if v >= UNDERFLOW_GUARD else 0.0
+            np.dot(g_lattice[lo : lo + m], transmat_t, ag[:m])
+        for i in range(active[t]):
+            r = lo + i
+            c = scaling[r]
+            row = obs_t_acc[symbols[r]]
+            if i < m:
+                for s in range(n_states):
+                    row[s] += alpha[r, s] * ag[i, s]
+                    beta[i, s] = ag[i, s] * c
+            else:
+                for s in range(n_states):
+                    row[s] += alpha[r, s]
+                    beta[i, s] = c
+                    g_lattice[r, s] = 0.0
+    trans_t_acc += np.dot(g_lattice.T, alpha)
 
 
 @_jit

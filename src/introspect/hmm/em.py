@@ -6,10 +6,12 @@ see design §6 and :mod:`introspect.hmm._kernels`), π fixed, structural zeros k
 Optional label-evidence weights (κ, design §6) multiply the emission likelihoods, so
 the posteriors, and hence the M-step, see the observer's labels.
 
-The E-step runs blocks of histories on several threads (the compiled block kernel
-releases the GIL). The split into blocks depends only on the lengths, and the blocks'
-sums are added in block order, so the result is the same bit for bit whatever the
-number of threads.
+The E-step runs the histories in lockstep (:func:`~introspect.hmm._kernels.estep_lockstep`:
+one BLAS product per step for every history still running), in blocks that run on
+several threads (the compiled kernel releases the GIL; BLAS itself is held to one thread
+meanwhile). The split into blocks depends only on the lengths, and the blocks' sums are
+added in block order, so the result is the same bit for bit whatever the number of
+threads.
 """
 
 from __future__ import annotations
@@ -22,26 +24,91 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
+from threadpoolctl import threadpool_limits
 
 from ..errors import ConfigError, ConvergenceWarning
 from . import _kernels
-from .inference import Histories, impossible_history_error, prepare
+from .inference import impossible_history_error, prepare
 from .params import HMMParams
 
-__all__ = ["N_BLOCKS", "EMResult", "baum_welch", "default_threads", "em_loop"]
+__all__ = ["EMResult", "EStepPlan", "baum_welch", "default_threads", "em_loop", "plan_estep"]
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 
-N_BLOCKS = 16
-"""Blocks of histories the E-step splits the work into (fixed: results never depend on threads)."""
+MAX_BLOCKS = 16
+"""At most this many blocks of histories, the E-step's unit of work for threads."""
+
+BLOCK_HISTORIES = 16
+"""Histories per block at least: fewer would waste the lockstep's matrix products."""
 
 
 def default_threads() -> int:
-    """The number of CPUs this process may run on."""
+    """The CPUs this process may run on, or ``OMP_NUM_THREADS`` when that is set and smaller.
+
+    joblib sets ``OMP_NUM_THREADS`` in its worker processes to their share of the CPUs,
+    so an evaluation running one fit per core does not start a thread per core in each.
+    """
     try:
-        return len(os.sched_getaffinity(0))
+        cpus = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
+        cpus = os.cpu_count() or 1
+    try:
+        limit = int(os.environ.get("OMP_NUM_THREADS", ""))
+    except ValueError:
+        return cpus
+    return max(1, min(cpus, limit))
+
+
+@dataclass(frozen=True, eq=False)
+class _Block:
+    """One block's lockstep layout (:func:`~introspect.hmm._kernels.lockstep_layout`)."""
+
+    lo: int  # the block's rows in the plan's order are [lo, hi)
+    hi: int
+    active: IntArray
+    history: IntArray
+
+
+@dataclass(frozen=True, eq=False)
+class EStepPlan:
+    """How the E-step walks a set of histories: blocks, and the order of their rows.
+
+    Attributes
+    ----------
+    rows : int array of shape (T,)
+        Row ``r`` of the E-step's frame likelihoods is row ``rows[r]`` of the histories
+        as given (blocks one after the other, each in lockstep order).
+    blocks : tuple of _Block
+    n_histories : int
+    """
+
+    rows: IntArray
+    blocks: tuple[_Block, ...]
+    n_histories: int
+
+
+def plan_estep(offsets: IntArray) -> EStepPlan:
+    """The E-step's blocks and row order for histories ``[offsets[k], offsets[k + 1])``.
+
+    The number of blocks depends only on the number of histories (at least
+    :data:`BLOCK_HISTORIES` in each, at most :data:`MAX_BLOCKS`), and the split only on
+    their lengths, never on the number of threads.
+    """
+    n_histories = offsets.shape[0] - 1
+    n_blocks = max(1, min(MAX_BLOCKS, n_histories // BLOCK_HISTORIES))
+    bounds = _kernels.block_bounds(offsets, n_blocks)
+    rows: list[IntArray] = []
+    blocks: list[_Block] = []
+    lo = 0
+    for b in range(bounds.shape[0] - 1):
+        block_rows, active, history = _kernels.lockstep_layout(
+            offsets, int(bounds[b]), int(bounds[b + 1])
+        )
+        rows.append(block_rows)
+        blocks.append(_Block(lo, lo + block_rows.shape[0], active, history))
+        lo += block_rows.shape[0]
+    return EStepPlan(np.concatenate(rows), tuple(blocks), n_histories)
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,48 +139,57 @@ class EMResult:
     empty_states: tuple[int, ...]
 
 
+def estep_workspace(frameprob: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Work space of :func:`_expected_counts` for frame likelihoods shaped like ``frameprob``."""
+    return np.empty_like(frameprob), np.empty_like(frameprob), np.empty(frameprob.shape[0])
+
+
 def _expected_counts(
     params: HMMParams,
     frameprob: FloatArray,
-    data: Histories,
-    bounds: npt.NDArray[np.int64],
+    symbols: IntArray,
+    plan: EStepPlan,
     pool: ThreadPoolExecutor | None,
+    work: tuple[FloatArray, FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """E-step over all histories: per-history log P, ``Σ ξ`` (N, N), emission counts (N, M).
 
-    Each block of histories accumulates into its own buffers (on the pool's threads if
-    given); the blocks are then added in block order.
+    ``frameprob`` and ``symbols`` are in the plan's row order; ``work`` is the kernel's
+    work space (α̂ and g lattices shaped like ``frameprob``, the scaling factors), made
+    here if not given: EM passes the same one every iteration, as fresh (T, N) arrays
+    each time cost page faults worth a third of an E-step. Each block accumulates
+    into its own buffers (on the pool's threads if given); the blocks are then added in
+    block order. BLAS runs on one thread meanwhile: the blocks are the parallelism, and
+    the sums must not depend on how BLAS splits its work.
     """
-    n_blocks = bounds.shape[0] - 1
+    n_blocks = len(plan.blocks)
     n_states, n_symbols = params.n_states, params.n_symbols
-    log_probs = np.empty(data.n_histories)
+    log_probs = np.empty(plan.n_histories)
     trans_blocks = np.zeros((n_blocks, n_states, n_states))
     obs_blocks = np.zeros((n_blocks, n_symbols, n_states))
+    transmat_t = np.ascontiguousarray(params.transmat.T)
+    alpha, g_lattice, scaling = work if work is not None else estep_workspace(frameprob)
 
-    def run(block: int) -> None:
-        _kernels.estep_block(
-            params.startprob,
-            params.transmat,
-            frameprob,
-            data.symbols,
-            data.offsets,
-            int(bounds[block]),
-            int(bounds[block + 1]),
-            log_probs,
-            trans_blocks[block],
-            obs_blocks[block],
-        )
+    def run(b: int) -> None:
+        block = plan.blocks[b]
+        rows = slice(block.lo, block.hi)
+        _kernels.estep_lockstep(
+            params.startprob, params.transmat, transmat_t, frameprob[rows], symbols[rows],
+            block.active, block.history, alpha[rows], scaling[rows], g_lattice[rows],
+            log_probs, trans_blocks[b], obs_blocks[b],
+        )  # fmt: skip
 
-    if pool is None:
-        for block in range(n_blocks):
-            run(block)
-    else:
-        list(pool.map(run, range(n_blocks)))
+    with threadpool_limits(1, user_api="blas"):
+        if pool is None or n_blocks == 1:
+            for b in range(n_blocks):
+                run(b)
+        else:
+            list(pool.map(run, range(n_blocks)))
     trans_t = trans_blocks[0]
     obs_t = obs_blocks[0]
-    for block in range(1, n_blocks):  # fixed order: bit-identical for any thread count
-        trans_t += trans_blocks[block]
-        obs_t += obs_blocks[block]
+    for b in range(1, n_blocks):  # fixed order: bit-identical for any thread count
+        trans_t += trans_blocks[b]
+        obs_t += obs_blocks[b]
     return log_probs, params.transmat * trans_t.T, np.ascontiguousarray(obs_t.T)
 
 
@@ -236,37 +312,32 @@ def baum_welch(
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise ConfigError(f"n_threads must be an integer >= 1 or None; got {n_threads!r}")
     data = prepare(params, X, lengths, weights)
-    bounds = _kernels.block_bounds(data.offsets, N_BLOCKS)
-    weight_array = None if weights is None else np.asarray(weights, dtype=np.float64)
-    buffer: FloatArray | None = None
+    plan = plan_estep(data.offsets)
+    symbols = data.symbols[plan.rows]
+    weight_array = None if weights is None else np.asarray(weights, dtype=np.float64)[plan.rows]
+    frameprob = data.frameprob[plan.rows]
+    work = estep_workspace(frameprob)
 
     def estep(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
-        nonlocal buffer
-        if iteration == 1:
-            frameprob = data.frameprob
-        else:  # the same product as frame_probabilities, without re-checking the weights
-            # into one buffer for all iterations: a fresh (T, N) array each time cost
-            # as much in page faults as a third of the E-step on 10x the default set
-            if buffer is None:
-                buffer = np.empty_like(data.frameprob)
-            frameprob = np.take(
-                current.emissionprob.T, data.symbols, axis=0, out=buffer, mode="clip"
-            )
+        if iteration > 1:  # the product of frame_probabilities, in place, in the plan's order
+            np.take(current.emissionprob.T, symbols, axis=0, out=frameprob, mode="clip")
             if weight_array is not None:
                 np.multiply(frameprob, weight_array, out=frameprob)
         log_probs, trans_counts, obs_counts = _expected_counts(
-            current, frameprob, data, bounds, pool
+            current, frameprob, symbols, plan, pool, work
         )
         if not np.all(np.isfinite(log_probs)):
+            given_order = np.empty_like(frameprob)
+            given_order[plan.rows] = frameprob
             raise impossible_history_error(
                 current,
-                replace(data, frameprob=frameprob),
+                replace(data, frameprob=given_order),
                 log_probs,
                 f"Baum-Welch iteration {iteration}",
             )
         return float(np.sum(log_probs)), trans_counts, obs_counts
 
-    pool = ThreadPoolExecutor(threads) if threads > 1 and bounds.shape[0] > 2 else None
+    pool = ThreadPoolExecutor(threads) if threads > 1 and len(plan.blocks) > 1 else None
     try:
         return em_loop(params, estep, int(max_iter), float(tol), progress, stacklevel=3)
     finally:
