@@ -68,17 +68,22 @@ from .trajectories import Trajectories, Trajectory
 
 __all__ = [
     "HAZARD_AGGREGATIONS",
+    "RING_AGGREGATIONS",
     "FailureHazard",
     "HazardField",
     "HazardSpec",
     "HazardTracker",
+    "LabelCount",
     "StallTimer",
     "failure_targets",
     "hinge_basis",
+    "label_entries",
     "label_timers",
     "load_hazard",
     "model_digest",
     "navigation_hazard_spec",
+    "ring_excess",
+    "ring_field",
     "save_hazard",
     "stall_timer",
 ]
@@ -158,6 +163,135 @@ def _closing_excess(r: FloatArray, travelled: FloatArray) -> FloatArray:
         return np.zeros(r.shape[0])
     fall = r[:, :-1] - r[:, 1:] - travelled[:, 1:]
     return np.asarray(fall.min(axis=-1), dtype=np.float64)
+
+
+def ring_excess(
+    x: FloatArray,
+    y: FloatArray,
+    theta: FloatArray,
+    rings: FloatArray,
+    bearings: FloatArray,
+    jump: float = math.inf,
+) -> FloatArray:
+    """Each sector's fall of range per step beyond what the robot's own motion explains.
+
+    For a still obstacle at bearing ``φ`` in the robot frame, the range falls in one step
+    by the robot's displacement projected on that bearing, ``dx cos(θ + φ) + dy sin(θ +
+    φ)`` (a turn on the spot changes no range to a point); anything beyond it is the
+    obstacle moving at the robot.
+
+    Parameters
+    ----------
+    x, y, theta : arrays of shape (R, w)
+        The robot's position and heading (radians) over ``w`` samples of ``R`` windows,
+        in one fixed frame (e.g. odometry).
+    rings : array of shape (R, n, w)
+        The range of each of ``n`` sectors (e.g. the sector minima of a range ring).
+    bearings : array of shape (n,)
+        Each sector's bearing in the robot frame (radians, 0 ahead, to the left positive).
+    jump : float
+        An excess above this is a sector's minimum switching from one obstacle to
+        another (nothing walks that fast), not motion: it counts as 0.
+
+    Returns
+    -------
+    array of shape (R, n, w - 1)
+        ``r[k, i-1] - r[k, i] - (x_i - x_{i-1}) cos(θ̄ + φ_k) - (y_i - y_{i-1}) sin(θ̄ +
+        φ_k)``, with ``θ̄`` the step's mean heading; units of the range per sample.
+    """
+    dx = (x[:, 1:] - x[:, :-1])[:, None, :]
+    dy = (y[:, 1:] - y[:, :-1])[:, None, :]
+    turn = (theta[:, 1:] - theta[:, :-1] + math.pi) % (2.0 * math.pi) - math.pi
+    heading = (theta[:, :-1] + 0.5 * turn)[:, None, :] + bearings[None, :, None]
+    fall = rings[:, :, :-1] - rings[:, :, 1:]
+    excess = fall - dx * np.cos(heading) - dy * np.sin(heading)
+    return np.asarray(np.where(excess > jump, 0.0, excess), dtype=np.float64)
+
+
+def _ring_nearest(excess: FloatArray, rings: FloatArray) -> FloatArray:
+    return np.asarray(rings[:, :, -1].min(axis=1), dtype=np.float64)
+
+
+def _ring_closing(excess: FloatArray, rings: FloatArray) -> FloatArray:
+    return np.asarray(excess.min(axis=2).max(axis=1), dtype=np.float64)
+
+
+def _ring_closing_median(excess: FloatArray, rings: FloatArray) -> FloatArray:
+    return np.asarray(np.median(excess, axis=2).max(axis=1), dtype=np.float64)
+
+
+def _ring_closing_any(excess: FloatArray, rings: FloatArray) -> FloatArray:
+    return np.asarray(excess.max(axis=1).min(axis=1), dtype=np.float64)
+
+
+def _ring_contact(excess: FloatArray, rings: FloatArray) -> FloatArray:
+    held = np.maximum(np.median(excess, axis=2), 0.0)
+    return np.asarray((held / np.maximum(rings[:, :, -1], RANGE_FLOOR)).max(axis=1))
+
+
+RING_AGGREGATIONS: dict[str, Callable[[FloatArray, FloatArray], FloatArray]] = {
+    "ring_closing": _ring_closing,
+    "ring_closing_median": _ring_closing_median,
+    "ring_closing_any": _ring_closing_any,
+    "ring_contact": _ring_contact,
+    "ring_nearest": _ring_nearest,
+}
+"""Aggregation name → function for fields over a ring of range sectors.
+
+A ring field's columns are the robot's ``x``, ``y``, heading, then one range column per
+sector; its :attr:`HazardField.bearings` are the sectors' bearings in the robot frame and
+:attr:`HazardField.jump` the largest excess that counts as motion. Each function takes
+the per-step excess ``e`` of :func:`ring_excess`, shape ``(R, n, w - 1)`` (the fall of
+sector k's range beyond the robot's own motion, units of the range per sample), and the
+ranges ``(R, n, w)``, and returns ``(R,)``; :func:`ring_field` gives 0 for a window of
+one sample:
+
+``ring_closing``
+    ``max_k min_i e[k, i]``: some sector closing in faster than the motion explains at
+    every step of the window (a person walking at the robot, held);
+``ring_closing_median``
+    ``max_k median_i e[k, i]``: the same, robust to a step or two of jumps;
+``ring_closing_any``
+    ``min_i max_k e[k, i]``: at every step some sector closes in (the obstacle may move
+    from sector to sector as the robot turns);
+``ring_contact``
+    ``max_k max(median_i e[k, i], 0) / max(r[k, -1], RANGE_FLOOR)``: the inverse of the
+    time to contact (in samples) at the held excess;
+``ring_nearest``
+    ``min_k r[k, -1]``: the nearest range all round at the window's last sample.
+"""
+
+
+def ring_field(
+    agg: str,
+    x: FloatArray,
+    y: FloatArray,
+    theta: FloatArray,
+    rings: FloatArray,
+    bearings: FloatArray,
+    jump: float = math.inf,
+) -> FloatArray:
+    """A ring aggregation of :data:`RING_AGGREGATIONS` on ``R`` windows.
+
+    Parameters
+    ----------
+    agg : str
+    x, y, theta : arrays of shape (R, w)
+    rings : array of shape (R, n, w)
+    bearings : array of shape (n,)
+    jump : float
+        As in :func:`ring_excess`.
+
+    Returns
+    -------
+    array of shape (R,)
+    """
+    if agg == "ring_nearest":
+        return _ring_nearest(np.zeros((rings.shape[0], rings.shape[1], 0)), rings)
+    if rings.shape[-1] < 2:
+        return np.zeros(rings.shape[0])
+    excess = ring_excess(x, y, theta, rings, bearings, jump)
+    return RING_AGGREGATIONS[agg](excess, rings)
 
 
 def _lift(func: Callable[[FloatArray, FloatArray | None], FloatArray], arity: int) -> Any:
@@ -267,6 +401,33 @@ def label_timers(labels: IntArray, times: FloatArray, n_labels: int, start: floa
     return out
 
 
+def label_entries(labels: IntArray, label: int, hold: int) -> IntArray:
+    """How many times ``label`` has been entered so far, an entry counted after ``hold`` steps.
+
+    Parameters
+    ----------
+    labels : int array of shape (T,)
+        The current label at each step.
+    label : int
+    hold : int
+        An entry counts at the step where ``label`` has been the current one for ``hold``
+        steps in a row.
+
+    Returns
+    -------
+    int array of shape (T,)
+        The number of entries up to and including each step.
+    """
+    out = np.empty(labels.shape[0], dtype=np.int64)
+    run = count = 0
+    for i in range(labels.shape[0]):
+        run = run + 1 if labels[i] == label else 0
+        if run == hold:
+            count += 1
+        out[i] = count
+    return out
+
+
 def hinge_basis(x: FloatArray, knots: Sequence[float]) -> FloatArray:
     """``x`` and ``max(x - k, 0)`` for each knot ``k``: a piecewise-linear basis.
 
@@ -330,21 +491,90 @@ class HazardField:
 
     At the start of a run, before ``window`` samples have arrived, the window is padded
     with copies of the run's first sample.
+
+    ``agg`` is a name of :data:`HAZARD_AGGREGATIONS`, or of :data:`RING_AGGREGATIONS`: then
+    ``columns`` are ``x``, ``y``, heading and one range column per sector, ``bearings``
+    the sectors' bearings in the robot frame (radians, one per sector) and ``jump`` the
+    largest per-sample excess that counts as motion (:func:`ring_excess`). Other fields
+    take no bearings.
     """
 
     name: str
     agg: str
     columns: tuple[str, ...]
     window: int = 1
+    bearings: tuple[float, ...] = ()
+    jump: float = math.inf
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "columns", tuple(self.columns))
-        check_aggregation("hazard field", self.name, self.agg, self.columns, HAZARD_AGGREGATIONS)
+        object.__setattr__(self, "bearings", tuple(float(b) for b in self.bearings))
         if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
             raise ConfigError(
                 f"hazard field {self.name!r}: window must be a whole number of samples >= 1; "
                 f"got {self.window!r}"
             )
+        if self.agg not in RING_AGGREGATIONS:
+            check_aggregation(
+                "hazard field", self.name, self.agg, self.columns, HAZARD_AGGREGATIONS
+            )
+            if self.bearings or self.jump != math.inf:
+                raise ConfigError(
+                    f"hazard field {self.name!r}: bearings and jump belong to ring "
+                    f"aggregations {sorted(RING_AGGREGATIONS)}, not {self.agg!r}"
+                )
+            return
+        n = len(self.columns) - 3
+        if n < 1 or len(self.bearings) != n:
+            raise ConfigError(
+                f"hazard field {self.name!r}: ring aggregation {self.agg!r} takes x, y, "
+                "heading and one range column per sector, with one bearing per sector; got "
+                f"columns {list(self.columns)} and {len(self.bearings)} bearings"
+            )
+        if not all(math.isfinite(b) for b in self.bearings):
+            raise ConfigError(f"hazard field {self.name!r}: bearings must be finite radians")
+        if not (isinstance(self.jump, int | float) and self.jump > 0):
+            raise ConfigError(
+                f"hazard field {self.name!r}: jump must be a positive number (or inf); "
+                f"got {self.jump!r}"
+            )
+
+    def function(self) -> Callable[..., FloatArray]:
+        """The field as a function of its columns' windows, each ``(R, w)``, to ``(R,)``."""
+        if self.agg not in RING_AGGREGATIONS:
+            return HAZARD_AGGREGATIONS[self.agg][1]
+        agg, bearings, jump = self.agg, np.asarray(self.bearings), float(self.jump)
+
+        def ring(x: FloatArray, y: FloatArray, theta: FloatArray, *sectors: FloatArray) -> Any:
+            return ring_field(agg, x, y, theta, np.stack(sectors, axis=1), bearings, jump)
+
+        return ring
+
+    def to_mapping(self) -> dict[str, Any]:
+        """JSON-ready form (``bearings`` and ``jump`` only for a ring field; ``inf`` as None)."""
+        out: dict[str, Any] = {
+            "name": self.name,
+            "agg": self.agg,
+            "columns": list(self.columns),
+            "window": self.window,
+        }
+        if self.agg in RING_AGGREGATIONS:
+            out["bearings"] = list(self.bearings)
+            out["jump"] = None if math.isinf(self.jump) else self.jump
+        return out
+
+    @classmethod
+    def from_mapping(cls, table: Mapping[str, Any]) -> HazardField:
+        """Build from :meth:`to_mapping`'s output."""
+        jump = table.get("jump")
+        return cls(
+            str(table["name"]),
+            str(table["agg"]),
+            tuple(table["columns"]),
+            table["window"],
+            tuple(table.get("bearings", ())),
+            math.inf if jump is None else float(jump),
+        )
 
 
 @dataclass(frozen=True)
@@ -383,18 +613,71 @@ class StallTimer:
 
 
 @dataclass(frozen=True)
-class HazardSpec:
-    """The hazard's task-specific inputs: raw-signal fields and stall timers.
+class LabelCount:
+    """How many times the belief has entered ``label`` since the run started.
 
+    An entry counts once the belief's most probable state has been interpreted as
+    ``label`` for ``hold`` windows in a row (a flicker shorter than that is not an
+    entry). The features are the count and, for each ``k`` in ``at_least``, the
+    indicator ``count >= k`` (e.g. a navigator that gives up at its fourth dead end).
+    """
+
+    label: str
+    hold: int = 1
+    at_least: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "at_least", tuple(self.at_least))
+        if not (isinstance(self.label, str) and self.label):
+            raise ConfigError(f"label count: label must be a label name; got {self.label!r}")
+        if isinstance(self.hold, bool) or not isinstance(self.hold, int) or self.hold < 1:
+            raise ConfigError(
+                f"label count {self.label!r}: hold must be a whole number of windows >= 1; "
+                f"got {self.hold!r}"
+            )
+        ks = list(self.at_least)
+        if any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in ks) or ks != sorted(
+            set(ks)
+        ):
+            raise ConfigError(
+                f"label count {self.label!r}: at_least must be increasing whole numbers >= 1; "
+                f"got {self.at_least!r}"
+            )
+
+    @property
+    def key(self) -> str:
+        """The count's name in the hazard's feature names."""
+        return f"{self.label},hold={self.hold}"
+
+
+@dataclass(frozen=True)
+class HazardSpec:
+    """The hazard's task-specific inputs: raw-signal fields, stall timers, label counts.
+
+    ``deadlines`` are extra hinge knots (seconds) on the time since the run started,
+    beyond the estimator's ``timer_knots`` (a task whose runs end at a fixed timeout).
     The empty spec (the default) uses only what the monitor has from the model.
     """
 
     fields: tuple[HazardField, ...] = ()
     stall: tuple[StallTimer, ...] = ()
+    counts: tuple[LabelCount, ...] = ()
+    deadlines: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "fields", tuple(self.fields))
         object.__setattr__(self, "stall", tuple(self.stall))
+        object.__setattr__(self, "counts", tuple(self.counts))
+        object.__setattr__(self, "deadlines", tuple(float(d) for d in self.deadlines))
+        d = list(self.deadlines)
+        if any(not math.isfinite(k) or k <= 0 for k in d) or d != sorted(set(d)):
+            raise ConfigError(
+                f"hazard spec: deadlines must be increasing positive seconds; got {d}"
+            )
+        keys = [c.key for c in self.counts]
+        repeated = sorted({k for k in keys if keys.count(k) > 1})
+        if repeated:
+            raise ConfigError(f"label counts must differ in label or hold; repeated: {repeated}")
         names = [f.name for f in self.fields]
         repeated = sorted({n for n in names if names.count(n) > 1})
         if repeated:
@@ -420,29 +703,29 @@ class HazardSpec:
     def to_mapping(self) -> dict[str, Any]:
         """JSON-ready form (see :meth:`from_mapping`)."""
         return {
-            "fields": [
-                {"name": f.name, "agg": f.agg, "columns": list(f.columns), "window": f.window}
-                for f in self.fields
-            ],
+            "fields": [f.to_mapping() for f in self.fields],
             "stall": [
                 {"column": s.column, "margin": s.margin, "reset_label": s.reset_label}
                 for s in self.stall
             ],
+            "counts": [
+                {"label": c.label, "hold": c.hold, "at_least": list(c.at_least)}
+                for c in self.counts
+            ],
+            "deadlines": list(self.deadlines),
         }
 
     @classmethod
     def from_mapping(cls, table: Mapping[str, Any]) -> HazardSpec:
         """Build from :meth:`to_mapping`'s output (or the same table in a config file)."""
-        unknown = set(table) - {"fields", "stall"}
+        unknown = set(table) - {"fields", "stall", "counts", "deadlines"}
         if unknown:
             raise ConfigError(
-                f"hazard spec: unknown keys {sorted(unknown)}; expected fields, stall"
+                f"hazard spec: unknown keys {sorted(unknown)}; expected fields, stall, "
+                "counts, deadlines"
             )
         try:
-            fields = tuple(
-                HazardField(str(f["name"]), str(f["agg"]), tuple(f["columns"]), f["window"])
-                for f in table.get("fields", ())
-            )
+            fields = tuple(HazardField.from_mapping(f) for f in table.get("fields", ()))
             stall = tuple(
                 StallTimer(
                     str(s["column"]),
@@ -451,15 +734,29 @@ class HazardSpec:
                 )
                 for s in table.get("stall", ())
             )
+            counts = tuple(
+                LabelCount(str(c["label"]), c["hold"], tuple(c["at_least"]))
+                for c in table.get("counts", ())
+            )
+            deadlines = tuple(float(d) for d in table.get("deadlines", ()))
         except (KeyError, TypeError, ValueError) as err:
             raise ConfigError(
-                "hazard spec: each field needs name, agg, columns, window and each stall "
-                f"timer column, margin ({type(err).__name__}: {err})"
+                "hazard spec: each field needs name, agg, columns, window, each stall "
+                "timer column, margin and each label count label, hold, at_least "
+                f"({type(err).__name__}: {err})"
             ) from err
-        return cls(fields, stall)
+        return cls(fields, stall, counts, deadlines)
 
 
-def navigation_hazard_spec(commands: bool = True) -> HazardSpec:
+RING_JUMP = 0.3
+"""The navigation spec's ring ``jump``: 0.3 m per sample (1.5 m/s at 5 Hz), faster than any
+walker (0.7–1.3 m/s) with the robot's 0.4 m/s accounted for; a larger fall is a sector's
+minimum switching to another obstacle."""
+
+
+def navigation_hazard_spec(
+    commands: bool = True, ring: bool = False, ring_sectors: int = 12, stuck: bool = True
+) -> HazardSpec:
     """Raw-signal fields of the navigation task for the hazard (docs/monitoring.md).
 
     Laser summaries the model's spec does not read (mean, left and right ranges), range
@@ -478,6 +775,19 @@ def navigation_hazard_spec(commands: bool = True) -> HazardSpec:
         not follow over 1 s and 2 s, and a speed above the command over 1 s and 2 s (a
         drive that ignores its commands). Without them the spec reads only the 16 raw
         variables.
+    ring : bool
+        Also read an all-round range ring, ``ring_0 … ring_{n-1}`` (``n = ring_sectors``
+        equal sectors, ``ring_0`` ahead, then counter-clockwise; the optional ring
+        columns of docs/input-format.md): the nearest range all round, each sector's
+        range falling faster than the robot's own motion explains, held over 0.4 s and
+        0.8 s (per sector), its median over 2 s, held in some sector over 0.8 s, and the
+        inverse time to contact at that excess over 1 s and 2 s.
+    ring_sectors : int
+        The ring's sector count.
+    stuck : bool
+        Also count the belief's entries into ``search`` (held 3 windows; indicators of a
+        second and a third: the navigator gives up at its fourth dead end) and hinge the
+        elapsed time at 100 s and 110 s (it gives up at 120 s).
     """
     f = HazardField
     fields = [
@@ -509,17 +819,46 @@ def navigation_hazard_spec(commands: bool = True) -> HazardSpec:
             f("overspeed_5", "overspeed", ("cmd_v", "vx", "vy"), 5),
             f("overspeed_10", "overspeed", ("cmd_v", "vx", "vy"), 10),
         ]
+    if ring:
+        if isinstance(ring_sectors, bool) or not isinstance(ring_sectors, int) or ring_sectors < 1:
+            raise ConfigError(f"ring_sectors must be a whole number >= 1; got {ring_sectors!r}")
+        sectors = tuple(f"ring_{k}" for k in range(ring_sectors))
+        centres = 2.0 * math.pi * np.arange(ring_sectors) / ring_sectors
+        bearings = tuple(float(b) for b in (centres + math.pi) % (2.0 * math.pi) - math.pi)
+        cols = ("x", "y", "theta", *sectors)
+
+        def ring_field_(name: str, agg: str, window: int) -> HazardField:
+            return HazardField(name, agg, cols, window, bearings, RING_JUMP)
+
+        fields += [
+            ring_field_("ring_nearest", "ring_nearest", 1),
+            ring_field_("ring_closing_3", "ring_closing", 3),
+            ring_field_("ring_closing_5", "ring_closing", 5),
+            ring_field_("ring_closing_median_10", "ring_closing_median", 10),
+            ring_field_("ring_closing_any_5", "ring_closing_any", 5),
+            ring_field_("ring_contact_5", "ring_contact", 5),
+            ring_field_("ring_contact_10", "ring_contact", 10),
+        ]
+    counts: tuple[LabelCount, ...] = ()
+    deadlines: tuple[float, ...] = ()
+    if stuck:
+        counts = (LabelCount("search", hold=3, at_least=(2, 3)),)
+        deadlines = (100.0, 110.0)
     return HazardSpec(
         fields=tuple(fields),
         stall=(StallTimer("goal_dist", 0.3), StallTimer("goal_dist", 0.3, "search")),
+        counts=counts,
+        deadlines=deadlines,
     )
 
 
 def _check_reset_labels(spec: HazardSpec, label_names: Sequence[str]) -> None:
     unknown = [s.reset_label for s in spec.stall if s.reset_label not in (None, *label_names)]
+    unknown += [c.label for c in spec.counts if c.label not in label_names]
     if unknown:
         raise ConfigError(
-            f"stall timers reset on labels {unknown}, which are not in the model's label set "
+            f"stall timers reset on (or label counts count) labels {unknown}, which are not "
+            "in the model's label set "
             f"{list(label_names)}"
         )
 
@@ -825,6 +1164,10 @@ class FailureHazard:
         for timer in timers:
             names.append(f"{timer}")
             names += [f"{timer}>{k:g}s" for k in self.timer_knots_]
+        names += [f"deadline[elapsed>{k:g}s]" for k in self.spec_.deadlines]
+        for c in self.spec_.counts:
+            names.append(f"count[{c.key}]")
+            names += [f"count[{c.key}]>={k}" for k in c.at_least]
         names += [f"field[{f.name}]" for f in self.spec_.fields]
         return tuple(names)
 
@@ -836,9 +1179,14 @@ class FailureHazard:
         step_ll: FloatArray,
         recent_ll: FloatArray,
         timers: FloatArray,
+        counts: FloatArray,
         fields: FloatArray,
     ) -> FloatArray:
-        """The feature rows (R, n_features) from the monitor's quantities of R windows."""
+        """The feature rows (R, n_features) from the monitor's quantities of R windows.
+
+        ``timers`` (R, n_timers) starts with the elapsed time; ``counts`` (R, n_counts)
+        holds the label counts of the spec.
+        """
         out = np.empty((belief.shape[0], self.n_features_in_))
         g, nb = view.n_groups, view.beliefs.shape[1]
         projected = belief @ view.beliefs
@@ -855,15 +1203,30 @@ class FailureHazard:
         basis = out[:, a + 2 : b].reshape(timers.shape[0], timers.shape[1], 1 + knots.shape[0])
         np.minimum(timers, self.timer_cap, out=basis[:, :, 0])
         np.maximum(basis[:, :, :1] - knots, 0.0, out=basis[:, :, 1:])  # hinge_basis, in place
-        out[:, b:] = fields
+        deadlines = self._deadlines
+        c = b + deadlines.shape[0]
+        np.maximum(basis[:, 0, :1] - deadlines, 0.0, out=out[:, b:c])
+        for j, levels in enumerate(self._count_levels):
+            out[:, c] = counts[:, j]
+            c += 1
+            if levels.shape[0]:
+                out[:, c : c + levels.shape[0]] = counts[:, j : j + 1] >= levels
+                c += levels.shape[0]
+        out[:, c:] = fields
         return out
 
     def _decision(self, features: FloatArray) -> FloatArray:
         """The hazard of feature rows (R, n_features): ``sigmoid(w · standardised + b)``."""
         return np.asarray(expit(features @ self._weights + self._bias), dtype=np.float64)
 
-    def _fold(self) -> None:
+    def _prepare(self) -> None:
+        """The arrays :meth:`_assemble` needs from the settings and the spec."""
         self._knots = np.asarray(self.timer_knots_, dtype=np.float64)
+        self._deadlines = np.asarray(self.spec_.deadlines, dtype=np.float64)
+        self._count_levels = [np.asarray(c.at_least, dtype=np.float64) for c in self.spec_.counts]
+
+    def _fold(self) -> None:
+        self._prepare()
         self._weights = np.ascontiguousarray(self.coef_ / self.scale_)
         self._bias = float(self.intercept_ - self.mean_ @ self._weights)
 
@@ -896,8 +1259,12 @@ class FailureHazard:
             stall.append(stall_timer(run.raw[:, where[s.column]], run.t, s.margin, reset)[c - 1 :])
         since = label_timers(labels, t, len(self.label_names_), t0)
         timers = np.column_stack([t - t0, *stall, since])
+        counts = np.empty((t.shape[0], len(self.spec_.counts)))
+        for j, count in enumerate(self.spec_.counts):
+            code = self.label_names_.index(count.label)
+            counts[:, j] = label_entries(labels, code, count.hold)
         fields = self._batch_fields(run, where, c)
-        return self._assemble(view, belief, z, step, recent, timers, fields)
+        return self._assemble(view, belief, z, step, recent, timers, counts, fields)
 
     def _batch_fields(self, run: Trajectory, where: Mapping[str, int], c: int) -> FloatArray:
         """The spec's fields at each window's last sample, the run's start edge-padded."""
@@ -912,7 +1279,7 @@ class FailureHazard:
             padded = np.concatenate([np.full(w - 1, col[0]), col])
             windows[name] = sliding_window_view(padded, w)[c - 1 :]  # (n - c + 1, w)
         for j, f in enumerate(spec.fields):
-            func = HAZARD_AGGREGATIONS[f.agg][1]
+            func = f.function()
             out[:, j] = func(*(windows[col][:, w - f.window :] for col in f.columns))
         return out
 
@@ -1045,7 +1412,7 @@ class FailureHazard:
         self.model_fields_ = model.features_.spec_.names
         self.feature_names_ = self._feature_names()
         self.n_features_in_ = len(self.feature_names_)
-        self._knots = np.asarray(self.timer_knots_, dtype=np.float64)
+        self._prepare()
         rows = self._features(model, trajectories)
         targets = self._targets(model, trajectories)
         xs, ys = [], []
@@ -1156,8 +1523,7 @@ class HazardTracker:
         self._buffered = [(position[c], d) for c, d in depth.items() if d > 0]
         self._buffers = {position[c]: np.zeros((r, d)) for c, d in depth.items() if d > 0}
         self._fields = [
-            (HAZARD_AGGREGATIONS[f.agg][1], [position[c] for c in f.columns], f.window)
-            for f in spec.fields
+            (f.function(), [position[c] for c in f.columns], f.window) for f in spec.fields
         ]
         self._stall = np.array([position[s.column] for s in spec.stall], dtype=np.int64)
         self._margin = np.array([s.margin for s in spec.stall], dtype=np.float64)
@@ -1168,6 +1534,11 @@ class HazardTracker:
             for k, s in enumerate(spec.stall)
             if s.reset_label is not None
         ]
+        counts = spec.counts
+        self._count_label = np.array([names.index(c.label) for c in counts], dtype=np.int64)
+        self._count_hold = np.array([c.hold for c in counts], dtype=np.int64)
+        self._label_run = np.zeros((r, len(counts)), dtype=np.int64)
+        self._label_count = np.zeros((r, len(counts)))
         self._count = np.zeros(r, dtype=np.int64)
         self._t0 = np.zeros(r)
         self._best = np.full((r, len(spec.stall)), np.inf)
@@ -1180,6 +1551,8 @@ class HazardTracker:
     def reset(self, idx: IntArray) -> None:
         """Start new runs for the robots ``idx``."""
         self._count[idx] = 0
+        self._label_run[idx] = 0
+        self._label_count[idx] = 0.0
         self._best[idx] = np.inf
         self._ring[idx] = 0.0
         self._windows[idx] = 0
@@ -1272,12 +1645,20 @@ class HazardTracker:
             for k, label in self._resets:
                 best[labels == label, k] = np.inf
             self._best[rows_sel] = best
+        counts = self._label_count[rows_sel]
+        if self._count_label.size:
+            run = np.where(
+                labels[:, None] == self._count_label[None, :], self._label_run[rows_sel] + 1, 0
+            )
+            counts = counts + (run == self._count_hold[None, :])
+            self._label_run[rows_sel] = run
+            self._label_count[rows_sel] = counts
         fields = np.empty((t.shape[0], len(self._fields)))
         if self._fields:
             blocks = {j: buf[rows_sel] for j, buf in self._buffers.items()}
             for k, (func, cols, w) in enumerate(self._fields):
                 fields[:, k] = func(*(blocks[c][:, blocks[c].shape[1] - w :] for c in cols))
-        phi = self.hazard._assemble(view, belief, z, step, recent, timers, fields)
+        phi = self.hazard._assemble(view, belief, z, step, recent, timers, counts, fields)
         out[ready] = self.hazard._decision(phi)
         return out
 
