@@ -68,7 +68,7 @@ from introspect.hazard import FailureHazard, HazardSpec, navigation_hazard_spec
 from introspect.model import BehaviourModel
 from introspect.monitor import FleetMonitor, novelty_reference
 from introspect.simulate import FaultConfig, SimConfig, SimRun, generate_run
-from introspect.simulate.runner import COMMAND_COLUMNS, RAW_COLUMNS
+from introspect.simulate.runner import COMMAND_COLUMNS, RAW_COLUMNS, ring_columns
 from introspect.trajectories import Trajectories
 
 WARN = 10.0
@@ -84,8 +84,10 @@ HAZARD_LEADS_S = (0.0, 2.0)
 HAZARD_CS = (0.01, 0.1, 1.0)
 THETAS_H = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98)
 HOLDS = (1, 3)
-COLUMNS = (*RAW_COLUMNS, *COMMAND_COLUMNS)
-"""The logged columns: the 16 raw variables and the velocity commands (log_commands)."""
+RING_SECTORS = 12
+COLUMNS = (*RAW_COLUMNS, *COMMAND_COLUMNS, *ring_columns(RING_SECTORS))
+"""The logged columns: the 16 raw variables, the velocity commands (log_commands) and the
+range ring's 12 sectors (ring_sectors=12; the same runs otherwise, bit for bit)."""
 
 
 @dataclass
@@ -291,7 +293,7 @@ def hazard_online(model, hazard, reference, runs: list[Run]) -> list[np.ndarray]
 def describe(name: str, params: str, s: Score) -> str:
     lead = f"{np.median(s.leads):5.1f}" if s.leads else "   - "
     return (
-        f"{name:<22} {params:<34} {s.flagged:>3}/{s.failures:<3} {s.detection:6.1%}  "
+        f"{name:<26} {params:<34} {s.flagged:>3}/{s.failures:<3} {s.detection:6.1%}  "
         f"{lead} s   {s.fa_per_10min:5.2f}   {s.fa_clean_per_10min:5.2f}"
     )
 
@@ -313,6 +315,12 @@ def main() -> None:
     parser.add_argument("--spec", choices=("default", "monitoring"), default="default")
     parser.add_argument("--failure-window", type=float, default=1.0)
     parser.add_argument("--trees", action="store_true", help="add gradient-boosted trees")
+    parser.add_argument(
+        "--ring",
+        choices=("on", "off"),
+        default="on",
+        help="whether the chosen hazard reads the range ring (default on)",
+    )
     args = parser.parse_args()
     n_train, n_val, n_test = (30, 20, 20) if args.quick else (120, 240, 120)
     config = SimConfig(
@@ -320,7 +328,9 @@ def main() -> None:
         failure_window=args.failure_window,
         faults=FaultConfig(rate=0.5),
         log_commands=True,
+        ring_sectors=RING_SECTORS,
     )
+    ring = args.ring == "on"
     spec = None
     if args.spec == "monitoring":
         base = navigation_spec()
@@ -400,7 +410,7 @@ def main() -> None:
             horizon_s=horizon_s,
             lead_s=lead_s,
             C=cost,
-            spec=navigation_hazard_spec(),
+            spec=navigation_hazard_spec(ring=ring, ring_sectors=RING_SECTORS),
             random_state=1,
         ).fit(model, train)
         values = per_sample(hazard.predict(model, validation), val_runs, c)
@@ -440,7 +450,14 @@ def main() -> None:
         return f"θ={theta_v} m={m_v}", score(test_runs, alarms_v), alarms_v
 
     results["hazard (monitor only)"] = variant(HazardSpec())
-    results["hazard (no commands)"] = variant(navigation_hazard_spec(commands=False))
+    if ring:
+        results["hazard (no ring)"] = variant(navigation_hazard_spec())
+    else:
+        results["hazard (with ring)"] = variant(navigation_hazard_spec(ring=True))
+    results["hazard (no ring, no stuck)"] = variant(navigation_hazard_spec(stuck=False))
+    results["hazard (no commands)"] = variant(
+        navigation_hazard_spec(commands=False, ring=ring, ring_sectors=RING_SECTORS)
+    )
 
     if args.trees:
         from sklearn.ensemble import HistGradientBoostingClassifier
@@ -462,12 +479,12 @@ def main() -> None:
         results["hazard (trees)"] = (f"θ={theta_t} m={m_t}", score(test_runs, alarms), alarms)
 
     print(f"\nheld-out test set: flagged >= {LEAD:g} s ahead within the last {WARN:g} s")
-    print(f"{'method':<22} {'parameters':<34} flagged  rate    lead     FA/10min  (fault-free)")
+    print(f"{'method':<26} {'parameters':<34} flagged  rate    lead     FA/10min  (fault-free)")
     for name, (params, s, _) in results.items():
         print(describe(name, params, s))
     print("\nflagged failures by cause (test)")
     for name, (_, _, alarms) in results.items():
-        print(f"  {name:<22} {by_cause(test_runs, alarms)}")
+        print(f"  {name:<26} {by_cause(test_runs, alarms)}")
     print("\ntrade-off on the test set (descriptive, not chosen on it): flagged / FA per 10 min")
     for theta in (0.05, 0.1, 0.2, 0.3, 0.5):
         alarms = monitor_alarms(test_c, test_s, test_nov, (10, 10, theta, theta, 1), False)

@@ -26,16 +26,21 @@ from introspect.errors import (
 )
 from introspect.hazard import (
     HAZARD_AGGREGATIONS,
+    RING_AGGREGATIONS,
     FailureHazard,
     HazardField,
     HazardSpec,
+    LabelCount,
     StallTimer,
     failure_targets,
     hinge_basis,
+    label_entries,
     label_timers,
     load_hazard,
     model_digest,
     navigation_hazard_spec,
+    ring_excess,
+    ring_field,
     save_hazard,
     stall_timer,
 )
@@ -52,8 +57,11 @@ N_TRAIN = 18
 
 @pytest.fixture(scope="module")
 def runs() -> Trajectories:
-    # with the velocity commands, which the navigation hazard spec compares with the motion
-    config = SimConfig(failure_rate=0.12, faults=FaultConfig(rate=0.5), log_commands=True)
+    # with the velocity commands, which the navigation hazard spec compares with the motion,
+    # and a 12-sector range ring (the ring spec reads it; the others ignore it)
+    config = SimConfig(
+        failure_rate=0.12, faults=FaultConfig(rate=0.5), log_commands=True, ring_sectors=12
+    )
     return simulate(n_runs=26, seed=7, config=config, n_jobs=2)
 
 
@@ -78,6 +86,12 @@ def hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
     return FailureHazard(spec=navigation_hazard_spec(), C=0.03, random_state=0).fit(model, train)
 
 
+@pytest.fixture(scope="module")
+def ring_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
+    spec = navigation_hazard_spec(ring=True)
+    return FailureHazard(spec=spec, C=0.03, random_state=0).fit(model, train)
+
+
 def _raw(runs: Trajectories, run: Trajectory, columns: tuple[str, ...]) -> np.ndarray:
     return run.raw[:, [runs.column(c) for c in columns]]
 
@@ -85,9 +99,11 @@ def _raw(runs: Trajectories, run: Trajectory, columns: tuple[str, ...]) -> np.nd
 # ------------------------------------------------------------------ live == batch
 
 
+@pytest.mark.parametrize("which", ["hazard", "ring_hazard"])
 def test_live_hazard_equals_the_batch_computation(
-    model: BehaviourModel, hazard: FailureHazard, held_out: Trajectories
+    model: BehaviourModel, which: str, held_out: Trajectories, request: pytest.FixtureRequest
 ) -> None:
+    hazard = request.getfixturevalue(which)
     batch = hazard.predict(model, held_out)
     c = model.features_.spec_.window
     reference = novelty_reference(model, held_out)
@@ -105,9 +121,11 @@ def test_live_hazard_equals_the_batch_computation(
         assert values.max() < 1.0
 
 
+@pytest.mark.parametrize("which", ["hazard", "ring_hazard"])
 def test_fleet_hazard_with_interleaved_robots_equals_batch(
-    model: BehaviourModel, hazard: FailureHazard, held_out: Trajectories
+    model: BehaviourModel, which: str, held_out: Trajectories, request: pytest.FixtureRequest
 ) -> None:
+    hazard = request.getfixturevalue(which)
     batch = hazard.predict(model, held_out)
     chosen = list(held_out)[:4]
     fleet = FleetMonitor(
@@ -727,3 +745,195 @@ def test_a_reset_label_outside_the_label_set_is_refused(
     # specs written before reset labels existed read as timers without one
     old = {"fields": [], "stall": [{"column": "goal_dist", "margin": 0.3}]}
     assert HazardSpec.from_mapping(old).stall == (StallTimer("goal_dist", 0.3),)
+
+
+# ------------------------------------------------------------------ the range ring, label counts
+
+
+def _ring_excess_loop(
+    x: np.ndarray, y: np.ndarray, theta: np.ndarray, rings: np.ndarray, bearings: np.ndarray
+) -> np.ndarray:
+    """ring_excess one window, sector and step at a time, with math only."""
+    n_win, n_sec, w = rings.shape
+    out = np.empty((n_win, n_sec, w - 1))
+    for r in range(n_win):
+        for k in range(n_sec):
+            for i in range(1, w):
+                turn = math.remainder(theta[r, i] - theta[r, i - 1], 2 * math.pi)
+                direction = theta[r, i - 1] + turn / 2 + bearings[k]
+                moved = (x[r, i] - x[r, i - 1]) * math.cos(direction) + (
+                    y[r, i] - y[r, i - 1]
+                ) * math.sin(direction)
+                out[r, k, i - 1] = rings[r, k, i - 1] - rings[r, k, i] - moved
+    return out
+
+
+def test_ring_aggregations_against_plain_loops() -> None:
+    rng = np.random.default_rng(11)
+    n_win, n_sec, w = 7, 5, 6
+    x, y = np.cumsum(rng.normal(0, 0.08, size=(2, n_win, w)), axis=2)
+    theta = rng.uniform(-math.pi, math.pi, size=(n_win, w))  # wraps across ±π too
+    rings = rng.uniform(0.3, 8.0, size=(n_win, n_sec, w))
+    bearings = rng.uniform(-math.pi, math.pi, n_sec)
+    loop = _ring_excess_loop(x, y, theta, rings, bearings)
+    np.testing.assert_allclose(ring_excess(x, y, theta, rings, bearings), loop, atol=1e-12)
+    capped = ring_excess(x, y, theta, rings, bearings, jump=0.5)
+    np.testing.assert_allclose(capped, np.where(loop > 0.5, 0.0, loop), atol=1e-12)
+    assert np.any(loop > 0.5)
+    for r in range(n_win):
+        e = np.where(loop[r] > 0.5, 0.0, loop[r])  # (sectors, steps)
+        want = {
+            "ring_closing": max(min(e[k]) for k in range(n_sec)),
+            "ring_closing_median": max(float(np.median(e[k])) for k in range(n_sec)),
+            "ring_closing_any": min(max(e[:, i]) for i in range(w - 1)),
+            "ring_contact": max(
+                max(float(np.median(e[k])), 0.0) / max(rings[r, k, -1], 0.05) for k in range(n_sec)
+            ),
+            "ring_nearest": min(rings[r, :, -1]),
+        }
+        assert set(want) == set(RING_AGGREGATIONS)
+        for agg, value in want.items():
+            got = ring_field(agg, x[r : r + 1], y[r : r + 1], theta[r : r + 1], rings[r : r + 1],
+                             bearings, 0.5)  # fmt: skip
+            assert got[0] == pytest.approx(value, abs=1e-12), agg
+    one = ring_field("ring_closing", x[:, :1], y[:, :1], theta[:, :1], rings[:, :, :1], bearings)
+    np.testing.assert_array_equal(one, 0.0)
+
+
+def test_ring_excess_sees_a_person_walking_at_the_robot_not_furniture() -> None:
+    # the robot drives at 0.4 m/s (0.08 m per 0.2 s sample) along x while turning at
+    # 0.5 rad/s; sectors 0..11 of 30°; a table at (3, 1) and a person starting behind the
+    # robot at (-3, 0) walking at its centre at 0.7 m/s (0.14 m per sample)
+    steps = 8
+    t = np.arange(steps)
+    x, y = 0.08 * t, np.zeros(steps)
+    theta = 0.1 * t
+    bearings = np.radians(30.0 * np.arange(12))
+    bearings = np.where(bearings >= math.pi, bearings - 2 * math.pi, bearings)
+
+    def ranges(point: np.ndarray) -> np.ndarray:
+        out = np.full((12, steps), 8.0)
+        for i in range(steps):
+            rel = point[i] - np.array([x[i], y[i]])
+            bearing = math.atan2(rel[1], rel[0]) - theta[i]
+            k = round(math.remainder(bearing, 2 * math.pi) / math.radians(30.0)) % 12
+            out[k, i] = math.hypot(*rel)
+        return out
+
+    table = np.tile([3.0, 1.0], (steps, 1))
+    person = np.zeros((steps, 2))
+    person[0] = [-3.0, 0.0]
+    for i in range(1, steps):
+        to_robot = np.array([x[i - 1], y[i - 1]]) - person[i - 1]
+        person[i] = person[i - 1] + 0.14 * to_robot / np.linalg.norm(to_robot)
+    for point, lo, hi in ((table, -0.01, 0.01), (person, 0.13, 0.15)):
+        r = ranges(point)
+        e = ring_excess(x[None], y[None], theta[None], r[None], bearings)[0]
+        # the steps that begin and end with the object in the same sector
+        seen = (r[:, :-1] < 8.0) & (r[:, 1:] < 8.0)
+        assert seen.sum() >= 4
+        assert np.all((e[seen] > lo) & (e[seen] < hi))
+        # the sectors without a return fall by nothing: no excess there
+        assert np.all(e[~seen & (r[:, 1:] == 8.0) & (r[:, :-1] == 8.0)] <= 0.08 + 1e-12)
+    # the person stays behind the robot, where the front laser cannot see it
+    rel = person[-1] - np.array([x[-1], y[-1]])
+    assert abs(math.remainder(math.atan2(rel[1], rel[0]) - theta[-1], 2 * math.pi)) > math.pi / 2
+
+
+def test_label_entries_against_run_lengths() -> None:
+    rng = np.random.default_rng(12)
+    labels = rng.choice(3, size=400, p=[0.5, 0.3, 0.2])
+    labels[100:110] = 2
+    for hold in (1, 2, 3):
+        got = label_entries(labels, 2, hold)
+        # brute force: the runs of label 2 at least `hold` long, counted where they reach it
+        want = np.zeros(400, dtype=np.int64)
+        for i in range(400):
+            count = 0
+            j = 0
+            while j <= i:
+                if labels[j] == 2 and (j == 0 or labels[j - 1] != 2):
+                    end = j
+                    while end + 1 < 400 and labels[end + 1] == 2:
+                        end += 1
+                    if end - j + 1 >= hold and j + hold - 1 <= i:
+                        count += 1
+                    j = end + 1
+                else:
+                    j += 1
+            want[i] = count
+        np.testing.assert_array_equal(got, want)
+    assert label_entries(labels, 2, 1)[-1] > label_entries(labels, 2, 3)[-1] > 0
+
+
+def test_count_and_deadline_features_hold_what_their_names_say(
+    model: BehaviourModel, hazard: FailureHazard, held_out: Trajectories
+) -> None:
+    names = hazard.feature_names_
+    spec = hazard.spec_
+    assert spec.counts == (LabelCount("search", hold=3, at_least=(2, 3)),)
+    assert spec.deadlines == (100.0, 110.0)
+    count = names.index("count[search,hold=3]")
+    at_two, at_three = (
+        names.index("count[search,hold=3]>=2"),
+        names.index("count[search,hold=3]>=3"),
+    )
+    late = names.index("deadline[elapsed>110s]")
+    searching = names.index("since[search]")
+    rows = hazard.features(model, held_out)
+    c = model.features_.spec_.window
+    seen = 0
+    for run in held_out:
+        phi = rows[run.id]
+        # the belief reads "search" where the time since it was last "search" is 0
+        labels = np.where(phi[:, searching] == 0.0, 1, 0)
+        entries = label_entries(labels, 1, 3)
+        np.testing.assert_array_equal(phi[:, count], entries)
+        np.testing.assert_array_equal(phi[:, at_two], entries >= 2)
+        np.testing.assert_array_equal(phi[:, at_three], entries >= 3)
+        elapsed = np.minimum(run.t[c - 1 :] - run.t[0], hazard.timer_cap)
+        np.testing.assert_allclose(phi[:, late], np.maximum(elapsed - 110.0, 0.0), atol=1e-12)
+        seen += int(entries[-1])
+    assert seen > 0
+
+
+def test_ring_specs_round_trip_and_bad_ones_are_refused() -> None:
+    spec = navigation_hazard_spec(ring=True, ring_sectors=8)
+    assert HazardSpec.from_mapping(json.loads(json.dumps(spec.to_mapping()))) == spec
+    assert {f"ring_{k}" for k in range(8)} <= set(spec.raw_columns)
+    assert not any(c.startswith("ring_") for c in navigation_hazard_spec().raw_columns)
+    ring = [f for f in spec.fields if f.agg in RING_AGGREGATIONS]
+    assert ring
+    assert all(len(f.bearings) == 8 for f in ring)
+    np.testing.assert_allclose(ring[0].bearings[:3], np.radians([0.0, 45.0, 90.0]))
+    cols = ("x", "y", "theta", "ring_0", "ring_1")
+    with pytest.raises(ConfigError, match="one bearing per sector"):
+        HazardField("r", "ring_closing", cols, 5, (0.0,))
+    with pytest.raises(ConfigError, match="bearings and jump belong to ring"):
+        HazardField("r", "min", ("laser_min",), 5, (0.0,))
+    with pytest.raises(ConfigError, match="jump must be a positive"):
+        HazardField("r", "ring_closing", cols, 5, (0.0, 1.0), 0.0)
+    with pytest.raises(ConfigError, match="hold"):
+        LabelCount("search", hold=0)
+    with pytest.raises(ConfigError, match="at_least"):
+        LabelCount("search", at_least=(3, 2))
+    with pytest.raises(ConfigError, match="deadlines"):
+        HazardSpec(deadlines=(110.0, 100.0))
+    # specs written before counts and deadlines existed read as specs without them
+    old = {"fields": [], "stall": []}
+    assert HazardSpec.from_mapping(old) == HazardSpec()
+
+
+def test_a_count_label_outside_the_label_set_is_refused(
+    model: BehaviourModel, train: Trajectories
+) -> None:
+    spec = HazardSpec(counts=(LabelCount("nowhere"),))
+    with pytest.raises(ConfigError, match="nowhere"):
+        FailureHazard(spec=spec, random_state=0).fit(model, train)
+
+
+def test_the_behaviour_model_does_not_read_the_ring(
+    model: BehaviourModel, ring_hazard: FailureHazard
+) -> None:
+    assert not any(c.startswith("ring_") for c in model.features_.spec_.raw_columns)
+    assert "ring_6" in ring_hazard.spec_.raw_columns

@@ -151,10 +151,11 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
     p.add_argument("--C", type=float, default=0.1, help="inverse regularisation (default 0.1)")
     p.add_argument(
         "--spec",
-        choices=("navigation", "navigation-no-commands", "none"),
+        choices=("navigation", "navigation-ring", "navigation-no-commands", "none"),
         default="navigation",
         help="raw-signal fields: the navigation task's (with the velocity-command columns "
-        "cmd_v, cmd_omega), the same without commands, or none (the monitor's own quantities)",
+        "cmd_v, cmd_omega), the same with an all-round range ring (columns ring_0, ring_1, "
+        "...), the same without commands, or none (the monitor's own quantities)",
     )
     p.add_argument(
         "--failure-labels",
@@ -175,18 +176,30 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
     try:
         model = load_model(args.model)
         runs = load_logs(args.train, label_set=model.label_set_, rate_hz=args.rate)
-        if args.spec == "navigation":
+        if args.spec in ("navigation", "navigation-ring"):
             missing = [c for c in ("cmd_v", "cmd_omega") if c not in runs.columns]
             if missing:
                 _error(
                     ui,
-                    f"error: --spec navigation compares the velocity commands with the motion, "
-                    f"but the logs lack the columns {missing}; log them, or pass "
+                    f"error: --spec {args.spec} compares the velocity commands with the "
+                    f"motion, but the logs lack the columns {missing}; log them, or pass "
                     "--spec navigation-no-commands",
                 )
                 return EXIT_ERROR
+        sectors = 0
+        while f"ring_{sectors}" in runs.columns:
+            sectors += 1
+        if args.spec == "navigation-ring" and sectors == 0:
+            _error(
+                ui,
+                "error: --spec navigation-ring reads an all-round range ring, but the logs "
+                "have no columns ring_0, ring_1, ...; log one (introspect simulate --ring N), "
+                "or pass --spec navigation",
+            )
+            return EXIT_ERROR
         spec = {
             "navigation": navigation_hazard_spec(),
+            "navigation-ring": navigation_hazard_spec(ring=True, ring_sectors=max(sectors, 1)),
             "navigation-no-commands": navigation_hazard_spec(commands=False),
         }.get(args.spec, HazardSpec())
         labels = None
