@@ -871,7 +871,7 @@ def test_count_and_deadline_features_hold_what_their_names_say(
 ) -> None:
     names = hazard.feature_names_
     spec = hazard.spec_
-    assert spec.counts == (LabelCount("search", hold=3, at_least=(2, 3)),)
+    assert spec.counts == (LabelCount("search", hold=3, at_least=(2, 3), during=("hesitation",)),)
     assert spec.deadlines == (100.0, 110.0)
     count = names.index("count[search,hold=3]")
     at_two, at_three = (
@@ -879,6 +879,8 @@ def test_count_and_deadline_features_hold_what_their_names_say(
         names.index("count[search,hold=3]>=3"),
     )
     late = names.index("deadline[elapsed>110s]")
+    hesitating = names.index("count[search,hold=3]>=3&belief[hesitation]")
+    belief = names.index("belief[hesitation]")
     searching = names.index("since[search]")
     rows = hazard.features(model, held_out)
     c = model.features_.spec_.window
@@ -891,6 +893,7 @@ def test_count_and_deadline_features_hold_what_their_names_say(
         np.testing.assert_array_equal(phi[:, count], entries)
         np.testing.assert_array_equal(phi[:, at_two], entries >= 2)
         np.testing.assert_array_equal(phi[:, at_three], entries >= 3)
+        np.testing.assert_array_equal(phi[:, hesitating], (entries >= 3) * phi[:, belief])
         elapsed = np.minimum(run.t[c - 1 :] - run.t[0], hazard.timer_cap)
         np.testing.assert_allclose(phi[:, late], np.maximum(elapsed - 110.0, 0.0), atol=1e-12)
         seen += int(entries[-1])
@@ -917,6 +920,8 @@ def test_ring_specs_round_trip_and_bad_ones_are_refused() -> None:
         LabelCount("search", hold=0)
     with pytest.raises(ConfigError, match="at_least"):
         LabelCount("search", at_least=(3, 2))
+    with pytest.raises(ConfigError, match="during"):
+        LabelCount("search", during=("",))
     with pytest.raises(ConfigError, match="deadlines"):
         HazardSpec(deadlines=(110.0, 100.0))
     # specs written before counts and deadlines existed read as specs without them
@@ -929,6 +934,9 @@ def test_a_count_label_outside_the_label_set_is_refused(
 ) -> None:
     spec = HazardSpec(counts=(LabelCount("nowhere"),))
     with pytest.raises(ConfigError, match="nowhere"):
+        FailureHazard(spec=spec, random_state=0).fit(model, train)
+    spec = HazardSpec(counts=(LabelCount("search", at_least=(1,), during=("elsewhere",)),))
+    with pytest.raises(ConfigError, match="elsewhere"):
         FailureHazard(spec=spec, random_state=0).fit(model, train)
 
 

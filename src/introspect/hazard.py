@@ -619,15 +619,24 @@ class LabelCount:
     An entry counts once the belief's most probable state has been interpreted as
     ``label`` for ``hold`` windows in a row (a flicker shorter than that is not an
     entry). The features are the count and, for each ``k`` in ``at_least``, the
-    indicator ``count >= k`` (e.g. a navigator that gives up at its fourth dead end).
+    indicator ``count >= k`` (e.g. a navigator that gives up at its fourth dead end),
+    and for each label ``d`` in ``during`` that indicator times the belief in ``d`` (the
+    belief summed over the states interpreted as ``d``): a linear model cannot form
+    "after the third search, hesitating again" from the two alone.
     """
 
     label: str
     hold: int = 1
     at_least: tuple[int, ...] = ()
+    during: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "at_least", tuple(self.at_least))
+        object.__setattr__(self, "during", tuple(self.during))
+        if not all(isinstance(d, str) and d for d in self.during):
+            raise ConfigError(
+                f"label count {self.label!r}: during must be label names; got {self.during!r}"
+            )
         if not (isinstance(self.label, str) and self.label):
             raise ConfigError(f"label count: label must be a label name; got {self.label!r}")
         if isinstance(self.hold, bool) or not isinstance(self.hold, int) or self.hold < 1:
@@ -709,7 +718,12 @@ class HazardSpec:
                 for s in self.stall
             ],
             "counts": [
-                {"label": c.label, "hold": c.hold, "at_least": list(c.at_least)}
+                {
+                    "label": c.label,
+                    "hold": c.hold,
+                    "at_least": list(c.at_least),
+                    "during": list(c.during),
+                }
                 for c in self.counts
             ],
             "deadlines": list(self.deadlines),
@@ -735,7 +749,12 @@ class HazardSpec:
                 for s in table.get("stall", ())
             )
             counts = tuple(
-                LabelCount(str(c["label"]), c["hold"], tuple(c["at_least"]))
+                LabelCount(
+                    str(c["label"]),
+                    c["hold"],
+                    tuple(c["at_least"]),
+                    tuple(str(d) for d in c.get("during", ())),
+                )
                 for c in table.get("counts", ())
             )
             deadlines = tuple(float(d) for d in table.get("deadlines", ()))
@@ -786,8 +805,9 @@ def navigation_hazard_spec(
         The ring's sector count.
     stuck : bool
         Also count the belief's entries into ``search`` (held 3 windows; indicators of a
-        second and a third: the navigator gives up at its fourth dead end) and hinge the
-        elapsed time at 100 s and 110 s (it gives up at 120 s).
+        second and a third, alone and times the belief in ``hesitation``: the navigator
+        gives up at its fourth dead end, which it finds hesitating) and hinge the elapsed
+        time at 100 s and 110 s (it gives up at 120 s).
     """
     f = HazardField
     fields = [
@@ -842,7 +862,7 @@ def navigation_hazard_spec(
     counts: tuple[LabelCount, ...] = ()
     deadlines: tuple[float, ...] = ()
     if stuck:
-        counts = (LabelCount("search", hold=3, at_least=(2, 3)),)
+        counts = (LabelCount("search", hold=3, at_least=(2, 3), during=("hesitation",)),)
         deadlines = (100.0, 110.0)
     return HazardSpec(
         fields=tuple(fields),
@@ -855,6 +875,7 @@ def navigation_hazard_spec(
 def _check_reset_labels(spec: HazardSpec, label_names: Sequence[str]) -> None:
     unknown = [s.reset_label for s in spec.stall if s.reset_label not in (None, *label_names)]
     unknown += [c.label for c in spec.counts if c.label not in label_names]
+    unknown += [d for c in spec.counts for d in c.during if d not in label_names]
     if unknown:
         raise ConfigError(
             f"stall timers reset on (or label counts count) labels {unknown}, which are not "
@@ -1168,6 +1189,7 @@ class FailureHazard:
         for c in self.spec_.counts:
             names.append(f"count[{c.key}]")
             names += [f"count[{c.key}]>={k}" for k in c.at_least]
+            names += [f"count[{c.key}]>={k}&belief[{d}]" for k in c.at_least for d in c.during]
         names += [f"field[{f.name}]" for f in self.spec_.fields]
         return tuple(names)
 
@@ -1210,8 +1232,15 @@ class FailureHazard:
             out[:, c] = counts[:, j]
             c += 1
             if levels.shape[0]:
-                out[:, c : c + levels.shape[0]] = counts[:, j : j + 1] >= levels
+                reached = counts[:, j : j + 1] >= levels
+                out[:, c : c + levels.shape[0]] = reached
                 c += levels.shape[0]
+                during = self._count_during[j]
+                if during.shape[0]:
+                    n = levels.shape[0] * during.shape[0]
+                    product = reached[:, :, None] * out[:, during][:, None, :]
+                    out[:, c : c + n] = product.reshape(out.shape[0], n)
+                    c += n
         out[:, c:] = fields
         return out
 
@@ -1224,6 +1253,11 @@ class FailureHazard:
         self._knots = np.asarray(self.timer_knots_, dtype=np.float64)
         self._deadlines = np.asarray(self.spec_.deadlines, dtype=np.float64)
         self._count_levels = [np.asarray(c.at_least, dtype=np.float64) for c in self.spec_.counts]
+        # the columns of the belief summed by label (the first block of the features)
+        self._count_during = [
+            np.array([self.label_names_.index(d) for d in c.during], dtype=np.int64)
+            for c in self.spec_.counts
+        ]
 
     def _fold(self) -> None:
         self._prepare()
