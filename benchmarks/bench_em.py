@@ -9,7 +9,8 @@ implementation="scaling", params="te", init_params="", n_iter=1)`` against
 ``baum_welch(max_iter=1)`` on one thread and on all. Prints median and best times, the
 median of the per-repeat ratios, and the largest difference between the updated models.
 
-Run: ``python benchmarks/bench_em.py [--repeats R]``.
+Run: ``python benchmarks/bench_em.py [--repeats R] [--states N]`` (N = 40 by default; the
+default navigation model has about 170).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from introspect.errors import ConvergenceWarning
 from introspect.hmm import EMResult, HMMParams, baum_welch
 from introspect.hmm.em import default_threads
 
-N_HISTORIES, N_STATES, N_SYMBOLS = 58, 40, 60
+N_HISTORIES, N_STATES, N_SYMBOLS = 58, 40, 60  # --states changes N
 
 
 def stochastic(rng: np.random.Generator, shape: tuple[int, int], zero_frac: float) -> np.ndarray:
@@ -40,13 +41,13 @@ def stochastic(rng: np.random.Generator, shape: tuple[int, int], zero_frac: floa
     return values / values.sum(axis=1, keepdims=True)
 
 
-def problem(seed: int = 0) -> tuple[HMMParams, np.ndarray, np.ndarray]:
+def problem(n_states: int, seed: int = 0) -> tuple[HMMParams, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
-    startprob = rng.random(N_STATES)
+    startprob = rng.random(n_states)
     params = HMMParams(
         startprob / startprob.sum(),
-        stochastic(rng, (N_STATES, N_STATES), 0.2),
-        stochastic(rng, (N_STATES, N_SYMBOLS), 0.2),
+        stochastic(rng, (n_states, n_states), 0.2),
+        stochastic(rng, (n_states, N_SYMBOLS), 0.2),
     )
     lengths = rng.integers(150, 451, size=N_HISTORIES)
     # cdfs end at exactly 1 and u < 1: "entries <= u" never picks a zero-probability entry
@@ -75,7 +76,7 @@ def fit_ours(params: HMMParams, X: np.ndarray, lengths: np.ndarray, threads: int
 
 def fit_hmmlearn(params: HMMParams, X: np.ndarray, lengths: np.ndarray) -> CategoricalHMM:
     model = CategoricalHMM(
-        n_components=N_STATES,
+        n_components=params.n_states,
         n_features=N_SYMBOLS,
         implementation="scaling",
         params="te",
@@ -97,11 +98,12 @@ def timed(fit: Callable[[], object]) -> tuple[float, object]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=21)
+    parser.add_argument("--states", type=int, default=N_STATES, help="N (default 40)")
     args = parser.parse_args()
-    params, X, lengths = problem()
+    params, X, lengths = problem(args.states)
     threads = sorted({1, default_threads()})
     print(
-        f"{N_HISTORIES} histories, {X.shape[0]} steps, N={N_STATES}, M={N_SYMBOLS}; "
+        f"{N_HISTORIES} histories, {X.shape[0]} steps, N={args.states}, M={N_SYMBOLS}; "
         f"{platform.machine()}, {os.cpu_count()} CPUs; {args.repeats} interleaved repeats"
     )
     contenders: dict[str, Callable[[], object]] = {

@@ -7,7 +7,7 @@ import pytest
 from sklearn.metrics import accuracy_score, f1_score
 
 from introspect.errors import ConfigError
-from introspect.evaluate import evaluate, kfold_runs, score_windows
+from introspect.evaluate import _explain_with, evaluate, kfold_runs, score_windows
 from introspect.model import BehaviourModel
 from introspect.simulate import simulate
 from introspect.trajectories import Trajectories
@@ -66,6 +66,15 @@ def test_refit_states_is_a_fresh_fit_that_reuses_the_map(runs: Trajectories) -> 
         np.testing.assert_array_equal(getattr(refit.params_, name), getattr(fresh.params_, name))
     np.testing.assert_array_equal(refit.interpretation_, fresh.interpretation_)
     assert refit.log_likelihoods_ == fresh.log_likelihoods_
+
+
+def test_held_out_log_likelihood_is_the_models_score(runs: Trajectories) -> None:
+    """The evaluation takes it from the explanation's posteriors, not a second pass."""
+    train, test = runs.subset(list(runs.ids[:6])), runs.subset(list(runs.ids[6:]))
+    model = BehaviourModel(random_state=4, **SMALL).fit(train)
+    outcome = _explain_with(model, test)
+    assert outcome.log_likelihood == pytest.approx(model.score(test), rel=1e-12)
+    assert np.isfinite(outcome.log_likelihood)
 
 
 def test_refit_states_refuses_map_parameters(runs: Trajectories) -> None:

@@ -141,11 +141,13 @@ def _explain_with(model: BehaviourModel, test: Trajectories) -> _Outcome:
     strict = np.array([index[x] for e in explained for x in e.labels], dtype=np.int64)
     interp = np.array([index[x] for e in explained for x in e.interpreted_labels], dtype=np.int64)
     evidence = np.concatenate([e.evidence for e in explained])
+    # model.score(test), from the explanation's own posteriors instead of a second pass
+    n_windows = max(sum(e.times.shape[0] for e in explained), 1)
     return _Outcome(
         strict,
         interp,
         evidence,
-        model.score(test),
+        sum(e.log_likelihood for e in explained) / n_windows,
         model.map_.n_evidence,
         model.state_space_.n_states,
     )

@@ -29,6 +29,7 @@ from .codebook import (
 from .errors import ConfigError, NotFittedError
 from .features import FeatureExtractor, FeatureSpec, Ladders
 from .hmm import EMResult, HMMParams, baum_welch, decode, posteriors
+from .hmm import score as score_histories
 from .labels import NOMARK, LabelSet
 from .som import EvidenceMap, KohonenMap
 from .trajectories import Trajectories
@@ -665,8 +666,8 @@ class BehaviourModel:
         X, lengths = wrap_histories(
             self.evidence_items(ladders), ladders.lengths, self.map_.n_evidence
         )
-        post = posteriors(self.params_, X, lengths)
-        return float(np.sum(post.log_likelihoods)) / max(int(ladders.lengths.sum()), 1)
+        total, _ = score_histories(self.params_, X, lengths)
+        return float(total) / max(int(ladders.lengths.sum()), 1)
 
     @property
     def label_set(self) -> LabelSet:

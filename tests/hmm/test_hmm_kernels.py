@@ -360,3 +360,28 @@ def test_lockstep_impossible_history_adds_nothing_and_spares_the_others() -> Non
     ]
     np.testing.assert_allclose(trans, alone[0][1] + alone[1][1], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(obs, alone[0][2] + alone[1][2], rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_lockstep_posteriors_equal_the_per_history_kernel(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n_states = int(rng.integers(2, 7))
+    lengths = rng.integers(1, 15, size=int(rng.integers(1, 8)))
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    startprob, transmat, frameprob = _tiny_problem(seed, n_states, int(offsets[-1]))
+    if seed % 2:  # an impossible step in the last history
+        frameprob[offsets[-2] + (lengths[-1] - 1) // 2] = 0.0
+    rows, active, history = k.lockstep_layout(offsets, 0, lengths.size)
+    log_probs, filtered, smoothed = k.posteriors_lockstep(
+        startprob, transmat, frameprob[rows], active, history, lengths.size
+    )
+    for h in range(lengths.size):
+        lo, hi = offsets[h], offsets[h + 1]
+        lp, f, sm = k.posteriors(startprob, transmat, frameprob[lo:hi])
+        mine = np.flatnonzero(history == h)  # this history's rows, in step order
+        assert log_probs[h] == pytest.approx(lp, rel=1e-12, abs=1e-12)
+        np.testing.assert_allclose(filtered[mine], f, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(smoothed[mine], sm, rtol=1e-10, atol=1e-15)
+    if seed % 2:
+        assert log_probs[-1] == -np.inf
+        assert not smoothed[history == lengths.size - 1].any()

@@ -61,6 +61,7 @@ __all__ = [
     "lockstep_layout",
     "log_likelihoods",
     "posteriors",
+    "posteriors_lockstep",
     "sufficient_statistics",
     "viterbi",
 ]
@@ -636,6 +637,103 @@ def lockstep_layout(
 
 
 @_jit_nogil
+def _lockstep_forward(
+    startprob: FloatArray,
+    transmat: FloatArray,
+    frameprob: FloatArray,
+    active: IntArray,
+    history: IntArray,
+    starts: IntArray,
+    alpha: FloatArray,
+    scaling: FloatArray,
+    log_probs: FloatArray,
+) -> None:
+    """α̂_t = normalise((α̂_{t-1} A) ∘ f_t) for every running history at once, in layout order.
+
+    An impossible step gets ``c = 0`` (not ``inf``), which makes the backward vectors,
+    hence γ and ξ, of its history zero.
+    """
+    for i in range(active[0]):
+        log_probs[history[i]] = 0.0
+    for t in range(active.shape[0]):
+        lo = starts[t]
+        m = active[t]
+        if t > 0:
+            prev = starts[t - 1]
+            np.dot(alpha[prev : prev + m], transmat, alpha[lo : lo + m])
+        for i in range(m):
+            r = lo + i
+            predicted = startprob if t == 0 else alpha[r]
+            norm = _condition_into(predicted, frameprob[r], alpha[r])
+            if norm == 0.0:
+                scaling[r] = 0.0
+                log_probs[history[r]] = -np.inf
+            else:
+                scaling[r] = 1.0 / norm
+                log_probs[history[r]] += np.log(norm)
+
+
+@_jit_nogil
+def _lockstep_backward(
+    transmat_t: FloatArray,
+    frameprob: FloatArray,
+    symbols: IntArray,
+    active: IntArray,
+    starts: IntArray,
+    alpha: FloatArray,
+    scaling: FloatArray,
+    g_lattice: FloatArray,
+    obs_t_acc: FloatArray,
+    gamma: FloatArray,
+    accumulate: bool,
+) -> None:
+    """The backward pass in layout order: γ_t into ``gamma``, or into ``obs_t_acc`` (by symbol).
+
+    With ``accumulate``, ``g_lattice`` row ``r`` (step t of a history) gets
+    ``f_{t+1} ∘ β̂_{t+1}`` of the same history (zero at its last step), the factor that
+    pairs with ``α̂_t`` in Σξ; otherwise ``g_lattice`` is work space and ``gamma`` (R, N)
+    gets the smoothed probabilities.
+    """
+    n_states = transmat_t.shape[0]
+    n_steps = active.shape[0]
+    beta = np.empty((active[0], n_states))
+    ag = np.empty((active[0], n_states))
+    for t in range(n_steps - 1, -1, -1):
+        lo = starts[t]
+        m = active[t + 1] if t + 1 < n_steps else 0
+        if m > 0:
+            nxt = starts[t + 1]
+            for i in range(m):  # g_{t+1} = f_{t+1} ∘ β̂_{t+1}, stored beside α̂_t
+                for j in range(n_states):
+                    v = frameprob[nxt + i, j] * beta[i, j]
+                    g_lattice[lo + i, j] = v if v >= UNDERFLOW_GUARD else 0.0
+            np.dot(g_lattice[lo : lo + m], transmat_t, ag[:m])
+        for i in range(active[t]):  # a history's last step has β̂ = c and γ = α̂
+            r = lo + i
+            c = scaling[r]
+            out = obs_t_acc[symbols[r]] if accumulate else gamma[r]
+            if i < m:
+                for s in range(n_states):
+                    v = alpha[r, s] * ag[i, s]
+                    out[s] = out[s] + v if accumulate else v
+                    beta[i, s] = ag[i, s] * c
+            else:
+                for s in range(n_states):
+                    out[s] = out[s] + alpha[r, s] if accumulate else alpha[r, s]
+                    beta[i, s] = c
+                    g_lattice[r, s] = 0.0
+
+
+@_jit
+def _lockstep_starts(active: IntArray) -> IntArray:
+    starts = np.empty(active.shape[0] + 1, dtype=np.int64)
+    starts[0] = 0
+    for t in range(active.shape[0]):
+        starts[t + 1] = starts[t] + active[t]
+    return starts
+
+
+@_jit_nogil
 def estep_lockstep(
     startprob: FloatArray,
     transmat: FloatArray,
@@ -658,9 +756,9 @@ def estep_lockstep(
     matrix product ``(active × N) @ (N × N)`` over every history still running, and
     the transition statistics are one product ``(N × R) @ (R × N)`` at the end. The
     products go to BLAS, which multiplies a block of vectors by a matrix several times
-    faster than the same vectors one at a time (measured in docs/hmm.md); the
-    recursions, the scaling and the underflow guard are those of the per-history
-    kernels, and the statistics agree with them to rounding. Runs without the GIL.
+    faster than the same vectors one at a time (docs/hmm.md); the recursions, the
+    scaling and the underflow guard are those of the per-history kernels, and the
+    statistics agree with them to rounding. Runs without the GIL.
 
     Parameters
     ----------
@@ -686,58 +784,50 @@ def estep_lockstep(
         Accumulator of the expected emission counts, transposed: ``[k, s]`` gets
         ``Σ_{t: e_t = k} γ_t(s)``.
     """
-    n_states = transmat.shape[0]
-    n_steps = active.shape[0]
-    starts = np.empty(n_steps + 1, dtype=np.int64)
-    starts[0] = 0
-    for t in range(n_steps):
-        starts[t + 1] = starts[t] + active[t]
-    for i in range(active[0]):
-        log_probs[history[i]] = 0.0
-    # forward: α̂_t = normalise((α̂_{t-1} A) ∘ f_t), every running history at once
-    for t in range(n_steps):
-        lo = starts[t]
-        m = active[t]
-        if t > 0:
-            prev = starts[t - 1]
-            np.dot(alpha[prev : prev + m], transmat, alpha[lo : lo + m])
-        for i in range(m):
-            r = lo + i
-            predicted = startprob if t == 0 else alpha[r]
-            norm = _condition_into(predicted, frameprob[r], alpha[r])
-            if norm == 0.0:  # impossible: c = 0 makes β̂, hence γ and ξ, zero
-                scaling[r] = 0.0
-                log_probs[history[r]] = -np.inf
-            else:
-                scaling[r] = 1.0 / norm
-                log_probs[history[r]] += np.log(norm)
-    # backward: β̂ of the running histories; a history's last step has β̂ = c, γ = α̂
-    beta = np.empty((active[0], n_states))
-    ag = np.empty((active[0], n_states))
-    for t in range(n_steps - 1, -1, -1):
-        lo = starts[t]
-        m = active[t + 1] if t + 1 < n_steps else 0
-        if m > 0:
-            nxt = starts[t + 1]
-            for i in range(m):  # g_{t+1} = f_{t+1} ∘ β̂_{t+1}, stored beside α̂_t
-                for j in range(n_states):
-                    v = frameprob[nxt + i, j] * beta[i, j]
-                    g_lattice[lo + i, j] = v if v >= UNDERFLOW_GUARD else 0.0
-            np.dot(g_lattice[lo : lo + m], transmat_t, ag[:m])
-        for i in range(active[t]):
-            r = lo + i
-            c = scaling[r]
-            row = obs_t_acc[symbols[r]]
-            if i < m:
-                for s in range(n_states):
-                    row[s] += alpha[r, s] * ag[i, s]
-                    beta[i, s] = ag[i, s] * c
-            else:
-                for s in range(n_states):
-                    row[s] += alpha[r, s]
-                    beta[i, s] = c
-                    g_lattice[r, s] = 0.0
+    starts = _lockstep_starts(active)
+    _lockstep_forward(
+        startprob, transmat, frameprob, active, history, starts, alpha, scaling, log_probs
+    )
+    _lockstep_backward(
+        transmat_t, frameprob, symbols, active, starts, alpha, scaling, g_lattice, obs_t_acc,
+        alpha[:0], True,
+    )  # fmt: skip
     trans_t_acc += np.dot(g_lattice.T, alpha)
+
+
+@_jit
+def posteriors_lockstep(
+    startprob: FloatArray,
+    transmat: FloatArray,
+    frameprob: FloatArray,
+    active: IntArray,
+    history: IntArray,
+    n_histories: int,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Filtered and smoothed probabilities of many histories, run in lockstep.
+
+    The same as :func:`posteriors` on each history (to rounding), in the layout of
+    :func:`lockstep_layout`: ``frameprob`` (R, N) in layout order; returns
+    ``(log_probs (K,), filtered (R, N), smoothed (R, N))`` in layout order. An
+    impossible history gets ``-inf``, zero filtered rows from its first impossible step
+    on and zero smoothed rows throughout, as :func:`posteriors` gives it.
+    """
+    n_rows, n_states = frameprob.shape
+    starts = _lockstep_starts(active)
+    filtered = np.empty((n_rows, n_states))
+    smoothed = np.empty((n_rows, n_states))
+    scaling = np.empty(n_rows)
+    log_probs = np.zeros(n_histories)
+    _lockstep_forward(
+        startprob, transmat, frameprob, active, history, starts, filtered, scaling, log_probs
+    )
+    work = np.empty((n_rows, n_states))
+    no_symbols = np.zeros(n_rows, dtype=np.int64)
+    _lockstep_backward(
+        np.ascontiguousarray(transmat.T), frameprob, no_symbols, active, starts, filtered,
+        scaling, work, smoothed[:0], smoothed, False,
+    )  # fmt: skip
+    return log_probs, filtered, smoothed
 
 
 @_jit

@@ -15,6 +15,7 @@ from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 import numpy.typing as npt
+from threadpoolctl import threadpool_limits
 
 from ..errors import InputError, ModelError
 from . import _kernels
@@ -355,6 +356,9 @@ def posteriors(
 ) -> Posteriors:
     """Filtered and smoothed state probabilities of each history.
 
+    All histories run in lockstep (:func:`~introspect.hmm._kernels.posteriors_lockstep`):
+    the same numbers as :func:`~introspect.hmm._kernels.posteriors` on each, to rounding.
+
     Parameters
     ----------
     params : HMMParams
@@ -375,15 +379,20 @@ def posteriors(
         If a history has zero probability (unless ``allow_zero``).
     """
     data = prepare(params, X, lengths, weights)
-    n_steps, n_states = data.frameprob.shape
-    filtered = np.empty((n_steps, n_states))
-    smoothed = np.empty((n_steps, n_states))
-    log_probs = np.empty(data.n_histories)
-    for k in range(data.n_histories):
-        lo, hi = int(data.offsets[k]), int(data.offsets[k + 1])
-        log_probs[k], filtered[lo:hi], smoothed[lo:hi] = _kernels.posteriors(
-            params.startprob, params.transmat, data.frameprob[lo:hi]
+    rows, active, history = _kernels.lockstep_layout(data.offsets, 0, data.n_histories)
+    with threadpool_limits(1, user_api="blas"):  # the same sums however BLAS would split them
+        log_probs, filtered_rows, smoothed_rows = _kernels.posteriors_lockstep(
+            params.startprob,
+            params.transmat,
+            data.frameprob[rows],
+            active,
+            history,
+            data.n_histories,
         )
+    filtered = np.empty_like(filtered_rows)
+    smoothed = np.empty_like(smoothed_rows)
+    filtered[rows] = filtered_rows
+    smoothed[rows] = smoothed_rows
     if not allow_zero and not np.all(np.isfinite(log_probs)):
         raise impossible_history_error(params, data, log_probs, "posteriors")
     return Posteriors(
