@@ -7,7 +7,9 @@ normalisation, evidence classification, the filter step, forecasts, novelty.
 
 With the failure hazard (:mod:`introspect.hazard`, fitted on the same runs with the
 navigation hazard spec) the same updates also carry its probability; the tables give the
-rate with and without it.
+rate with and without it, and with the ring hazard (``navigation_hazard_spec(ring=True)``,
+which also reads a simulated 12-sector range ring; the runs are simulated with
+``ring_sectors=12``, which leaves the other columns unchanged).
 
 Peers:
 
@@ -136,36 +138,47 @@ def bench_hmmlearn(model, runs, run):  # type: ignore[no-untyped-def]
 def main() -> None:
     print(f"machine: {platform.machine()} {platform.processor() or ''} ".strip())
     print(f"python {platform.python_version()}, numpy {np.__version__}, one thread")
-    runs = simulate(58, seed=1, config=SimConfig(log_commands=True), n_jobs=2)
+    runs = simulate(58, seed=1, config=SimConfig(log_commands=True, ring_sectors=12), n_jobs=2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = BehaviourModel(random_state=1, peak_exponent=0.75).fit(runs)
     print(f"model: |Ψ| = {model.params_.n_states} states, |ξ| = {model.map_.n_evidence} items")
     reference = novelty_reference(model, runs)
     hazard = FailureHazard(spec=navigation_hazard_spec(), random_state=1).fit(model, runs)
-    print(f"hazard: {hazard.n_features_in_} features")
+    ring_hazard = FailureHazard(spec=navigation_hazard_spec(ring=True), random_state=1)
+    ring_hazard.fit(model, runs)
+    print(f"hazard: {hazard.n_features_in_} features; ring hazard {ring_hazard.n_features_in_}")
     columns = FleetMonitor(model, 1, reference=reference).columns
     data = replay_arrays(runs, columns, 260)
     hazard_columns = FleetMonitor(model, 1, reference=reference, hazard=hazard).columns
     hazard_data = replay_arrays(runs, hazard_columns, 260)
+    ring_columns = FleetMonitor(model, 1, reference=reference, hazard=ring_hazard).columns
+    ring_data = replay_arrays(runs, ring_columns, 260)
 
     print("\nmany robots updated together (FleetMonitor.update)")
     print(
-        f"{'robots':>8} {'ours (updates/s)':>18} {'with hazard':>12} {'naive loop':>12} "
-        f"{'ratio':>7}"
+        f"{'robots':>8} {'ours (updates/s)':>18} {'with hazard':>12} {'ring hazard':>12} "
+        f"{'naive loop':>12} {'ratio':>7}"
     )
     for n_robots, steps in ((100, 200), (1000, 100), (10000, 30)):
         ours = bench_fleet(model, reference, data, n_robots, steps)
         with_hazard = bench_fleet(model, reference, hazard_data, n_robots, steps, hazard)
+        with_ring = bench_fleet(model, reference, ring_data, n_robots, steps, ring_hazard)
         naive_robots = min(n_robots, 200)
         naive = bench_naive(model, data, naive_robots, 10)
         print(
-            f"{n_robots:>8} {ours:>18,.0f} {with_hazard:>12,.0f} {naive:>12,.0f} "
+            f"{n_robots:>8} {ours:>18,.0f} {with_hazard:>12,.0f} {with_ring:>12,.0f} "
+            f"{naive:>12,.0f} "
             f"{ours / naive:>6.0f}x"
         )
 
     warm = model.features_.spec_.window
-    for name, cols, h in (("", columns, None), (" with the hazard", hazard_columns, hazard)):
+    singles = (
+        ("", columns, None),
+        (" with the hazard", hazard_columns, hazard),
+        (" with the ring hazard", ring_columns, ring_hazard),
+    )
+    for name, cols, h in singles:
         times, run = bench_single(model, reference, runs, cols, h)
         live = times[warm - 1 :]
         print(f"\none robot{name} (Monitor.update, a Belief per sample), run of {len(run)} samples")

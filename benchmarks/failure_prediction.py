@@ -4,8 +4,10 @@ Data: simulated runs with injected faults (``FaultConfig(rate=0.5)``: laser fail
 runaway drive, a person walking into the robot, a person blocking the way; see
 :mod:`introspect.simulate.faults`) on top of the ordinary runs, which fail by themselves
 at about 12 % (the hazards of ``failure_rate`` are off: ``failure_rate = 0.12``), with the
-navigator's velocity commands logged (``log_commands=True``: ``cmd_v``, ``cmd_omega``; the
-behaviour model's feature spec does not read them). Three disjoint sets: ``train`` (120
+navigator's velocity commands logged (``log_commands=True``: ``cmd_v``, ``cmd_omega``) and
+a 12-sector all-round range ring (``ring_sectors=12``: ``ring_0 … ring_11``; the behaviour
+model's feature spec reads neither, and the other columns are the same bit for bit with
+and without them). Three disjoint sets: ``train`` (120
 runs, seed 31; the model and the hazard are fitted on it), ``validation`` (240 runs, seed
 32, about 210 minutes of normal running, so that one false alarm there is 0.05 per 10
 minutes; every method's thresholds are chosen on it; its first 60 runs are the 60 of the
@@ -36,7 +38,10 @@ hazard spec) is at least θ, held for m samples: its horizon T, lead, regularisa
 (checked against the batch computation). ``hazard (monitor only)`` is the same
 estimator without raw-signal fields (the chosen T, lead and C; θ and m chosen again);
 ``hazard (no commands)`` the navigation spec without the command fields
-(``navigation_hazard_spec(commands=False)``, the same way).
+(``navigation_hazard_spec(commands=False)``, the same way), ``hazard (with ring)`` (or
+``hazard (no ring)`` with ``--ring on``) the spec with (without) the ring fields, and
+``hazard (no ring, no stuck)`` the spec without the ring and without the search counts
+and deadlines (the spec before them).
 With ``--trees``, ``hazard (trees)`` fits scikit-learn's HistGradientBoostingClassifier
 on the same features and targets (θ and m chosen on validation), for comparison.
 
@@ -44,7 +49,9 @@ Options: ``--spec monitoring`` adds closing-speed fields to the feature spec (ne
 of the front and minimum ranges over the window, minimum front range);
 ``--failure-window S`` makes the simulated observer mark the last S seconds before a
 failure as the failure (default 1, the simulator's); ``--quick`` uses small sets;
-``--trees`` adds the gradient-boosted comparison.
+``--trees`` adds the gradient-boosted comparison; ``--ring on`` makes the chosen hazard
+read the ring (``navigation_hazard_spec(ring=True)``; off by default: measured no better,
+docs/monitoring.md).
 
 Run: ``python benchmarks/failure_prediction.py``; it prints the tables that
 docs/monitoring.md quotes.
@@ -318,8 +325,9 @@ def main() -> None:
     parser.add_argument(
         "--ring",
         choices=("on", "off"),
-        default="on",
-        help="whether the chosen hazard reads the range ring (default on)",
+        default="off",
+        help="whether the chosen hazard reads the range ring (default off: measured no "
+        "better, docs/monitoring.md)",
     )
     args = parser.parse_args()
     n_train, n_val, n_test = (30, 20, 20) if args.quick else (120, 240, 120)
