@@ -31,12 +31,6 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from introspect.codebook import (
-    build_state_space,
-    code_book_counts,
-    label_evidence_weights,
-    wrap_histories,
-)
 from introspect.errors import ConfigError
 from introspect.evaluate import EvaluationResult, evaluate
 from introspect.features import (
@@ -47,9 +41,8 @@ from introspect.features import (
     Ladders,
     window_labels,
 )
-from introspect.hmm import HMMParams, baum_welch, posteriors
 from introspect.labels import NOMARK
-from introspect.model import BehaviourModel, interpret_states
+from introspect.model import BehaviourModel, _Stopwatch
 from introspect.som import EvidenceMap, KohonenMap
 from introspect.trajectories import Trajectories
 
@@ -245,40 +238,6 @@ class CellEvidence:
         return self.cell_item[self.base.winners(x)]
 
 
-def posterior_interpretation(
-    params: HMMParams,
-    X: IntArray,
-    lengths: IntArray,
-    labels: IntArray,
-    ab: IntArray,
-    fallback: IntArray,
-    nomark: int,
-    n_labels: int,
-) -> IntArray:
-    """Read each ``nomark`` substate as the observer label it explains most on training.
-
-    For state s and label l, sum the smoothed posterior P(s at t | history) over the
-    training windows the observer labelled l; a ``nomark`` substate takes the label of
-    largest sum (states never on a labelled window keep ``fallback``). Labelled
-    substates keep ab. Uses the observer's labels only, never the truth.
-    """
-    post = posteriors(params, X, lengths).smoothed
-    keep = np.ones(X.shape[0], dtype=bool)
-    ends = np.cumsum(lengths)
-    keep[ends - 1] = False
-    keep[ends - lengths] = False
-    gamma = post[keep]  # (n_windows, n_states)
-    marked = labels != nomark
-    mass = np.zeros((ab.shape[0], n_labels))
-    for lab in np.unique(labels[marked]):
-        mass[:, lab] = gamma[labels == lab].sum(axis=0)
-    out = fallback.copy()
-    for st in range(ab.shape[0]):
-        if ab[st] == nomark and mass[st].sum() > 0:
-            out[st] = int(np.argmax(mass[st]))
-    return out
-
-
 class TunedModel(BehaviourModel):
     """``BehaviourModel`` with the options measured here (see the module docstring).
 
@@ -315,12 +274,27 @@ class TunedModel(BehaviourModel):
         self.som_options = som_options
         self.classify = classify
 
+    def get_params(self) -> dict[str, Any]:
+        return {
+            **super().get_params(),
+            "field_weights": self.field_weights,
+            "bias": self.bias,
+            "som_options": self.som_options,
+            "classify": self.classify,
+            "nomark_states": self.nomark_states,
+        }
+
     def fit(self, trajectories: Trajectories, progress: Any = None) -> TunedModel:
+        # the library's fit with this study's features and map; the state stage is the
+        # library's own (_fit_states), with the code book counts below
+        self._check_state_settings()
+        clock = _Stopwatch()
         self.label_set_ = trajectories.label_set
         self.features_ = WeightedExtractor(self.feature_spec, self.field_weights, self.bias).fit(
             trajectories
         )
         ladders = self.features_.transform(trajectories)
+        clock.lap("features")
         if self.evidence == "kmeans":
             from introspect.baselines import fit_kmeans_evidence
 
@@ -342,60 +316,17 @@ class TunedModel(BehaviourModel):
             self.map_ = (
                 som.map_ if self.classify == "peak" else CellEvidence(som.map_, self.classify)  # type: ignore[assignment]
             )
+        self.map_quality_ = {}
         evidence = self.map_.classify(ladders.vectors)
-        n_labels = len(self.label_set_.all)
-        counts = code_book_counts(evidence, ladders.labels, self.map_.n_evidence, n_labels)
+        clock.lap("map")
+        self._fit_states(ladders, evidence, progress, clock)
+        return self
+
+    def _code_book_counts(self, evidence: IntArray, labels: IntArray) -> IntArray:
+        counts = super()._code_book_counts(evidence, labels)
         if not self.nomark_states:
             counts[self.label_set_.index(NOMARK)] = 0
-        self.state_space_ = build_state_space(
-            counts,
-            self.map_.characteristic_vectors,
-            self.label_set_,
-            rho=self.rho,
-            split=self.split,
-            epsilon=self.epsilon,
-            emission_floor=self.emission_floor,
-        )
-        self.interpretation_ = interpret_states(self.state_space_, self.map_.characteristic_vectors)
-        X, lengths = wrap_histories(evidence, ladders.lengths, self.map_.n_evidence)
-        weights = None
-        if self.kappa < 1:
-            weights = label_evidence_weights(
-                ladders.labels,
-                ladders.lengths,
-                self.state_space_.ab,
-                self.kappa,
-                self.label_set_.index(NOMARK),
-            )
-        initial = HMMParams(
-            self.state_space_.startprob, self.state_space_.transmat, self.state_space_.emissionprob
-        )
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            result = baum_welch(
-                initial, X, lengths, weights=weights, max_iter=self.max_iter, tol=self.tol
-            )
-        self.params_ = self._floored(result.params)
-        self.log_likelihoods_ = tuple(float(v) for v in result.log_likelihoods)
-        self.n_iter_ = int(result.n_iter)
-        self.converged_ = bool(result.converged)
-        self.empty_states_ = tuple(int(s) for s in result.empty_states)
-        self.n_windows_ = int(ladders.vectors.shape[0])
-        if self.interpret == "posterior":
-            self.interpretation_ = posterior_interpretation(
-                self.params_,
-                X,
-                lengths,
-                ladders.labels,
-                self.state_space_.ab,
-                self.interpretation_,
-                self.label_set_.index(NOMARK),
-                len(self.label_set_.all),
-            )
-        self.timings_ = {}
-        return self
+        return counts
 
     def evidence_items(self, ladders: Ladders) -> IntArray:
         return self.map_.classify(ladders.vectors)

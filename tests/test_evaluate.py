@@ -77,6 +77,26 @@ def test_held_out_log_likelihood_is_the_models_score(runs: Trajectories) -> None
     assert np.isfinite(outcome.log_likelihood)
 
 
+class _NoNomarkCounts(BehaviourModel):
+    """A study's variant: a code book that ignores unlabelled windows."""
+
+    def _code_book_counts(self, evidence: np.ndarray, labels: np.ndarray) -> np.ndarray:
+        counts = super()._code_book_counts(evidence, labels)
+        counts[self.label_set_.index("nomark")] = 0
+        return counts
+
+
+def test_refit_states_keeps_a_subclass_and_its_code_book(runs: Trajectories) -> None:
+    variant = _NoNomarkCounts(random_state=2, **SMALL).fit(runs)
+    plain = BehaviourModel(random_state=2, **SMALL).fit(runs)
+    refit = variant.refit_states(runs, split=False)
+    assert type(refit) is _NoNomarkCounts
+    nomark = runs.label_set.index("nomark")
+    assert variant.state_space_.counts[nomark].sum() == 0
+    assert refit.state_space_.counts[nomark].sum() == 0
+    assert plain.state_space_.counts[nomark].sum() > 0
+
+
 def test_refit_states_refuses_map_parameters(runs: Trajectories) -> None:
     model = BehaviourModel(random_state=2, **SMALL).fit(runs)
     with pytest.raises(ConfigError, match="map_dim"):

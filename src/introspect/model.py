@@ -429,7 +429,7 @@ class BehaviourModel:
                 "refit_states needs runs with the label set this model was fitted on; got "
                 f"{list(trajectories.label_set.all)}, expected {list(self.label_set_.all)}"
             )
-        other = BehaviourModel(**{**self.get_params(), **changes})
+        other = type(self)(**{**self.get_params(), **changes})
         other._check_state_settings()
         clock = _Stopwatch()
         other.label_set_ = self.label_set_
@@ -459,8 +459,7 @@ class BehaviourModel:
         clock: _Stopwatch,
     ) -> None:
         """Code book, state splitting, λ0, Baum–Welch and interpretation (Fig. 4 after the map)."""
-        n_labels = len(self.label_set_.all)
-        counts = code_book_counts(evidence, ladders.labels, self.map_.n_evidence, n_labels)
+        counts = self._code_book_counts(evidence, ladders.labels)
         self.state_space_ = build_state_space(
             counts,
             self.map_.characteristic_vectors,
@@ -515,6 +514,11 @@ class BehaviourModel:
             )
             clock.lap("interpretation")
         self.timings_ = clock.timings
+
+    def _code_book_counts(self, evidence: IntArray, labels: IntArray) -> IntArray:
+        """Windows per (label, evidence item): the code book's counts (design §4)."""
+        n_labels = len(self.label_set_.all)
+        return code_book_counts(evidence, labels, self.map_.n_evidence, n_labels)
 
     def _partitioned_em(
         self,
