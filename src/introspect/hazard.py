@@ -286,11 +286,17 @@ def ring_field(
     -------
     array of shape (R,)
     """
+    if agg == "ring_nearest" or rings.shape[-1] < 2:
+        return _ring_value(agg, np.zeros((rings.shape[0], rings.shape[1], 0)), rings)
+    return _ring_value(agg, ring_excess(x, y, theta, rings, bearings, jump), rings)
+
+
+def _ring_value(agg: str, excess: FloatArray, rings: FloatArray) -> FloatArray:
+    """A ring aggregation from the window's excess (R, n, w - 1) and ranges (R, n, w)."""
     if agg == "ring_nearest":
-        return _ring_nearest(np.zeros((rings.shape[0], rings.shape[1], 0)), rings)
-    if rings.shape[-1] < 2:
+        return _ring_nearest(excess, rings)
+    if excess.shape[-1] == 0:
         return np.zeros(rings.shape[0])
-    excess = ring_excess(x, y, theta, rings, bearings, jump)
     return RING_AGGREGATIONS[agg](excess, rings)
 
 
@@ -1559,6 +1565,26 @@ class HazardTracker:
         self._fields = [
             (f.function(), [position[c] for c in f.columns], f.window) for f in spec.fields
         ]
+        # ring fields over the same sectors share one buffer of per-step excesses, each
+        # step's computed once, when its sample arrives (ring_excess of the last two)
+        self._ring_groups: list[tuple[list[int], FloatArray, float, int]] = []
+        self._ring_of: dict[int, tuple[int, str]] = {}  # field -> (group, aggregation)
+        keys: dict[tuple[tuple[str, ...], tuple[float, ...], float], int] = {}
+        for k, f in enumerate(spec.fields):
+            if f.agg not in RING_AGGREGATIONS:
+                continue
+            key = (f.columns, f.bearings, f.jump)
+            if key not in keys:
+                keys[key] = len(self._ring_groups)
+                cols_at = [position[c] for c in f.columns]
+                self._ring_groups.append((cols_at, np.asarray(f.bearings), float(f.jump), 1))
+            g = keys[key]
+            cols_at, bearings, jump, longest = self._ring_groups[g]
+            self._ring_groups[g] = (cols_at, bearings, jump, max(longest, f.window))
+            self._ring_of[k] = (g, f.agg)
+        self._excess = [
+            np.zeros((r, len(group[0]) - 3, group[3] - 1)) for group in self._ring_groups
+        ]
         self._stall = np.array([position[s.column] for s in spec.stall], dtype=np.int64)
         self._margin = np.array([s.margin for s in spec.stall], dtype=np.float64)
         names = hazard.label_names_
@@ -1639,6 +1665,23 @@ class HazardTracker:
                 buf[idx, -1] = value
             if any_first:  # a run's first sample fills its whole window
                 buf[idx[first]] = value[first, None]
+        for (cols_at, bearings, jump, depth), excess in zip(
+            self._ring_groups, self._excess, strict=True
+        ):
+            if depth < 2:
+                continue
+            last = [self._buffers[c][sel][:, -2:] for c in cols_at]
+            newest = ring_excess(
+                last[0], last[1], last[2], np.stack(last[3:], axis=1), bearings, jump
+            )[:, :, 0]
+            if everyone:
+                excess[:, :, :-1] = excess[:, :, 1:]
+                excess[:, :, -1] = newest
+            else:
+                excess[idx, :, :-1] = excess[idx, :, 1:]
+                excess[idx, :, -1] = newest
+            if any_first:  # the padded window of a run's first sample has no excess
+                excess[idx[first]] = 0.0
         if any_first:
             rows = idx[first]
             self._t0[rows] = times[first]
@@ -1690,7 +1733,19 @@ class HazardTracker:
         fields = np.empty((t.shape[0], len(self._fields)))
         if self._fields:
             blocks = {j: buf[rows_sel] for j, buf in self._buffers.items()}
+            excesses = [e[rows_sel] for e in self._excess]
+            rings = [
+                np.stack([blocks[c][:, blocks[c].shape[1] - depth :] for c in cols_at[3:]], axis=1)
+                for cols_at, _, _, depth in self._ring_groups
+            ]
             for k, (func, cols, w) in enumerate(self._fields):
+                if k in self._ring_of:
+                    g, agg = self._ring_of[k]
+                    e, ranges = excesses[g], rings[g]
+                    fields[:, k] = _ring_value(
+                        agg, e[:, :, e.shape[2] - (w - 1) :], ranges[:, :, ranges.shape[2] - w :]
+                    )
+                    continue
                 fields[:, k] = func(*(blocks[c][:, blocks[c].shape[1] - w :] for c in cols))
         phi = self.hazard._assemble(view, belief, z, step, recent, timers, counts, fields)
         out[ready] = self.hazard._decision(phi)
