@@ -59,6 +59,7 @@ def _snapshot(folder: Path) -> dict[str, str]:
 def _env(**extra: str) -> dict[str, str]:
     env = dict(os.environ)
     env.pop("INTROSPECT_SCHEDULER", None)
+    env.pop("OMP_NUM_THREADS", None)  # set in this process by dask's nanny, if its tests ran
     env.update(extra)
     return env
 

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from hmm_helpers import brute_force, hmmlearn_model, random_params, sample
 from introspect.errors import ConfigError, ConvergenceWarning, ModelError
 from introspect.hmm import HMMParams, baum_welch, score
+from introspect.hmm.em import default_threads
 
 
 def round_off(log_likelihood: float, n_steps: int) -> float:
@@ -294,3 +295,16 @@ def test_long_history_em_step_equals_hmmlearn() -> None:
     np.testing.assert_allclose(
         result.params.emissionprob, reference.emissionprob_, rtol=0, atol=1e-8
     )
+
+
+def test_default_threads_honour_omp_num_threads(monkeypatch: pytest.MonkeyPatch) -> None:
+    """joblib workers get OMP_NUM_THREADS = their share of the CPUs; EM must not exceed it."""
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    cpus = default_threads()
+    assert cpus >= 1
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert default_threads() == 1
+    monkeypatch.setenv("OMP_NUM_THREADS", str(cpus + 5))
+    assert default_threads() == cpus  # never more than the CPUs this process may use
+    monkeypatch.setenv("OMP_NUM_THREADS", "many")
+    assert default_threads() == cpus
