@@ -945,3 +945,39 @@ def test_the_behaviour_model_does_not_read_the_ring(
 ) -> None:
     assert not any(c.startswith("ring_") for c in model.features_.spec_.raw_columns)
     assert "ring_6" in ring_hazard.spec_.raw_columns
+
+
+def test_cli_hazard_reads_the_ring_with_spec_navigation_ring(
+    model: BehaviourModel, ring_hazard: FailureHazard, train: Trajectories, tmp_path: Path
+) -> None:
+    save_model(model, tmp_path / "model")
+    write_logs(train, tmp_path / "train.parquet")
+    parser = argparse.ArgumentParser()
+    _cli_monitor.add_hazard_parser(parser.add_subparsers(), [])
+    argv = ["hazard", str(tmp_path / "model"), "--C", "0.03", "--seed", "0"]
+    argv += ["--spec", "navigation-ring"]
+    ui = _Ui()
+    args = [*argv, "--train", str(tmp_path / "train.parquet"), "--out", str(tmp_path / "h")]
+    assert _cli_monitor.cmd_hazard(parser.parse_args(args), ui) == 0
+    loaded = load_hazard(tmp_path / "h")
+    assert loaded.spec_ == navigation_hazard_spec(ring=True, ring_sectors=12)
+    np.testing.assert_array_equal(loaded.coef_, ring_hazard.coef_)
+    # logs without a ring: one error line that says what to do
+    columns = [c for c in train.columns if not c.startswith("ring_")]
+    plain = Trajectories(
+        tuple(
+            Trajectory(r.id, r.t, r.raw[:, [train.column(c) for c in columns]], r.labels, r.truth)
+            for r in train
+        ),
+        tuple(columns),
+        train.label_set,
+        train.rate_hz,
+    )
+    write_logs(plain, tmp_path / "plain.parquet")
+    ui = _Ui()
+    args = [*argv, "--train", str(tmp_path / "plain.parquet"), "--out", str(tmp_path / "h2")]
+    assert _cli_monitor.cmd_hazard(parser.parse_args(args), ui) == 2
+    message = ui.buffer.getvalue().strip().splitlines()
+    assert len(message) == 1
+    assert "ring_0" in message[0]
+    assert "--spec navigation" in message[0]
