@@ -193,8 +193,8 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
             _error(
                 ui,
                 "error: --spec navigation-ring reads an all-round range ring, but the logs "
-                "have no columns ring_0, ring_1, ...; log one (introspect simulate --ring N), "
-                "or pass --spec navigation",
+                "have no columns ring_0, ring_1, ...; log one (the simulator logs one with "
+                "SimConfig(ring_sectors=12)), or pass --spec navigation",
             )
             return EXIT_ERROR
         spec = {
