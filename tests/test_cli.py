@@ -58,6 +58,21 @@ def test_simulate_can_inject_faults_and_log_commands(tmp_path: Path) -> None:
     assert failures(faulty) > failures(plain)
 
 
+def test_simulate_can_log_a_range_ring(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "ring.parquet"
+    assert main(["simulate", "--runs", "2", "--seed", "4", "--jobs", "1", "-q", "--ring", "12",
+                 "--out", str(out)]) == 0  # fmt: skip
+    table = load_logs(out).to_frame()
+    ring = [f"ring_{k}" for k in range(12)]
+    assert set(ring) <= set(table.columns)
+    assert (table[ring].to_numpy() > 0).all()
+    capsys.readouterr()
+    assert main(["simulate", "--runs", "2", "--ring", "-1", "--out",
+                 str(tmp_path / "bad.parquet")]) != 0  # fmt: skip
+    assert "ring_sectors must be a whole number >= 0; got -1" in capsys.readouterr().err
+    assert not (tmp_path / "bad.parquet").exists()
+
+
 def test_learn_then_explain(workspace: Path, capsys: pytest.CaptureFixture[str]) -> None:
     model = workspace / "model"
     code = main(["learn", str(workspace / "nav.parquet"), "--out", str(model),

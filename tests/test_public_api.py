@@ -14,7 +14,7 @@ EXPECTED = {
     "load_config", "load_logs", "load_model", "navigation_spec", "posteriors", "read_bag",
     "save_model", "score", "select_peaks", "summarise_scan", "trajectories_from_frame",
     "write_logs", "Belief", "FleetBeliefs", "FleetMonitor", "Monitor", "NoveltyReference",
-    "novelty_reference", "FailureHazard", "HazardField", "HazardSpec", "StallTimer",
+    "novelty_reference", "FailureHazard", "HazardField", "HazardSpec", "LabelCount", "StallTimer",
     "load_hazard", "model_digest", "navigation_hazard_spec", "save_hazard",
 }  # fmt: skip
 

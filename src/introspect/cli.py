@@ -120,6 +120,8 @@ def _simulate(args: argparse.Namespace, ui: _Ui) -> Any:
         config = dataclasses.replace(config, faults=FaultConfig(rate=args.faults))
     if getattr(args, "commands", False):
         config = dataclasses.replace(config, log_commands=True)
+    if getattr(args, "ring", None) is not None:
+        config = dataclasses.replace(config, ring_sectors=args.ring)
     with ui.progress() as progress:
         runs = simulate(
             n_runs=args.runs,
@@ -428,6 +430,14 @@ def _parser() -> argparse.ArgumentParser:
         "--commands",
         action="store_true",
         help="also log the velocity commands cmd_v, cmd_omega (the navigation hazard reads them)",
+    )
+    p.add_argument(
+        "--ring",
+        type=int,
+        default=None,
+        metavar="N",
+        help="also log an all-round range ring of N sectors, ring_0..ring_{N-1} (the "
+        "navigation-ring hazard spec reads it; 12 is a good choice)",
     )
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--out", type=Path, required=True, help="output .parquet or .csv")
