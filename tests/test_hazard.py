@@ -100,6 +100,18 @@ def _raw(runs: Trajectories, run: Trajectory, columns: tuple[str, ...]) -> np.nd
 
 
 @pytest.mark.parametrize("which", ["hazard", "ring_hazard"])
+def _without_columns(runs: Trajectories, prefix: str) -> Trajectories:
+    """The same runs without the raw columns whose names start with ``prefix``."""
+    columns = [c for c in runs.columns if not c.startswith(prefix)]
+    keep = [runs.column(c) for c in columns]
+    return Trajectories(
+        tuple(Trajectory(r.id, r.t, r.raw[:, keep], r.labels, r.truth) for r in runs),
+        tuple(columns),
+        runs.label_set,
+        runs.rate_hz,
+    )
+
+
 def test_live_hazard_equals_the_batch_computation(
     model: BehaviourModel, which: str, held_out: Trajectories, request: pytest.FixtureRequest
 ) -> None:
@@ -527,16 +539,7 @@ def test_cli_hazard_fits_what_the_api_fits(
     assert "fall" in message[0]
 
     # logs without the velocity commands: the navigation spec says how to do without them
-    columns = [c for c in train.columns if not c.startswith("cmd_")]
-    plain = Trajectories(
-        tuple(
-            Trajectory(r.id, r.t, r.raw[:, [train.column(c) for c in columns]], r.labels, r.truth)
-            for r in train
-        ),
-        tuple(columns),
-        train.label_set,
-        train.rate_hz,
-    )
+    plain = _without_columns(train, "cmd_")
     write_logs(plain, tmp_path / "plain.parquet")
     argv = ["hazard", str(tmp_path / "model"), "--train", str(tmp_path / "plain.parquet")]
     ui = _Ui()
@@ -963,16 +966,7 @@ def test_cli_hazard_reads_the_ring_with_spec_navigation_ring(
     assert loaded.spec_ == navigation_hazard_spec(ring=True, ring_sectors=12)
     np.testing.assert_array_equal(loaded.coef_, ring_hazard.coef_)
     # logs without a ring: one error line that says what to do
-    columns = [c for c in train.columns if not c.startswith("ring_")]
-    plain = Trajectories(
-        tuple(
-            Trajectory(r.id, r.t, r.raw[:, [train.column(c) for c in columns]], r.labels, r.truth)
-            for r in train
-        ),
-        tuple(columns),
-        train.label_set,
-        train.rate_hz,
-    )
+    plain = _without_columns(train, "ring_")
     write_logs(plain, tmp_path / "plain.parquet")
     ui = _Ui()
     args = [*argv, "--train", str(tmp_path / "plain.parquet"), "--out", str(tmp_path / "h2")]
