@@ -96,10 +96,6 @@ def _raw(runs: Trajectories, run: Trajectory, columns: tuple[str, ...]) -> np.nd
     return run.raw[:, [runs.column(c) for c in columns]]
 
 
-# ------------------------------------------------------------------ live == batch
-
-
-@pytest.mark.parametrize("which", ["hazard", "ring_hazard"])
 def _without_columns(runs: Trajectories, prefix: str) -> Trajectories:
     """The same runs without the raw columns whose names start with ``prefix``."""
     columns = [c for c in runs.columns if not c.startswith(prefix)]
@@ -112,6 +108,10 @@ def _without_columns(runs: Trajectories, prefix: str) -> Trajectories:
     )
 
 
+# ------------------------------------------------------------------ live == batch
+
+
+@pytest.mark.parametrize("which", ["hazard", "ring_hazard"])
 def test_live_hazard_equals_the_batch_computation(
     model: BehaviourModel, which: str, held_out: Trajectories, request: pytest.FixtureRequest
 ) -> None:
