@@ -98,8 +98,12 @@ def peer_em_seconds(model, X, lengths) -> float:  # type: ignore[no-untyped-def]
     The same histories, the same number of iterations (``model.n_iter_``), only the
     transitions and emissions learned, as ``BehaviourModel.fit`` does.
     """
+    import logging
+
     from hmmlearn.hmm import CategoricalHMM
 
+    # hmmlearn logs a warning per fit for states EM leaves unvisited; the timing is the point
+    logging.getLogger("hmmlearn").setLevel(logging.ERROR)
     space = model.state_space_
     hmm = CategoricalHMM(
         n_components=space.n_states,
