@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hmm_helpers import brute_force, hmmlearn_model, random_params, sample
-from introspect.errors import ConfigError, ConvergenceWarning, ModelError
+from introspect.errors import ConfigError, ConvergenceWarning, InputError, ModelError
 from introspect.hmm import HMMParams, baum_welch, score
 from introspect.hmm.em import default_threads
 
@@ -308,3 +308,11 @@ def test_default_threads_honour_omp_num_threads(monkeypatch: pytest.MonkeyPatch)
     assert default_threads() == cpus  # never more than the CPUs this process may use
     monkeypatch.setenv("OMP_NUM_THREADS", "many")
     assert default_threads() == cpus
+
+
+def test_weights_of_the_wrong_shape_are_an_input_error_not_an_index_error() -> None:
+    params, X, lengths = _problem(5, 3, 4, n_hist=6, max_len=9)
+    expected = r"weights must have shape \(sum\(lengths\), n_states\)"
+    for rows in (X.shape[0] - 1, X.shape[0] + 1):
+        with pytest.raises(InputError, match=expected):
+            baum_welch(params, X, lengths, weights=np.ones((rows, params.n_states)))

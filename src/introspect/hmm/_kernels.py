@@ -691,8 +691,9 @@ def _lockstep_backward(
 
     With ``accumulate``, ``g_lattice`` row ``r`` (step t of a history) gets
     ``f_{t+1} ∘ β̂_{t+1}`` of the same history (zero at its last step), the factor that
-    pairs with ``α̂_t`` in Σξ; otherwise ``g_lattice`` is work space and ``gamma`` (R, N)
-    gets the smoothed probabilities.
+    pairs with ``α̂_t`` in Σξ; otherwise ``gamma`` (R, N) gets the smoothed
+    probabilities, and may be ``g_lattice`` itself: a step's rows of ``g_lattice`` are
+    read by its matrix product before its γ rows are written.
     """
     n_states = transmat_t.shape[0]
     n_steps = active.shape[0]
@@ -721,7 +722,8 @@ def _lockstep_backward(
                 for s in range(n_states):
                     out[s] = out[s] + alpha[r, s] if accumulate else alpha[r, s]
                     beta[i, s] = c
-                    g_lattice[r, s] = 0.0
+                    if accumulate:
+                        g_lattice[r, s] = 0.0
 
 
 @_jit
@@ -821,11 +823,10 @@ def posteriors_lockstep(
     _lockstep_forward(
         startprob, transmat, frameprob, active, history, starts, filtered, scaling, log_probs
     )
-    work = np.empty((n_rows, n_states))
     no_symbols = np.zeros(n_rows, dtype=np.int64)
     _lockstep_backward(
         np.ascontiguousarray(transmat.T), frameprob, no_symbols, active, starts, filtered,
-        scaling, work, smoothed[:0], smoothed, False,
+        scaling, smoothed, smoothed[:0], smoothed, False,
     )  # fmt: skip
     return log_probs, filtered, smoothed
 

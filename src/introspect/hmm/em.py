@@ -28,7 +28,12 @@ from threadpoolctl import threadpool_limits
 
 from ..errors import ConfigError, ConvergenceWarning
 from . import _kernels
-from .inference import impossible_history_error, prepare
+from .inference import (
+    Histories,
+    check_histories,
+    frame_probabilities_in_order,
+    impossible_history_error,
+)
 from .params import HMMParams
 
 __all__ = ["EMResult", "EStepPlan", "baum_welch", "default_threads", "em_loop", "plan_estep"]
@@ -311,11 +316,13 @@ def baum_welch(
     threads = default_threads() if n_threads is None else n_threads
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise ConfigError(f"n_threads must be an integer >= 1 or None; got {n_threads!r}")
-    data = prepare(params, X, lengths, weights)
-    plan = plan_estep(data.offsets)
-    symbols = data.symbols[plan.rows]
-    weight_array = None if weights is None else np.asarray(weights, dtype=np.float64)[plan.rows]
-    frameprob = data.frameprob[plan.rows]
+    given_symbols, offsets = check_histories(params.n_symbols, X, lengths)
+    plan = plan_estep(offsets)
+    symbols = given_symbols[plan.rows]
+    frameprob = frame_probabilities_in_order(params, given_symbols, weights, plan.rows)
+    weight_array = None
+    if weights is not None:  # checked by the line above; each iteration multiplies them in
+        weight_array = np.asarray(weights, dtype=np.float64)[plan.rows]
     work = estep_workspace(frameprob)
 
     def estep(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
@@ -331,7 +338,7 @@ def baum_welch(
             given_order[plan.rows] = frameprob
             raise impossible_history_error(
                 current,
-                replace(data, frameprob=given_order),
+                Histories(given_symbols, offsets, given_order),
                 log_probs,
                 f"Baum-Welch iteration {iteration}",
             )

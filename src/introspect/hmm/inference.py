@@ -150,6 +150,20 @@ def frame_probabilities(
     return frameprob
 
 
+def frame_probabilities_in_order(
+    params: HMMParams, symbols: IntArray, weights: npt.ArrayLike | None, rows: IntArray
+) -> FloatArray:
+    """:func:`frame_probabilities` of the steps ``rows`` of the histories, in that order.
+
+    The lockstep kernels take their steps in another order than the histories give them;
+    this builds only the reordered array, not a copy in the given order as well.
+    """
+    w = None if weights is None else np.asarray(weights, dtype=np.float64)
+    if w is not None and w.shape == (symbols.shape[0], params.n_states):
+        w = w[rows]  # any other shape: frame_probabilities says what was expected
+    return frame_probabilities(params, symbols[rows], w)
+
+
 def prepare(
     params: HMMParams,
     X: npt.ArrayLike,
@@ -378,23 +392,22 @@ def posteriors(
     ModelError
         If a history has zero probability (unless ``allow_zero``).
     """
-    data = prepare(params, X, lengths, weights)
-    rows, active, history = _kernels.lockstep_layout(data.offsets, 0, data.n_histories)
+    symbols, offsets = check_histories(params.n_symbols, X, lengths)
+    n_histories = offsets.shape[0] - 1
+    rows, active, history = _kernels.lockstep_layout(offsets, 0, n_histories)
+    frameprob = frame_probabilities_in_order(params, symbols, weights, rows)
     with threadpool_limits(1, user_api="blas"):  # the same sums however BLAS would split them
         log_probs, filtered_rows, smoothed_rows = _kernels.posteriors_lockstep(
-            params.startprob,
-            params.transmat,
-            data.frameprob[rows],
-            active,
-            history,
-            data.n_histories,
+            params.startprob, params.transmat, frameprob, active, history, n_histories
         )
-    filtered = np.empty_like(filtered_rows)
-    smoothed = np.empty_like(smoothed_rows)
-    filtered[rows] = filtered_rows
-    smoothed[rows] = smoothed_rows
+    del frameprob  # at most three (T, N) arrays at a time, as one history at a time had
+    given = np.empty_like(rows)  # the inverse of the layout's order
+    given[rows] = np.arange(rows.shape[0])
+    filtered = filtered_rows[given]
+    del filtered_rows
+    smoothed = smoothed_rows[given]
+    del smoothed_rows
     if not allow_zero and not np.all(np.isfinite(log_probs)):
+        data = prepare(params, X, lengths, weights)
         raise impossible_history_error(params, data, log_probs, "posteriors")
-    return Posteriors(
-        _frozen(filtered), _frozen(smoothed), _frozen(log_probs), _frozen(data.offsets)
-    )
+    return Posteriors(_frozen(filtered), _frozen(smoothed), _frozen(log_probs), _frozen(offsets))
