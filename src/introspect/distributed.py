@@ -724,9 +724,10 @@ def _statistics(
 ) -> PartitionStatistics:
     data = _histories(params, partition, _partition_weights(partition, evidence), validate)
     plan = plan_estep(data.offsets)
-    log_probs, trans_counts, obs_counts = _expected_counts(
+    counts = _expected_counts(
         params, data.frameprob[plan.rows], data.symbols[plan.rows], plan, pool
     )
+    log_probs, trans_counts, obs_counts = counts.log_probs, counts.trans_counts, counts.obs_counts
     impossible, first = None, -1
     if not np.all(np.isfinite(log_probs)):
         first = int(np.flatnonzero(~np.isfinite(log_probs))[0])

@@ -199,6 +199,61 @@ def test_results_are_bit_identical_whatever_the_threads(seed: int) -> None:
         np.testing.assert_array_equal(other.log_likelihoods, runs[0].log_likelihoods)
 
 
+def _sharp_problem(seed: int) -> tuple[HMMParams, np.ndarray, np.ndarray]:
+    """A model whose filtered beliefs concentrate on few states, and λ0 near it."""
+    rng = np.random.default_rng(seed)
+    n = 40
+    transmat = 0.02 * rng.random((n, n)) * (rng.random((n, n)) < 0.2)
+    transmat[np.arange(n), np.arange(n)] = 0.8
+    transmat[np.arange(n), (np.arange(n) + 1) % n] = 0.2
+    emissionprob = 0.9 * np.eye(n) + 0.1 * rng.random((n, n)) / n
+    true = HMMParams(
+        np.full(n, 1.0 / n),
+        transmat / transmat.sum(axis=1, keepdims=True),
+        emissionprob / emissionprob.sum(axis=1, keepdims=True),
+    )
+    lengths = rng.integers(40, 90, size=40)
+    X = sample(rng, true, lengths)
+    noise = random_params(rng, n, n, zero_frac=0.0)
+    initial = HMMParams(
+        true.startprob,
+        0.85 * true.transmat + 0.15 * noise.transmat,
+        0.85 * true.emissionprob + 0.15 * noise.emissionprob,
+    )
+    return initial, X, lengths
+
+
+def test_sparse_estep_gives_the_dense_result_once_the_lattice_thins(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from introspect.hmm import em
+
+    initial, X, lengths = _sharp_problem(0)
+    sparse_calls = []
+    kernel = em._kernels.estep_sparse
+
+    def counted(*args: object) -> int:
+        sparse_calls.append(1)
+        return int(kernel(*args))
+
+    monkeypatch.setattr(em._kernels, "estep_sparse", counted)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        mixed = baum_welch(initial, X, lengths, max_iter=20, tol=0.0, n_threads=1)
+        assert sparse_calls  # the lattice thinned and the sparse kernel ran
+        threaded = baum_welch(initial, X, lengths, max_iter=20, tol=0.0, n_threads=2)
+        monkeypatch.setattr(em, "SPARSE_BELOW", 0.0)
+        sparse_calls.clear()
+        dense = baum_welch(initial, X, lengths, max_iter=20, tol=0.0, n_threads=1)
+        assert not sparse_calls
+    assert threaded.params.equals(mixed.params)
+    np.testing.assert_allclose(mixed.log_likelihoods, dense.log_likelihoods, rtol=1e-12)
+    np.testing.assert_allclose(mixed.params.transmat, dense.params.transmat, rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(
+        mixed.params.emissionprob, dense.params.emissionprob, rtol=1e-9, atol=1e-14
+    )
+
+
 # --------------------------------------------------------------------------- edge cases
 
 

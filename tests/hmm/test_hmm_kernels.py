@@ -303,30 +303,77 @@ def test_lockstep_layout_visits_every_step_of_running_histories_in_order(
     assert active.tolist() == expected_active
 
 
-def _lockstep_statistics(startprob, transmat, frameprob, symbols, offsets, n_symbols):
+def _lockstep_statistics(
+    startprob, transmat, frameprob, symbols, offsets, n_symbols, sparse=False, guard=None
+):
+    """``estep_lockstep`` (or ``estep_sparse``) on all histories as one block."""
     rows, active, history = k.lockstep_layout(offsets, 0, offsets.shape[0] - 1)
     n = transmat.shape[0]
+    guard = k.UNDERFLOW_GUARD if guard is None else guard
     log_probs = np.full(offsets.shape[0] - 1, np.nan)
-    trans_t, obs_t = np.zeros((n, n)), np.zeros((n_symbols, n))
-    work = np.empty((rows.size, n)), np.empty(rows.size), np.empty((rows.size, n))
-    k.estep_lockstep(
+    acc, obs_t = np.zeros((n, n)), np.zeros((n_symbols, n))
+    alpha, g_lattice = np.empty((rows.size, n)), np.empty((rows.size, n))
+    scaling = np.empty(rows.size)
+    if sparse:
+        support = k.estep_sparse(
+            startprob, transmat, frameprob[rows], symbols[rows], active, history, alpha,
+            g_lattice.view(np.int32), scaling, log_probs, acc, obs_t, guard,
+        )  # fmt: skip
+        return log_probs, transmat * acc, obs_t.T, support
+    support = k.estep_lockstep(
         startprob, transmat, np.ascontiguousarray(transmat.T), frameprob[rows], symbols[rows],
-        active, history, work[0], work[1], work[2], log_probs, trans_t, obs_t,
+        active, history, alpha, scaling, g_lattice, log_probs, acc, obs_t, guard,
     )  # fmt: skip
-    return log_probs, transmat * trans_t.T, obs_t.T
+    return log_probs, transmat * acc.T, obs_t.T, support
 
 
+def _pruned_reference(startprob, transmat, frameprob, symbols, n_symbols, guard):
+    """The pruned lattice of one history in plain numpy, from its definition.
+
+    Filtered beliefs below ``guard`` are dropped, and a dropped (step, state) node gets
+    no backward mass either: ``g_t = f_t ∘ β̂_t`` on the kept nodes only.
+    """
+    n_steps, n = frameprob.shape
+    alpha, scaling = np.zeros((n_steps, n)), np.zeros(n_steps)
+    log_prob, predicted = 0.0, startprob
+    for t in range(n_steps):
+        joint = predicted * frameprob[t]
+        norm = joint.sum()
+        if not norm >= k.TINY:  # a guard above 1/N can drop every state, then this
+            return -np.inf, np.zeros((n, n)), np.zeros((n, n_symbols)), int((alpha > 0).sum())
+        a = joint / norm
+        alpha[t] = np.where(a >= guard, a, 0.0)
+        scaling[t], log_prob = 1.0 / norm, log_prob + np.log(norm)
+        predicted = alpha[t] @ transmat
+    trans, obs = np.zeros((n, n)), np.zeros((n, n_symbols))
+    beta = np.full(n, scaling[-1])
+    obs[:, symbols[-1]] += alpha[-1]
+    for t in range(n_steps - 2, -1, -1):
+        g = np.where(alpha[t + 1] > 0, frameprob[t + 1] * beta, 0.0)
+        g[g < k.UNDERFLOW_GUARD] = 0.0
+        trans += alpha[t][:, None] * transmat * g[None, :]
+        ag = transmat @ g
+        obs[:, symbols[t]] += alpha[t] * ag
+        beta = ag * scaling[t]
+    return log_prob, trans, obs, int((alpha > 0).sum())
+
+
+@pytest.mark.parametrize("sparse", [False, True])
 @pytest.mark.parametrize("seed", range(12))
-def test_lockstep_estep_equals_the_per_history_statistics(seed: int) -> None:
-    """Histories of unequal lengths (1 included) run together give each one's own sums."""
+def test_lockstep_estep_equals_the_per_history_statistics(seed: int, sparse: bool) -> None:
+    """Histories of unequal lengths (1 included) run together give each one's own sums.
+
+    The per-history kernel does not prune; with the underflow guard as the pruning
+    threshold nothing above 1e-150 is dropped, so both E-step kernels must agree with it.
+    """
     rng = np.random.default_rng(seed)
     n_states, n_symbols = int(rng.integers(2, 7)), 3
     lengths = rng.integers(1, 15, size=int(rng.integers(1, 8)))
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
     startprob, transmat, frameprob = _tiny_problem(seed, n_states, int(offsets[-1]))
     symbols = rng.integers(0, n_symbols, size=int(offsets[-1])).astype(np.int64)
-    log_probs, trans, obs = _lockstep_statistics(
-        startprob, transmat, frameprob, symbols, offsets, n_symbols
+    log_probs, trans, obs, _ = _lockstep_statistics(
+        startprob, transmat, frameprob, symbols, offsets, n_symbols, sparse
     )
     expected_trans, expected_obs = np.zeros((n_states, n_states)), np.zeros((n_states, n_symbols))
     for h in range(lengths.size):
@@ -342,14 +389,17 @@ def test_lockstep_estep_equals_the_per_history_statistics(seed: int) -> None:
     np.testing.assert_allclose(obs, expected_obs, rtol=1e-12, atol=1e-15)
 
 
-def test_lockstep_impossible_history_adds_nothing_and_spares_the_others() -> None:
+@pytest.mark.parametrize("sparse", [False, True])
+def test_lockstep_impossible_history_adds_nothing_and_spares_the_others(sparse: bool) -> None:
     startprob, transmat, frameprob = _tiny_problem(3, 3, 17, zero_frac=0.0)
     symbols = (np.arange(17) % 3).astype(np.int64)
     offsets = np.array([0, 6, 13, 17], dtype=np.int64)
-    clean = _lockstep_statistics(startprob, transmat, frameprob, symbols, offsets, 3)
+    clean = _lockstep_statistics(startprob, transmat, frameprob, symbols, offsets, 3, sparse)
     broken = frameprob.copy()
     broken[9] = 0.0  # step 3 of history 1 explained by no state
-    log_probs, trans, obs = _lockstep_statistics(startprob, transmat, broken, symbols, offsets, 3)
+    log_probs, trans, obs, _ = _lockstep_statistics(
+        startprob, transmat, broken, symbols, offsets, 3, sparse
+    )
     assert log_probs[1] == -np.inf
     assert np.all(np.isfinite(trans))
     assert np.all(np.isfinite(obs))
@@ -360,6 +410,71 @@ def test_lockstep_impossible_history_adds_nothing_and_spares_the_others() -> Non
     ]
     np.testing.assert_allclose(trans, alone[0][1] + alone[1][1], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(obs, alone[0][2] + alone[1][2], rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("guard", [0.02, 0.1, 0.3])
+@pytest.mark.parametrize("seed", range(6))
+def test_both_estep_kernels_compute_the_pruned_lattice(seed: int, guard: float) -> None:
+    """With a guard that drops many nodes, dense and sparse E-steps give the reference's sums."""
+    rng = np.random.default_rng(100 + seed)
+    n_states, n_symbols = int(rng.integers(4, 9)), 3
+    lengths = rng.integers(1, 25, size=int(rng.integers(2, 8)))
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    startprob, transmat, frameprob = _tiny_problem(seed, n_states, int(offsets[-1]), 0.1)
+    symbols = rng.integers(0, n_symbols, size=int(offsets[-1])).astype(np.int64)
+    expected_trans, expected_obs = np.zeros((n_states, n_states)), np.zeros((n_states, n_symbols))
+    expected_support, expected_lp = 0, []
+    for h in range(lengths.size):
+        lo, hi = offsets[h], offsets[h + 1]
+        lp, tr, ob, sup = _pruned_reference(
+            startprob, transmat, frameprob[lo:hi], symbols[lo:hi], n_symbols, guard
+        )
+        expected_lp.append(lp)
+        expected_trans, expected_obs = expected_trans + tr, expected_obs + ob
+        expected_support += sup
+    assert 0 < expected_support < frameprob.size  # the guard really dropped nodes
+    for sparse in (False, True):
+        log_probs, trans, obs, support = _lockstep_statistics(
+            startprob, transmat, frameprob, symbols, offsets, n_symbols, sparse, guard
+        )
+        np.testing.assert_allclose(log_probs, expected_lp, rtol=1e-12)
+        np.testing.assert_allclose(trans, expected_trans, rtol=1e-11, atol=1e-15)
+        np.testing.assert_allclose(obs, expected_obs, rtol=1e-11, atol=1e-15)
+        assert support == expected_support
+
+
+def test_sparse_estep_takes_both_backward_paths_and_agrees_with_dense() -> None:
+    """Wide and narrow supports in one block: the row sweep and the pair loop both run."""
+    rng = np.random.default_rng(7)
+    n_states, n_symbols = 24, 5
+    lengths = np.array([40, 33, 25, 9], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    startprob, transmat, frameprob = _tiny_problem(7, n_states, int(offsets[-1]), 0.0)
+    sharp = rng.random(frameprob.shape[0]) < 0.5  # half the steps single out two states
+    frameprob[sharp] *= 1e-3
+    frameprob[sharp, rng.integers(0, n_states, int(sharp.sum()))] = 1.0
+    symbols = rng.integers(0, n_symbols, size=int(offsets[-1])).astype(np.int64)
+    guard = 1e-2
+    kept = []
+    for h in range(lengths.size):  # support sizes per step, from the reference's lattice
+        lo, hi = offsets[h], offsets[h + 1]
+        predicted, sizes = startprob, []
+        for t in range(lo, hi):
+            a = predicted * frameprob[t]
+            a = np.where(a / a.sum() >= guard, a / a.sum(), 0.0)
+            sizes.append(int((a > 0).sum()))
+            predicted = a @ transmat
+        kept.append(sizes)
+    pairs = [(s[t], s[t + 1]) for s in kept for t in range(len(s) - 1)]
+    gather_cost = 4  # the kernel's _GATHER_COST
+    narrow = sum(a * b * gather_cost <= (a + b) * n_states for a, b in pairs)
+    assert 0 < narrow < len(pairs)  # both paths are taken
+    dense = _lockstep_statistics(startprob, transmat, frameprob, symbols, offsets, 5, False, guard)
+    sparse = _lockstep_statistics(startprob, transmat, frameprob, symbols, offsets, 5, True, guard)
+    np.testing.assert_allclose(sparse[0], dense[0], rtol=1e-12)
+    np.testing.assert_allclose(sparse[1], dense[1], rtol=1e-11, atol=1e-15)
+    np.testing.assert_allclose(sparse[2], dense[2], rtol=1e-11, atol=1e-15)
+    assert sparse[3] == dense[3] == sum(map(sum, kept))
 
 
 @pytest.mark.parametrize("seed", range(8))

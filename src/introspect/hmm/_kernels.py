@@ -55,6 +55,7 @@ __all__ = [
     "backward",
     "block_bounds",
     "estep_lockstep",
+    "estep_sparse",
     "filter_start",
     "filter_step",
     "forward",
@@ -128,8 +129,19 @@ def _condition_into(predicted: FloatArray, frame: FloatArray, out: FloatArray) -
     """``out ← normalise(predicted ∘ frame)``; returns the norm (0.0 and zeros if impossible).
 
     Entries of ``out`` below :data:`UNDERFLOW_GUARD` are set to 0. ``out`` may alias
-    ``predicted``. The norm is summed in four interleaved partial sums (a fixed order)
-    to shorten the chain of dependent additions.
+    ``predicted``.
+    """
+    return _condition_guarded_into(predicted, frame, out, UNDERFLOW_GUARD)
+
+
+@_jit
+def _condition_guarded_into(
+    predicted: FloatArray, frame: FloatArray, out: FloatArray, guard: float
+) -> float:
+    """:func:`_condition_into` with entries of ``out`` below ``guard`` set to 0.
+
+    The norm is summed in four interleaved partial sums (a fixed order) to shorten the
+    chain of dependent additions.
     """
     n = predicted.shape[0]
     s0 = 0.0
@@ -164,7 +176,7 @@ def _condition_into(predicted: FloatArray, frame: FloatArray, out: FloatArray) -
     inv = 1.0 / norm
     for j in range(n):
         v = out[j] * inv
-        out[j] = v if v >= UNDERFLOW_GUARD else 0.0
+        out[j] = v if v >= guard else 0.0
     return norm
 
 
@@ -647,11 +659,12 @@ def _lockstep_forward(
     alpha: FloatArray,
     scaling: FloatArray,
     log_probs: FloatArray,
+    guard: float,
 ) -> None:
     """α̂_t = normalise((α̂_{t-1} A) ∘ f_t) for every running history at once, in layout order.
 
-    An impossible step gets ``c = 0`` (not ``inf``), which makes the backward vectors,
-    hence γ and ξ, of its history zero.
+    Entries of α̂_t below ``guard`` are set to 0. An impossible step gets ``c = 0`` (not
+    ``inf``), which makes the backward vectors, hence γ and ξ, of its history zero.
     """
     for i in range(active[0]):
         log_probs[history[i]] = 0.0
@@ -664,7 +677,7 @@ def _lockstep_forward(
         for i in range(m):
             r = lo + i
             predicted = startprob if t == 0 else alpha[r]
-            norm = _condition_into(predicted, frameprob[r], alpha[r])
+            norm = _condition_guarded_into(predicted, frameprob[r], alpha[r], guard)
             if norm == 0.0:
                 scaling[r] = 0.0
                 log_probs[history[r]] = -np.inf
@@ -691,9 +704,10 @@ def _lockstep_backward(
 
     With ``accumulate``, ``g_lattice`` row ``r`` (step t of a history) gets
     ``f_{t+1} ∘ β̂_{t+1}`` of the same history (zero at its last step), the factor that
-    pairs with ``α̂_t`` in Σξ; otherwise ``gamma`` (R, N) gets the smoothed
-    probabilities, and may be ``g_lattice`` itself: a step's rows of ``g_lattice`` are
-    read by its matrix product before its γ rows are written.
+    pairs with ``α̂_t`` in Σξ, restricted to the states where ``α̂_{t+1}`` is not zero
+    (the E-step's pruned lattice, see :func:`estep_lockstep`); otherwise ``gamma``
+    (R, N) gets the smoothed probabilities, and may be ``g_lattice`` itself: a step's
+    rows of ``g_lattice`` are read by its matrix product before its γ rows are written.
     """
     n_states = transmat_t.shape[0]
     n_steps = active.shape[0]
@@ -707,7 +721,8 @@ def _lockstep_backward(
             for i in range(m):  # g_{t+1} = f_{t+1} ∘ β̂_{t+1}, stored beside α̂_t
                 for j in range(n_states):
                     v = frameprob[nxt + i, j] * beta[i, j]
-                    g_lattice[lo + i, j] = v if v >= UNDERFLOW_GUARD else 0.0
+                    keep = v >= UNDERFLOW_GUARD and (alpha[nxt + i, j] > 0.0 or not accumulate)
+                    g_lattice[lo + i, j] = v if keep else 0.0
             np.dot(g_lattice[lo : lo + m], transmat_t, ag[:m])
         for i in range(active[t]):  # a history's last step has β̂ = c and γ = α̂
             r = lo + i
@@ -750,7 +765,8 @@ def estep_lockstep(
     log_probs: FloatArray,
     trans_t_acc: FloatArray,
     obs_t_acc: FloatArray,
-) -> None:
+    guard: float,
+) -> int:
     """Add the E-step statistics of a block of histories, run in lockstep, to the accumulators.
 
     The histories advance together, one step at a time, in the layout of
@@ -785,16 +801,315 @@ def estep_lockstep(
     obs_t_acc : array of shape (n_symbols, N)
         Accumulator of the expected emission counts, transposed: ``[k, s]`` gets
         ``Σ_{t: e_t = k} γ_t(s)``.
+    guard : float
+        Entries of α̂_t below it are set to 0 (see Notes).
+
+    Returns
+    -------
+    int
+        The number of non-zero entries of the block's α̂ lattice (its support).
+
+    Notes
+    -----
+    The pruned lattice. A state whose filtered probability α̂_t falls below ``guard`` is
+    dropped at step t: its α̂_t is 0, and the backward pass gives it no β̂_t either
+    (``f_t ∘ β̂_t`` is 0 there). The statistics are then exactly those of the lattice
+    without the dropped (state, step) nodes, so they stay consistent (Σ_j ξ_t(i, j) =
+    γ_t(i)); what is lost is the mass of paths through a dropped node, at most
+    ``guard`` per state and step relative to the kept mass. :func:`estep_sparse`
+    computes the same statistics from the support alone.
     """
     starts = _lockstep_starts(active)
     _lockstep_forward(
-        startprob, transmat, frameprob, active, history, starts, alpha, scaling, log_probs
-    )
+        startprob, transmat, frameprob, active, history, starts, alpha, scaling, log_probs,
+        guard,
+    )  # fmt: skip
     _lockstep_backward(
         transmat_t, frameprob, symbols, active, starts, alpha, scaling, g_lattice, obs_t_acc,
         alpha[:0], True,
     )  # fmt: skip
     trans_t_acc += np.dot(g_lattice.T, alpha)
+    support = 0
+    for r in range(alpha.shape[0]):
+        for s in range(alpha.shape[1]):
+            support += 1 if alpha[r, s] > 0.0 else 0
+    return support
+
+
+@_jit
+def _sparse_vecmat_into(
+    values: FloatArray, support: npt.NDArray[np.int32], k: int, matrix: FloatArray, out: FloatArray
+) -> None:
+    """``out ← v @ matrix`` for the sparse vector ``v[support[q]] = values[q]``, ``q < k``.
+
+    :func:`_vecmat_into` over the support's rows only, four rows at a time.
+    """
+    n = matrix.shape[1]
+    for j in range(n):
+        out[j] = 0.0
+    q = 0
+    while q + 4 <= k:
+        v0, v1, v2, v3 = values[q], values[q + 1], values[q + 2], values[q + 3]
+        r0, r1 = matrix[support[q]], matrix[support[q + 1]]
+        r2, r3 = matrix[support[q + 2]], matrix[support[q + 3]]
+        for j in range(n):
+            out[j] += (v0 * r0[j] + v1 * r1[j]) + (v2 * r2[j] + v3 * r3[j])
+        q += 4
+    while q < k:
+        v = values[q]
+        row = matrix[support[q]]
+        for j in range(n):
+            out[j] += v * row[j]
+        q += 1
+
+
+@_jit
+def _compress_into(dense: FloatArray, values: FloatArray, support: npt.NDArray[np.int32]) -> int:
+    """Non-zero entries of ``dense`` into ``values``/``support`` in state order; their count."""
+    k = 0
+    for j in range(dense.shape[0]):
+        if dense[j] > 0.0:
+            values[k] = dense[j]
+            support[k] = j
+            k += 1
+    return k
+
+
+@_jit_nogil
+def _sparse_forward(
+    startprob: FloatArray,
+    transmat: FloatArray,
+    frameprob: FloatArray,
+    active: IntArray,
+    history: IntArray,
+    starts: IntArray,
+    values: FloatArray,
+    support: npt.NDArray[np.int32],
+    counts: IntArray,
+    scaling: FloatArray,
+    log_probs: FloatArray,
+    guard: float,
+) -> None:
+    """The pruned forward pass in layout order, α̂ kept as its support.
+
+    Row ``r`` of ``values``/``support`` gets α̂ on its support, ``counts[r]`` entries. An
+    impossible step gets ``c = 0`` and an empty support from there on.
+    """
+    dense = np.empty(transmat.shape[0])
+    for i in range(active[0]):
+        log_probs[history[i]] = 0.0
+    for t in range(active.shape[0]):
+        lo = starts[t]
+        for i in range(active[t]):
+            r = lo + i
+            if t == 0:
+                predicted = startprob
+            else:
+                p = starts[t - 1] + i
+                _sparse_vecmat_into(values[p], support[p], counts[p], transmat, dense)
+                predicted = dense
+            norm = _condition_guarded_into(predicted, frameprob[r], dense, guard)
+            counts[r] = _compress_into(dense, values[r], support[r])
+            if norm == 0.0:
+                scaling[r] = 0.0
+                log_probs[history[r]] = -np.inf
+            else:
+                scaling[r] = 1.0 / norm
+                log_probs[history[r]] += np.log(norm)
+
+
+_GATHER_COST = 4
+"""Cost of one gathered (state, next state) pair against one step of a contiguous row sweep."""
+
+
+@_jit
+def _backward_pairs(
+    transmat: FloatArray,
+    trans_acc: FloatArray,
+    support: npt.NDArray[np.int32],
+    values: FloatArray,
+    k: int,
+    next_support: npt.NDArray[np.int32],
+    g: FloatArray,
+    k_next: int,
+    obs_row: FloatArray,
+    beta: FloatArray,
+    c: float,
+) -> None:
+    # one backward step over the (support × next support) pairs, for small supports
+    for q in range(k):
+        s = support[q]
+        a = values[q]
+        trans_row = transmat[s]
+        acc_row = trans_acc[s]
+        total = 0.0
+        for q2 in range(k_next):
+            j = next_support[q2]
+            total += trans_row[j] * g[q2]
+            acc_row[j] += a * g[q2]
+        obs_row[s] += a * total
+        beta[q] = total * c
+
+
+@_jit
+def _backward_rows(
+    transmat_t: FloatArray,
+    trans_acc: FloatArray,
+    support: npt.NDArray[np.int32],
+    values: FloatArray,
+    k: int,
+    next_support: npt.NDArray[np.int32],
+    g: FloatArray,
+    k_next: int,
+    obs_row: FloatArray,
+    beta: FloatArray,
+    c: float,
+    ag: FloatArray,
+    g_dense: FloatArray,
+) -> None:
+    # the same step by whole rows (contiguous, so it vectorises), for larger supports:
+    # ag = A g as Σ_j g_j Aᵀ[j], ξ rows as acc[s] += α̂(s) g; g_dense is all zeros on
+    # entry and on exit
+    n = ag.shape[0]
+    _sparse_vecmat_into(g, next_support, k_next, transmat_t, ag)
+    for q2 in range(k_next):
+        g_dense[next_support[q2]] = g[q2]
+    for q in range(k):
+        s = support[q]
+        a = values[q]
+        acc_row = trans_acc[s]
+        for j in range(n):
+            acc_row[j] += a * g_dense[j]
+        total = ag[s]
+        obs_row[s] += a * total
+        beta[q] = total * c
+    for q2 in range(k_next):
+        g_dense[next_support[q2]] = 0.0
+
+
+@_jit_nogil
+def _sparse_backward(
+    transmat: FloatArray,
+    frameprob: FloatArray,
+    symbols: IntArray,
+    active: IntArray,
+    starts: IntArray,
+    values: FloatArray,
+    support: npt.NDArray[np.int32],
+    counts: IntArray,
+    scaling: FloatArray,
+    trans_acc: FloatArray,
+    obs_t_acc: FloatArray,
+) -> None:
+    """The pruned backward pass in layout order, adding ξ and γ sums over the support only.
+
+    ``trans_acc[i, j]`` gets ``Σ_t α̂_t(i) f_{t+1}(j) β̂_{t+1}(j)`` (not yet times
+    ``A(i, j)``), ``obs_t_acc[e_t, i]`` gets ``γ_t(i)``; each history's β̂_t is kept on
+    the support of its α̂_t only, in ``beta[rank]``.
+    """
+    n_states = transmat.shape[0]
+    n_steps = active.shape[0]
+    transmat_t = np.ascontiguousarray(transmat.T)
+    beta = np.empty((active[0], n_states))
+    g = np.empty(n_states)
+    ag = np.empty(n_states)
+    g_dense = np.zeros(n_states)
+    for t in range(n_steps - 1, -1, -1):
+        lo = starts[t]
+        m = active[t + 1] if t + 1 < n_steps else 0
+        for i in range(active[t]):
+            r = lo + i
+            c = scaling[r]
+            obs_row = obs_t_acc[symbols[r]]
+            row_support = support[r]
+            row_values = values[r]
+            if i >= m:  # a history's last step has β̂ = c and γ = α̂
+                for q in range(counts[r]):
+                    obs_row[row_support[q]] += row_values[q]
+                    beta[i, q] = c
+                continue
+            nxt = starts[t + 1] + i
+            k_next = counts[nxt]
+            next_support = support[nxt]
+            next_frame = frameprob[nxt]
+            for q in range(k_next):  # g_{t+1} = f_{t+1} ∘ β̂_{t+1} on the support of α̂_{t+1}
+                v = next_frame[next_support[q]] * beta[i, q]
+                g[q] = v if v >= UNDERFLOW_GUARD else 0.0
+            k = counts[r]
+            if k * k_next * _GATHER_COST <= (k + k_next) * n_states:
+                _backward_pairs(
+                    transmat, trans_acc, row_support, row_values, k, next_support, g, k_next,
+                    obs_row, beta[i], c,
+                )  # fmt: skip
+            else:
+                _backward_rows(
+                    transmat_t, trans_acc, row_support, row_values, k, next_support, g, k_next,
+                    obs_row, beta[i], c, ag, g_dense,
+                )  # fmt: skip
+
+
+@_jit_nogil
+def estep_sparse(
+    startprob: FloatArray,
+    transmat: FloatArray,
+    frameprob: FloatArray,
+    symbols: IntArray,
+    active: IntArray,
+    history: IntArray,
+    values: FloatArray,
+    support: npt.NDArray[np.int32],
+    scaling: FloatArray,
+    log_probs: FloatArray,
+    trans_acc: FloatArray,
+    obs_t_acc: FloatArray,
+    guard: float,
+) -> int:
+    """The statistics of :func:`estep_lockstep` from the pruned lattice's support alone.
+
+    Once EM has sharpened the model, most states' filtered probabilities fall below the
+    guard at most steps, and the pruned lattice (see :func:`estep_lockstep`) is sparse.
+    This kernel keeps each α̂_t as its support: a forward step costs
+    ``|support(α̂_{t-1})| · N`` instead of ``N²``, a backward step and its ξ sum
+    ``|support(α̂_t)| · |support(α̂_{t+1})|``. It walks the rows in the same layout
+    order as :func:`estep_lockstep` (so memory is read in sequence), one history after
+    another within a step. The statistics are those of :func:`estep_lockstep` on the
+    same block to rounding; only the order of the sums differs. Runs without the GIL.
+
+    Parameters
+    ----------
+    startprob, transmat, frameprob, symbols, active, history
+        As in :func:`estep_lockstep` (rows in the layout's order).
+    values : array of shape (R, N); support : int32 array of shape (R, N) or wider
+        Work space: row ``r`` gets α̂ on its support, ``support[r, :k]`` the states.
+    scaling : array of shape (R,)
+        Work space.
+    log_probs : array of shape (K,)
+        Output, as in :func:`estep_lockstep`.
+    trans_acc : array of shape (N, N)
+        Accumulator, **not** transposed: ``[i, j]`` gets
+        ``Σ_t α̂_t(i) f_{t+1}(j) β̂_{t+1}(j)``; ``Σ_t ξ_t(i, j)`` is
+        ``transmat * trans_acc``.
+    obs_t_acc : array of shape (n_symbols, N)
+        As in :func:`estep_lockstep`.
+    guard : float
+        As in :func:`estep_lockstep`.
+
+    Returns
+    -------
+    int
+        The size of the block's support (non-zero entries of α̂).
+    """
+    starts = _lockstep_starts(active)
+    counts = np.empty(frameprob.shape[0], dtype=np.int64)
+    _sparse_forward(
+        startprob, transmat, frameprob, active, history, starts, values, support, counts,
+        scaling, log_probs, guard,
+    )  # fmt: skip
+    _sparse_backward(
+        transmat, frameprob, symbols, active, starts, values, support, counts, scaling,
+        trans_acc, obs_t_acc,
+    )  # fmt: skip
+    return int(counts.sum())
 
 
 @_jit
@@ -821,8 +1136,9 @@ def posteriors_lockstep(
     scaling = np.empty(n_rows)
     log_probs = np.zeros(n_histories)
     _lockstep_forward(
-        startprob, transmat, frameprob, active, history, starts, filtered, scaling, log_probs
-    )
+        startprob, transmat, frameprob, active, history, starts, filtered, scaling, log_probs,
+        UNDERFLOW_GUARD,
+    )  # fmt: skip
     no_symbols = np.zeros(n_rows, dtype=np.int64)
     _lockstep_backward(
         np.ascontiguousarray(transmat.T), frameprob, no_symbols, active, starts, filtered,

@@ -47,6 +47,16 @@ MAX_BLOCKS = 16
 BLOCK_HISTORIES = 16
 """Histories per block at least: fewer would waste the lockstep's matrix products."""
 
+ESTEP_GUARD = 1e-30
+"""Filtered probabilities below this drop their (step, state) node from the E-step's lattice.
+
+See :func:`~introspect.hmm._kernels.estep_lockstep` (the pruned lattice) and docs/hmm.md
+for the measurements behind the value.
+"""
+
+SPARSE_BELOW = 0.3
+"""The E-step runs on the lattice's support once the last one kept fewer nodes than this share."""
+
 
 def default_threads() -> int:
     """The CPUs this process may run on, or ``OMP_NUM_THREADS`` when that is set and smaller.
@@ -149,6 +159,29 @@ def estep_workspace(frameprob: FloatArray) -> tuple[FloatArray, FloatArray, Floa
     return np.empty_like(frameprob), np.empty_like(frameprob), np.empty(frameprob.shape[0])
 
 
+@dataclass(frozen=True, eq=False)
+class ExpectedCounts:
+    """One E-step's output over all histories.
+
+    Attributes
+    ----------
+    log_probs : array of shape (K,)
+        ``log P(h_k)`` of each history (``-inf`` if impossible).
+    trans_counts : array of shape (N, N)
+        ``Σ ξ_t(i, j)`` over all histories.
+    obs_counts : array of shape (N, M)
+        ``Σ_{t: e_t = k} γ_t(s)``.
+    density : float
+        Share of the pruned lattice's (step, state) nodes that were kept; it decides
+        whether the next E-step runs sparse (:data:`SPARSE_BELOW`).
+    """
+
+    log_probs: FloatArray
+    trans_counts: FloatArray
+    obs_counts: FloatArray
+    density: float
+
+
 def _expected_counts(
     params: HMMParams,
     frameprob: FloatArray,
@@ -156,33 +189,43 @@ def _expected_counts(
     plan: EStepPlan,
     pool: ThreadPoolExecutor | None,
     work: tuple[FloatArray, FloatArray, FloatArray] | None = None,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """E-step over all histories: per-history log P, ``Σ ξ`` (N, N), emission counts (N, M).
+    sparse: bool = False,
+) -> ExpectedCounts:
+    """E-step over all histories, dense (lockstep) or ``sparse``; the same statistics.
 
     ``frameprob`` and ``symbols`` are in the plan's row order; ``work`` is the kernel's
     work space (α̂ and g lattices shaped like ``frameprob``, the scaling factors), made
     here if not given: EM passes the same one every iteration, as fresh (T, N) arrays
-    each time cost page faults worth a third of an E-step. Each block accumulates
-    into its own buffers (on the pool's threads if given); the blocks are then added in
-    block order. BLAS runs on one thread meanwhile: the blocks are the parallelism, and
-    the sums must not depend on how BLAS splits its work.
+    each time cost page faults worth a third of an E-step. The sparse kernel keeps α̂'s
+    support in the g lattice's memory. Each block accumulates into its own buffers (on
+    the pool's threads if given); the blocks are then added in block order. BLAS runs on
+    one thread meanwhile: the blocks are the parallelism, and the sums must not depend
+    on how BLAS splits its work.
     """
     n_blocks = len(plan.blocks)
     n_states, n_symbols = params.n_states, params.n_symbols
     log_probs = np.empty(plan.n_histories)
     trans_blocks = np.zeros((n_blocks, n_states, n_states))
     obs_blocks = np.zeros((n_blocks, n_symbols, n_states))
+    supports = np.zeros(n_blocks, dtype=np.int64)
     transmat_t = np.ascontiguousarray(params.transmat.T)
     alpha, g_lattice, scaling = work if work is not None else estep_workspace(frameprob)
 
     def run(b: int) -> None:
         block = plan.blocks[b]
         rows = slice(block.lo, block.hi)
-        _kernels.estep_lockstep(
-            params.startprob, params.transmat, transmat_t, frameprob[rows], symbols[rows],
-            block.active, block.history, alpha[rows], scaling[rows], g_lattice[rows],
-            log_probs, trans_blocks[b], obs_blocks[b],
-        )  # fmt: skip
+        if sparse:
+            supports[b] = _kernels.estep_sparse(
+                params.startprob, params.transmat, frameprob[rows], symbols[rows],
+                block.active, block.history, alpha[rows], g_lattice[rows].view(np.int32),
+                scaling[rows], log_probs, trans_blocks[b], obs_blocks[b], ESTEP_GUARD,
+            )  # fmt: skip
+        else:
+            supports[b] = _kernels.estep_lockstep(
+                params.startprob, params.transmat, transmat_t, frameprob[rows], symbols[rows],
+                block.active, block.history, alpha[rows], scaling[rows], g_lattice[rows],
+                log_probs, trans_blocks[b], obs_blocks[b], ESTEP_GUARD,
+            )  # fmt: skip
 
     with threadpool_limits(1, user_api="blas"):
         if pool is None or n_blocks == 1:
@@ -190,12 +233,14 @@ def _expected_counts(
                 run(b)
         else:
             list(pool.map(run, range(n_blocks)))
-    trans_t = trans_blocks[0]
+    trans = trans_blocks[0]
     obs_t = obs_blocks[0]
     for b in range(1, n_blocks):  # fixed order: bit-identical for any thread count
-        trans_t += trans_blocks[b]
+        trans += trans_blocks[b]
         obs_t += obs_blocks[b]
-    return log_probs, params.transmat * trans_t.T, np.ascontiguousarray(obs_t.T)
+    trans_counts = params.transmat * (trans if sparse else trans.T)
+    density = float(supports.sum()) / max(frameprob.size, 1)
+    return ExpectedCounts(log_probs, trans_counts, np.ascontiguousarray(obs_t.T), density)
 
 
 PROBABILITY_FLOOR = _kernels.UNDERFLOW_GUARD
@@ -330,9 +375,11 @@ def baum_welch(
             np.take(current.emissionprob.T, symbols, axis=0, out=frameprob, mode="clip")
             if weight_array is not None:
                 np.multiply(frameprob, weight_array, out=frameprob)
-        log_probs, trans_counts, obs_counts = _expected_counts(
-            current, frameprob, symbols, plan, pool, work
+        counts = _expected_counts(
+            current, frameprob, symbols, plan, pool, work, sparse=density[0] < SPARSE_BELOW
         )
+        density[0] = counts.density
+        log_probs = counts.log_probs
         if not np.all(np.isfinite(log_probs)):
             given_order = np.empty_like(frameprob)
             given_order[plan.rows] = frameprob
@@ -342,8 +389,9 @@ def baum_welch(
                 log_probs,
                 f"Baum-Welch iteration {iteration}",
             )
-        return float(np.sum(log_probs)), trans_counts, obs_counts
+        return float(np.sum(log_probs)), counts.trans_counts, counts.obs_counts
 
+    density = [1.0]  # of the last E-step's lattice; the first one runs dense
     pool = ThreadPoolExecutor(threads) if threads > 1 and len(plan.blocks) > 1 else None
     try:
         return em_loop(params, estep, int(max_iter), float(tol), progress, stacklevel=3)
