@@ -75,6 +75,28 @@ def test_viterbi_equals_brute_force(seed: int, n_states: int, n_steps: int) -> N
     assert tuple(path) == exact.best_path
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_viterbi_breaks_ties_to_the_lowest_state_as_numpy_argmax(seed: int) -> None:
+    """Log-probabilities on a coarse grid tie often; the kernel must pick what argmax picks."""
+    rng = np.random.default_rng(seed)
+    n_states, n_steps = 9, 30
+    log_start = -rng.integers(0, 3, n_states).astype(float)
+    log_trans = -rng.integers(0, 3, (n_states, n_states)).astype(float)
+    log_trans[rng.random(log_trans.shape) < 0.2] = -np.inf
+    log_frame = -rng.integers(0, 2, (n_steps, n_states)).astype(float)
+    delta, back = log_start + log_frame[0], []
+    for t in range(1, n_steps):  # the recursion written with numpy's argmax
+        scores = delta[:, None] + log_trans
+        back.append(np.argmax(scores, axis=0))
+        delta = scores[back[-1], np.arange(n_states)] + log_frame[t]
+    path = [int(np.argmax(delta))]
+    for pointers in reversed(back):
+        path.append(int(pointers[path[-1]]))
+    log_prob, got = k.viterbi(log_start, log_trans, log_frame)
+    assert log_prob == delta.max()
+    assert got.tolist() == path[::-1]
+
+
 def test_impossible_sequence_gives_minus_inf_not_nan() -> None:
     startprob = np.array([1.0, 0.0])
     transmat = np.array([[1.0, 0.0], [0.0, 1.0]])

@@ -1224,24 +1224,30 @@ def viterbi(
         Ties go to the lowest state index (as ``numpy.argmax``).
     """
     n_steps, n_states = log_frameprob.shape
-    log_transmat_t = np.ascontiguousarray(log_transmat.T)
+    log_transmat = np.ascontiguousarray(log_transmat)
     backptr = np.zeros((n_steps, n_states), dtype=np.int64)
     delta = np.empty(n_states)
     new = np.empty(n_states)
     for j in range(n_states):
         delta[j] = log_startprob[j] + log_frameprob[0, j]
+    best_from = np.empty(n_states, dtype=np.int64)
     for t in range(1, n_steps):
+        # new[j] = max_i delta[i] + log A[i, j], first i on ties: sweeping i in order over
+        # whole rows keeps the inner loop elementwise over j, so it vectorises
         for j in range(n_states):
-            best = -np.inf
-            arg = 0
-            col = log_transmat_t[j]
-            for i in range(n_states):
-                v = delta[i] + col[i]
-                if v > best:
-                    best = v
-                    arg = i
-            new[j] = best + log_frameprob[t, j]
-            backptr[t, j] = arg
+            new[j] = -np.inf
+            best_from[j] = 0
+        for i in range(n_states):
+            d = delta[i]
+            row = log_transmat[i]
+            for j in range(n_states):
+                v = d + row[j]
+                better = v > new[j]
+                new[j] = v if better else new[j]
+                best_from[j] = i if better else best_from[j]
+        for j in range(n_states):
+            new[j] += log_frameprob[t, j]
+            backptr[t, j] = best_from[j]
         delta, new = new, delta
     path = np.empty(n_steps, dtype=np.int64)
     best = -np.inf
