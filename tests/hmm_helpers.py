@@ -127,3 +127,30 @@ def hmmlearn_model(params: HMMParams, n_iter: int = 1, tol: float = 1e-2) -> Cat
     model.transmat_ = np.array(params.transmat)
     model.emissionprob_ = np.array(params.emissionprob)
     return model
+
+
+def sharp_problem(seed: int) -> tuple[HMMParams, IntArray, IntArray]:
+    """λ0 near a model whose filtered beliefs concentrate on few states, and its histories.
+
+    EM from it soon prunes most of its lattice, so the sparse E-step takes over.
+    """
+    rng = np.random.default_rng(seed)
+    n = 40
+    transmat = 0.02 * rng.random((n, n)) * (rng.random((n, n)) < 0.2)
+    transmat[np.arange(n), np.arange(n)] = 0.8
+    transmat[np.arange(n), (np.arange(n) + 1) % n] = 0.2
+    emissionprob = 0.9 * np.eye(n) + 0.1 * rng.random((n, n)) / n
+    true = HMMParams(
+        np.full(n, 1.0 / n),
+        transmat / transmat.sum(axis=1, keepdims=True),
+        emissionprob / emissionprob.sum(axis=1, keepdims=True),
+    )
+    lengths = rng.integers(40, 90, size=40)
+    X = sample(rng, true, lengths)
+    noise = random_params(rng, n, n, zero_frac=0.0)
+    initial = HMMParams(
+        true.startprob,
+        0.85 * true.transmat + 0.15 * noise.transmat,
+        0.85 * true.emissionprob + 0.15 * noise.emissionprob,
+    )
+    return initial, X, lengths

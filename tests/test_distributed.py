@@ -23,6 +23,7 @@ from distributed import Client, LocalCluster, get_task_stream
 from joblib import Parallel, delayed
 from joblib.parallel import get_active_backend
 
+from hmm_helpers import sharp_problem
 from introspect.codebook import label_evidence_weights, wrap_histories
 from introspect.distributed import (
     SCHEDULER_ENV,
@@ -336,6 +337,22 @@ def test_one_partition_is_baum_welch_bit_for_bit() -> None:
     reference = baum_welch(params, X, lengths, max_iter=500, tol=1e-4)
     result = baum_welch_partitioned(params, [HistoryPartition(X, lengths)], max_iter=500, tol=1e-4)
     _assert_identical(result, reference)
+
+
+def test_partitioned_em_goes_sparse_as_baum_welch_does() -> None:
+    initial, X, lengths = sharp_problem(1)
+    with pytest.warns(ConvergenceWarning):
+        reference = baum_welch(initial, X, lengths, max_iter=20, tol=0.0)
+    with pytest.warns(ConvergenceWarning):
+        whole = baum_welch_partitioned(
+            initial, [HistoryPartition(X, lengths)], max_iter=20, tol=0.0
+        )
+    _assert_identical(whole, reference)  # the same E-steps, dense then sparse
+    with pytest.warns(ConvergenceWarning):
+        parts = baum_welch_partitioned(
+            initial, split_histories(X, lengths, max_steps=700), max_iter=20, tol=0.0
+        )
+    _assert_close(parts, reference)
 
 
 def _load_npz(path: str) -> HistoryPartition:

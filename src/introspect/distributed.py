@@ -43,6 +43,7 @@ import numpy.typing as npt
 
 from ._io import atomic_path
 from .errors import ConfigError, InputError, IntrospectError, ModelError
+from .hmm import em as hmm_em
 from .hmm.em import EMResult, _expected_counts, default_threads, em_loop, plan_estep
 from .hmm.inference import Histories, impossible_history_error, prepare
 from .hmm.params import HMMParams
@@ -672,6 +673,9 @@ class PartitionStatistics:
         If a history has zero probability: the message naming it (and
         ``first_impossible`` its index in the partition).
     first_impossible : int
+    density : float
+        Share of the pruned lattice's (step, state) nodes kept (see
+        :class:`~introspect.hmm.em.ExpectedCounts`).
     """
 
     log_likelihood: float
@@ -681,6 +685,7 @@ class PartitionStatistics:
     n_steps: int
     impossible: str | None = None
     first_impossible: int = -1
+    density: float = 1.0
 
 
 def _partition_weights(
@@ -721,11 +726,12 @@ def _statistics(
     pool: ThreadPoolExecutor | None,
     validate: bool,
     what: str,
+    sparse: bool = False,
 ) -> PartitionStatistics:
     data = _histories(params, partition, _partition_weights(partition, evidence), validate)
     plan = plan_estep(data.offsets)
     counts = _expected_counts(
-        params, data.frameprob[plan.rows], data.symbols[plan.rows], plan, pool
+        params, data.frameprob[plan.rows], data.symbols[plan.rows], plan, pool, sparse=sparse
     )
     log_probs, trans_counts, obs_counts = counts.log_probs, counts.trans_counts, counts.obs_counts
     impossible, first = None, -1
@@ -740,6 +746,7 @@ def _statistics(
         n_steps=int(data.symbols.shape[0]),
         impossible=impossible,
         first_impossible=first,
+        density=counts.density,
     )
 
 
@@ -750,6 +757,7 @@ def partition_statistics(
     weights: LabelEvidence | None = None,
     n_threads: int = 1,
     validate: bool = True,
+    sparse: bool = False,
 ) -> PartitionStatistics:
     """The E-step of one partition: its log-likelihood, ``Σ ξ`` and emission counts.
 
@@ -768,6 +776,10 @@ def partition_statistics(
         Threads for the E-step blocks (the statistics do not depend on it).
     validate : bool
         Check the histories against the model (off only for data already checked).
+    sparse : bool
+        Run the E-step on the pruned lattice's support (the same statistics to
+        rounding; faster once the model is sharp, see ``SPARSE_BELOW`` in
+        :mod:`introspect.hmm.em`).
 
     Returns
     -------
@@ -783,7 +795,7 @@ def partition_statistics(
     part = load_partition(partition)
     pool = ThreadPoolExecutor(n_threads) if n_threads > 1 else None
     try:
-        return _statistics(params, part, weights, pool, validate, "E-step")
+        return _statistics(params, part, weights, pool, validate, "E-step", sparse)
     finally:
         if pool is not None:
             pool.shutdown()
@@ -817,6 +829,7 @@ def _partition_task(
     n_threads: int,
     validate: bool,
     iteration: int,
+    sparse: bool,
 ) -> PartitionStatistics:
     """Load one partition and compute its statistics (on a worker, or in this process)."""
     try:
@@ -830,6 +843,7 @@ def _partition_task(
                 pool,
                 validate,
                 f"Baum-Welch iteration {iteration}, partition {index} ({description})",
+                sparse,
             )
         finally:
             if pool is not None:
@@ -889,7 +903,12 @@ class _LocalMap:
             raise type(err)(f"partition {index} ({self.descriptions[index]}): {err}") from err
 
     def __call__(
-        self, params: HMMParams, evidence: LabelEvidence | None, validate: bool, iteration: int
+        self,
+        params: HMMParams,
+        evidence: LabelEvidence | None,
+        validate: bool,
+        iteration: int,
+        sparse: bool,
     ) -> list[PartitionStatistics]:
         out = []
         for index in range(len(self.sources)):
@@ -903,6 +922,7 @@ class _LocalMap:
                     validate,
                     f"Baum-Welch iteration {iteration}, partition {index} "
                     f"({self.descriptions[index]})",
+                    sparse,
                 )
             except ModelError:
                 raise
@@ -940,13 +960,28 @@ class _DaskMap:
         self.sources = resolved
 
     def __call__(
-        self, params: HMMParams, evidence: LabelEvidence | None, validate: bool, iteration: int
+        self,
+        params: HMMParams,
+        evidence: LabelEvidence | None,
+        validate: bool,
+        iteration: int,
+        sparse: bool,
     ) -> list[PartitionStatistics]:
         dask = _dask()
         params_future = self.client.scatter(params, broadcast=True, hash=False)
         task = dask.delayed(_partition_task, pure=False)
         graph = [
-            task(params_future, source, i, desc, evidence, self.n_threads, validate, iteration)
+            task(
+                params_future,
+                source,
+                i,
+                desc,
+                evidence,
+                self.n_threads,
+                validate,
+                iteration,
+                sparse,
+            )
             for i, (source, desc) in enumerate(zip(self.sources, self.descriptions, strict=True))
         ]
         futures = self.client.compute(graph)
@@ -1112,15 +1147,24 @@ def baum_welch_partitioned(
 
 def _em_loop(
     params: HMMParams,
-    estep: Callable[[HMMParams, LabelEvidence | None, bool, int], list[PartitionStatistics]],
+    estep: Callable[[HMMParams, LabelEvidence | None, bool, int, bool], list[PartitionStatistics]],
     evidence: LabelEvidence | None,
     max_iter: int,
     tol: float,
     progress: Callable[[int, float], object] | None,
 ) -> EMResult:
-    """The loop of :func:`~introspect.hmm.baum_welch` with a partitioned E-step."""
+    """The loop of :func:`~introspect.hmm.baum_welch` with a partitioned E-step.
+
+    As there, the first E-step runs dense and the next ones sparse once the last
+    lattice (all partitions together) kept fewer than ``SPARSE_BELOW`` of its nodes.
+    """
+    density = [1.0]
 
     def reduced(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
-        return _reduce(estep(current, evidence, iteration == 1, iteration), iteration)
+        sparse = density[0] < hmm_em.SPARSE_BELOW
+        stats = estep(current, evidence, iteration == 1, iteration, sparse)
+        steps = sum(s.n_steps for s in stats)
+        density[0] = sum(s.density * s.n_steps for s in stats) / max(steps, 1)
+        return _reduce(stats, iteration)
 
     return em_loop(params, reduced, max_iter, tol, progress, stacklevel=4)

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hmm_helpers import brute_force, hmmlearn_model, random_params, sample
+from hmm_helpers import brute_force, hmmlearn_model, random_params, sample, sharp_problem
 from introspect.errors import ConfigError, ConvergenceWarning, InputError, ModelError
 from introspect.hmm import HMMParams, baum_welch, score
 from introspect.hmm.em import default_threads
@@ -199,36 +199,12 @@ def test_results_are_bit_identical_whatever_the_threads(seed: int) -> None:
         np.testing.assert_array_equal(other.log_likelihoods, runs[0].log_likelihoods)
 
 
-def _sharp_problem(seed: int) -> tuple[HMMParams, np.ndarray, np.ndarray]:
-    """A model whose filtered beliefs concentrate on few states, and λ0 near it."""
-    rng = np.random.default_rng(seed)
-    n = 40
-    transmat = 0.02 * rng.random((n, n)) * (rng.random((n, n)) < 0.2)
-    transmat[np.arange(n), np.arange(n)] = 0.8
-    transmat[np.arange(n), (np.arange(n) + 1) % n] = 0.2
-    emissionprob = 0.9 * np.eye(n) + 0.1 * rng.random((n, n)) / n
-    true = HMMParams(
-        np.full(n, 1.0 / n),
-        transmat / transmat.sum(axis=1, keepdims=True),
-        emissionprob / emissionprob.sum(axis=1, keepdims=True),
-    )
-    lengths = rng.integers(40, 90, size=40)
-    X = sample(rng, true, lengths)
-    noise = random_params(rng, n, n, zero_frac=0.0)
-    initial = HMMParams(
-        true.startprob,
-        0.85 * true.transmat + 0.15 * noise.transmat,
-        0.85 * true.emissionprob + 0.15 * noise.emissionprob,
-    )
-    return initial, X, lengths
-
-
 def test_sparse_estep_gives_the_dense_result_once_the_lattice_thins(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     from introspect.hmm import em
 
-    initial, X, lengths = _sharp_problem(0)
+    initial, X, lengths = sharp_problem(0)
     sparse_calls = []
     kernel = em._kernels.estep_sparse
 
