@@ -27,7 +27,7 @@ Markov models. Artificial Intelligence 170(2), 59–113, 2006, §3.1.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -105,7 +105,10 @@ MAP_VERSION = 1
 
 _UNIT_TOL = 1e-6  # |‖x‖ - 1| accepted for "unit length" inputs
 _AUTO_REJECT = 0.5  # auto angle: union-bound rejection chance of a candidate on a full map
-_BLOCK_ELEMENTS = 1 << 22  # rows of X per matrix product: about 32 MB of dot products
+# Rows of X per matrix product: about 4 MB of dot products, written into one buffer. A
+# fresh 32 MB block each time was mmapped anew and paid its page faults every block
+# (0.28 s of a 0.3 s call on a 30x30 map, against 0.03 s now).
+_BLOCK_ELEMENTS = 1 << 19
 
 
 def _as_float(value: object) -> float:
@@ -300,16 +303,24 @@ def select_peaks(hits: npt.ArrayLike, exponent: float = 1.0, metric: str = "cheb
 # winners and quality
 
 
-def _best_two(x: FloatArray, weights: FloatArray) -> tuple[IntArray, IntArray, FloatArray]:
+def _dot_blocks(x: FloatArray, weights: FloatArray) -> Iterator[tuple[int, FloatArray]]:
+    """``(a, x[a : a + step] @ weights.T)`` block by block, in one reused buffer."""
     step = max(1, _BLOCK_ELEMENTS // max(weights.shape[0], 1))
+    buffer = np.empty((min(step, x.shape[0]), weights.shape[0]))
+    for a in range(0, x.shape[0], step):
+        block = x[a : a + step]
+        yield a, np.matmul(block, weights.T, out=buffer[: block.shape[0]])
+
+
+def _best_two(x: FloatArray, weights: FloatArray) -> tuple[IntArray, IntArray, FloatArray]:
     n = x.shape[0]
     first = np.empty(n, dtype=np.int64)
     second = np.empty(n, dtype=np.int64)
     best = np.empty(n, dtype=np.float64)
-    rows = np.arange(min(step, n))
-    for a in range(0, n, step):
-        s = x[a : a + step] @ weights.T
-        r = rows[: s.shape[0]]
+    rows = np.arange(n)
+    for a, s in _dot_blocks(x, weights):
+        step = s.shape[0]
+        r = rows[:step]
         w = np.argmax(s, axis=1)
         first[a : a + step] = w
         best[a : a + step] = s[r, w]
@@ -330,12 +341,11 @@ def winners(x: FloatArray, weights: FloatArray) -> IntArray:
     -------
     array of shape (n_vectors,) of int
         First index of the largest ``x[i] @ weights[c]`` (the same tie rule as
-        ``numpy.argmax``). ``X @ W.T`` is formed in row blocks of about 32 MB.
+        ``numpy.argmax``). ``X @ W.T`` is formed in row blocks of about 4 MB.
     """
     out = np.empty(x.shape[0], dtype=np.int64)
-    step = max(1, _BLOCK_ELEMENTS // max(weights.shape[0], 1))
-    for a in range(0, x.shape[0], step):
-        out[a : a + step] = np.argmax(x[a : a + step] @ weights.T, axis=1)
+    for a, s in _dot_blocks(x, weights):
+        out[a : a + s.shape[0]] = np.argmax(s, axis=1)
     return out
 
 
