@@ -153,3 +153,15 @@ def test_bad_weights_raise_input_error() -> None:
     bad[0, 0] = -0.5
     with pytest.raises(InputError, match="finite and non-negative"):
         score(params, X, lengths, bad)
+
+
+def test_one_blas_thread_holds_every_blas_library_to_one_thread() -> None:
+    """numpy's and SciPy's BLAS (numba's matrix products use SciPy's) are both held."""
+    from threadpoolctl import threadpool_info
+
+    from introspect.hmm.inference import one_blas_thread
+
+    with one_blas_thread():
+        inside = [i for i in threadpool_info() if i["user_api"] == "blas"]
+    assert any("scipy" in i["filepath"] for i in inside)
+    assert all(i["num_threads"] == 1 for i in inside)

@@ -24,7 +24,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
-from threadpoolctl import threadpool_limits
 
 from ..errors import ConfigError, ConvergenceWarning
 from . import _kernels
@@ -33,6 +32,7 @@ from .inference import (
     check_histories,
     frame_probabilities_in_order,
     impossible_history_error,
+    one_blas_thread,
 )
 from .params import HMMParams
 
@@ -227,7 +227,7 @@ def _expected_counts(
                 log_probs, trans_blocks[b], obs_blocks[b], ESTEP_GUARD,
             )  # fmt: skip
 
-    with threadpool_limits(1, user_api="blas"):
+    with one_blas_thread():
         if pool is None or n_blocks == 1:
             for b in range(n_blocks):
                 run(b)

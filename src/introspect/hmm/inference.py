@@ -10,12 +10,13 @@ weights, runs the one-sequence kernels, and turns an impossible history into a
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 import numpy.typing as npt
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from ..errors import InputError, ModelError
 from . import _kernels
@@ -23,11 +24,26 @@ from .params import HMMParams
 
 __all__ = ["Decoding", "Posteriors", "Score", "decode", "posteriors", "score"]
 
+
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 
 _A = TypeVar("_A", bound=npt.NDArray[Any])
+
+
+@functools.cache
+def _blas() -> ThreadpoolController:
+    # Inspecting the loaded libraries costs 0.8 ms, and EM limits BLAS once per
+    # iteration; numba's matrix products use SciPy's BLAS, so it must be loaded first.
+    import scipy.linalg.cython_blas  # noqa: F401
+
+    return ThreadpoolController()
+
+
+def one_blas_thread() -> Any:
+    """A context in which BLAS runs on one thread (our kernels' threads are the parallelism)."""
+    return _blas().limit(limits=1, user_api="blas")
 
 
 def _frozen(array: _A) -> _A:
@@ -396,7 +412,7 @@ def posteriors(
     n_histories = offsets.shape[0] - 1
     rows, active, history = _kernels.lockstep_layout(offsets, 0, n_histories)
     frameprob = frame_probabilities_in_order(params, symbols, weights, rows)
-    with threadpool_limits(1, user_api="blas"):  # the same sums however BLAS would split them
+    with one_blas_thread():  # the same sums however BLAS would split them
         log_probs, filtered_rows, smoothed_rows = _kernels.posteriors_lockstep(
             params.startprob, params.transmat, frameprob, active, history, n_histories
         )
