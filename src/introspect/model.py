@@ -30,6 +30,7 @@ from .errors import ConfigError, NotFittedError
 from .features import FeatureExtractor, FeatureSpec, Ladders
 from .hmm import EMResult, HMMParams, baum_welch, decode, posteriors
 from .hmm import score as score_histories
+from .hmm.em import expected_occupancy
 from .labels import NOMARK, LabelSet
 from .som import EvidenceMap, KohonenMap
 from .trajectories import Trajectories
@@ -141,7 +142,8 @@ def posterior_interpretation(
     """Read each ``nomark`` substate as the observer label it explains most in training.
 
     For state s and label l, sum the smoothed posterior P(q_t = s | history) over the
-    training windows whose sequence-vector label is l. A ``nomark`` substate takes the
+    training windows whose sequence-vector label is l (one E-step's occupancy counts,
+    :func:`~introspect.hmm.em.expected_occupancy`). A ``nomark`` substate takes the
     label of the largest sum; one never on a labelled window keeps ``fallback``
     (:func:`interpret_states`). Other states keep ab. Only the observer's labels are
     used, never the truth. Measured (docs/quality.md §4): +0.014 held-out interpreted
@@ -178,16 +180,16 @@ def posterior_interpretation(
             stop += 1
         lo, hi = int(ends[first] - lengths[first]), int(ends[stop - 1])
         part = lengths[first:stop]
-        smoothed = posteriors(params, X[lo:hi], part).smoothed
         inside = np.ones(hi - lo, dtype=bool)
         part_ends = np.cumsum(part)
         inside[part_ends - 1] = False  # e_end
         inside[part_ends - part] = False  # e_start
         w_lo = lo - 2 * first
-        window_labels = labels[w_lo : w_lo + int(inside.sum())]
-        labelled = window_labels != nomark
-        np.add.at(mass.T, window_labels[labelled], smoothed[inside][labelled])
+        codes = np.full(hi - lo, nomark, dtype=np.int64)  # nomark: not counted
+        codes[inside] = labels[w_lo : w_lo + int(inside.sum())]
+        mass += expected_occupancy(params, X[lo:hi], part, codes, n_labels)
         first = stop
+    mass[:, nomark] = 0.0
     out = fallback.copy()
     for s in range(space.n_states):
         if space.ab[s] == nomark and mass[s].sum() > 0:

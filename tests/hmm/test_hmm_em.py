@@ -347,3 +347,17 @@ def test_weights_of_the_wrong_shape_are_an_input_error_not_an_index_error() -> N
     for rows in (X.shape[0] - 1, X.shape[0] + 1):
         with pytest.raises(InputError, match=expected):
             baum_welch(params, X, lengths, weights=np.ones((rows, params.n_states)))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_expected_occupancy_sums_the_smoothed_posteriors_by_code(seed: int) -> None:
+    from introspect.hmm import posteriors
+    from introspect.hmm.em import expected_occupancy
+
+    params, X, lengths = _problem(seed, 5, 4, n_hist=37, max_len=30)
+    rng = np.random.default_rng(seed)
+    codes = rng.integers(0, 3, size=X.shape[0])
+    smoothed = posteriors(params, X, lengths).smoothed
+    expected = np.stack([smoothed[codes == c].sum(axis=0) for c in range(3)], axis=1)
+    got = expected_occupancy(params, X, lengths, codes, 3)
+    np.testing.assert_allclose(got, expected, rtol=1e-11, atol=1e-13)

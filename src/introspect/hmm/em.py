@@ -36,7 +36,15 @@ from .inference import (
 )
 from .params import HMMParams
 
-__all__ = ["EMResult", "EStepPlan", "baum_welch", "default_threads", "em_loop", "plan_estep"]
+__all__ = [
+    "EMResult",
+    "EStepPlan",
+    "baum_welch",
+    "default_threads",
+    "em_loop",
+    "expected_occupancy",
+    "plan_estep",
+]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -190,6 +198,7 @@ def _expected_counts(
     pool: ThreadPoolExecutor | None,
     work: tuple[FloatArray, FloatArray, FloatArray] | None = None,
     sparse: bool = False,
+    n_codes: int | None = None,
 ) -> ExpectedCounts:
     """E-step over all histories, dense (lockstep) or ``sparse``; the same statistics.
 
@@ -200,10 +209,12 @@ def _expected_counts(
     support in the g lattice's memory. Each block accumulates into its own buffers (on
     the pool's threads if given); the blocks are then added in block order. BLAS runs on
     one thread meanwhile: the blocks are the parallelism, and the sums must not depend
-    on how BLAS splits its work.
+    on how BLAS splits its work. ``symbols`` may be other codes than the evidence items
+    (``n_codes`` of them): the emission counts are then ``Σ_t γ_t(s)`` per code.
     """
     n_blocks = len(plan.blocks)
-    n_states, n_symbols = params.n_states, params.n_symbols
+    n_states = params.n_states
+    n_symbols = params.n_symbols if n_codes is None else n_codes
     log_probs = np.empty(plan.n_histories)
     trans_blocks = np.zeros((n_blocks, n_states, n_states))
     obs_blocks = np.zeros((n_blocks, n_symbols, n_states))
@@ -241,6 +252,52 @@ def _expected_counts(
     trans_counts = params.transmat * (trans if sparse else trans.T)
     density = float(supports.sum()) / max(frameprob.size, 1)
     return ExpectedCounts(log_probs, trans_counts, np.ascontiguousarray(obs_t.T), density)
+
+
+def expected_occupancy(
+    params: HMMParams,
+    X: npt.ArrayLike,
+    lengths: npt.ArrayLike | None,
+    codes: npt.ArrayLike,
+    n_codes: int,
+) -> FloatArray:
+    """``Σ_t γ_t(s)`` over the steps of each code: the E-step's emission counts, other codes.
+
+    One dense E-step on the pruned lattice, with ``codes[t]`` in place of the evidence
+    item: what the interpretation of ``nomark`` substates needs, without the (T, N)
+    lattice of smoothed probabilities. (Dense: a fitted model's emission floor keeps
+    about 90 % of the nodes of an unweighted lattice, where the sparse kernel is slower.)
+
+    Parameters
+    ----------
+    params : HMMParams
+    X, lengths
+        Histories, as :func:`baum_welch` takes them.
+    codes : int array of shape (sum(lengths),)
+        A code in ``[0, n_codes)`` for every step.
+    n_codes : int
+
+    Returns
+    -------
+    array of shape (N, n_codes)
+
+    Raises
+    ------
+    ModelError
+        If a history is impossible under ``params``.
+    """
+    symbols, offsets = check_histories(params.n_symbols, X, lengths)
+    code_array = np.asarray(codes, dtype=np.int64)
+    plan = plan_estep(offsets)
+    frameprob = frame_probabilities_in_order(params, symbols, None, plan.rows)
+    counts = _expected_counts(params, frameprob, code_array[plan.rows], plan, None, n_codes=n_codes)
+    if not np.all(np.isfinite(counts.log_probs)):
+        given_order = np.empty_like(frameprob)
+        given_order[plan.rows] = frameprob
+        raise impossible_history_error(
+            params, Histories(symbols, offsets, given_order), counts.log_probs, "interpretation"
+        )
+    return counts.obs_counts
 
 
 PROBABILITY_FLOOR = _kernels.UNDERFLOW_GUARD
