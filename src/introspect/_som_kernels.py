@@ -13,9 +13,20 @@ How the training pass is made fast (each point keeps the update rule exact):
 * a cell is stored as a positive multiple ``u_c`` of its unit vector ``w_c`` with its
   squared norm tracked, so an update is one sweep ``u_c += γ x`` (no norm sweep, no
   rescaling sweep);
-* the dot products of ``_BLOCK`` consecutive inputs with all cells are computed together
-  (the cells are read once per block), then corrected after each step with the Gram
-  matrix of the block: ``u_c·x_b' += γ_c (x_b·x_b')`` for the later inputs b'.
+* the dot products of ``_BLOCK`` consecutive inputs with all cells are computed together,
+  two inputs per sweep over the cells, then corrected after each step with the Gram
+  matrix of the block: ``u_c·x_b' += γ_c (x_b·x_b')`` for the later inputs b';
+* the sweeps ``u_c += γ_c x_b`` of a block's steps are left pending and applied after
+  the block, grid rows at a time, just before those rows' dot products with the next
+  block; on rows where the block's neighbourhoods are large they run as one sweep of
+  eight terms per feature;
+* the rate 1 / (1 + n) needs no division once it is at its floor.
+
+Every sum of products is written as a chain of explicit fused multiply-adds
+(:func:`_fma`), so its rounding is fixed by the code and the same in every compiled copy
+of a kernel. The one sum the earlier kernel left to the compiler, 2 u·x + γ x·x in the
+new squared norm, is rounded as that kernel's compiled loop did (see :func:`_profile`),
+which keeps the maps of the earlier version.
 """
 
 from __future__ import annotations
@@ -27,6 +38,7 @@ from typing import Any, TypeVar, cast
 import numba
 import numpy as np
 import numpy.typing as npt
+from numba.extending import intrinsic
 
 __all__ = [
     "COUNT_NEIGHBOURHOOD",
@@ -59,6 +71,15 @@ def _jit(fn: F) -> F:
     # a*b + c into one FMA instruction; sums are never reordered, so results stay
     # deterministic on a given machine.
     return cast(F, numba.njit(cache=True, error_model="numpy", fastmath={"contract"})(fn))
+
+
+def _jit_inline(fn: F) -> F:
+    # as _jit, and inlined into the calling kernel (numba IR): a call of a compiled
+    # function increments and decrements the reference count of every array it takes
+    return cast(
+        F,
+        numba.njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")(fn),
+    )
 
 
 @_jit
@@ -108,125 +129,286 @@ def spread_unit_vectors(
 
 _RESCALE_ABOVE = 1e30  # ‖u‖² beyond which a cell's stored vector is rescaled to unit length
 _BLOCK = 8  # steps whose dot products with all cells are computed together
-_CHUNK = 256  # cells per chunk of the block dot products
+_CHUNK = 256  # cells (whole grid rows) per chunk of the block sweeps
+_GROUP = 64  # cells per test whether all rates are at their floor
+_DENSE_ABOVE = 4  # a row's pending sweeps run as one where they fill over 1/4 of its span
+_LANES = 32  # running maxima of the winner search
+
+
+@intrinsic
+def _fma_intrinsic(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
+    # a * b + c rounded once (LLVM's llvm.fma): the rounding of a sum of products is then
+    # fixed by the code, not by which product the compiler chooses to fuse
+    f64 = numba.types.float64
+    sig = f64(f64, f64, f64)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        fn = builder.module.declare_intrinsic("llvm.fma", [context.get_value_type(f64)] * 3)
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+_fma = cast(Callable[[float, float, float], float], _fma_intrinsic)
+
+# Sums of products, two at a time: for lo <= c < hi,
+#     d0[i0, c] ← d0[i0, c] + Σ_t rows[k + t, c] a[ia0, ka + t]
+# and the same for d1[i1, c] with a[ia1, ka + t] (the two sums share the loads of rows),
+# the terms added left to right, each as one fused multiply-add onto the running sum: a
+# sum spread over several of these calls, in the same order of terms, is rounded exactly
+# as one chain. The _start kernels begin a sum instead (its first term is a plain
+# product). Rows are indexed in place: views would cost reference counting on every
+# call.
 
 
 @_jit
-def _argmax(v: npt.NDArray[np.float64], lanes: npt.NDArray[np.float64]) -> int:
-    # first index of the largest value; the maximum is found in 8 independent lanes so
-    # the loop vectorises, then the first index holding it is searched
-    n = v.shape[0]
-    for lane in range(8):
-        lanes[lane] = -np.inf
-    n8 = n - n % 8
-    for c in range(0, n8, 8):
-        for lane in range(8):
-            val = v[c + lane]
-            lanes[lane] = val if val > lanes[lane] else lanes[lane]
-    top = lanes[0]
-    for lane in range(1, 8):
-        top = lanes[lane] if lanes[lane] > top else top
-    for c in range(n8, n):
-        top = v[c] if v[c] > top else top
-    for c in range(n):
-        if v[c] == top:
-            return c
-    return 0
-
-
-@_jit
-def _dots(
-    ut: npt.NDArray[np.float64], x: npt.NDArray[np.float64], out: npt.NDArray[np.float64]
+def _start_terms9(
+    d0: npt.NDArray[np.float64],
+    i0: int,
+    d1: npt.NDArray[np.float64],
+    i1: int,
+    rows: npt.NDArray[np.float64],
+    a: npt.NDArray[np.float64],
+    ia0: int,
+    ia1: int,
+    lo: int,
+    hi: int,
 ) -> None:
-    # out[c] = Σ_k ut[k, c] x[k], summed in k order; eight k per sweep over the cells
-    # (same sums, same rounding, an eighth of the loads and stores of out)
-    m, n = ut.shape
-    x0 = x[0]
-    r0 = ut[0]
-    for c in range(n):
-        out[c] = r0[c] * x0
-    k = 1
-    while k + 8 <= m:
-        a0, a1, a2, a3 = x[k], x[k + 1], x[k + 2], x[k + 3]
-        a4, a5, a6, a7 = x[k + 4], x[k + 5], x[k + 6], x[k + 7]
-        r0, r1, r2, r3 = ut[k], ut[k + 1], ut[k + 2], ut[k + 3]
-        r4, r5, r6, r7 = ut[k + 4], ut[k + 5], ut[k + 6], ut[k + 7]
-        for c in range(n):
-            out[c] = (
-                out[c]
-                + r0[c] * a0
-                + r1[c] * a1
-                + r2[c] * a2
-                + r3[c] * a3
-                + r4[c] * a4
-                + r5[c] * a5
-                + r6[c] * a6
-                + r7[c] * a7
-            )
-        k += 8
-    while k < m:
-        a0 = x[k]
-        r0 = ut[k]
-        for c in range(n):
-            out[c] += r0[c] * a0
-        k += 1
+    # d0[i0, c] ← rows[0, c] a[ia0, 0] + ... + rows[8, c] a[ia0, 8], d1 likewise
+    p0, p1, p2, p3, p4 = a[ia0, 0], a[ia0, 1], a[ia0, 2], a[ia0, 3], a[ia0, 4]
+    p5, p6, p7, p8 = a[ia0, 5], a[ia0, 6], a[ia0, 7], a[ia0, 8]
+    q0, q1, q2, q3, q4 = a[ia1, 0], a[ia1, 1], a[ia1, 2], a[ia1, 3], a[ia1, 4]
+    q5, q6, q7, q8 = a[ia1, 5], a[ia1, 6], a[ia1, 7], a[ia1, 8]
+    for c in range(np.uint64(lo), np.uint64(hi)):
+        v0, v1, v2, v3, v4 = rows[0, c], rows[1, c], rows[2, c], rows[3, c], rows[4, c]
+        v5, v6, v7, v8 = rows[5, c], rows[6, c], rows[7, c], rows[8, c]
+        s0 = _fma(v4, p4, _fma(v3, p3, _fma(v2, p2, _fma(v1, p1, v0 * p0))))
+        d0[i0, c] = _fma(v8, p8, _fma(v7, p7, _fma(v6, p6, _fma(v5, p5, s0))))
+        s1 = _fma(v4, q4, _fma(v3, q3, _fma(v2, q2, _fma(v1, q1, v0 * q0))))
+        d1[i1, c] = _fma(v8, q8, _fma(v7, q7, _fma(v6, q6, _fma(v5, q5, s1))))
 
 
 @_jit
-def _dots_block(
-    ut: npt.NDArray[np.float64], xb: npt.NDArray[np.float64], nb: int, out: npt.NDArray[np.float64]
+def _start_terms1(
+    d0: npt.NDArray[np.float64],
+    i0: int,
+    d1: npt.NDArray[np.float64],
+    i1: int,
+    rows: npt.NDArray[np.float64],
+    a: npt.NDArray[np.float64],
+    ia0: int,
+    ia1: int,
+    lo: int,
+    hi: int,
 ) -> None:
-    # out[b, c] = Σ_k ut[k, c] xb[b, k] for b < nb, summed in k order exactly as _dots
-    # does; cells go in chunks whose eight rows of ut stay in L1 across the nb samples
-    m, n = ut.shape
-    for c0 in range(0, n, _CHUNK):
-        w = min(_CHUNK, n - c0)
-        r0 = ut[0, c0 : c0 + w]
-        for b in range(nb):
-            a0 = xb[b, 0]
-            d = out[b, c0 : c0 + w]
-            for j in range(w):
-                d[j] = r0[j] * a0
-        k = 1
+    # d0[i0, c] ← rows[0, c] a[ia0, 0], d1 likewise
+    p0, q0 = a[ia0, 0], a[ia1, 0]
+    for c in range(np.uint64(lo), np.uint64(hi)):
+        d0[i0, c] = rows[0, c] * p0
+        d1[i1, c] = rows[0, c] * q0
+
+
+@_jit
+def _add_terms8(
+    d0: npt.NDArray[np.float64],
+    i0: int,
+    d1: npt.NDArray[np.float64],
+    i1: int,
+    rows: npt.NDArray[np.float64],
+    k: int,
+    a: npt.NDArray[np.float64],
+    ia0: int,
+    ia1: int,
+    ka: int,
+    lo: int,
+    hi: int,
+) -> None:
+    p0, p1, p2, p3 = a[ia0, ka], a[ia0, ka + 1], a[ia0, ka + 2], a[ia0, ka + 3]
+    p4, p5, p6, p7 = a[ia0, ka + 4], a[ia0, ka + 5], a[ia0, ka + 6], a[ia0, ka + 7]
+    q0, q1, q2, q3 = a[ia1, ka], a[ia1, ka + 1], a[ia1, ka + 2], a[ia1, ka + 3]
+    q4, q5, q6, q7 = a[ia1, ka + 4], a[ia1, ka + 5], a[ia1, ka + 6], a[ia1, ka + 7]
+    for c in range(np.uint64(lo), np.uint64(hi)):
+        v0, v1, v2, v3 = rows[k, c], rows[k + 1, c], rows[k + 2, c], rows[k + 3, c]
+        v4, v5, v6, v7 = rows[k + 4, c], rows[k + 5, c], rows[k + 6, c], rows[k + 7, c]
+        s0 = _fma(v3, p3, _fma(v2, p2, _fma(v1, p1, _fma(v0, p0, d0[i0, c]))))
+        d0[i0, c] = _fma(v7, p7, _fma(v6, p6, _fma(v5, p5, _fma(v4, p4, s0))))
+        s1 = _fma(v3, q3, _fma(v2, q2, _fma(v1, q1, _fma(v0, q0, d1[i1, c]))))
+        d1[i1, c] = _fma(v7, q7, _fma(v6, q6, _fma(v5, q5, _fma(v4, q4, s1))))
+
+
+@_jit
+def _add_terms4(
+    d0: npt.NDArray[np.float64],
+    i0: int,
+    d1: npt.NDArray[np.float64],
+    i1: int,
+    rows: npt.NDArray[np.float64],
+    k: int,
+    a: npt.NDArray[np.float64],
+    ia0: int,
+    ia1: int,
+    ka: int,
+    lo: int,
+    hi: int,
+) -> None:
+    p0, p1, p2, p3 = a[ia0, ka], a[ia0, ka + 1], a[ia0, ka + 2], a[ia0, ka + 3]
+    q0, q1, q2, q3 = a[ia1, ka], a[ia1, ka + 1], a[ia1, ka + 2], a[ia1, ka + 3]
+    for c in range(np.uint64(lo), np.uint64(hi)):
+        v0, v1, v2, v3 = rows[k, c], rows[k + 1, c], rows[k + 2, c], rows[k + 3, c]
+        d0[i0, c] = _fma(v3, p3, _fma(v2, p2, _fma(v1, p1, _fma(v0, p0, d0[i0, c]))))
+        d1[i1, c] = _fma(v3, q3, _fma(v2, q2, _fma(v1, q1, _fma(v0, q0, d1[i1, c]))))
+
+
+@_jit
+def _add_terms2(
+    d0: npt.NDArray[np.float64],
+    i0: int,
+    d1: npt.NDArray[np.float64],
+    i1: int,
+    rows: npt.NDArray[np.float64],
+    k: int,
+    a: npt.NDArray[np.float64],
+    ia0: int,
+    ia1: int,
+    ka: int,
+    lo: int,
+    hi: int,
+) -> None:
+    p0, p1, q0, q1 = a[ia0, ka], a[ia0, ka + 1], a[ia1, ka], a[ia1, ka + 1]
+    for c in range(np.uint64(lo), np.uint64(hi)):
+        v0, v1 = rows[k, c], rows[k + 1, c]
+        d0[i0, c] = _fma(v1, p1, _fma(v0, p0, d0[i0, c]))
+        d1[i1, c] = _fma(v1, q1, _fma(v0, q0, d1[i1, c]))
+
+
+@_jit
+def _add_terms1(
+    d0: npt.NDArray[np.float64],
+    i0: int,
+    d1: npt.NDArray[np.float64],
+    i1: int,
+    rows: npt.NDArray[np.float64],
+    k: int,
+    a: npt.NDArray[np.float64],
+    ia0: int,
+    ia1: int,
+    ka: int,
+    lo: int,
+    hi: int,
+) -> None:
+    p0, q0 = a[ia0, ka], a[ia1, ka]
+    for c in range(np.uint64(lo), np.uint64(hi)):
+        d0[i0, c] = _fma(rows[k, c], p0, d0[i0, c])
+        d1[i1, c] = _fma(rows[k, c], q0, d1[i1, c])
+
+
+@_jit
+def _dots_cells(
+    ut: npt.NDArray[np.float64],
+    xb: npt.NDArray[np.float64],
+    nb: int,
+    out: npt.NDArray[np.float64],
+    lo: int,
+    hi: int,
+) -> None:
+    # out[b, c] = Σ_k ut[k, c] xb[b, k] for b < nb and lo <= c < hi, summed in k order:
+    # one sweep over the cells for k < 9 (or k = 0 alone), then one per group of 8, 4, 2
+    # or 1 k. Samples go in pairs; for an odd nb the pair's second row is the spare row
+    # nb of out and xb (nb < _BLOCK then), computed and ignored.
+    m = ut.shape[0]
+    for b in range(0, nb, 2):
+        if m >= 9:
+            _start_terms9(out, b, out, b + 1, ut, xb, b, b + 1, lo, hi)
+            k = 9
+        else:
+            _start_terms1(out, b, out, b + 1, ut, xb, b, b + 1, lo, hi)
+            k = 1
         while k + 8 <= m:
-            r0, r1 = ut[k, c0 : c0 + w], ut[k + 1, c0 : c0 + w]
-            r2, r3 = ut[k + 2, c0 : c0 + w], ut[k + 3, c0 : c0 + w]
-            r4, r5 = ut[k + 4, c0 : c0 + w], ut[k + 5, c0 : c0 + w]
-            r6, r7 = ut[k + 6, c0 : c0 + w], ut[k + 7, c0 : c0 + w]
-            for b in range(nb):
-                a0, a1, a2, a3 = xb[b, k], xb[b, k + 1], xb[b, k + 2], xb[b, k + 3]
-                a4, a5, a6, a7 = xb[b, k + 4], xb[b, k + 5], xb[b, k + 6], xb[b, k + 7]
-                d = out[b, c0 : c0 + w]
-                for j in range(w):
-                    d[j] = (
-                        d[j]
-                        + r0[j] * a0
-                        + r1[j] * a1
-                        + r2[j] * a2
-                        + r3[j] * a3
-                        + r4[j] * a4
-                        + r5[j] * a5
-                        + r6[j] * a6
-                        + r7[j] * a7
-                    )
+            _add_terms8(out, b, out, b + 1, ut, k, xb, b, b + 1, k, lo, hi)
             k += 8
-        while k < m:
-            r0 = ut[k, c0 : c0 + w]
-            for b in range(nb):
-                a0 = xb[b, k]
-                d = out[b, c0 : c0 + w]
-                for j in range(w):
-                    d[j] += r0[j] * a0
-            k += 1
+        if k + 4 <= m:
+            _add_terms4(out, b, out, b + 1, ut, k, xb, b, b + 1, k, lo, hi)
+            k += 4
+        if k + 2 <= m:
+            _add_terms2(out, b, out, b + 1, ut, k, xb, b, b + 1, k, lo, hi)
+            k += 2
+        if k < m:
+            _add_terms1(out, b, out, b + 1, ut, k, xb, b, b + 1, k, lo, hi)
 
 
-# The neighbourhood of a step is a run of cells seg_lo[i] .. seg_hi[i]-1 on each grid row
-# i0..i1. The loops below index with unsigned integers: numba then emits no negative-index
-# wraparound and LLVM vectorises the runs.
+@_jit_inline
+def _winner(
+    block_dots: npt.NDArray[np.float64],
+    b: int,
+    inv: npt.NDArray[np.float64],
+    best: npt.NDArray[np.float64],
+    where: npt.NDArray[np.int64],
+) -> int:
+    # the first cell of largest score block_dots[b, c] inv[c] (a NaN score never wins),
+    # as numpy.argmax finds it: the running maximum of every _LANES-th cell and where it
+    # first occurred (an elementwise loop, so it vectorises), then the lanes compared
+    n = block_dots.shape[1]
+    for j in range(_LANES):
+        best[j] = -np.inf
+        where[j] = 0
+    n_even = n - n % _LANES
+    for c0 in range(0, n_even, _LANES):
+        for j in range(_LANES):
+            v = block_dots[b, c0 + j] * inv[c0 + j]
+            up = v > best[j]
+            best[j] = v if up else best[j]
+            where[j] = c0 + j if up else where[j]
+    top = -np.inf
+    win = 0
+    for j in range(_LANES):
+        if best[j] > top or (best[j] == top and where[j] < win):
+            top = best[j]
+            win = where[j]
+    for c in range(n_even, n):
+        v = block_dots[b, c] * inv[c]
+        if v > top:
+            top = v
+            win = c
+    if top == -np.inf:  # no score above -inf: the first -inf, else cell 0
+        for c in range(n):
+            if block_dots[b, c] * inv[c] == top:
+                return c
+        return 0
+    return win
 
 
-@_jit
-def _coefficients(
+# The neighbourhood of step s of a block is a run of cells seg_lo[s, i] .. seg_hi[s, i]-1
+# on each grid row rows[s, 0] <= i <= rows[s, 1]. Where a run ends at the start of the
+# next row's run (whole rows), the loops below take them as one longer run. They index
+# with unsigned integers: numba then emits no negative-index wraparound and LLVM
+# vectorises the runs.
+
+
+@_jit_inline
+def _run_end(
+    seg_lo: npt.NDArray[np.int64], seg_hi: npt.NDArray[np.int64], s: int, i: int, last: int
+) -> int:
+    # the last grid row of step s's run that starts on row i (rows up to `last`)
+    while i < last and seg_lo[s, i + 1] == seg_hi[s, i]:
+        i += 1
+    return i
+
+
+@_jit_inline
+def _half_width(r: int, di2: int, reach2: float) -> int:
+    # the largest hw <= r with hw² + di² <= reach² (0 if none): started from the root and
+    # corrected by the same test, as hw² + di² only grows with hw
+    hw = min(r, int(math.sqrt(max(reach2 - di2, 0.0))))
+    while hw < r and float((hw + 1) * (hw + 1) + di2) <= reach2:
+        hw += 1
+    while hw > 0 and float(hw * hw + di2) > reach2:
+        hw -= 1
+    return hw
+
+
+@_jit_inline
+def _profile(
+    b: int,
     i0: int,
     i1: int,
     wi: int,
@@ -235,62 +417,112 @@ def _coefficients(
     seg_hi: npt.NDArray[np.int64],
     g: npt.NDArray[np.float64],
     gcol: npt.NDArray[np.float64],
+    h: npt.NDArray[np.float64],
+    fused: npt.NDArray[np.bool_],
+) -> None:
+    # h(d) of every cell of step b's neighbourhood, and where 2 u·x + γ x·x is rounded
+    # with γ x·x fused into the sum: as the earlier kernel's compiled loop over a row's run
+    # did, on its 8-cell vector iterations (runs of 12 cells or more); 2 u·x is fused on
+    # the remaining cells
+    for i in range(i0, i1 + 1):
+        gdi = g[abs(i - wi)]
+        base = np.uint64(i * dim)
+        lo = np.uint64(seg_lo[b, i])
+        hi = np.uint64(seg_hi[b, i])
+        n_vec = (hi - lo) // np.uint64(8) * np.uint64(8) if hi - lo >= np.uint64(12) else 0
+        for c in range(lo, hi):
+            h[c] = gdi * gcol[c - base]
+            fused[c] = c < lo + n_vec
+
+
+@_jit_inline
+def _new_norm(
+    c: int,
+    b: int,
+    rate: float,
+    h: npt.NDArray[np.float64],
+    fused: npt.NDArray[np.bool_],
     counts: npt.NDArray[np.float64],
     sqnorm: npt.NDArray[np.float64],
     nrm: npt.NDArray[np.float64],
     inv: npt.NDArray[np.float64],
-    dots: npt.NDArray[np.float64],
+    block_dots: npt.NDArray[np.float64],
     coef: npt.NDArray[np.float64],
     xx: float,
-    rate_floor: float,
     count_share: float,
 ) -> int:
-    # γ = a h ‖u‖ for every cell of the neighbourhood, the counts and the new norms;
-    # returns how many norms must be recomputed exactly (flagged by sqnorm = -1)
-    n_bad = 0
-    for i in range(i0, i1 + 1):
-        gdi = g[abs(i - wi)]
-        base = np.uint64(i * dim)
-        for c in range(np.uint64(seg_lo[i]), np.uint64(seg_hi[i])):
-            h = gdi * gcol[c - base]
-            rate = 1.0 / (1.0 + counts[c])
-            rate = rate if rate > rate_floor else rate_floor
-            counts[c] += h * count_share
-            gamma = rate * h * nrm[c]
-            old = sqnorm[c]
-            sq = old + gamma * (2.0 * dots[c] + gamma * xx)
-            ok = sq > 1e-6 * (old + gamma * gamma * xx) and sq < _RESCALE_ABOVE
-            n_bad += 0 if ok else 1
-            sqnorm[c] = sq if ok else -1.0
-            nn = math.sqrt(sq if ok else 1.0)
-            nrm[c] = nn
-            inv[c] = 1.0 / nn
-            coef[c] = gamma
-    return n_bad
+    # cell c at rate a: γ = a h ‖u‖ into coef[b, c], its count and its new norm; returns
+    # 1 if the norm must be recomputed exactly (then sqnorm = -1), else 0
+    counts[c] += h[c] * count_share
+    gamma = rate * h[c] * nrm[c]
+    old = sqnorm[c]
+    dot = block_dots[b, c]
+    t = _fma(gamma, xx, dot + dot) if fused[c] else _fma(2.0, dot, gamma * xx)
+    sq = _fma(gamma, t, old)  # ‖u + γx‖² = ‖u‖² + γ (2 u·x + γ x·x)
+    ok = sq > 1e-6 * (old + gamma * gamma * xx) and sq < _RESCALE_ABOVE
+    sqnorm[c] = sq if ok else -1.0
+    nn = math.sqrt(sq if ok else 1.0)
+    nrm[c] = nn
+    inv[c] = 1.0 / nn
+    coef[b, c] = gamma
+    return 0 if ok else 1
 
 
-@_jit
-def _add_scaled(
-    ut: npt.NDArray[np.float64],
-    x: npt.NDArray[np.float64],
-    coef: npt.NDArray[np.float64],
+@_jit_inline
+def _coefficients(
+    b: int,
     i0: int,
     i1: int,
     seg_lo: npt.NDArray[np.int64],
     seg_hi: npt.NDArray[np.int64],
-) -> None:
-    # u_c += γ_c x on the neighbourhood
-    for k in range(ut.shape[0]):
-        xk = x[k]
-        row = ut[k]
-        for i in range(i0, i1 + 1):
-            for c in range(np.uint64(seg_lo[i]), np.uint64(seg_hi[i])):
-                row[c] += coef[c] * xk
+    h: npt.NDArray[np.float64],
+    fused: npt.NDArray[np.bool_],
+    counts: npt.NDArray[np.float64],
+    sqnorm: npt.NDArray[np.float64],
+    nrm: npt.NDArray[np.float64],
+    inv: npt.NDArray[np.float64],
+    block_dots: npt.NDArray[np.float64],
+    coef: npt.NDArray[np.float64],
+    xx: float,
+    rate_floor: float,
+    floored_from: float,
+    count_share: float,
+) -> int:
+    # γ = a h ‖u‖ (into coef[b]) for every cell of step b's neighbourhood, the counts and
+    # the new norms; returns how many norms must be recomputed exactly (sqnorm = -1).
+    # Cells go in groups of _GROUP; a group whose every 1 + n_c >= floored_from has the
+    # rate a = rate_floor without a division
+    n_bad = 0
+    i = i0
+    while i <= i1:
+        j = _run_end(seg_lo, seg_hi, b, i, i1)
+        run_hi = np.uint64(seg_hi[b, j])
+        for lo in range(np.uint64(seg_lo[b, i]), run_hi, np.uint64(_GROUP)):
+            hi = min(lo + np.uint64(_GROUP), run_hi)
+            n_low = 0
+            for c in range(lo, hi):
+                n_low += 1 if 1.0 + counts[c] < floored_from else 0
+            if n_low == 0:
+                for c in range(lo, hi):
+                    n_bad += _new_norm(
+                        c, b, rate_floor, h, fused, counts, sqnorm, nrm, inv, block_dots,
+                        coef, xx, count_share,
+                    )  # fmt: skip
+            else:
+                for c in range(lo, hi):
+                    rate = 1.0 / (1.0 + counts[c])
+                    rate = rate if rate > rate_floor else rate_floor
+                    n_bad += _new_norm(
+                        c, b, rate, h, fused, counts, sqnorm, nrm, inv, block_dots, coef, xx,
+                        count_share,
+                    )  # fmt: skip
+        i = j + 1
+    return n_bad
 
 
-@_jit
+@_jit_inline
 def _correct_later_dots(
-    out: npt.NDArray[np.float64],
+    block_dots: npt.NDArray[np.float64],
     gram: npt.NDArray[np.float64],
     coef: npt.NDArray[np.float64],
     b: int,
@@ -300,13 +532,145 @@ def _correct_later_dots(
     seg_lo: npt.NDArray[np.int64],
     seg_hi: npt.NDArray[np.int64],
 ) -> None:
-    # after u_c += γ_c x_b on the neighbourhood: out[b', c] += γ_c (x_b · x_b') for b' > b
-    for later in range(b + 1, nb):
-        gv = gram[b, later]
-        d = out[later]
-        for i in range(i0, i1 + 1):
-            for c in range(np.uint64(seg_lo[i]), np.uint64(seg_hi[i])):
-                d[c] += coef[c] * gv
+    # after u_c += γ_c x_b on step b's neighbourhood: the dot products of the later
+    # samples b' > b gain γ_c (x_b · x_b'), two later samples per sweep
+    for later in range(b + 1, nb, 2):
+        other = min(later + 1, nb - 1)  # the last of an odd count is corrected alone
+        g0 = gram[b, later]
+        g1 = gram[b, other]
+        i = i0
+        while i <= i1:
+            j = _run_end(seg_lo, seg_hi, b, i, i1)
+            lo = np.uint64(seg_lo[b, i])
+            hi = np.uint64(seg_hi[b, j])
+            if other > later:
+                for c in range(lo, hi):
+                    block_dots[later, c] = _fma(coef[b, c], g0, block_dots[later, c])
+                    block_dots[other, c] = _fma(coef[b, c], g1, block_dots[other, c])
+            else:
+                for c in range(lo, hi):
+                    block_dots[later, c] = _fma(coef[b, c], g0, block_dots[later, c])
+            i = j + 1
+
+
+@_jit_inline
+def _add_step(
+    ut: npt.NDArray[np.float64],
+    xst: npt.NDArray[np.float64],
+    coef: npt.NDArray[np.float64],
+    s: int,
+    lo: int,
+    hi: int,
+) -> None:
+    # u_c += γ_sc x_s on the cells lo .. hi-1, four features per sweep
+    m = ut.shape[0]
+    k = 0
+    while k + 4 <= m:
+        x0, x1, x2, x3 = xst[k, s], xst[k + 1, s], xst[k + 2, s], xst[k + 3, s]
+        for c in range(np.uint64(lo), np.uint64(hi)):
+            g = coef[s, c]
+            ut[k, c] = _fma(g, x0, ut[k, c])
+            ut[k + 1, c] = _fma(g, x1, ut[k + 1, c])
+            ut[k + 2, c] = _fma(g, x2, ut[k + 2, c])
+            ut[k + 3, c] = _fma(g, x3, ut[k + 3, c])
+        k += 4
+    while k < m:
+        xk = xst[k, s]
+        for c in range(np.uint64(lo), np.uint64(hi)):
+            ut[k, c] = _fma(coef[s, c], xk, ut[k, c])
+        k += 1
+
+
+@_jit
+def _apply_updates(
+    ut: npt.NDArray[np.float64],
+    xst: npt.NDArray[np.float64],
+    coef: npt.NDArray[np.float64],
+    s0: int,
+    s1: int,
+    rows: npt.NDArray[np.int64],
+    seg_lo: npt.NDArray[np.int64],
+    seg_hi: npt.NDArray[np.int64],
+    dim: int,
+    r_lo: int,
+    r_hi: int,
+    spare: npt.NDArray[np.float64],
+    span: npt.NDArray[np.int64],
+) -> None:
+    # u_c += γ_sc x_s (x_s = xst[:, s]) for the steps s0 <= s < s1 of a block, in step
+    # order, on the cells of grid rows r_lo .. r_hi-1 that each step's neighbourhood
+    # holds. On a grid row where a whole block's neighbourhoods fill most of the span
+    # span[0, i] .. span[1, i]-1 they cover, γ_sc is set to 0 on the span's other cells
+    # and the span takes the eight steps in one sweep per two features (u + 0 x = u; for
+    # u = -0 it gives +0, a sign the training never makes). Other rows go step by step.
+    m = ut.shape[0]
+    for i in range(r_lo, r_hi):
+        lo = (i + 1) * dim
+        hi = i * dim
+        covered = 0
+        for s in range(s0, s1):
+            if rows[s, 0] <= i <= rows[s, 1]:
+                lo = min(lo, seg_lo[s, i])
+                hi = max(hi, seg_hi[s, i])
+                covered += seg_hi[s, i] - seg_lo[s, i]
+        dense = s1 - s0 == _BLOCK and hi > lo and covered * _DENSE_ABOVE > _BLOCK * (hi - lo)
+        span[0, i] = lo if dense else 0
+        span[1, i] = hi if dense else 0
+        if dense:
+            for s in range(_BLOCK):
+                start = end = hi  # not reached: all of the span is zeroed
+                if rows[s, 0] <= i <= rows[s, 1]:
+                    start, end = seg_lo[s, i], seg_hi[s, i]
+                for c in range(np.uint64(lo), np.uint64(start)):
+                    coef[s, c] = 0.0
+                for c in range(np.uint64(end), np.uint64(hi)):
+                    coef[s, c] = 0.0
+    i = r_lo
+    while i < r_hi:
+        lo = span[0, i]
+        hi = span[1, i]
+        if hi > lo:
+            while i + 1 < r_hi and hi == (i + 1) * dim and span[0, i + 1] == hi:
+                i += 1
+                hi = span[1, i]
+            zero = int(np.int64(0))  # typed int64, not a literal: one compiled kernel
+            for k in range(0, m, 2):
+                if k + 1 < m:
+                    _add_terms8(ut, k, ut, k + 1, coef, zero, xst, k, k + 1, zero, lo, hi)
+                else:  # an odd m's last feature: its twin sum goes to the spare row
+                    _add_terms8(ut, k, spare, zero, coef, zero, xst, k, k, zero, lo, hi)
+        i += 1
+    for s in range(s0, s1):
+        for i in range(max(r_lo, rows[s, 0]), min(r_hi - 1, rows[s, 1]) + 1):
+            if span[1, i] == 0:
+                _add_step(ut, xst, coef, s, seg_lo[s, i], seg_hi[s, i])
+
+
+@_jit
+def _refresh_block(
+    ut: npt.NDArray[np.float64],
+    xst: npt.NDArray[np.float64],
+    coef: npt.NDArray[np.float64],
+    s0: int,
+    s1: int,
+    rows: npt.NDArray[np.int64],
+    seg_lo: npt.NDArray[np.int64],
+    seg_hi: npt.NDArray[np.int64],
+    dim: int,
+    xb: npt.NDArray[np.float64],
+    nb: int,
+    block_dots: npt.NDArray[np.float64],
+    spare: npt.NDArray[np.float64],
+    span: npt.NDArray[np.int64],
+) -> None:
+    # apply the previous block's pending updates (steps s0 .. s1-1, inputs xst), then
+    # compute the new block's dot products; chunk by chunk, so that a chunk's cells are
+    # read once from memory for both
+    per_chunk = max(1, _CHUNK // dim)
+    for r_lo in range(0, dim, per_chunk):
+        r_hi = min(dim, r_lo + per_chunk)
+        _apply_updates(ut, xst, coef, s0, s1, rows, seg_lo, seg_hi, dim, r_lo, r_hi, spare, span)
+        _dots_cells(ut, xb, nb, block_dots, r_lo * dim, r_hi * dim)
 
 
 @_jit
@@ -337,6 +701,50 @@ def renormalise_all(ut: npt.NDArray[np.float64], sqnorm: npt.NDArray[np.float64]
 
 
 @_jit
+def _rescue(
+    ut: npt.NDArray[np.float64],
+    sqnorm: npt.NDArray[np.float64],
+    nrm: npt.NDArray[np.float64],
+    inv: npt.NDArray[np.float64],
+    coef: npt.NDArray[np.float64],
+    rows: npt.NDArray[np.int64],
+    seg_lo: npt.NDArray[np.int64],
+    seg_hi: npt.NDArray[np.int64],
+    xb: npt.NDArray[np.float64],
+    xbt: npt.NDArray[np.float64],
+    block_dots: npt.NDArray[np.float64],
+    spare: npt.NDArray[np.float64],
+    b: int,
+    nb: int,
+    pending: int,
+    dim: int,
+) -> None:
+    # the cells of step b flagged by sqnorm = -1 (a norm that nearly cancelled or grew
+    # past _RESCALE_ABOVE) get their norm recomputed exactly, from ut brought up to date
+    # (the pending steps pending .. b applied), and their later dot products anew
+    m = ut.shape[0]
+    span = np.empty((2, dim), dtype=np.int64)
+    row0 = int(np.int64(0))  # typed int64, not a literal: one compiled kernel
+    _apply_updates(ut, xbt, coef, pending, b + 1, rows, seg_lo, seg_hi, dim, row0, dim, spare, span)
+    for i in range(rows[b, 0], rows[b, 1] + 1):
+        for c in range(seg_lo[b, i], seg_hi[b, i]):
+            if sqnorm[c] < 0.0:
+                sq = _renormalise_column(ut, c)
+                if not sq > 0.0:  # u + γx = 0 exactly: restart the cell at x
+                    for k in range(m):
+                        ut[k, c] = xb[b, k]
+                    sq = _renormalise_column(ut, c)
+                sqnorm[c] = sq
+                nrm[c] = math.sqrt(sq)
+                inv[c] = 1.0 / nrm[c]
+                for later in range(b + 1, nb):
+                    v = 0.0
+                    for k in range(m):
+                        v += ut[k, c] * xb[later, k]
+                    block_dots[later, c] = v
+
+
+@_jit_inline
 def _step(
     ut: npt.NDArray[np.float64],
     sqnorm: npt.NDArray[np.float64],
@@ -344,41 +752,41 @@ def _step(
     nrm: npt.NDArray[np.float64],
     inv: npt.NDArray[np.float64],
     coef: npt.NDArray[np.float64],
-    score: npt.NDArray[np.float64],
-    lanes: npt.NDArray[np.float64],
+    lane_best: npt.NDArray[np.float64],
+    lane_where: npt.NDArray[np.int64],
     g: npt.NDArray[np.float64],
     gcol: npt.NDArray[np.float64],
+    h: npt.NDArray[np.float64],
+    fused: npt.NDArray[np.bool_],
+    rows: npt.NDArray[np.int64],
     seg_lo: npt.NDArray[np.int64],
     seg_hi: npt.NDArray[np.int64],
     xb: npt.NDArray[np.float64],
+    xbt: npt.NDArray[np.float64],
     gram: npt.NDArray[np.float64],
     block_dots: npt.NDArray[np.float64],
+    spare: npt.NDArray[np.float64],
     b: int,
     nb: int,
-    t: int,
-    sigma0: float,
-    log_ratio: float,
-    denom: float,
+    pending: int,
+    sigma: float,
     kind: int,
     dim: int,
     rate_floor: float,
+    floored_from: float,
     count_mode: int,
-    count_share: float,
-) -> None:
-    # one training step: sample b of the current block, at global step t
-    m, n_cells = ut.shape
-    x = xb[b]
+) -> int:
+    # one training step: sample b of the current block, radius sigma. Its sweep
+    # u_c += γ_c x over the neighbourhood is left pending (steps `pending` .. b of the
+    # block are); returns the first step of the block still pending afterwards
+    count_share = 1.0 if count_mode == COUNT_NEIGHBOURHOOD else 0.0
     xx = gram[b, b]
-    dots = block_dots[b]
     # winner: the first cell of largest cosine u_c·x / ‖u_c‖
-    for c in range(n_cells):
-        score[c] = dots[c] * inv[c]
-    best = _argmax(score, lanes)
+    best = _winner(block_dots, b, inv, lane_best, lane_where)
     wi = best // dim
     wj = best - wi * dim
 
-    # neighbourhood: radius, reach, profile h(d) along one axis
-    sigma = sigma0 * math.exp(log_ratio * t / denom)
+    # neighbourhood: reach, profile h(d) along one axis, the run of cells on each row
     reach = TRUNCATE_SIGMAS * sigma if kind == NEIGHBOURHOOD_GAUSSIAN else sigma
     reach2 = reach * reach
     r = min(math.floor(reach), dim - 1)
@@ -394,58 +802,46 @@ def _step(
         gcol[j] = g[dj] if dj <= r else 0.0
     i0 = max(0, wi - r)
     i1 = min(dim - 1, wi + r)
+    rows[b, 0] = i0
+    rows[b, 1] = i1
     for i in range(i0, i1 + 1):  # every row within r is reached (di ≤ r ≤ reach)
-        di2 = (i - wi) * (i - wi)
-        hw = r
-        while hw > 0 and float(hw * hw + di2) > reach2:
-            hw -= 1
-        seg_lo[i] = i * dim + max(0, wj - hw)
-        seg_hi[i] = i * dim + min(dim - 1, wj + hw) + 1
+        hw = _half_width(r, (i - wi) * (i - wi), reach2)
+        seg_lo[b, i] = i * dim + max(0, wj - hw)
+        seg_hi[b, i] = i * dim + min(dim - 1, wj + hw) + 1
+
     # coefficients γ = a h ‖u_c‖ and the new norms
+    _profile(b, i0, i1, wi, dim, seg_lo, seg_hi, g, gcol, h, fused)
     n_bad = _coefficients(
+        b,
         i0,
         i1,
-        wi,
-        dim,
         seg_lo,
         seg_hi,
-        g,
-        gcol,
+        h,
+        fused,
         counts,
         sqnorm,
         nrm,
         inv,
-        dots,
+        block_dots,
         coef,
         xx,
         rate_floor,
+        floored_from,
         count_share,
     )
     if count_mode == COUNT_WINNER:
         counts[best] += 1.0
 
-    # the update u_c ← u_c + γ x, and its effect on the later samples' dot products
-    _add_scaled(ut, x, coef, i0, i1, seg_lo, seg_hi)
+    # the effect of u_c ← u_c + γ x on the later samples' dot products
     _correct_later_dots(block_dots, gram, coef, b, nb, i0, i1, seg_lo, seg_hi)
-
-    # rare: a norm that nearly cancelled or grew past _RESCALE_ABOVE is recomputed
-    if n_bad > 0:
-        for i in range(i0, i1 + 1):
-            for c in range(seg_lo[i], seg_hi[i]):
-                if sqnorm[c] < 0.0:
-                    sq = _renormalise_column(ut, c)
-                    if not sq > 0.0:  # u + γx = 0 exactly: restart the cell at x
-                        for k in range(m):
-                            ut[k, c] = x[k]
-                        sq = _renormalise_column(ut, c)
-                    sqnorm[c] = sq
-                    nrm[c] = math.sqrt(sq)
-                    inv[c] = 1.0 / nrm[c]
-                    for later in range(b + 1, nb):
-                        v = 0.0
-                        for k in range(m):
-                            v += ut[k, c] * xb[later, k]
-                        block_dots[later, c] = v
+    if n_bad == 0:
+        return pending
+    _rescue(
+        ut, sqnorm, nrm, inv, coef, rows, seg_lo, seg_hi, xb, xbt, block_dots, spare, b, nb,
+        pending, dim,
+    )  # fmt: skip
+    return b + 1
 
 
 @_jit
@@ -518,64 +914,71 @@ def train_pass(
 
     The dot products u_c·x of ``_BLOCK`` consecutive inputs are computed together and
     kept current through the block by the Gram correction u_c·x_b' += γ_c x_b·x_b'.
+    The sweeps u_c += γ_c x of a block's steps are applied after the block, in step
+    order, together with the next block's dot products.
     """
     m, n_cells = ut.shape
-    xb = np.empty((_BLOCK, m))
+    xb = np.zeros((_BLOCK, m))  # zeros: a spare row nb of a short block stays finite
+    xbt = np.empty((m, _BLOCK))  # xb transposed, for the sweeps u_c += γ_c x
+    xt_prev = np.empty((m, _BLOCK))  # the previous block's xbt
     gram = np.empty((_BLOCK, _BLOCK))
     block_dots = np.empty((_BLOCK, n_cells))
-    score = np.empty(n_cells)
+    coef = np.empty((_BLOCK, n_cells))
+    rows = np.zeros((_BLOCK, 2), dtype=np.int64)
+    seg_lo = np.empty((_BLOCK, dim), dtype=np.int64)
+    seg_hi = np.empty((_BLOCK, dim), dtype=np.int64)
+    span = np.empty((2, dim), dtype=np.int64)
+    spare = np.empty((1, n_cells))
     nrm = np.empty(n_cells)
     inv = np.empty(n_cells)
-    coef = np.empty(n_cells)
-    lanes = np.empty(8)
+    lane_best = np.empty(_LANES)
+    lane_where = np.empty(_LANES, dtype=np.int64)
     g = np.empty(dim)
     gcol = np.empty(dim)
-    seg_lo = np.empty(dim, dtype=np.int64)
-    seg_hi = np.empty(dim, dtype=np.int64)
+    h = np.empty(n_cells)
+    fused = np.empty(n_cells, dtype=np.bool_)
     for c in range(n_cells):
         nrm[c] = math.sqrt(sqnorm[c])
         inv[c] = 1.0 / nrm[c]
-    count_share = 1.0 if count_mode == COUNT_NEIGHBOURHOOD else 0.0
+    # 1 + n from which the rate 1 / (1 + n) is at most rate_floor (rounding is monotone)
+    floored_from = 1.0 / rate_floor if rate_floor > 0.0 else np.inf
+    while floored_from < np.inf and not 1.0 / floored_from <= rate_floor:
+        floored_from *= 1.0 + 2.0**-50
     log_ratio = math.log(sigma_final / sigma0)
     denom = float(max(total_steps - 1, 1))
     n_steps = order.shape[0]
+    # steps pending .. n_prev-1 of the previous block are not yet in ut (zero typed int64,
+    # not a literal, so that the kernels taking these compile once)
+    zero = int(np.int64(0))
+    pending = zero
+    n_prev = zero
     for s_block in range(0, n_steps, _BLOCK):
         nb = min(_BLOCK, n_steps - s_block)
         for b in range(nb):
-            xb[b] = x_all[order[s_block + b]]
+            for k in range(m):
+                xb[b, k] = x_all[order[s_block + b], k]
+                xbt[k, b] = xb[b, k]
         for b in range(nb):
             for later in range(b, nb):
                 v = 0.0
                 for k in range(m):
                     v += xb[b, k] * xb[later, k]
                 gram[b, later] = v
-        _dots_block(ut, xb, nb, block_dots)
+        _refresh_block(
+            ut, xt_prev, coef, pending, n_prev, rows, seg_lo, seg_hi, dim, xb, nb, block_dots,
+            spare, span,
+        )  # fmt: skip
+        pending = zero
         for b in range(nb):
-            _step(
-                ut,
-                sqnorm,
-                counts,
-                nrm,
-                inv,
-                coef,
-                score,
-                lanes,
-                g,
-                gcol,
-                seg_lo,
-                seg_hi,
-                xb,
-                gram,
-                block_dots,
-                b,
-                nb,
-                step0 + s_block + b,
-                sigma0,
-                log_ratio,
-                denom,
-                kind,
-                dim,
-                rate_floor,
-                count_mode,
-                count_share,
-            )
+            sigma = sigma0 * math.exp(log_ratio * (step0 + s_block + b) / denom)  # σ(t)
+            pending = _step(
+                ut, sqnorm, counts, nrm, inv, coef, lane_best, lane_where, g, gcol, h, fused,
+                rows, seg_lo, seg_hi, xb, xbt, gram, block_dots, spare, b, nb, pending, sigma,
+                kind, dim, rate_floor, floored_from, count_mode,
+            )  # fmt: skip
+        n_prev = nb
+        xt_prev[:, :] = xbt
+    _apply_updates(
+        ut, xt_prev, coef, pending, n_prev, rows, seg_lo, seg_hi, dim, zero, dim, spare,
+        span,
+    )  # fmt: skip
