@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -146,6 +147,43 @@ def reference_fit(
     return w
 
 
+def check_kernel_against_reference(
+    kind: str, rate_floor: float, counts_mode: str, m: int, dim: int, radius0: float, split: int
+) -> float:
+    """Train with the kernel (two calls, split at step ``split``) and with the numpy
+    reference from the same cells; assert they agree. Returns the reference's largest
+    log10 growth of a stored vector before renormalisation."""
+    x = clustered(60, m, 3, 0.4, SEED + 1)[0]
+    n = x.shape[0]
+    rng = np.random.default_rng(SEED)
+    w0 = initial_cells(dim, m, min(20.0, auto_min_angle(dim, m)), rng)
+    order = np.concatenate([np.arange(n), rng.permutation(n), np.arange(n), np.arange(n)] * 2)
+    total = order.size
+
+    w_ref, c_ref = w0.copy(), np.zeros(dim * dim)
+    growth = reference_pass(
+        w_ref, c_ref, x, order, 0, total, radius0, 0.77, kind, dim, rate_floor, counts_mode
+    )
+
+    ut = np.ascontiguousarray(w0.T)
+    sq = np.empty(dim * dim)
+    kernels.renormalise_all(ut, sq)
+    counts = np.zeros(dim * dim)
+    code = kernels.NEIGHBOURHOOD_GAUSSIAN if kind == "gaussian" else kernels.NEIGHBOURHOOD_BUBBLE
+    mode = kernels.COUNT_WINNER if counts_mode == "winner" else kernels.COUNT_NEIGHBOURHOOD
+    # two calls check that step0 continues the radius schedule
+    for lo, hi in ((0, split), (split, total)):
+        kernels.train_pass(
+            ut, sq, counts, x, order[lo:hi], lo, total, radius0, 0.77, code, dim, rate_floor, mode
+        )
+    kernels.renormalise_all(ut, sq)
+
+    np.testing.assert_allclose(ut.T, w_ref, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(counts, c_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(sq, 1.0, rtol=0, atol=1e-12)
+    return float(growth.max())
+
+
 @pytest.mark.parametrize(
     ("kind", "rate_floor", "counts_mode"),
     [
@@ -157,38 +195,79 @@ def reference_fit(
     ],
 )
 def test_kernel_equals_numpy_reference(kind: str, rate_floor: float, counts_mode: str) -> None:
-    x = clustered(60, 4, 3, 0.4, SEED + 1)[0]
-    dim, n = 6, x.shape[0]
-    rng = np.random.default_rng(SEED)
-    w0 = initial_cells(dim, 4, 20.0, rng)
-    order = np.concatenate([np.arange(n), rng.permutation(n), np.arange(n), np.arange(n)] * 2)
-    total = order.size
-
-    w_ref, c_ref = w0.copy(), np.zeros(dim * dim)
-    growth = reference_pass(
-        w_ref, c_ref, x, order, 0, total, 2.7, 0.77, kind, dim, rate_floor, counts_mode
-    )
+    growth = check_kernel_against_reference(kind, rate_floor, counts_mode, 4, 6, 2.7, 100)
     if rate_floor == 1.0:
         # cells grow past 1e15 before renormalisation: the kernel's rescaling of long
         # stored vectors (‖u‖² > 1e30) is exercised
-        assert growth.max() > 15
+        assert growth > 15
 
-    ut = np.ascontiguousarray(w0.T)
+
+@pytest.mark.parametrize("m", [2, 3, 5, 8, 9, 13, 16, 17, 24])
+def test_kernel_paths_equal_numpy_reference(m: int) -> None:
+    # each feature count takes its own mix of the dot-product sweeps (k < 9 in one, or
+    # k = 0 alone, then groups of 8, 4, 2, 1 k) and odd counts the spare row of the
+    # two-feature update sweeps; on a 13 x 13 map with σ from 6 down, rows hold runs of
+    # 12 cells and more (the fused rounding of 2 u·x + γ x·x) and fewer, blocks whose
+    # neighbourhoods fill the map (one eight-step sweep) and small ones (step by step);
+    # the split at step 101 leaves blocks of 5 and 3 steps
+    check_kernel_against_reference("gaussian", 0.01, "neighbourhood", m, 13, 6.0, 101)
+
+
+def exact_fma(a: float, b: float, c: float) -> float:
+    """a * b + c rounded once to the nearest double (exact rationals)."""
+    return float(Fraction(a) * Fraction(b) + Fraction(c))
+
+
+def test_one_step_is_rounded_as_documented() -> None:
+    # bit for bit: one bubble step on a 25 x 25 map against the arithmetic the kernel
+    # documents, every fused multiply-add rounded once. The new ‖u + γx‖² is
+    # γ (2 u·x + γ x·x) + ‖u‖² with γ x·x fused into the inner sum on the first 8⌊L/8⌋
+    # cells of a row's run of L >= 12 cells, and 2 u·x fused on the others.
+    dim, m, radius = 25, 5, 12.5
+    rng = np.random.default_rng(SEED + 9)
+    ut = np.ascontiguousarray(unit_rows(rng.standard_normal((dim * dim, m))).T)
     sq = np.empty(dim * dim)
     kernels.renormalise_all(ut, sq)
+    centre = (dim // 2) * dim + dim // 2
+    x = 0.9 * ut[:, [centre]].T.copy()  # the centre cell wins; x·x far from 1: γ x·x is not γ
+    ut0, sq0 = ut.copy(), sq.copy()
     counts = np.zeros(dim * dim)
-    code = kernels.NEIGHBOURHOOD_GAUSSIAN if kind == "gaussian" else kernels.NEIGHBOURHOOD_BUBBLE
-    mode = kernels.COUNT_WINNER if counts_mode == "winner" else kernels.COUNT_NEIGHBOURHOOD
-    # two calls (steps 0..99, 100..) check that step0 continues the radius schedule
-    for lo, hi in ((0, 100), (100, total)):
-        kernels.train_pass(
-            ut, sq, counts, x, order[lo:hi], lo, total, 2.7, 0.77, code, dim, rate_floor, mode
-        )
-    kernels.renormalise_all(ut, sq)
+    kernels.train_pass(
+        ut, sq, counts, x, np.array([0]), 0, 1, radius, radius,
+        kernels.NEIGHBOURHOOD_BUBBLE, dim, 0.001, kernels.COUNT_NEIGHBOURHOOD,
+    )  # fmt: skip
 
-    np.testing.assert_allclose(ut.T, w_ref, rtol=0, atol=1e-10)
-    np.testing.assert_allclose(counts, c_ref, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(sq, 1.0, rtol=0, atol=1e-12)
+    xv = x[0]
+    dots = ut0[0] * xv[0]  # u·x summed in feature order, one rounding per term
+    xx = 0.0
+    for k in range(m):
+        xx = exact_fma(xv[k], xv[k], xx)
+        if k > 0:
+            dots = np.array([exact_fma(ut0[k, c], xv[k], dots[c]) for c in range(dim * dim)])
+    nrm = np.sqrt(sq0)
+    assert int(np.argmax(dots * (1.0 / nrm))) == centre
+    want_sq, want_ut, want_counts = sq0.copy(), ut0.copy(), np.zeros(dim * dim)
+    fused_differs = unfused_differs = 0
+    for i in range(dim):
+        di2 = (i - dim // 2) ** 2
+        hw = max(h for h in range(dim // 2 + 1) if h * h + di2 <= radius * radius)
+        lo, hi = i * dim + dim // 2 - hw, i * dim + dim // 2 + hw + 1
+        n_fused = (hi - lo) // 8 * 8 if hi - lo >= 12 else 0
+        for c in range(lo, hi):
+            gamma = nrm[c]  # rate 1 / (1 + 0) and h = 1
+            fused = exact_fma(gamma, exact_fma(gamma, xx, 2.0 * dots[c]), sq0[c])
+            unfused = exact_fma(gamma, exact_fma(2.0, dots[c], gamma * xx), sq0[c])
+            want_sq[c] = fused if c < lo + n_fused else unfused
+            fused_differs += c < lo + n_fused and fused != unfused
+            unfused_differs += c >= lo + n_fused and fused != unfused
+            want_ut[:, c] = [exact_fma(gamma, xv[k], ut0[k, c]) for k in range(m)]
+            want_counts[c] = 1.0
+    # both roundings occur and matter on this map, so the comparison tells them apart
+    assert fused_differs > 0
+    assert unfused_differs > 0
+    assert sq.tobytes() == want_sq.tobytes()
+    assert ut.tobytes() == want_ut.tobytes()
+    np.testing.assert_array_equal(counts, want_counts)
 
 
 def test_fit_equals_reference_training() -> None:
