@@ -246,6 +246,10 @@ def test_zero_probability_history_names_it() -> None:
     X = np.array([0, 0, 1, 1, 1, 1, 0, 1, 0])  # history 1 starts in state 1 (π = 0), 2 too
     with pytest.raises(ModelError, match=r"history 1 has zero probability.*in all: \[1, 2\]"):
         baum_welch(params, X, lengths)
+    from introspect.hmm.em import expected_occupancy
+
+    with pytest.raises(ModelError, match=r"^interpretation: history 1 has zero probability"):
+        expected_occupancy(params, X, lengths, np.zeros(9, dtype=np.int64), 1)
 
 
 def test_unreached_state_keeps_its_rows_and_is_reported() -> None:

@@ -660,12 +660,14 @@ def _lockstep_forward(
     scaling: FloatArray,
     log_probs: FloatArray,
     guard: float,
-) -> None:
+) -> int:
     """α̂_t = normalise((α̂_{t-1} A) ∘ f_t) for every running history at once, in layout order.
 
-    Entries of α̂_t below ``guard`` are set to 0. An impossible step gets ``c = 0`` (not
-    ``inf``), which makes the backward vectors, hence γ and ξ, of its history zero.
+    Entries of α̂_t below ``guard`` are set to 0; returns how many are not (the support).
+    An impossible step gets ``c = 0`` (not ``inf``), which makes the backward vectors,
+    hence γ and ξ, of its history zero.
     """
+    support = 0
     for i in range(active[0]):
         log_probs[history[i]] = 0.0
     for t in range(active.shape[0]):
@@ -678,12 +680,15 @@ def _lockstep_forward(
             r = lo + i
             predicted = startprob if t == 0 else alpha[r]
             norm = _condition_guarded_into(predicted, frameprob[r], alpha[r], guard)
+            for s in range(alpha.shape[1]):  # the row is still in cache
+                support += 1 if alpha[r, s] > 0.0 else 0
             if norm == 0.0:
                 scaling[r] = 0.0
                 log_probs[history[r]] = -np.inf
             else:
                 scaling[r] = 1.0 / norm
                 log_probs[history[r]] += np.log(norm)
+    return support
 
 
 @_jit_nogil
@@ -820,7 +825,7 @@ def estep_lockstep(
     computes the same statistics from the support alone.
     """
     starts = _lockstep_starts(active)
-    _lockstep_forward(
+    support = _lockstep_forward(
         startprob, transmat, frameprob, active, history, starts, alpha, scaling, log_probs,
         guard,
     )  # fmt: skip
@@ -829,10 +834,6 @@ def estep_lockstep(
         alpha[:0], True,
     )  # fmt: skip
     trans_t_acc += np.dot(g_lattice.T, alpha)
-    support = 0
-    for r in range(alpha.shape[0]):
-        for s in range(alpha.shape[1]):
-            support += 1 if alpha[r, s] > 0.0 else 0
     return support
 
 

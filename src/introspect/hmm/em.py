@@ -291,13 +291,30 @@ def expected_occupancy(
     plan = plan_estep(offsets)
     frameprob = frame_probabilities_in_order(params, symbols, None, plan.rows)
     counts = _expected_counts(params, frameprob, code_array[plan.rows], plan, None, n_codes=n_codes)
-    if not np.all(np.isfinite(counts.log_probs)):
-        given_order = np.empty_like(frameprob)
-        given_order[plan.rows] = frameprob
-        raise impossible_history_error(
-            params, Histories(symbols, offsets, given_order), counts.log_probs, "interpretation"
-        )
+    _check_possible(params, symbols, offsets, frameprob, plan, counts.log_probs, "interpretation")
     return counts.obs_counts
+
+
+def _check_possible(
+    params: HMMParams,
+    symbols: IntArray,
+    offsets: IntArray,
+    frameprob: FloatArray,
+    plan: EStepPlan,
+    log_probs: FloatArray,
+    what: str,
+) -> None:
+    """Raise the ModelError naming the first impossible history, if there is one.
+
+    ``frameprob`` is in the plan's row order; the error needs it in the given order.
+    """
+    if np.all(np.isfinite(log_probs)):
+        return
+    given_order = np.empty_like(frameprob)
+    given_order[plan.rows] = frameprob
+    raise impossible_history_error(
+        params, Histories(symbols, offsets, given_order), log_probs, what
+    )
 
 
 PROBABILITY_FLOOR = _kernels.UNDERFLOW_GUARD
@@ -436,17 +453,11 @@ def baum_welch(
             current, frameprob, symbols, plan, pool, work, sparse=density[0] < SPARSE_BELOW
         )
         density[0] = counts.density
-        log_probs = counts.log_probs
-        if not np.all(np.isfinite(log_probs)):
-            given_order = np.empty_like(frameprob)
-            given_order[plan.rows] = frameprob
-            raise impossible_history_error(
-                current,
-                Histories(given_symbols, offsets, given_order),
-                log_probs,
-                f"Baum-Welch iteration {iteration}",
-            )
-        return float(np.sum(log_probs)), counts.trans_counts, counts.obs_counts
+        _check_possible(
+            current, given_symbols, offsets, frameprob, plan, counts.log_probs,
+            f"Baum-Welch iteration {iteration}",
+        )  # fmt: skip
+        return float(np.sum(counts.log_probs)), counts.trans_counts, counts.obs_counts
 
     density = [1.0]  # of the last E-step's lattice; the first one runs dense
     pool = ThreadPoolExecutor(threads) if threads > 1 and len(plan.blocks) > 1 else None

@@ -24,7 +24,6 @@ from .params import HMMParams
 
 __all__ = ["Decoding", "Posteriors", "Score", "decode", "posteriors", "score"]
 
-
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
