@@ -15,6 +15,7 @@ import numpy.typing as npt
 from hmmlearn.hmm import CategoricalHMM
 
 from introspect.hmm import HMMParams
+from introspect.hmm.em import BLOCK_HISTORIES
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -145,7 +146,7 @@ def sharp_problem(seed: int) -> tuple[HMMParams, IntArray, IntArray]:
         transmat / transmat.sum(axis=1, keepdims=True),
         emissionprob / emissionprob.sum(axis=1, keepdims=True),
     )
-    lengths = rng.integers(40, 90, size=40)
+    lengths = rng.integers(40, 90, size=2 * BLOCK_HISTORIES + 8)  # two blocks
     X = sample(rng, true, lengths)
     noise = random_params(rng, n, n, zero_frac=0.0)
     initial = HMMParams(

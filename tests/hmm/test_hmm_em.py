@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from hmm_helpers import brute_force, hmmlearn_model, random_params, sample, sharp_problem
 from introspect.errors import ConfigError, ConvergenceWarning, InputError, ModelError
 from introspect.hmm import HMMParams, baum_welch, score
-from introspect.hmm.em import default_threads
+from introspect.hmm.em import BLOCK_HISTORIES, default_threads, plan_estep
 
 
 def round_off(log_likelihood: float, n_steps: int) -> float:
@@ -188,7 +188,8 @@ def test_all_ones_weights_equal_no_weights(seed: int, n_states: int) -> None:
 @settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_results_are_bit_identical_whatever_the_threads(seed: int) -> None:
-    params, X, lengths = _problem(seed, 4, 5, n_hist=40, max_len=40)
+    params, X, lengths = _problem(seed, 4, 5, n_hist=3 * BLOCK_HISTORIES + 4, max_len=40)
+    assert len(plan_estep(np.concatenate([[0], np.cumsum(lengths)])).blocks) == 3
     runs = []
     for threads in (1, 2, 3, 1):
         with warnings.catch_warnings():
@@ -205,6 +206,7 @@ def test_sparse_estep_gives_the_dense_result_once_the_lattice_thins(
     from introspect.hmm import em
 
     initial, X, lengths = sharp_problem(0)
+    assert len(plan_estep(np.concatenate([[0], np.cumsum(lengths)])).blocks) == 2  # threads run
     sparse_calls = []
     kernel = em._kernels.estep_sparse
 
@@ -358,7 +360,7 @@ def test_expected_occupancy_sums_the_smoothed_posteriors_by_code(seed: int) -> N
     from introspect.hmm import posteriors
     from introspect.hmm.em import expected_occupancy
 
-    params, X, lengths = _problem(seed, 5, 4, n_hist=37, max_len=30)
+    params, X, lengths = _problem(seed, 5, 4, n_hist=2 * BLOCK_HISTORIES + 5, max_len=30)
     rng = np.random.default_rng(seed)
     codes = rng.integers(0, 3, size=X.shape[0])
     smoothed = posteriors(params, X, lengths).smoothed

@@ -52,8 +52,12 @@ IntArray = npt.NDArray[np.int64]
 MAX_BLOCKS = 16
 """At most this many blocks of histories, the E-step's unit of work for threads."""
 
-BLOCK_HISTORIES = 16
-"""Histories per block at least: fewer would waste the lockstep's matrix products."""
+BLOCK_HISTORIES = 24
+"""Histories per block at least: fewer would waste the lockstep's matrix products.
+
+OpenBLAS's ``dgemm`` of a (rows × N) by (N × N) product runs at about 17 GMAC/s below 24
+rows and about 25 at 24 or more (N = 173, one thread, docs/hmm.md), so a block starts
+with at least 24 histories. 46 training runs make one block, 58 make two."""
 
 ESTEP_GUARD = 1e-30
 """Filtered probabilities below this drop their (step, state) node from the E-step's lattice.
