@@ -121,6 +121,19 @@ def test_a_sweep_over_splitting_equals_one_run_per_setting(runs: Trajectories) -
     np.testing.assert_array_equal(no_split, plain)
 
 
+def test_a_sweep_over_sizes_and_seeds_equals_one_run_per_point(runs: Trajectories) -> None:
+    settings = {"folds": 2, "methods": ("introspect",), "params": {"tol": 1e-2}}
+    sweep = evaluate(runs, seeds=(0, 1), sizes=(6, 8), n_jobs=2, **settings).table
+    # rows by size, then seed, then fold, as if each point had been run alone
+    assert list(zip(sweep["map_dim"], sweep["seed"], sweep["fold"], strict=True)) == [
+        (size, seed, fold) for size in (6, 8) for seed in (0, 1) for fold in (0, 1)
+    ]
+    for (size, seed), mine in sweep.groupby(["map_dim", "seed"]):
+        alone = evaluate(runs, seeds=(seed,), sizes=(size,), **settings).table
+        for column in ["accuracy", "accuracy_interpreted", "log_likelihood", "n_evidence"]:
+            np.testing.assert_array_equal(mine[column], alone[column], err_msg=column)
+
+
 def test_the_gaussian_hmm_baseline_explains_held_out_runs(runs: Trajectories) -> None:
     settings = {"folds": 2, "seeds": (0,), "sizes": (8,), "params": {"tol": 1e-2}}
     table = evaluate(runs, methods=("gaussian_hmm",), **settings).table

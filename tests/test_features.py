@@ -12,7 +12,9 @@ from introspect.features import (
     FeatureExtractor,
     FeatureField,
     FeatureSpec,
+    _label_indices,
     navigation_spec,
+    shared_windows,
     window_features,
     window_labels,
 )
@@ -158,6 +160,55 @@ def test_sequence_vector_labels_and_truth() -> None:
     assert [LABELS.all[i] for i in ladders.labels] == ["a", "a", "nomark", "b", "b"]
     assert ladders.truth is not None
     assert [LABELS.all[i] for i in ladders.truth] == ["a", "b", "b", "b", "b"]
+
+
+def test_label_indices_look_up_each_name_and_give_unknown_names_minus_one() -> None:
+    values = np.array(["b", "nomark", "a", "zz", "b", "a", ""])
+    lookup = {name: i for i, name in enumerate(LABELS.all)}
+    expected = [lookup.get(v, -1) for v in values]
+    np.testing.assert_array_equal(_label_indices(values, LABELS), expected)
+    assert _label_indices(np.array([], dtype=np.str_), LABELS).shape == (0,)
+
+
+def _ladders_equal(a, b) -> None:  # type: ignore[no-untyped-def]
+    np.testing.assert_array_equal(a.vectors, b.vectors)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    np.testing.assert_array_equal(a.truth, b.truth)
+    assert a.ids == b.ids
+
+
+def test_shared_windows_compute_each_run_once_and_change_nothing(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from introspect import features
+
+    runs = make_runs([30, 25, 40, 12])
+    train, test = runs.subset([0, 1, 2]), runs.subset([2, 3])  # run 2 in both
+    spec = FeatureSpec(
+        (FeatureField("m", "mean", ("c0",)), FeatureField("s", "std", ("c1",))), window=4
+    )
+    plain_model = FeatureExtractor(spec).fit(train)
+    plain = plain_model.transform(train), plain_model.transform(test)
+    calls: list[str] = []
+    compute = features.window_features
+
+    def counted(raw, index, spec):  # type: ignore[no-untyped-def]
+        calls.append("x")
+        return compute(raw, index, spec)
+
+    monkeypatch.setattr(features, "window_features", counted)
+    with shared_windows():
+        for _ in range(3):  # as three models of a sweep would
+            model = FeatureExtractor(spec).fit(train)
+            _ladders_equal(model.transform(train), plain[0])
+            _ladders_equal(model.transform(test), plain[1])
+        assert len(calls) == 4  # each of the four runs once
+        other = FeatureSpec((FeatureField("m", "mean", ("c2",)),), window=4)
+        FeatureExtractor(other).fit(train)
+        assert len(calls) == 7  # another spec is other features
+    FeatureExtractor(spec).fit(train)
+    assert len(calls) == 10  # the cache ended with the block
+    assert features._shared.get() is None
 
 
 def test_spec_errors() -> None:

@@ -31,6 +31,7 @@ import pandas as pd
 
 from .codebook import wrap_histories
 from .errors import ConfigError, InputError
+from .features import shared_windows
 from .hmm import HMMParams, decode
 from .labels import NOMARK
 from .model import BehaviourModel
@@ -272,6 +273,29 @@ def _run_task(
     folds: list[tuple[list[str], list[str]]],
     params: dict[str, Any],
     methods: tuple[str, ...],
+    sizes: tuple[int, ...],
+    splits: tuple[bool, ...],
+    seed: int,
+    fold: int,
+) -> list[list[dict[str, Any]]]:
+    """Every method at every grid size for one (seed, fold): the rows of each size.
+
+    The sizes share the fold's runs, so each run's window features are computed once
+    (:func:`~introspect.features.shared_windows`).
+    """
+    train_ids, test_ids = folds[fold]
+    train, test = runs.subset(train_ids), runs.subset(test_ids)
+    with shared_windows():
+        return [
+            _run_point(train, test, params, methods, size, splits, seed, fold) for size in sizes
+        ]
+
+
+def _run_point(
+    train: Trajectories,
+    test: Trajectories,
+    params: dict[str, Any],
+    methods: tuple[str, ...],
     map_dim: int,
     splits: tuple[bool, ...],
     seed: int,
@@ -283,9 +307,7 @@ def _run_task(
     k-means items both ``kmeans`` rows: :meth:`BehaviourModel.refit_states` redoes only
     the stages after the evidence, which is what a fresh fit with the same seed would do.
     """
-    train_ids, test_ids = folds[fold]
-    train, test = runs.subset(train_ids), runs.subset(test_ids)
-    label_set = runs.label_set
+    label_set = train.label_set
     nomark = label_set.index(NOMARK)
     n_labels = len(label_set.all)
     rows: list[dict[str, Any]] = []
@@ -397,6 +419,7 @@ def evaluate(
     n_jobs : int
         Worker processes (joblib); every task is seeded, so results do not depend on it.
     progress : callable(done, total), optional
+        Called as each (seed, fold) finishes, all its grid sizes done.
     """
     from joblib import Parallel, delayed
 
@@ -411,18 +434,20 @@ def evaluate(
     split_folds = kfold_runs(list(runs.ids), folds, fold_seed)
     sizes, splitting, seeds = list(sizes), list(splitting), list(seeds)
     splits = tuple(dict.fromkeys(bool(s) for s in splitting))
-    tasks = [(size, seed, fold) for size in sizes for seed in seeds for fold in range(folds)]
+    tasks = [(seed, fold) for seed in seeds for fold in range(folds)]
     total = len(tasks)
-    rows: list[dict[str, Any]] = []
     jobs = (
-        delayed(_run_task)(runs, split_folds, params, tuple(methods), size, splits, seed, fold)
-        for size, seed, fold in tasks
+        delayed(_run_task)(runs, split_folds, params, tuple(methods), tuple(sizes), splits, *task)
+        for task in tasks
     )
     runner = Parallel(n_jobs=n_jobs, return_as="generator")
+    by_task: list[list[list[dict[str, Any]]]] = []
     for done, result in enumerate(runner(jobs), start=1):
-        rows.extend(result)
+        by_task.append(result)
         if progress is not None:
             progress(done, total)
+    # rows by size, then seed, then fold: each task returned its rows size by size
+    rows = [row for i in range(len(sizes)) for result in by_task for row in result[i]]
     table = pd.DataFrame(rows)
     confusion: dict[str, IntArray] = {}
     for method, group in table.groupby("method"):

@@ -13,8 +13,11 @@ are its *ladder* (the paper's Definition 10).
 
 from __future__ import annotations
 
+import functools
 import tomllib
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -26,7 +29,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from .errors import ConfigError, InputError, NotFittedError
 from .labels import NOMARK, LabelSet
-from .trajectories import Trajectories
+from .trajectories import Trajectories, Trajectory
 
 __all__ = [
     "AGGREGATIONS",
@@ -35,6 +38,7 @@ __all__ = [
     "FeatureSpec",
     "Ladders",
     "navigation_spec",
+    "shared_windows",
     "window_features",
     "window_labels",
 ]
@@ -201,8 +205,12 @@ class FeatureSpec:
         }
 
 
+@functools.cache
 def navigation_spec() -> FeatureSpec:
-    """The built-in location-independent spec of the navigation task (design §3)."""
+    """The built-in location-independent spec of the navigation task (design §3).
+
+    Parsed once per process: the spec is a frozen value.
+    """
     text = resources.files("introspect").joinpath("data/navigation_features.toml").read_text()
     return FeatureSpec.from_mapping(tomllib.loads(text), source="navigation_features.toml")
 
@@ -311,8 +319,34 @@ class Ladders:
 
 
 def _label_indices(values: npt.NDArray[np.str_], label_set: LabelSet) -> IntArray:
+    """Index of each value in ``label_set.all``, -1 for names not in it."""
     lookup = {name: i for i, name in enumerate(label_set.all)}
-    return np.array([lookup.get(str(v), -1) for v in values], dtype=np.int64)
+    names, inverse = np.unique(values, return_inverse=True)
+    codes = np.array([lookup.get(str(v), -1) for v in names], dtype=np.int64)
+    return codes[inverse.reshape(-1)]
+
+
+_WindowKey = tuple[int, "FeatureSpec", tuple[int, ...]]
+_shared: ContextVar[dict[_WindowKey, tuple[Trajectory, FloatArray]] | None] = ContextVar(
+    "introspect_shared_windows", default=None
+)
+
+
+@contextmanager
+def shared_windows() -> Iterator[None]:
+    """Within the block, each run's unnormalised window features are computed once.
+
+    Every :class:`FeatureExtractor` that fits or transforms the same
+    :class:`~introspect.trajectories.Trajectory` object under the same spec then reuses
+    them: an evaluation fits models of several grid sizes on the same runs, and each
+    model transforms its training runs twice and the test runs three times. The cache
+    holds the runs it has seen until the block ends, so it is scoped, not global.
+    """
+    token = _shared.set({})
+    try:
+        yield
+    finally:
+        _shared.reset(token)
 
 
 def _check_finite_features(block: FloatArray, run_id: str, spec: FeatureSpec) -> None:
@@ -363,11 +397,19 @@ class FeatureExtractor:
                 f"the logs have {list(trajectories.columns)}"
             )
         index = [trajectories.column(c) for c in spec.raw_columns]
+        cache = _shared.get()
         blocks = []
         for run in trajectories:
+            key = (id(run), spec, tuple(index))
+            if cache is not None and key in cache:
+                blocks.append(cache[key][1])
+                continue
             with np.errstate(over="ignore", invalid="ignore"):
                 block = window_features(run.raw, index, spec)
             _check_finite_features(block, run.id, spec)
+            if cache is not None:  # the entry keeps the run alive, so its id stays unique
+                block.flags.writeable = False
+                cache[key] = (run, block)
             blocks.append(block)
         return blocks
 

@@ -522,3 +522,19 @@ def test_lockstep_posteriors_equal_the_per_history_kernel(seed: int) -> None:
     if seed % 2:
         assert log_probs[-1] == -np.inf
         assert not smoothed[history == lengths.size - 1].any()
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n_steps=st.integers(0, 60), n_states=st.integers(1, 9))
+def test_frame_likelihoods_are_the_gathered_emissions_times_the_weights(
+    seed: int, n_steps: int, n_states: int
+) -> None:
+    rng = np.random.default_rng(seed)
+    emission_t = rng.random((5, n_states))
+    symbols = rng.integers(0, 5, size=n_steps)
+    weights = rng.random((n_steps, n_states)) * (rng.random((n_steps, n_states)) < 0.7)
+    rows = rng.permutation(n_steps)
+    out = np.full((n_steps, n_states), np.nan)
+    k.frame_likelihoods_into(emission_t, symbols, weights, rows, out)
+    # bit for bit the two-pass numpy it replaces: one product per entry
+    np.testing.assert_array_equal(out, emission_t[symbols[rows]] * weights[rows])

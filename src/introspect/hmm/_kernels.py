@@ -59,6 +59,7 @@ __all__ = [
     "filter_start",
     "filter_step",
     "forward",
+    "frame_likelihoods_into",
     "lockstep_layout",
     "log_likelihoods",
     "posteriors",
@@ -87,6 +88,31 @@ def _jit(fn: _F) -> _F:
 def _jit_nogil(fn: _F) -> _F:
     """``numba.njit(cache=True, nogil=True)`` that keeps the function's type for mypy."""
     return cast(_F, numba.njit(cache=True, nogil=True)(fn))
+
+
+# --------------------------------------------------------------------------- frame likelihoods
+
+
+@_jit
+def frame_likelihoods_into(
+    emission_t: FloatArray,
+    symbols: IntArray,
+    weights: FloatArray,
+    rows: IntArray,
+    out: FloatArray,
+) -> None:
+    """``out[i, s] = emission_t[symbols[rows[i]], s] · weights[rows[i], s]``.
+
+    The weighted frame likelihoods of the steps ``rows``, in that order, in one pass:
+    EM rebuilds them every iteration, and a gather followed by a multiplication would
+    write and read the (T, N) array twice. ``emission_t`` is θ transposed, (M, N).
+    """
+    n_states = out.shape[1]
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        code = symbols[r]
+        for s in range(n_states):
+            out[i, s] = emission_t[code, s] * weights[r, s]
 
 
 # --------------------------------------------------------------------------- filter step

@@ -445,14 +445,18 @@ def baum_welch(
     frameprob = frame_probabilities_in_order(params, given_symbols, weights, plan.rows)
     weight_array = None
     if weights is not None:  # checked by the line above; each iteration multiplies them in
-        weight_array = np.asarray(weights, dtype=np.float64)[plan.rows]
+        weight_array = np.ascontiguousarray(weights, dtype=np.float64)
     work = estep_workspace(frameprob)
 
     def estep(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
-        if iteration > 1:  # the product of frame_probabilities, in place, in the plan's order
-            np.take(current.emissionprob.T, symbols, axis=0, out=frameprob, mode="clip")
-            if weight_array is not None:
-                np.multiply(frameprob, weight_array, out=frameprob)
+        if iteration > 1:  # frame_probabilities again, in place, in the plan's order
+            emission_t = np.ascontiguousarray(current.emissionprob.T)
+            if weight_array is None:
+                np.take(emission_t, symbols, axis=0, out=frameprob, mode="clip")
+            else:
+                _kernels.frame_likelihoods_into(
+                    emission_t, given_symbols, weight_array, plan.rows, frameprob
+                )
         counts = _expected_counts(
             current, frameprob, symbols, plan, pool, work, sparse=density[0] < SPARSE_BELOW
         )

@@ -153,16 +153,21 @@ def frame_probabilities(
     frameprob = np.ascontiguousarray(params.emissionprob.T[symbols])
     if weights is None:
         return frameprob
-    w = np.asarray(weights, dtype=np.float64)
-    expected = (symbols.shape[0], params.n_states)
+    frameprob *= _checked_weights(weights, symbols.shape[0], params.n_states)
+    return frameprob
+
+
+def _checked_weights(weights: npt.ArrayLike, n_steps: int, n_states: int) -> FloatArray:
+    """``weights`` as a C-contiguous float array, checked (see :func:`frame_probabilities`)."""
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    expected = (n_steps, n_states)
     if w.shape != expected:
         raise InputError(
             f"weights must have shape (sum(lengths), n_states) = {expected}; got {w.shape}"
         )
     if not np.all(np.isfinite(w)) or np.any(w < 0):
         raise InputError("weights must be finite and non-negative (κ in [0, 1] per state)")
-    frameprob *= w
-    return frameprob
+    return w
 
 
 def frame_probabilities_in_order(
@@ -173,10 +178,13 @@ def frame_probabilities_in_order(
     The lockstep kernels take their steps in another order than the histories give them;
     this builds only the reordered array, not a copy in the given order as well.
     """
-    w = None if weights is None else np.asarray(weights, dtype=np.float64)
-    if w is not None and w.shape == (symbols.shape[0], params.n_states):
-        w = w[rows]  # any other shape: frame_probabilities says what was expected
-    return frame_probabilities(params, symbols[rows], w)
+    emission_t = np.ascontiguousarray(params.emissionprob.T)
+    if weights is None:
+        return np.ascontiguousarray(emission_t[symbols[rows]])
+    w = _checked_weights(weights, symbols.shape[0], params.n_states)
+    out = np.empty((rows.shape[0], params.n_states))
+    _kernels.frame_likelihoods_into(emission_t, symbols, w, np.asarray(rows, np.int64), out)
+    return out
 
 
 def prepare(
