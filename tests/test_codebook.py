@@ -15,6 +15,7 @@ from introspect.codebook import (
     build_state_space,
     code_book_counts,
     initial_transmat,
+    label_evidence_rows,
     label_evidence_weights,
     maximal_cliques,
     share_association,
@@ -143,6 +144,33 @@ def test_wrap_and_label_weights() -> None:
     np.testing.assert_allclose(w[2], 1.0)  # nomark
     np.testing.assert_allclose(w[3], [0.1, 0.1, 1.0, 0.1])  # labelled 1
     np.testing.assert_allclose(w[[0, 4, 5, 8]], 1.0)  # e_start / e_end
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_label_evidence_rows_are_the_weights_step_by_step(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n_labels, nomark = 5, 4
+    lengths = rng.integers(1, 12, size=6)
+    labels = rng.integers(0, n_labels, size=int(lengths.sum()))
+    ab = np.concatenate([[-1], rng.integers(0, n_labels - 1, size=9), [-1]])
+    kappa = float(rng.choice([0.0, 0.1, 1.0]))
+    rows = label_evidence_rows(labels, lengths, ab, kappa, nomark)
+    expected = []  # brute force: the wrapped steps one by one
+    at = 0
+    for n in lengths:
+        expected.append(np.ones(ab.shape[0]))  # e_start
+        for label in labels[at : at + n]:
+            if label == nomark:
+                expected.append(np.ones(ab.shape[0]))
+            else:
+                expected.append(np.where(ab == label, 1.0, kappa))
+        expected.append(np.ones(ab.shape[0]))  # e_end
+        at += n
+    np.testing.assert_array_equal(rows.dense(), np.array(expected))
+    np.testing.assert_array_equal(
+        label_evidence_weights(labels, lengths, ab, kappa, nomark), expected
+    )
+    assert rows.table.shape == (1 + n_labels, ab.shape[0])  # a row per label, not per step
 
 
 def test_bad_parameters() -> None:

@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import ConfigError
+from .hmm.inference import RowWeights
 from .labels import LabelSet
 
 __all__ = [
@@ -41,6 +42,7 @@ __all__ = [
     "build_state_space",
     "code_book_counts",
     "initial_transmat",
+    "label_evidence_rows",
     "label_evidence_weights",
     "maximal_cliques",
     "share_association",
@@ -317,16 +319,24 @@ def label_evidence_weights(
     -------
     array of shape (sum(lengths) + 2 * n_histories, n_states)
     """
+    return label_evidence_rows(labels, lengths, ab, kappa, nomark).dense()
+
+
+def label_evidence_rows(
+    labels: IntArray, lengths: IntArray, ab: IntArray, kappa: float, nomark: int
+) -> RowWeights:
+    """:func:`label_evidence_weights` as a table of its distinct rows (what EM takes).
+
+    Row 0 of the table is all ones (unlabelled windows, the supplementary observations);
+    row ``1 + l`` has 1 for the states whose ab is ``l`` and ``kappa`` elsewhere.
+    """
     if not 0 <= kappa <= 1:
         raise ConfigError(f"kappa must be in [0, 1]; got {kappa}")
-    n_states = ab.shape[0]
-    weights = np.ones((labels.shape[0] + 2 * lengths.shape[0], n_states))
-    offsets = np.concatenate([[0], np.cumsum(lengths)])
-    for k in range(lengths.shape[0]):
-        a, b = offsets[k], offsets[k + 1]
-        window = labels[a:b]
-        marked = window != nomark
-        block = np.where(ab[None, :] == window[:, None], 1.0, kappa)
-        rows = np.arange(a, b) + 2 * k + 1
-        weights[rows[marked]] = block[marked]
-    return weights
+    n_labels = max(int(ab.max(initial=-1)), int(labels.max(initial=-1)), nomark) + 1
+    table = np.ones((1 + n_labels, ab.shape[0]))
+    table[1:] = np.where(ab[None, :] == np.arange(n_labels)[:, None], 1.0, kappa)
+    marked = labels != nomark
+    index = np.zeros(labels.shape[0] + 2 * lengths.shape[0], dtype=np.int64)
+    steps = np.arange(labels.shape[0]) + 2 * np.repeat(np.arange(lengths.shape[0]), lengths) + 1
+    index[steps[marked]] = 1 + labels[marked]
+    return RowWeights(table, index)

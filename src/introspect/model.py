@@ -23,12 +23,12 @@ from .codebook import (
     StateSpace,
     build_state_space,
     code_book_counts,
-    label_evidence_weights,
+    label_evidence_rows,
     wrap_histories,
 )
 from .errors import ConfigError, NotFittedError
 from .features import FeatureExtractor, FeatureSpec, Ladders
-from .hmm import EMResult, HMMParams, baum_welch, decode, posteriors
+from .hmm import EMResult, HMMParams, RowWeights, baum_welch, decode, posteriors
 from .hmm import score as score_histories
 from .hmm.em import expected_occupancy
 from .labels import NOMARK, LabelSet
@@ -487,9 +487,9 @@ class BehaviourModel:
 
         nomark = self.label_set_.index(NOMARK)
         if self.em_partition_steps is None:
-            weights = None
+            weights: RowWeights | None = None
             if self.kappa < 1:
-                weights = label_evidence_weights(
+                weights = label_evidence_rows(
                     ladders.labels, ladders.lengths, self.state_space_.ab, self.kappa, nomark
                 )
             result = baum_welch(

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from hmm_helpers import brute_force, hmmlearn_model, random_params, sample, sharp_problem
 from introspect.errors import ConfigError, ConvergenceWarning, InputError, ModelError
-from introspect.hmm import HMMParams, baum_welch, score
+from introspect.hmm import HMMParams, RowWeights, baum_welch, score
 from introspect.hmm.em import BLOCK_HISTORIES, default_threads, plan_estep
 
 
@@ -367,3 +367,38 @@ def test_expected_occupancy_sums_the_smoothed_posteriors_by_code(seed: int) -> N
     expected = np.stack([smoothed[codes == c].sum(axis=0) for c in range(3)], axis=1)
     got = expected_occupancy(params, X, lengths, codes, 3)
     np.testing.assert_allclose(got, expected, rtol=1e-11, atol=1e-13)
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_weights_as_rows_of_a_table_give_the_matrix_bit_for_bit(seed: int) -> None:
+    params, X, lengths = _problem(seed, 4, 5, n_hist=2 * BLOCK_HISTORIES + 3, max_len=30)
+    rng = np.random.default_rng(seed)
+    table = rng.random((3, 4)) * (rng.random((3, 4)) < 0.8) + 0.01
+    index = rng.integers(0, 3, size=X.shape[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        dense = baum_welch(params, X, lengths, weights=table[index], max_iter=6, n_threads=2)
+        rows = baum_welch(
+            params, X, lengths, weights=RowWeights(table, index), max_iter=6, n_threads=2
+        )
+    assert rows.params.equals(dense.params)
+    np.testing.assert_array_equal(rows.log_likelihoods, dense.log_likelihoods)
+
+
+@pytest.mark.parametrize(
+    ("table", "index", "match"),
+    [
+        (np.ones((2, 3)), np.zeros(9, int), r"weight table must have shape \(n_rows, 2\)"),
+        (np.ones((2, 2)), np.zeros(8, int), "weight index must be 9 integers"),
+        (np.ones((2, 2)), np.zeros(9), "weight index must be 9 integers"),
+        (np.ones((2, 2)), np.full(9, 2), r"weight index must lie in \[0, 2\)"),
+        (np.ones((2, 2)), np.full(9, -1), r"weight index must lie in \[0, 2\)"),
+        (-np.ones((2, 2)), np.zeros(9, int), "weights must be finite and non-negative"),
+    ],
+)
+def test_bad_weight_rows_are_input_errors(table: object, index: object, match: str) -> None:
+    params, _, _ = _problem(0, 2, 2, n_hist=2)
+    X = np.zeros(9, dtype=np.int64)
+    with pytest.raises(InputError, match=match):
+        baum_welch(params, X, [4, 5], weights=RowWeights(table, index))  # type: ignore[arg-type]

@@ -535,6 +535,10 @@ def test_frame_likelihoods_are_the_gathered_emissions_times_the_weights(
     weights = rng.random((n_steps, n_states)) * (rng.random((n_steps, n_states)) < 0.7)
     rows = rng.permutation(n_steps)
     out = np.full((n_steps, n_states), np.nan)
-    k.frame_likelihoods_into(emission_t, symbols, weights, rows, out)
+    k.frame_likelihoods_into(emission_t, symbols, weights, np.arange(n_steps), rows, out)
     # bit for bit the two-pass numpy it replaces: one product per entry
     np.testing.assert_array_equal(out, emission_t[symbols[rows]] * weights[rows])
+    table = rng.random((3, n_states))  # weights given as rows of a table
+    index = rng.integers(0, 3, size=n_steps)
+    k.frame_likelihoods_into(emission_t, symbols, table, index, rows, out)
+    np.testing.assert_array_equal(out, emission_t[symbols[rows]] * table[index[rows]])

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from ._kernels import filter_start, filter_step
 from .em import EMResult, baum_welch
-from .inference import Decoding, Posteriors, Score, decode, posteriors, score
+from .inference import Decoding, Posteriors, RowWeights, Score, decode, posteriors, score
 from .params import HMMParams
 
 __all__ = [
@@ -24,6 +24,7 @@ __all__ = [
     "EMResult",
     "HMMParams",
     "Posteriors",
+    "RowWeights",
     "Score",
     "baum_welch",
     "decode",

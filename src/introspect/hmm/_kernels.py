@@ -97,22 +97,26 @@ def _jit_nogil(fn: _F) -> _F:
 def frame_likelihoods_into(
     emission_t: FloatArray,
     symbols: IntArray,
-    weights: FloatArray,
+    table: FloatArray,
+    index: IntArray,
     rows: IntArray,
     out: FloatArray,
 ) -> None:
-    """``out[i, s] = emission_t[symbols[rows[i]], s] · weights[rows[i], s]``.
+    """``out[i, s] = emission_t[symbols[r], s] · table[index[r], s]`` with ``r = rows[i]``.
 
     The weighted frame likelihoods of the steps ``rows``, in that order, in one pass:
     EM rebuilds them every iteration, and a gather followed by a multiplication would
-    write and read the (T, N) array twice. ``emission_t`` is θ transposed, (M, N).
+    write and read the (T, N) array twice. ``emission_t`` is θ transposed, (M, N); the
+    weights of step ``r`` are row ``index[r]`` of ``table`` (a (T, N) weight matrix is
+    its own table, with ``index = arange(T)``).
     """
     n_states = out.shape[1]
     for i in range(rows.shape[0]):
         r = rows[i]
         code = symbols[r]
+        w = index[r]
         for s in range(n_states):
-            out[i, s] = emission_t[code, s] * weights[r, s]
+            out[i, s] = emission_t[code, s] * table[w, s]
 
 
 # --------------------------------------------------------------------------- filter step

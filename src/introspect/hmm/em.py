@@ -29,8 +29,11 @@ from ..errors import ConfigError, ConvergenceWarning
 from . import _kernels
 from .inference import (
     Histories,
+    RowWeights,
     check_histories,
+    check_weight_rows,
     frame_probabilities_in_order,
+    frames_into,
     impossible_history_error,
     one_blas_thread,
 )
@@ -362,7 +365,7 @@ def baum_welch(
     X: npt.ArrayLike,
     lengths: npt.ArrayLike | None = None,
     *,
-    weights: npt.ArrayLike | None = None,
+    weights: npt.ArrayLike | RowWeights | None = None,
     max_iter: int = 100,
     tol: float = 1e-4,
     progress: Callable[[int, float], object] | None = None,
@@ -378,10 +381,12 @@ def baum_welch(
         Evidence-item index of every step, histories back to back (as hmmlearn).
     lengths : array-like of int, shape (K,), or None
         Length of each history; ``None`` means one history.
-    weights : array-like of shape (sum(lengths), N), or None
+    weights : array-like of shape (sum(lengths), N), RowWeights, or None
         Non-negative factors multiplied into the emission likelihoods,
         ``frameprob[t, s] = θ_s(X[t]) · weights[t, s]``: the label evidence κ
         (design §6). ``None`` (or all ones) is the paper's unsupervised EM.
+        :class:`~introspect.hmm.inference.RowWeights` gives the same matrix as a table
+        of its distinct rows, without storing it.
     max_iter : int
         At most this many iterations.
     tol : float
@@ -442,21 +447,16 @@ def baum_welch(
     given_symbols, offsets = check_histories(params.n_symbols, X, lengths)
     plan = plan_estep(offsets)
     symbols = given_symbols[plan.rows]
-    frameprob = frame_probabilities_in_order(params, given_symbols, weights, plan.rows)
-    weight_array = None
-    if weights is not None:  # checked by the line above; each iteration multiplies them in
-        weight_array = np.ascontiguousarray(weights, dtype=np.float64)
+    weight_rows = None
+    if weights is not None:
+        weight_rows = check_weight_rows(weights, given_symbols.shape[0], params.n_states)
+    frameprob = np.empty((plan.rows.shape[0], params.n_states))
+    frames_into(params, given_symbols, weight_rows, plan.rows, frameprob)
     work = estep_workspace(frameprob)
 
     def estep(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
-        if iteration > 1:  # frame_probabilities again, in place, in the plan's order
-            emission_t = np.ascontiguousarray(current.emissionprob.T)
-            if weight_array is None:
-                np.take(emission_t, symbols, axis=0, out=frameprob, mode="clip")
-            else:
-                _kernels.frame_likelihoods_into(
-                    emission_t, given_symbols, weight_array, plan.rows, frameprob
-                )
+        if iteration > 1:  # the frame likelihoods again, in place, in the plan's order
+            frames_into(current, given_symbols, weight_rows, plan.rows, frameprob)
         counts = _expected_counts(
             current, frameprob, symbols, plan, pool, work, sparse=density[0] < SPARSE_BELOW
         )

@@ -22,7 +22,7 @@ from ..errors import InputError, ModelError
 from . import _kernels
 from .params import HMMParams
 
-__all__ = ["Decoding", "Posteriors", "Score", "decode", "posteriors", "score"]
+__all__ = ["Decoding", "Posteriors", "RowWeights", "Score", "decode", "posteriors", "score"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -128,8 +128,56 @@ def check_histories(
     return np.ascontiguousarray(x, dtype=np.int64), offsets
 
 
+@dataclass(frozen=True, eq=False)
+class RowWeights:
+    """Weights whose row ``t`` is ``table[index[t]]``: a (T, N) matrix of few distinct rows.
+
+    The label evidence κ (design §6) has one row per observer label plus a row of ones,
+    so EM takes it in this form instead of a (T, N) matrix: nothing of size T × N is
+    stored, and each iteration rebuilds its frame likelihoods from two small tables.
+    Wherever ``weights`` are accepted, ``RowWeights(table, index)`` means
+    ``table[index]``, with the same results bit for bit.
+
+    Attributes
+    ----------
+    table : array of shape (n_rows, N)
+        The distinct rows, finite and non-negative.
+    index : int array of shape (T,)
+        The table row of each step.
+    """
+
+    table: FloatArray
+    index: IntArray
+
+    def dense(self) -> FloatArray:
+        """The (T, N) matrix ``table[index]``."""
+        return np.ascontiguousarray(self.table[self.index])
+
+
+def check_weight_rows(
+    weights: npt.ArrayLike | RowWeights, n_steps: int, n_states: int
+) -> tuple[FloatArray, IntArray]:
+    """``(table, index)`` of checked weights; a (T, N) matrix is its own table."""
+    if not isinstance(weights, RowWeights):
+        return _checked_weights(weights, n_steps, n_states), np.arange(n_steps, dtype=np.int64)
+    table = np.ascontiguousarray(weights.table, dtype=np.float64)
+    index = np.ascontiguousarray(weights.index)
+    if table.ndim != 2 or table.shape[1] != n_states:
+        raise InputError(f"weight table must have shape (n_rows, {n_states}); got {table.shape}")
+    if index.shape != (n_steps,) or not np.issubdtype(index.dtype, np.integer):
+        raise InputError(
+            f"weight index must be {n_steps} integers (one per step); got {index.dtype} "
+            f"of shape {index.shape}"
+        )
+    if n_steps and (index.min() < 0 or index.max() >= table.shape[0]):
+        raise InputError(f"weight index must lie in [0, {table.shape[0]}) (rows of the table)")
+    if not np.all(np.isfinite(table)) or np.any(table < 0):
+        raise InputError("weights must be finite and non-negative (κ in [0, 1] per state)")
+    return table, index.astype(np.int64, copy=False)
+
+
 def frame_probabilities(
-    params: HMMParams, symbols: IntArray, weights: npt.ArrayLike | None
+    params: HMMParams, symbols: IntArray, weights: npt.ArrayLike | RowWeights | None
 ) -> FloatArray:
     """``frameprob[t, s] = emissionprob[s, symbols[t]] * weights[t, s]``.
 
@@ -138,7 +186,7 @@ def frame_probabilities(
     params : HMMParams
     symbols : int array of shape (T,)
         Checked evidence-item indices.
-    weights : array-like of shape (T, N), or None
+    weights : array-like of shape (T, N), RowWeights, or None
         Non-negative label-evidence factors κ (design §6); ``None`` means all ones.
 
     Returns
@@ -150,11 +198,11 @@ def frame_probabilities(
     InputError
         If ``weights`` has the wrong shape or holds negative or non-finite values.
     """
-    frameprob = np.ascontiguousarray(params.emissionprob.T[symbols])
     if weights is None:
-        return frameprob
-    frameprob *= _checked_weights(weights, symbols.shape[0], params.n_states)
-    return frameprob
+        return np.ascontiguousarray(params.emissionprob.T[symbols])
+    return frame_probabilities_in_order(
+        params, symbols, weights, np.arange(symbols.shape[0], dtype=np.int64)
+    )
 
 
 def _checked_weights(weights: npt.ArrayLike, n_steps: int, n_states: int) -> FloatArray:
@@ -171,27 +219,47 @@ def _checked_weights(weights: npt.ArrayLike, n_steps: int, n_states: int) -> Flo
 
 
 def frame_probabilities_in_order(
-    params: HMMParams, symbols: IntArray, weights: npt.ArrayLike | None, rows: IntArray
+    params: HMMParams,
+    symbols: IntArray,
+    weights: npt.ArrayLike | RowWeights | None,
+    rows: IntArray,
 ) -> FloatArray:
     """:func:`frame_probabilities` of the steps ``rows`` of the histories, in that order.
 
     The lockstep kernels take their steps in another order than the histories give them;
     this builds only the reordered array, not a copy in the given order as well.
     """
-    emission_t = np.ascontiguousarray(params.emissionprob.T)
-    if weights is None:
-        return np.ascontiguousarray(emission_t[symbols[rows]])
-    w = _checked_weights(weights, symbols.shape[0], params.n_states)
+    weight_rows = None
+    if weights is not None:
+        weight_rows = check_weight_rows(weights, symbols.shape[0], params.n_states)
     out = np.empty((rows.shape[0], params.n_states))
-    _kernels.frame_likelihoods_into(emission_t, symbols, w, np.asarray(rows, np.int64), out)
+    frames_into(params, symbols, weight_rows, np.asarray(rows, np.int64), out)
     return out
+
+
+def frames_into(
+    params: HMMParams,
+    symbols: IntArray,
+    weight_rows: tuple[FloatArray, IntArray] | None,
+    rows: IntArray,
+    out: FloatArray,
+) -> None:
+    """:func:`frame_probabilities_in_order` into ``out``, weights already checked.
+
+    ``weight_rows`` is ``(table, index)`` from :func:`check_weight_rows`, or ``None``.
+    """
+    emission_t = np.ascontiguousarray(params.emissionprob.T)
+    if weight_rows is None:
+        np.take(emission_t, symbols[rows], axis=0, out=out)
+    else:
+        _kernels.frame_likelihoods_into(emission_t, symbols, *weight_rows, rows, out)
 
 
 def prepare(
     params: HMMParams,
     X: npt.ArrayLike,
     lengths: npt.ArrayLike | None,
-    weights: npt.ArrayLike | None = None,
+    weights: npt.ArrayLike | RowWeights | None = None,
 ) -> Histories:
     """Check the histories and build ``frameprob`` (see :func:`check_histories`)."""
     symbols, offsets = check_histories(params.n_symbols, X, lengths)
