@@ -151,7 +151,7 @@ def _em_usage(out: dict[str, Any], before: dict[str, float], after: dict[str, fl
 
 def child(mode: str, scale: int, part: int, iterations: int, workdir: Path) -> dict[str, Any]:
     """Run one row in this (fresh) process; return its measurements."""
-    from introspect.codebook import label_evidence_weights
+    from introspect.codebook import label_evidence_rows
     from introspect.distributed import baum_welch_partitioned
     from introspect.errors import ConvergenceWarning
     from introspect.hmm import baum_welch
@@ -169,7 +169,7 @@ def child(mode: str, scale: int, part: int, iterations: int, workdir: Path) -> d
             window_labels = np.tile(f["window_labels"], scale)
             window_lengths = np.tile(f["window_lengths"], scale)
         start = time.perf_counter()
-        weights = label_evidence_weights(
+        weights = label_evidence_rows(
             window_labels, window_lengths, evidence.ab, evidence.kappa, evidence.nomark
         )
         out["weights_seconds"] = time.perf_counter() - start
