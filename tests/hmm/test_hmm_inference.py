@@ -7,7 +7,7 @@ import pytest
 
 from hmm_helpers import hmmlearn_model, random_params, sample
 from introspect.errors import InputError, ModelError
-from introspect.hmm import HMMParams, decode, posteriors, score
+from introspect.hmm import HMMParams, RowWeights, decode, posteriors, score
 
 
 def _path_log_prob(params: HMMParams, path: np.ndarray, X: np.ndarray) -> float:
@@ -153,6 +153,21 @@ def test_bad_weights_raise_input_error() -> None:
     bad[0, 0] = -0.5
     with pytest.raises(InputError, match="finite and non-negative"):
         score(params, X, lengths, bad)
+
+
+def test_posteriors_and_scores_take_weights_as_rows_of_a_table() -> None:
+    params, X, lengths = _problem(0)
+    rng = np.random.default_rng(4)
+    table = rng.random((4, 5)) + 0.01
+    index = rng.integers(0, 4, size=X.shape[0])
+    dense, rows = (
+        posteriors(params, X, lengths, table[index]),
+        posteriors(params, X, lengths, RowWeights(table, index)),
+    )
+    np.testing.assert_array_equal(rows.smoothed, dense.smoothed)
+    np.testing.assert_array_equal(rows.log_likelihoods, dense.log_likelihoods)
+    total, _ = score(params, X, lengths, RowWeights(table, index))
+    assert total == score(params, X, lengths, table[index]).log_likelihood
 
 
 def test_one_blas_thread_holds_every_blas_library_to_one_thread() -> None:
