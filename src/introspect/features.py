@@ -279,6 +279,9 @@ class Ladders:
     ----------
     vectors : array of shape (n_windows, n_fields)
         Normalised feature vectors (unit length).
+    zscores : array of shape (n_windows, n_fields)
+        The same windows' fields z-scored, before the unit scaling (what the field
+        levels read, :mod:`introspect.levels`).
     labels : array of shape (n_windows,) of int
         Index into ``label_set.all`` of each window's sequence-vector label.
     truth : array of shape (n_windows,) of int, or None
@@ -294,6 +297,7 @@ class Ladders:
     """
 
     vectors: FloatArray
+    zscores: FloatArray
     labels: IntArray
     truth: IntArray | None
     times: FloatArray
@@ -303,7 +307,12 @@ class Ladders:
 
     def __post_init__(self) -> None:
         n = self.vectors.shape[0]
-        if int(self.lengths.sum()) != n or self.labels.shape != (n,) or self.times.shape != (n,):
+        if (
+            int(self.lengths.sum()) != n
+            or self.labels.shape != (n,)
+            or self.times.shape != (n,)
+            or self.zscores.shape != self.vectors.shape
+        ):
             raise ValueError("ladder arrays disagree in length")
         if len(self.ids) != self.lengths.shape[0]:
             raise ValueError("one id per run is needed")
@@ -473,6 +482,7 @@ class FeatureExtractor:
         has_truth = len(truths) == len(lengths) and bool(lengths)
         return Ladders(
             vectors=self.normalise(features),
+            zscores=(features - self.mean_) / self.scale_,
             labels=np.concatenate(labels) if labels else np.empty(0, dtype=np.int64),
             truth=np.concatenate(truths) if has_truth else None,
             times=np.concatenate(times) if times else np.empty(0),

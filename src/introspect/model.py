@@ -30,8 +30,9 @@ from .errors import ConfigError, NotFittedError
 from .features import FeatureExtractor, FeatureSpec, Ladders
 from .hmm import EMResult, HMMParams, RowWeights, baum_welch, decode, posteriors
 from .hmm import score as score_histories
-from .hmm.em import expected_occupancy
+from .hmm.em import baum_welch_channels, expected_occupancy
 from .labels import NOMARK, LabelSet
+from .levels import FieldLevels, level_codes, level_edges, wrap_codes
 from .som import EvidenceMap, KohonenMap
 from .trajectories import Trajectories
 
@@ -138,6 +139,7 @@ def posterior_interpretation(
     space: StateSpace,
     fallback: IntArray,
     chunk_steps: int = 200_000,
+    weights: FloatArray | None = None,
 ) -> IntArray:
     """Read each ``nomark`` substate as the observer label it explains most in training.
 
@@ -162,6 +164,9 @@ def posterior_interpretation(
     chunk_steps : int
         Histories are decoded in groups of about this many steps, so memory stays
         bounded by a group.
+    weights : array of shape (sum(lengths), n_states), optional
+        Factors of the frame likelihoods (a model with field levels,
+        :meth:`FieldLevels.frame_weights`).
 
     Returns
     -------
@@ -187,7 +192,8 @@ def posterior_interpretation(
         w_lo = lo - 2 * first
         codes = np.full(hi - lo, nomark, dtype=np.int64)  # nomark: not counted
         codes[inside] = labels[w_lo : w_lo + int(inside.sum())]
-        mass += expected_occupancy(params, X[lo:hi], part, codes, n_labels)
+        part_weights = None if weights is None else weights[lo:hi]
+        mass += expected_occupancy(params, X[lo:hi], part, codes, n_labels, part_weights)
         first = stop
     mass[:, nomark] = 0.0
     out = fallback.copy()
@@ -211,6 +217,9 @@ STATE_PARAMETERS: tuple[str, ...] = (
     "max_iter",
     "tol",
     "em_partition_steps",
+    "field_levels",
+    "level_weight",
+    "item_weight",
 )
 """The parameters :meth:`BehaviourModel.refit_states` may change: none of them touches the map."""
 
@@ -286,6 +295,18 @@ class BehaviourModel:
         ``n_evidence`` clusters (the evaluation's baseline (b)).
     n_evidence : int or None
         Number of k-means clusters; only with ``evidence="kmeans"``.
+    field_levels : int
+        Observe every window also through its level in each feature field, one of this
+        many equal-share bins of the field's z-score, beside its evidence item
+        (:mod:`introspect.levels`); each state learns a distribution over each field's
+        levels in EM. 0 is the paper's model, the item alone. 16 by default: +0.10
+        held-out interpreted accuracy on the default set (docs/quality.md §7).
+    level_weight : float
+        ``w`` in (0, 1]: the exponent of a window's whole product of item and level
+        likelihoods, which tempers the fields' dependence.
+    item_weight : float
+        ``a`` in [0, 1]: the exponent of the item's θ inside that product (0 keeps only
+        its structural zeros).
     em_partition_steps : int or None
         Run EM over partitions of at most this many steps, one at a time, so EM's memory
         is bounded by a partition, not the data (:mod:`introspect.distributed`); the
@@ -301,6 +322,9 @@ class BehaviourModel:
         Ψ, ab, ev, the code book and λ0.
     params_ : HMMParams
         The learned λ.
+    levels_ : FieldLevels or None
+        The field levels' bins and each state's distributions over them (None with
+        ``field_levels=0``).
     interpretation_ : array of shape (n_states,) of int
         The label each state stands for (see :func:`interpret_states`).
     log_likelihoods_ : tuple of float
@@ -333,6 +357,9 @@ class BehaviourModel:
         tol: float = 1e-3,
         evidence: str = "map",
         n_evidence: int | None = None,
+        field_levels: int = 16,
+        level_weight: float = 0.2,
+        item_weight: float = 1.0,
         em_partition_steps: int | None = None,
         random_state: int | None = None,
     ) -> None:
@@ -354,6 +381,9 @@ class BehaviourModel:
         self.tol = tol
         self.evidence = evidence
         self.n_evidence = n_evidence
+        self.field_levels = field_levels
+        self.level_weight = level_weight
+        self.item_weight = item_weight
         self.em_partition_steps = em_partition_steps
         self.random_state = random_state
 
@@ -378,6 +408,9 @@ class BehaviourModel:
             "tol": self.tol,
             "evidence": self.evidence,
             "n_evidence": self.n_evidence,
+            "field_levels": self.field_levels,
+            "level_weight": self.level_weight,
+            "item_weight": self.item_weight,
             "em_partition_steps": self.em_partition_steps,
             "random_state": self.random_state,
         }
@@ -445,6 +478,18 @@ class BehaviourModel:
         return other
 
     def _check_state_settings(self) -> None:
+        levels = self.field_levels
+        if isinstance(levels, bool) or not isinstance(levels, int) or levels < 0 or levels == 1:
+            raise ConfigError(f"field_levels must be 0 (off) or an integer >= 2; got {levels!r}")
+        if not 0 < self.level_weight <= 1:
+            raise ConfigError(f"level_weight must be in (0, 1]; got {self.level_weight!r}")
+        if not 0 <= self.item_weight <= 1:
+            raise ConfigError(f"item_weight must be in [0, 1]; got {self.item_weight!r}")
+        if levels and self.em_partition_steps is not None:
+            raise ConfigError(
+                "em_partition_steps runs the paper's EM over the items alone; set "
+                "field_levels = 0 to use it"
+            )
         if not 0 <= self.kappa <= 1:
             raise ConfigError(f"kappa must be in [0, 1]; got {self.kappa}")
         if self.interpret not in INTERPRETATIONS:
@@ -486,12 +531,32 @@ class BehaviourModel:
                 report("em", iteration, self.max_iter, {"log_likelihood": log_likelihood})
 
         nomark = self.label_set_.index(NOMARK)
-        if self.em_partition_steps is None:
-            weights: RowWeights | None = None
-            if self.kappa < 1:
-                weights = label_evidence_rows(
-                    ladders.labels, ladders.lengths, self.state_space_.ab, self.kappa, nomark
-                )
+        self.levels_: FieldLevels | None = None
+        weights: RowWeights | None = None
+        if self.kappa < 1:
+            weights = label_evidence_rows(
+                ladders.labels, ladders.lengths, self.state_space_.ab, self.kappa, nomark
+            )
+        if self.field_levels:
+            edges = level_edges(ladders.zscores, self.field_levels)
+            codes = wrap_codes(level_codes(ladders.zscores, edges), ladders.lengths)
+            result, phi = baum_welch_channels(
+                initial,
+                X,
+                lengths,
+                codes,
+                self.field_levels,
+                weight=self.level_weight,
+                item_weight=self.item_weight,
+                weights=weights,
+                max_iter=self.max_iter,
+                tol=self.tol,
+                progress=em_progress,
+            )
+            self.levels_ = FieldLevels(
+                edges, phi, float(self.level_weight), float(self.item_weight)
+            )
+        elif self.em_partition_steps is None:
             result = baum_welch(
                 initial,
                 X,
@@ -512,7 +577,13 @@ class BehaviourModel:
         clock.lap("em")
         if self.interpret == "posterior":
             self.interpretation_ = posterior_interpretation(
-                self.params_, X, lengths, ladders.labels, self.state_space_, self.interpretation_
+                self.params_,
+                X,
+                lengths,
+                ladders.labels,
+                self.state_space_,
+                self.interpretation_,
+                weights=self.frame_weights(ladders, X),
             )
             clock.lap("interpretation")
         self.timings_ = clock.timings
@@ -624,6 +695,17 @@ class BehaviourModel:
         """The evidence item of every window."""
         return self.map_.classify(ladders.vectors)
 
+    def frame_weights(self, ladders: Ladders, X: IntArray) -> FloatArray | None:
+        """Factors of the wrapped histories' θ-frames for the field levels (None: none).
+
+        ``X`` holds the wrapped histories of ``ladders`` (:func:`wrap_histories`); the
+        inference functions multiply θ by these to get the model's frames.
+        """
+        if self.levels_ is None:
+            return None
+        codes = wrap_codes(self.levels_.codes(ladders.zscores), ladders.lengths)
+        return self.levels_.frame_weights(self.params_.emissionprob.T[X], codes)
+
     def explain(self, trajectories: Trajectories) -> list[Explanation]:
         """Viterbi explanation of every run (runs shorter than the window are left out)."""
         self._check_fitted()
@@ -635,9 +717,10 @@ class BehaviourModel:
         label_names = np.array(self.label_set_.all)
         out = []
         offsets = np.concatenate([[0], np.cumsum(lengths)])
-        decoded = decode(self.params_, X, lengths)
+        weights = self.frame_weights(ladders, X)
+        decoded = decode(self.params_, X, lengths, weights=weights)
         paths = decoded.paths()
-        post = posteriors(self.params_, X, lengths)
+        post = posteriors(self.params_, X, lengths, weights=weights)
         for k, run_id in enumerate(ladders.ids):
             sl = slice(int(offsets[k]) + 1, int(offsets[k + 1]) - 1)  # drop e_start, e_end
             states = paths[k][1:-1]
@@ -672,7 +755,7 @@ class BehaviourModel:
         X, lengths = wrap_histories(
             self.evidence_items(ladders), ladders.lengths, self.map_.n_evidence
         )
-        total, _ = score_histories(self.params_, X, lengths)
+        total, _ = score_histories(self.params_, X, lengths, weights=self.frame_weights(ladders, X))
         return float(total) / max(int(ladders.lengths.sum()), 1)
 
     @property

@@ -21,11 +21,12 @@ import warnings
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import ConfigError, ConvergenceWarning
+from ..errors import ConfigError, ConvergenceWarning, InputError
 from . import _kernels
 from .inference import (
     Histories,
@@ -43,6 +44,8 @@ __all__ = [
     "EMResult",
     "EStepPlan",
     "baum_welch",
+    "baum_welch_channels",
+    "channel_log_frames",
     "default_threads",
     "em_loop",
     "expected_occupancy",
@@ -206,6 +209,7 @@ def _expected_counts(
     work: tuple[FloatArray, FloatArray, FloatArray] | None = None,
     sparse: bool = False,
     n_codes: int | None = None,
+    gamma: FloatArray | None = None,
 ) -> ExpectedCounts:
     """E-step over all histories, dense (lockstep) or ``sparse``; the same statistics.
 
@@ -217,11 +221,16 @@ def _expected_counts(
     the pool's threads if given); the blocks are then added in block order. BLAS runs on
     one thread meanwhile: the blocks are the parallelism, and the sums must not depend
     on how BLAS splits its work. ``symbols`` may be other codes than the evidence items
-    (``n_codes`` of them): the emission counts are then ``Σ_t γ_t(s)`` per code.
+    (``n_codes`` of them): the emission counts are then ``Σ_t γ_t(s)`` per code. Given
+    ``gamma`` (zeros shaped like ``frameprob``) and, as ``symbols``, each row's index
+    within its block, the kernels write every step's γ_t into it, in the plan's order,
+    and the emission counts come back empty.
     """
     n_blocks = len(plan.blocks)
     n_states = params.n_states
     n_symbols = params.n_symbols if n_codes is None else n_codes
+    if gamma is not None:
+        n_symbols = 0
     log_probs = np.empty(plan.n_histories)
     trans_blocks = np.zeros((n_blocks, n_states, n_states))
     obs_blocks = np.zeros((n_blocks, n_symbols, n_states))
@@ -232,17 +241,18 @@ def _expected_counts(
     def run(b: int) -> None:
         block = plan.blocks[b]
         rows = slice(block.lo, block.hi)
+        obs = obs_blocks[b] if gamma is None else gamma[rows]
         if sparse:
             supports[b] = _kernels.estep_sparse(
                 params.startprob, params.transmat, frameprob[rows], symbols[rows],
                 block.active, block.history, alpha[rows], g_lattice[rows].view(np.int32),
-                scaling[rows], log_probs, trans_blocks[b], obs_blocks[b], ESTEP_GUARD,
+                scaling[rows], log_probs, trans_blocks[b], obs, ESTEP_GUARD,
             )  # fmt: skip
         else:
             supports[b] = _kernels.estep_lockstep(
                 params.startprob, params.transmat, transmat_t, frameprob[rows], symbols[rows],
                 block.active, block.history, alpha[rows], scaling[rows], g_lattice[rows],
-                log_probs, trans_blocks[b], obs_blocks[b], ESTEP_GUARD,
+                log_probs, trans_blocks[b], obs, ESTEP_GUARD,
             )  # fmt: skip
 
     with one_blas_thread():
@@ -267,6 +277,7 @@ def expected_occupancy(
     lengths: npt.ArrayLike | None,
     codes: npt.ArrayLike,
     n_codes: int,
+    weights: npt.ArrayLike | RowWeights | None = None,
 ) -> FloatArray:
     """``Σ_t γ_t(s)`` over the steps of each code: the E-step's emission counts, other codes.
 
@@ -283,6 +294,8 @@ def expected_occupancy(
     codes : int array of shape (sum(lengths),)
         A code in ``[0, n_codes)`` for every step.
     n_codes : int
+    weights : array-like of shape (sum(lengths), N), RowWeights, or None
+        Factors of the frame likelihoods, as :func:`baum_welch` takes them.
 
     Returns
     -------
@@ -296,7 +309,7 @@ def expected_occupancy(
     symbols, offsets = check_histories(params.n_symbols, X, lengths)
     code_array = np.asarray(codes, dtype=np.int64)
     plan = plan_estep(offsets)
-    frameprob = frame_probabilities_in_order(params, symbols, None, plan.rows)
+    frameprob = frame_probabilities_in_order(params, symbols, weights, plan.rows)
     counts = _expected_counts(params, frameprob, code_array[plan.rows], plan, None, n_codes=n_codes)
     _check_possible(params, symbols, offsets, frameprob, plan, counts.log_probs, "interpretation")
     return counts.obs_counts
@@ -536,3 +549,225 @@ def em_loop(
         converged=converged,
         empty_states=tuple(sorted(empty)),
     )
+
+
+# --------------------------------------------------------------------------- channels
+
+
+def channel_log_frames(
+    params: HMMParams,
+    symbols: IntArray,
+    codes: IntArray,
+    channel_prob: FloatArray,
+    weight: float,
+    item_weight: float,
+) -> FloatArray:
+    """``log f[t, s] = w · (a · log θ_s(X_t) + Σ_c log φ_{c,s}(codes[t, c]))``.
+
+    The evidence item and further discrete observations (channels) of every step as one
+    tempered product; ``w`` is ``weight``, ``a`` is ``item_weight``. A code of -1 (a
+    step the channel does not observe, such as e_start and e_end) contributes nothing.
+    Structural zeros of θ stay impossible (``-inf``) whatever ``a``, even 0.
+
+    Parameters
+    ----------
+    params : HMMParams
+    symbols : int array of shape (T,)
+        Evidence items (checked).
+    codes : int array of shape (T, C)
+        One code per step and channel, in ``[0, L)`` or -1.
+    channel_prob : array of shape (C, N, L)
+        ``φ_{c,s}(l)``, each (c, s) row a distribution.
+    weight, item_weight : float
+
+    Returns
+    -------
+    array of shape (T, N)
+    """
+    theta = params.emissionprob.T[symbols]
+    possible = theta > 0
+    with np.errstate(divide="ignore"):
+        log_f = np.where(possible, item_weight * np.log(np.where(possible, theta, 1.0)), -np.inf)
+        log_phi = np.log(channel_prob)
+    for c in range(codes.shape[1]):
+        seen = codes[:, c] >= 0
+        log_f[seen] += log_phi[c].T[codes[seen, c]]
+    log_f *= weight
+    return log_f
+
+
+def _indicator(codes: IntArray, n_codes: int) -> Any:
+    """Sparse (n_codes, T) matrix with a 1 at (codes[t], t) for each step with a code >= 0."""
+    from scipy.sparse import csr_matrix
+
+    steps = np.flatnonzero(codes >= 0)
+    ones = np.ones(steps.shape[0])
+    return csr_matrix((ones, (codes[steps], steps)), shape=(n_codes, codes.shape[0]))
+
+
+def _channel_m_step(counts: FloatArray, prior: float) -> FloatArray:
+    """``φ_{c,s}`` from expected counts (C, N, L) plus ``prior`` per entry, rows normalised."""
+    smoothed = counts + prior
+    return smoothed / smoothed.sum(axis=2, keepdims=True)
+
+
+def baum_welch_channels(
+    params: HMMParams,
+    X: npt.ArrayLike,
+    lengths: npt.ArrayLike | None,
+    codes: npt.ArrayLike,
+    n_levels: int,
+    *,
+    channel_prob: npt.ArrayLike | None = None,
+    weight: float = 1.0,
+    item_weight: float = 1.0,
+    prior: float = 1e-2,
+    weights: npt.ArrayLike | RowWeights | None = None,
+    max_iter: int = 100,
+    tol: float = 1e-4,
+    progress: Callable[[int, float], object] | None = None,
+    n_threads: int | None = None,
+) -> tuple[EMResult, FloatArray]:
+    """Baum–Welch over the evidence item and further discrete channels of every step.
+
+    Each step ``t`` is observed twice over: its evidence item ``X[t]`` and one code per
+    channel, ``codes[t, c]`` in ``[0, n_levels)`` (or -1: not observed). Each state has
+    a distribution over each channel's codes, ``φ_{c,s}``, and the frame likelihood is
+    the tempered product of :func:`channel_log_frames`, times ``weights`` (κ) as in
+    :func:`baum_welch`. The M-step re-estimates δ, θ and every φ from the same
+    posteriors (θ and φ by their expected counts, φ with ``prior`` added per entry).
+    With ``weight = item_weight = 1`` this is EM for a model whose channels are
+    independent given the state; ``weight < 1`` tempers the product, for channels that
+    are not (EM then maximises the tempered likelihood, which it still never lowers).
+
+    Parameters
+    ----------
+    params : HMMParams
+        λ0 (π is kept).
+    X, lengths
+        Histories, as :func:`baum_welch` takes them.
+    codes : int array-like of shape (sum(lengths), C)
+    n_levels : int
+        Codes per channel, L.
+    channel_prob : array-like of shape (C, N, L), optional
+        Initial φ. Default: φ's M-step on the posteriors of ``params`` over the items
+        alone (with ``weights``): λ0 sets the states' meaning, the channels follow it.
+    weight, item_weight, prior : float
+    weights, max_iter, tol, progress, n_threads
+        As in :func:`baum_welch`.
+
+    Returns
+    -------
+    EMResult
+        Its log-likelihoods are those of the tempered, weighted frames.
+    array of shape (C, N, L)
+        φ after the last update.
+
+    Raises
+    ------
+    ConfigError
+        For a weight outside (0, 1], an item weight outside [0, 1], a negative prior or
+        a bad ``n_levels``, and as :func:`baum_welch`.
+    InputError
+        If ``codes`` or ``channel_prob`` have the wrong shape or values.
+    ModelError
+        If a history is impossible.
+    """
+    if not 0 < weight <= 1:
+        raise ConfigError(f"the channels' weight must be in (0, 1]; got {weight!r}")
+    if not 0 <= item_weight <= 1:
+        raise ConfigError(f"item_weight must be in [0, 1]; got {item_weight!r}")
+    if not (np.isfinite(prior) and prior > 0):
+        raise ConfigError(f"prior must be a positive number; got {prior!r}")
+    if isinstance(n_levels, bool) or not isinstance(n_levels, int | np.integer) or n_levels < 1:
+        raise ConfigError(f"n_levels must be a positive integer; got {n_levels!r}")
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 1:
+        raise ConfigError(f"max_iter must be an integer >= 1; got {max_iter!r}")
+    if not np.isfinite(tol) or tol < 0:
+        raise ConfigError(f"tol must be a finite number >= 0; got {tol!r}")
+    threads = default_threads() if n_threads is None else n_threads
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ConfigError(f"n_threads must be an integer >= 1 or None; got {n_threads!r}")
+    given_symbols, offsets = check_histories(params.n_symbols, X, lengths)
+    n_steps, n_states = given_symbols.shape[0], params.n_states
+    code_array = np.asarray(codes)
+    if code_array.ndim != 2 or code_array.shape[0] != n_steps:
+        raise InputError(
+            f"codes must have shape (sum(lengths), n_channels) = ({n_steps}, C); "
+            f"got {code_array.shape}"
+        )
+    if not np.issubdtype(code_array.dtype, np.integer):
+        raise InputError(f"codes must be integers; got dtype {code_array.dtype}")
+    code_array = code_array.astype(np.int64)
+    if code_array.size and (code_array.min() < -1 or code_array.max() >= n_levels):
+        raise InputError(
+            f"codes must be in [-1, {n_levels}); got {code_array.min()}..{code_array.max()}"
+        )
+    n_channels = code_array.shape[1]
+    plan = plan_estep(offsets)
+    symbols = given_symbols[plan.rows]
+    plan_codes = code_array[plan.rows]
+    weight_rows = None
+    if weights is not None:
+        weight_rows = check_weight_rows(weights, n_steps, n_states)
+    local = np.empty(n_steps, dtype=np.int64)  # each row's index in its block
+    for block in plan.blocks:
+        local[block.lo : block.hi] = np.arange(block.hi - block.lo)
+    items = _indicator(symbols, params.n_symbols)
+    levels = [_indicator(plan_codes[:, c], n_levels) for c in range(n_channels)]
+    gamma = np.zeros((n_steps, n_states))
+    frameprob = np.empty((n_steps, n_states))
+    work = estep_workspace(frameprob)
+
+    def level_counts() -> FloatArray:
+        return np.stack([np.asarray(s @ gamma).T for s in levels])  # (C, N, L)
+
+    if channel_prob is None:
+        frames_into(params, given_symbols, weight_rows, plan.rows, frameprob)
+        first = _expected_counts(params, frameprob, local, plan, None, work, gamma=gamma)
+        _check_possible(
+            params, given_symbols, offsets, frameprob, plan, first.log_probs, "channel start"
+        )
+        phi = _channel_m_step(level_counts(), prior)
+    else:
+        phi = np.array(channel_prob, dtype=np.float64)
+        if phi.shape != (n_channels, n_states, n_levels):
+            raise InputError(
+                f"channel_prob must have shape (C, N, L) = ({n_channels}, {n_states}, "
+                f"{n_levels}); got {phi.shape}"
+            )
+        if not np.all(np.isfinite(phi)) or np.any(phi <= 0):
+            raise InputError("channel_prob must be finite and positive")
+        if not np.allclose(phi.sum(axis=2), 1.0, atol=1e-8):
+            raise InputError("each channel_prob[c, s] must sum to 1")
+    state = {"phi": phi}
+
+    def estep(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
+        if iteration > 1:
+            state["phi"] = _channel_m_step(level_counts(), prior)
+        log_f = channel_log_frames(current, symbols, plan_codes, state["phi"], weight, item_weight)
+        np.exp(log_f, out=frameprob)
+        if weight_rows is not None:
+            table, index = weight_rows
+            np.multiply(frameprob, table[index[plan.rows]], out=frameprob)
+        gamma.fill(0.0)
+        counts = _expected_counts(
+            current, frameprob, local, plan, pool, work, sparse=density[0] < SPARSE_BELOW,
+            gamma=gamma,
+        )  # fmt: skip
+        density[0] = counts.density
+        _check_possible(
+            current, given_symbols, offsets, frameprob, plan, counts.log_probs,
+            f"Baum-Welch iteration {iteration}",
+        )  # fmt: skip
+        obs_counts = np.asarray(items @ gamma).T
+        return float(np.sum(counts.log_probs)), counts.trans_counts, obs_counts
+
+    density = [1.0]
+    pool = ThreadPoolExecutor(threads) if threads > 1 and len(plan.blocks) > 1 else None
+    try:
+        result = em_loop(params, estep, int(max_iter), float(tol), progress, stacklevel=3)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    return result, _channel_m_step(level_counts(), prior)

@@ -367,7 +367,7 @@ def score(
     params: HMMParams,
     X: npt.ArrayLike,
     lengths: npt.ArrayLike | None = None,
-    weights: npt.ArrayLike | None = None,
+    weights: npt.ArrayLike | RowWeights | None = None,
     *,
     allow_zero: bool = False,
 ) -> Score:
@@ -410,7 +410,7 @@ def decode(
     params: HMMParams,
     X: npt.ArrayLike,
     lengths: npt.ArrayLike | None = None,
-    weights: npt.ArrayLike | None = None,
+    weights: npt.ArrayLike | RowWeights | None = None,
     *,
     allow_zero: bool = False,
 ) -> Decoding:
@@ -455,7 +455,7 @@ def posteriors(
     params: HMMParams,
     X: npt.ArrayLike,
     lengths: npt.ArrayLike | None = None,
-    weights: npt.ArrayLike | None = None,
+    weights: npt.ArrayLike | RowWeights | None = None,
     *,
     allow_zero: bool = False,
 ) -> Posteriors:
