@@ -157,11 +157,14 @@ def test_unfitted_model() -> None:
 
 def test_partitioned_em_equals_one_piece(default_set: Trajectories) -> None:
     runs = default_set.subset(range(8))
-    whole = BehaviourModel(map_dim=12, random_state=5).fit(runs)
-    parts = BehaviourModel(map_dim=12, random_state=5, em_partition_steps=600).fit(runs)
+    items = {"map_dim": 12, "random_state": 5, "field_levels": 0}
+    whole = BehaviourModel(**items).fit(runs)
+    parts = BehaviourModel(**items, em_partition_steps=600).fit(runs)
     assert parts.n_iter_ == whole.n_iter_
     np.testing.assert_allclose(parts.params_.transmat, whole.params_.transmat, atol=1e-12)
     np.testing.assert_allclose(parts.params_.emissionprob, whole.params_.emissionprob, atol=1e-12)
+    with pytest.raises(ConfigError, match="field_levels = 0"):
+        BehaviourModel(map_dim=12, em_partition_steps=600).fit(runs)
 
 
 def test_map_trains_for_a_budget_of_updates_by_default(default_set: Trajectories) -> None:

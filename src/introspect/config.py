@@ -59,6 +59,9 @@ MODEL_KEYS: dict[str, type | tuple[type, ...]] = {
     "tol": (int, float),
     "evidence": str,
     "n_evidence": int,
+    "field_levels": int,
+    "level_weight": (int, float),
+    "item_weight": (int, float),
     "em_partition_steps": int,
     "random_state": int,
 }

@@ -33,6 +33,7 @@ from .errors import ConfigError, IntrospectError, ModelError, ModelFileError
 from .features import FeatureExtractor, FeatureSpec
 from .hmm import HMMParams
 from .labels import LabelSet
+from .levels import FieldLevels
 from .model import BehaviourModel
 from .som import EvidenceMap
 
@@ -87,6 +88,9 @@ def save_model(model: BehaviourModel, folder: str | Path) -> Path:
         "transmat": model.params_.transmat,
         "emissionprob": model.params_.emissionprob,
     }
+    if model.levels_ is not None:
+        arrays["level_edges"] = model.levels_.edges
+        arrays["level_emissionprob"] = model.levels_.emissionprob
     arrays.update({f"map_{k}": v for k, v in map_arrays.items()})
     # Both files are complete before either is renamed: the npz goes to its temporary
     # name, its digest into the JSON, then the JSON is renamed, then the npz.
@@ -313,7 +317,9 @@ def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Behavio
         raise ModelFileError(f"{NPZ_NAME}: counts must be non-negative")
 
     hyper = _hyperparameters(meta["hyperparameters"])
+    hyper.setdefault("field_levels", 0)  # files of earlier versions: the items alone
     model = BehaviourModel(feature_spec=spec, **hyper)
+    model._check_state_settings()
     features = FeatureExtractor(spec)
     features.mean_ = _need(arrays, "feature_mean", (nf,))
     features.scale_ = _need(arrays, "feature_scale", (nf,))
@@ -339,6 +345,7 @@ def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Behavio
     )
     model.interpretation_ = interpretation
     model.params_ = params
+    model.levels_ = _levels(model, arrays, nf, n)
     training = _mapping(meta["training"], "training")
     history = training["log_likelihoods"]
     if not isinstance(history, list) or not all(
@@ -361,3 +368,22 @@ def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Behavio
         raise ModelFileError(f"{JSON_NAME}: training.timings must map stages to seconds")
     model.timings_ = {str(k): float(v) for k, v in timings.items()}
     return model
+
+
+def _levels(
+    model: BehaviourModel, arrays: dict[str, npt.NDArray[Any]], n_fields: int, n_states: int
+) -> FieldLevels | None:
+    """The field levels of a model saved with ``field_levels`` > 0, checked; else None."""
+    n_levels = model.field_levels
+    if not n_levels:
+        return None
+    edges = _need(arrays, "level_edges", (n_fields, n_levels - 1))
+    if np.any(np.diff(edges, axis=1) < 0):
+        raise ModelFileError(f"{NPZ_NAME}: level_edges must be ascending within each field")
+    phi = _need(arrays, "level_emissionprob", (n_fields, n_states, n_levels))
+    if np.any(phi <= 0) or not np.allclose(phi.sum(axis=2), 1.0, rtol=0, atol=1e-9):
+        raise ModelFileError(
+            f"{NPZ_NAME}: each row of level_emissionprob must hold positive probabilities "
+            "that sum to 1"
+        )
+    return FieldLevels(edges, phi, float(model.level_weight), float(model.item_weight))

@@ -51,6 +51,7 @@ from .trajectories import Trajectories
 
 if TYPE_CHECKING:
     from .hazard import FailureHazard
+    from .levels import FieldLevels
 
 __all__ = [
     "DEFAULT_Z_MAX",
@@ -308,9 +309,26 @@ def sample_histories(
         The evidence items, histories back to back (the end state's step included).
     lengths : int array of shape (n_histories,)
     """
+    _, symbols, lengths = _sample_paths(
+        startprob, transmat, emissionprob, n_histories, rng, end_state, max_length
+    )
+    return symbols, lengths
+
+
+def _sample_paths(
+    startprob: FloatArray,
+    transmat: FloatArray,
+    emissionprob: FloatArray,
+    n_histories: int,
+    rng: np.random.Generator,
+    end_state: int,
+    max_length: int,
+) -> tuple[IntArray, IntArray, IntArray]:
+    """:func:`sample_histories` with the state of every step: ``(states, symbols, lengths)``."""
     cum_trans = np.cumsum(transmat, axis=1)
     cum_emit = np.cumsum(emissionprob, axis=1)
     symbols: list[int] = []
+    states: list[int] = []
     lengths = np.zeros(n_histories, dtype=np.int64)
     n = transmat.shape[0]
     m = emissionprob.shape[1]
@@ -319,12 +337,28 @@ def sample_histories(
         steps = 0
         while True:
             symbols.append(min(int(np.searchsorted(cum_emit[state], rng.random(), "right")), m - 1))
+            states.append(state)
             steps += 1
             if state == end_state or steps >= max_length:
                 break
             state = min(int(np.searchsorted(cum_trans[state], rng.random(), "right")), n - 1)
         lengths[k] = steps
-    return np.array(symbols, dtype=np.int64), lengths
+    return np.array(states, dtype=np.int64), np.array(symbols, dtype=np.int64), lengths
+
+
+def _sample_level_codes(
+    levels: FieldLevels, states: IntArray, real: BoolArray, rng: np.random.Generator
+) -> IntArray:
+    """A level per field for each step in a real state (drawn from φ), -1 elsewhere."""
+    n_fields = levels.emissionprob.shape[0]
+    codes = np.full((states.shape[0], n_fields), -1, dtype=np.int64)
+    cum = np.cumsum(levels.emissionprob, axis=2)  # (F, N, L)
+    u = rng.random((states.shape[0], n_fields))
+    for f in range(n_fields):
+        rows = cum[f][states[real]]
+        drawn = (rows < u[real, f][:, None]).sum(axis=1)
+        codes[real, f] = np.minimum(drawn, levels.n_levels - 1)
+    return codes
 
 
 # --------------------------------------------------------------------------- novelty reference
@@ -429,11 +463,19 @@ class NoveltyReference:
 
 
 def _step_log_likelihoods(
-    model: BehaviourModel, symbols: IntArray, lengths: IntArray
+    model: BehaviourModel,
+    symbols: IntArray,
+    lengths: IntArray,
+    weights: FloatArray | None = None,
 ) -> tuple[FloatArray, IntArray]:
-    """log P(e_t | e_<t) of every real window of wrapped histories; returns values, offsets."""
+    """log P(e_t | e_<t) of every real window of wrapped histories; returns values, offsets.
+
+    ``weights`` are the field levels' frame factors (:meth:`BehaviourModel.frame_weights`).
+    """
     p = model.params_
     frame = np.ascontiguousarray(p.emissionprob.T[symbols])
+    if weights is not None:
+        frame *= weights
     out: list[FloatArray] = []
     sizes: list[int] = []
     offsets = np.concatenate([[0], np.cumsum(lengths)])
@@ -471,7 +513,8 @@ def novelty_reference(
         raise InputError("no reference run is as long as the model's window")
     evidence = model.evidence_items(ladders)
     symbols, lengths = wrap_histories(evidence, ladders.lengths, model.map_.n_evidence)
-    values, offsets = _step_log_likelihoods(model, symbols, lengths)
+    weights = model.frame_weights(ladders, symbols)
+    values, offsets = _step_log_likelihoods(model, symbols, lengths, weights)
     spec = model.features_.spec_
     index = [trajectories.column(c) for c in spec.raw_columns]
     features = np.concatenate([window_features(run.raw, index, spec) for run in trajectories])
@@ -493,15 +536,25 @@ def model_novelty_reference(
     p = model.params_
     rng = np.random.default_rng(seed)
     n = p.n_states
-    symbols, lengths = sample_histories(
-        p.startprob, p.transmat, p.emissionprob, n_histories, rng, end_state=n - 1
+    states, symbols, lengths = _sample_paths(
+        p.startprob, p.transmat, p.emissionprob, n_histories, rng, n - 1, 5000
     )
     keep = lengths >= 3  # e_start, at least one window, e_end
     offsets = np.concatenate([[0], np.cumsum(lengths)])
-    parts = [symbols[offsets[k] : offsets[k + 1]] for k in np.flatnonzero(keep)]
-    if not parts:
+    rows = np.concatenate(
+        [np.arange(offsets[k], offsets[k + 1]) for k in np.flatnonzero(keep)]
+        or [np.empty(0, dtype=np.int64)]
+    )
+    if rows.size == 0:
         raise ConfigError("the model's sampled histories hold no window; pass reference runs")
-    values, voffsets = _step_log_likelihoods(model, np.concatenate(parts), lengths[keep])
+    kept_symbols = symbols[rows]
+    weights = None
+    levels = model.levels_
+    if levels is not None:
+        real = (states[rows] > 0) & (states[rows] < n - 1)
+        codes = _sample_level_codes(levels, states[rows], real, rng)
+        weights = levels.frame_weights(p.emissionprob.T[kept_symbols], codes)
+    values, voffsets = _step_log_likelihoods(model, kept_symbols, lengths[keep], weights)
     return NoveltyReference.from_values(recent_means(values, voffsets, window), window, "model")
 
 
@@ -825,6 +878,7 @@ class FleetMonitor:
         self._transmat = np.ascontiguousarray(np.where(a < UNDERFLOW_GUARD, 0.0, a))
         m = model.map_.n_evidence
         self._frames = np.ascontiguousarray(params.emissionprob.T)  # (M + 2, N)
+        self._levels = model.levels_
         self._e_start, self._e_end = m, m + 1
         start_belief, start_ll = filter_start(params.startprob, self._frames[self._e_start])
         if not np.isfinite(start_ll):
@@ -1113,6 +1167,8 @@ class FleetMonitor:
         if ready.size:
             e, out, z = self._evidence(buf if ready.size == self.n_robots else buf[:, ready])
             frames = self._frames[e]
+            if self._levels is not None:
+                frames = frames * self._levels.frame_weights(frames, self._levels.codes(z))
             new, log_norm = filter_step(self._beliefs[ready], self._transmat, frames)
             bad = ~np.isfinite(log_norm)
             if bad.any():
