@@ -119,6 +119,74 @@ def frame_likelihoods_into(
             out[i, s] = emission_t[code, s] * table[w, s]
 
 
+@_jit
+def channel_frames_into(
+    log_emission_t: FloatArray,
+    symbols: IntArray,
+    log_channel_t: FloatArray,
+    codes: IntArray,
+    weight: float,
+    item_weight: float,
+    table: FloatArray,
+    index: IntArray,
+    rows: IntArray,
+    out: FloatArray,
+) -> None:
+    """``out[i, s] = exp(w · (a · log θ_s(e_r) + Σ_c log φ_{c,s}(codes[r, c]))) · κ[r, s]``.
+
+    With ``r = rows[i]`` and ``κ[r] = table[index[r]]``: the frames of an item and
+    further channels (see :func:`introspect.hmm.em.channel_log_frames`), in one pass.
+    ``log_emission_t`` is log θ transposed, (M, N), with ``-inf`` at structural zeros,
+    which stay zero whatever ``a``; ``log_channel_t`` is log φ as (C, L, N); a code of
+    -1 adds nothing.
+    """
+    n_states = out.shape[1]
+    n_channels = codes.shape[1]
+    acc = np.empty(n_states)
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        log_theta = log_emission_t[symbols[r]]
+        for s in range(n_states):
+            v = log_theta[s]
+            acc[s] = item_weight * v if v > -np.inf else -np.inf
+        for c in range(n_channels):
+            code = codes[r, c]
+            if code >= 0:
+                log_phi = log_channel_t[c, code]
+                for s in range(n_states):
+                    acc[s] += log_phi[s]
+        w = index[r]
+        for s in range(n_states):
+            out[i, s] = np.exp(weight * acc[s]) * table[w, s]
+
+
+@_jit
+def channel_counts_into(
+    gamma: FloatArray,
+    symbols: IntArray,
+    codes: IntArray,
+    item_counts_t: FloatArray,
+    channel_counts_t: FloatArray,
+) -> None:
+    """Add each row's γ to its item's and its channels' codes' expected counts.
+
+    ``item_counts_t[symbols[r]] += γ_r`` (M, N) and ``channel_counts_t[c, codes[r, c]] +=
+    γ_r`` (C, L, N) for every code that is not -1; ``gamma`` is (R, N).
+    """
+    n_states = gamma.shape[1]
+    for r in range(gamma.shape[0]):
+        g = gamma[r]
+        row = item_counts_t[symbols[r]]
+        for s in range(n_states):
+            row[s] += g[s]
+        for c in range(codes.shape[1]):
+            code = codes[r, c]
+            if code >= 0:
+                target = channel_counts_t[c, code]
+                for s in range(n_states):
+                    target[s] += g[s]
+
+
 # --------------------------------------------------------------------------- filter step
 
 

@@ -21,7 +21,6 @@ import warnings
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -596,15 +595,6 @@ def channel_log_frames(
     return log_f
 
 
-def _indicator(codes: IntArray, n_codes: int) -> Any:
-    """Sparse (n_codes, T) matrix with a 1 at (codes[t], t) for each step with a code >= 0."""
-    from scipy.sparse import csr_matrix
-
-    steps = np.flatnonzero(codes >= 0)
-    ones = np.ones(steps.shape[0])
-    return csr_matrix((ones, (codes[steps], steps)), shape=(n_codes, codes.shape[0]))
-
-
 def _channel_m_step(counts: FloatArray, prior: float) -> FloatArray:
     """``φ_{c,s}`` from expected counts (C, N, L) plus ``prior`` per entry, rows normalised."""
     smoothed = counts + prior
@@ -713,14 +703,24 @@ def baum_welch_channels(
     local = np.empty(n_steps, dtype=np.int64)  # each row's index in its block
     for block in plan.blocks:
         local[block.lo : block.hi] = np.arange(block.hi - block.lo)
-    items = _indicator(symbols, params.n_symbols)
-    levels = [_indicator(plan_codes[:, c], n_levels) for c in range(n_channels)]
     gamma = np.zeros((n_steps, n_states))
     frameprob = np.empty((n_steps, n_states))
     work = estep_workspace(frameprob)
+    item_counts_t = np.zeros((params.n_symbols, n_states))
+    level_counts_t = np.zeros((n_channels, n_levels, n_states))
+    table, index = (
+        weight_rows
+        if weight_rows is not None
+        else (np.ones((1, n_states)), np.zeros(n_steps, dtype=np.int64))
+    )
+
+    def count_gamma() -> None:
+        item_counts_t.fill(0.0)
+        level_counts_t.fill(0.0)
+        _kernels.channel_counts_into(gamma, symbols, plan_codes, item_counts_t, level_counts_t)
 
     def level_counts() -> FloatArray:
-        return np.stack([np.asarray(s @ gamma).T for s in levels])  # (C, N, L)
+        return np.ascontiguousarray(level_counts_t.transpose(0, 2, 1))  # (C, N, L)
 
     if channel_prob is None:
         frames_into(params, given_symbols, weight_rows, plan.rows, frameprob)
@@ -728,6 +728,7 @@ def baum_welch_channels(
         _check_possible(
             params, given_symbols, offsets, frameprob, plan, first.log_probs, "channel start"
         )
+        count_gamma()
         phi = _channel_m_step(level_counts(), prior)
     else:
         phi = np.array(channel_prob, dtype=np.float64)
@@ -745,11 +746,13 @@ def baum_welch_channels(
     def estep(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
         if iteration > 1:
             state["phi"] = _channel_m_step(level_counts(), prior)
-        log_f = channel_log_frames(current, symbols, plan_codes, state["phi"], weight, item_weight)
-        np.exp(log_f, out=frameprob)
-        if weight_rows is not None:
-            table, index = weight_rows
-            np.multiply(frameprob, table[index[plan.rows]], out=frameprob)
+        with np.errstate(divide="ignore"):
+            log_theta_t = np.log(current.emissionprob.T)
+            log_phi_t = np.log(state["phi"]).transpose(0, 2, 1).copy()
+        _kernels.channel_frames_into(
+            log_theta_t, given_symbols, log_phi_t, code_array, weight, item_weight, table,
+            index, plan.rows, frameprob,
+        )  # fmt: skip
         gamma.fill(0.0)
         counts = _expected_counts(
             current, frameprob, local, plan, pool, work, sparse=density[0] < SPARSE_BELOW,
@@ -760,8 +763,8 @@ def baum_welch_channels(
             current, given_symbols, offsets, frameprob, plan, counts.log_probs,
             f"Baum-Welch iteration {iteration}",
         )  # fmt: skip
-        obs_counts = np.asarray(items @ gamma).T
-        return float(np.sum(counts.log_probs)), counts.trans_counts, obs_counts
+        count_gamma()
+        return float(np.sum(counts.log_probs)), counts.trans_counts, item_counts_t.T.copy()
 
     density = [1.0]
     pool = ThreadPoolExecutor(threads) if threads > 1 and len(plan.blocks) > 1 else None
