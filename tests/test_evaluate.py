@@ -121,6 +121,19 @@ def test_a_sweep_over_splitting_equals_one_run_per_setting(runs: Trajectories) -
     np.testing.assert_array_equal(no_split, plain)
 
 
+def test_the_items_method_is_the_pipeline_without_field_levels(runs: Trajectories) -> None:
+    settings = {"folds": 2, "seeds": (0,), "sizes": (8,), "splitting": (True,)}
+    both = evaluate(runs, methods=("introspect", "items"), params={"tol": 1e-2}, **settings)
+    items_off = evaluate(
+        runs, methods=("introspect",), params={"tol": 1e-2, "field_levels": 0}, **settings
+    )
+    mine = both.table[both.table["method"] == "items"].reset_index(drop=True)
+    for column in ["accuracy", "accuracy_interpreted", "log_likelihood", "n_states"]:
+        np.testing.assert_array_equal(mine[column], items_off.table[column], err_msg=column)
+    with_levels = both.table[both.table["method"] == "introspect"]["log_likelihood"]
+    assert not np.array_equal(with_levels.to_numpy(), mine["log_likelihood"].to_numpy())
+
+
 def test_a_sweep_over_sizes_and_seeds_equals_one_run_per_point(runs: Trajectories) -> None:
     settings = {"folds": 2, "methods": ("introspect",), "params": {"tol": 1e-2}}
     sweep = evaluate(runs, seeds=(0, 1), sizes=(6, 8), n_jobs=2, **settings).table

@@ -51,7 +51,9 @@ __all__ = [
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 
-METHODS = ("introspect", "paper", "no_split", "kmeans", "gaussian_hmm", "ceiling")
+METHODS = ("introspect", "items", "paper", "no_split", "kmeans", "gaussian_hmm", "ceiling")
+"""``items`` is the pipeline with the paper's observation model, the evidence item alone
+(``field_levels = 0``) on the same map; ``paper`` is the paper's literal recipe."""
 
 
 def kfold_runs(ids: Sequence[str], k: int, seed: int) -> list[tuple[list[str], list[str]]]:
@@ -320,6 +322,7 @@ def _run_point(
     truth, observer = ladders.truth, ladders.labels
     by_split: dict[bool, BehaviourModel] = {splits[0]: first}
     kmeans_by_split: dict[bool, BehaviourModel] = {}
+    items_by_split: dict[tuple[str, bool], BehaviourModel] = {}
 
     def on_map(split: bool) -> BehaviourModel:
         if split not in by_split:
@@ -372,8 +375,13 @@ def _run_point(
     def outcome(method: str, split: bool) -> _Outcome:
         if method == "introspect":
             return _explain_with(on_map(split), test)
+        if method == "items":
+            key = ("items", split)
+            if key not in items_by_split:
+                items_by_split[key] = first.refit_states(train, split=split, field_levels=0)
+            return _explain_with(items_by_split[key], test)
         if method == "paper":
-            paper = {**base, "split": split, "peak_exponent": 1.0, "kappa": 1.0}
+            paper = {**base, "split": split, "peak_exponent": 1.0, "kappa": 1.0, "field_levels": 0}
             return _explain_with(BehaviourModel(**paper).fit(train), test)
         if method == "no_split":
             return _explain_with(on_map(False), test)
