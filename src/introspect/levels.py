@@ -19,6 +19,7 @@ already computes.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -105,13 +106,24 @@ class FieldLevels:
         frames. Where θ is 0 the factor is 1 (the frame stays 0).
         """
         possible = theta > 0
-        with np.errstate(divide="ignore"):
-            log_theta = np.log(np.where(possible, theta, 1.0))
-        log_w = (self.weight * self.item_weight - 1.0) * log_theta
-        log_phi = np.log(self.emissionprob)
+        log_w = np.log(np.where(possible, theta, 1.0))
+        log_w *= self.weight * self.item_weight - 1.0
+        table = self._weighted_log_levels
         seen = codes[:, 0] >= 0
-        field_sum = np.zeros_like(log_w)
-        for f in range(codes.shape[1]):
-            field_sum[seen] += log_phi[f].T[codes[seen, f]]
-        out: FloatArray = np.exp(np.where(possible, log_w + self.weight * field_sum, 0.0))
+        if seen.all():
+            for f in range(codes.shape[1]):
+                log_w += table[f][codes[:, f]]
+        else:
+            for f in range(codes.shape[1]):
+                log_w[seen] += table[f][codes[seen, f]]
+        out: FloatArray = np.exp(log_w, out=log_w)
+        out[~possible] = 1.0
         return out
+
+    @cached_property
+    def _weighted_log_levels(self) -> FloatArray:
+        """``w · log φ`` as (n_fields, L, N): one contiguous row per (field, level)."""
+        table: FloatArray = np.ascontiguousarray(
+            self.weight * np.log(self.emissionprob).transpose(0, 2, 1)
+        )
+        return table
