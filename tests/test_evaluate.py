@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from sklearn.metrics import accuracy_score, f1_score
@@ -170,3 +172,68 @@ def test_a_failed_peer_fit_scores_nan_not_zero(
     assert peer["accuracy"].isna().all()
     assert peer["macro_f1_interpreted"].isna().all()
     assert table[table["method"] == "introspect"]["accuracy"].notna().all()
+
+
+def test_the_ceiling_counts_the_field_levels_too(runs: Trajectories) -> None:
+    """The ceiling's decoding, rebuilt by hand: counted δ, θ and φ, tempered frames, Viterbi."""
+    from introspect.codebook import wrap_histories
+    from introspect.evaluate import _ceiling
+    from introspect.hmm import _kernels
+    from introspect.levels import wrap_codes
+
+    train, test = runs.subset(range(6)), runs.subset([6, 7])
+    model = BehaviourModel(random_state=1, **SMALL).fit(train)
+    levels = model.levels_
+    assert levels is not None
+    a, b = model.ladders(train), model.ladders(test)
+    n_labels, m = len(train.label_set.all), model.map_.n_evidence
+    n = n_labels + 2
+    states_a = a.truth + 1
+    trans = np.full((n, n), 1e-3)
+    trans[:, 0] = 0.0
+    trans[-1], trans[0, -1] = 0.0, 0.0
+    trans[-1, -1] = 1.0
+    emit = np.full((n, m + 2), 1e-3)
+    emit[1:-1, m:] = 0.0
+    emit[0], emit[-1] = 0.0, 0.0
+    emit[0, m], emit[-1, m + 1] = 1.0, 1.0
+    items_a = model.evidence_items(a)
+    for k in range(len(a.lengths)):
+        t = states_a[a.run_slice(k)]
+        trans[0, t[0]] += 1
+        for i, j in itertools.pairwise(t):
+            trans[i, j] += 1
+        trans[t[-1], -1] += 1
+        for s, e in zip(t, items_a[a.run_slice(k)], strict=True):
+            emit[s, e] += 1
+    trans /= trans.sum(axis=1, keepdims=True)
+    emit /= emit.sum(axis=1, keepdims=True)
+    codes_a = levels.codes(a.zscores)
+    phi = np.stack(
+        [
+            np.stack(
+                [
+                    np.bincount(codes_a[states_a == s, f], minlength=levels.n_levels) + 1e-3
+                    for s in range(n)
+                ]
+            )
+            for f in range(codes_a.shape[1])
+        ]
+    )
+    phi /= phi.sum(axis=2, keepdims=True)
+    X, lengths = wrap_histories(model.evidence_items(b), b.lengths, m)
+    codes_b = wrap_codes(levels.codes(b.zscores), b.lengths)
+    with np.errstate(divide="ignore"):
+        log_f = levels.weight * (levels.item_weight * np.log(emit.T[X]))
+        for f in range(codes_b.shape[1]):
+            seen = codes_b[:, f] >= 0
+            log_f[seen] += levels.weight * np.log(phi[f][:, codes_b[seen, f]].T)
+        log_a, log_pi = np.log(trans), np.log(np.eye(n)[0])
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    expected = np.concatenate(
+        [
+            _kernels.viterbi(log_pi, log_a, log_f[offsets[k] : offsets[k + 1]])[1][1:-1] - 1
+            for k in range(len(lengths))
+        ]
+    )
+    np.testing.assert_array_equal(_ceiling(model, train, test).strict, expected)

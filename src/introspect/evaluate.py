@@ -31,9 +31,10 @@ import pandas as pd
 
 from .codebook import wrap_histories
 from .errors import ConfigError, InputError
-from .features import shared_windows
+from .features import Ladders, shared_windows
 from .hmm import HMMParams, decode
 from .labels import NOMARK
+from .levels import FieldLevels, wrap_codes
 from .model import BehaviourModel
 from .trajectories import Trajectories
 
@@ -205,7 +206,11 @@ def _gaussian_hmm(
 
 
 def _ceiling(reference: BehaviourModel, train: Trajectories, test: Trajectories) -> _Outcome:
-    """A supervised HMM on the same evidence items, states = truth labels (counted)."""
+    """A supervised HMM on the same observations, states = truth labels (counted).
+
+    The same evidence items and, if ``reference`` has them, the same field levels with
+    its weights: each label's level distributions are counted like its items'.
+    """
     a, b = reference.ladders(train), reference.ladders(test)
     if a.truth is None or b.truth is None:
         raise InputError("the supervised ceiling needs a 'truth' column in the logs")
@@ -238,9 +243,26 @@ def _ceiling(reference: BehaviourModel, train: Trajectories, test: Trajectories)
     start[0] = 1.0
     params = HMMParams(start, trans, emit)
     X, lengths = wrap_histories(ev_b, b.lengths, m)
-    decoded = decode(params, X, lengths)
+    weights = None
+    if reference.levels_ is not None:
+        levels = _counted_levels(reference.levels_, a, n)
+        codes = wrap_codes(levels.codes(b.zscores), b.lengths)
+        weights = levels.frame_weights(emit.T[X], codes)
+    decoded = decode(params, X, lengths, weights=weights)
     states = np.concatenate([p[1:-1] for p in decoded.paths()]) - 1
     return _Outcome(states, states, ev_b, float("nan"), m, n)
+
+
+def _counted_levels(reference: FieldLevels, train: Ladders, n_states: int) -> FieldLevels:
+    """Level distributions of states [start, labels..., end] counted from the truth."""
+    assert train.truth is not None
+    codes = reference.codes(train.zscores)
+    n_fields, n_levels = codes.shape[1], reference.n_levels
+    counts = np.full((n_fields, n_states, n_levels), 1e-3)
+    for f in range(n_fields):
+        np.add.at(counts[f], (train.truth + 1, codes[:, f]), 1.0)
+    phi = counts / counts.sum(axis=2, keepdims=True)
+    return FieldLevels(reference.edges, phi, reference.weight, reference.item_weight)
 
 
 @dataclass(frozen=True)
