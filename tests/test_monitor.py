@@ -132,7 +132,8 @@ def test_live_beliefs_equal_posteriors_on_the_wrapped_history(
     ladders = model.ladders(runs.subset([10]))
     evidence = model.evidence_items(ladders)
     X, lengths = wrap_histories(evidence, ladders.lengths, model.map_.n_evidence)
-    post = posteriors(model.params_, X, lengths)
+    weights = model.frame_weights(ladders, X)  # the field levels' share of each frame
+    post = posteriors(model.params_, X, lengths, weights=weights)
     np.testing.assert_allclose(
         np.array([b.probabilities for b in live]), post.filtered[1:-1], rtol=0, atol=1e-10
     )
@@ -140,7 +141,9 @@ def test_live_beliefs_equal_posteriors_on_the_wrapped_history(
     # forward pass gives on the truncated history
     steps = np.array([b.log_likelihood_step for b in live])
     np.testing.assert_allclose(np.cumsum(steps), [b.log_likelihood for b in live], rtol=1e-12)
-    prefix = posteriors(model.params_, X[:40], None)
+    prefix = posteriors(
+        model.params_, X[:40], None, weights=None if weights is None else weights[:40]
+    )
     assert live[38].log_likelihood == pytest.approx(float(prefix.log_likelihoods[0]), rel=1e-10)
 
 

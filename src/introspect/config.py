@@ -62,6 +62,7 @@ MODEL_KEYS: dict[str, type | tuple[type, ...]] = {
     "field_levels": int,
     "level_weight": (int, float),
     "item_weight": (int, float),
+    "level_prior": (int, float),
     "em_partition_steps": int,
     "random_state": int,
 }

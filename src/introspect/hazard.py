@@ -896,14 +896,15 @@ def _check_reset_labels(spec: HazardSpec, label_names: Sequence[str]) -> None:
 def model_digest(model: BehaviourModel) -> str:
     """SHA-256 of what the hazard's features depend on in a fitted model.
 
-    The learned parameters, the feature normalisation, the characteristic vectors, the
-    state labels and interpretation, the label set and the feature spec. A model saved
+    The learned parameters (the field levels' too), the feature normalisation, the
+    characteristic vectors, the state labels and interpretation, the label set and the
+    feature spec. A model saved
     and loaded again has the same digest; another model (or the same data refitted with
     another seed) has another.
     """
     model._check_fitted()
     h = hashlib.sha256()
-    arrays = (
+    arrays: tuple[npt.NDArray[Any], ...] = (
         model.params_.startprob,
         model.params_.transmat,
         model.params_.emissionprob,
@@ -913,6 +914,9 @@ def model_digest(model: BehaviourModel) -> str:
         np.asarray(model.state_space_.ab, dtype=np.int64),
         np.asarray(model.interpretation_, dtype=np.int64),
     )
+    levels = getattr(model, "levels_", None)
+    if levels is not None:  # a model without levels keeps the digest it always had
+        arrays += (levels.edges, levels.emissionprob, np.array([levels.weight, levels.item_weight]))
     for a in arrays:
         a = np.ascontiguousarray(a)
         h.update(f"{a.dtype.str}{a.shape}".encode())
@@ -1357,10 +1361,14 @@ class FailureHazard:
         ladders = model.ladders(trajectories)
         evidence = model.evidence_items(ladders)
         symbols, lengths = wrap_histories(evidence, ladders.lengths, view.n_evidence)
+        weights = model.frame_weights(ladders, symbols)
         offsets = np.concatenate([[0], np.cumsum(lengths)])
         out: dict[str, FloatArray] = {}
         for k, run_id in enumerate(ladders.ids):
-            frame = np.ascontiguousarray(view.frames[symbols[offsets[k] : offsets[k + 1]]])
+            rows = slice(int(offsets[k]), int(offsets[k + 1]))
+            frame = np.ascontiguousarray(view.frames[symbols[rows]])
+            if weights is not None:
+                frame *= weights[rows]
             _, alpha, scaling = _kernels.forward(view.startprob, view.transmat, frame)
             belief = alpha[1:-1]
             with np.errstate(divide="ignore"):

@@ -220,6 +220,7 @@ STATE_PARAMETERS: tuple[str, ...] = (
     "field_levels",
     "level_weight",
     "item_weight",
+    "level_prior",
 )
 """The parameters :meth:`BehaviourModel.refit_states` may change: none of them touches the map."""
 
@@ -307,6 +308,11 @@ class BehaviourModel:
     item_weight : float
         ``a`` in [0, 1]: the exponent of the item's θ inside that product (0 keeps only
         its structural zeros).
+    level_prior : float
+        Pseudo-count added to every (field, state, level) in EM's M-step of the level
+        distributions: it pulls a rarely visited state's levels towards uniform, so they
+        say less. 10 by default: +0.03 held-out accuracy over 0.01, and a model fitted
+        on few runs no longer finds new runs of the same task novel (docs/quality.md §7).
     em_partition_steps : int or None
         Run EM over partitions of at most this many steps, one at a time, so EM's memory
         is bounded by a partition, not the data (:mod:`introspect.distributed`); the
@@ -360,6 +366,7 @@ class BehaviourModel:
         field_levels: int = 16,
         level_weight: float = 0.2,
         item_weight: float = 1.0,
+        level_prior: float = 10.0,
         em_partition_steps: int | None = None,
         random_state: int | None = None,
     ) -> None:
@@ -384,6 +391,7 @@ class BehaviourModel:
         self.field_levels = field_levels
         self.level_weight = level_weight
         self.item_weight = item_weight
+        self.level_prior = level_prior
         self.em_partition_steps = em_partition_steps
         self.random_state = random_state
 
@@ -411,6 +419,7 @@ class BehaviourModel:
             "field_levels": self.field_levels,
             "level_weight": self.level_weight,
             "item_weight": self.item_weight,
+            "level_prior": self.level_prior,
             "em_partition_steps": self.em_partition_steps,
             "random_state": self.random_state,
         }
@@ -485,6 +494,8 @@ class BehaviourModel:
             raise ConfigError(f"level_weight must be in (0, 1]; got {self.level_weight!r}")
         if not 0 <= self.item_weight <= 1:
             raise ConfigError(f"item_weight must be in [0, 1]; got {self.item_weight!r}")
+        if not (np.isfinite(self.level_prior) and self.level_prior > 0):
+            raise ConfigError(f"level_prior must be a positive number; got {self.level_prior!r}")
         if levels and self.em_partition_steps is not None:
             raise ConfigError(
                 "em_partition_steps runs the paper's EM over the items alone; set "
@@ -548,6 +559,7 @@ class BehaviourModel:
                 self.field_levels,
                 weight=self.level_weight,
                 item_weight=self.item_weight,
+                prior=self.level_prior,
                 weights=weights,
                 max_iter=self.max_iter,
                 tol=self.tol,
