@@ -147,6 +147,14 @@ def test_evaluate_writes_a_results_folder(workspace: Path, tmp_path: Path) -> No
     assert code == 0
     result = load_results(out)
     methods = set(result.table["method"])
-    assert methods == {"introspect", "paper", "no_split", "kmeans", "gaussian_hmm", "ceiling"}
+    assert methods == {
+        "introspect",
+        "items",
+        "paper",
+        "no_split",
+        "kmeans",
+        "gaussian_hmm",
+        "ceiling",
+    }
     assert len(result.table) == 2 * len(methods)  # one row per method and fold
     assert result.table["accuracy"].between(0, 1).all()
