@@ -110,7 +110,13 @@ def test_levels_raise_held_out_accuracy(default_set: Trajectories) -> None:
 
 @pytest.mark.parametrize(
     ("setting", "value"),
-    [("field_levels", 1), ("field_levels", -2), ("level_weight", 0.0), ("item_weight", 1.5)],
+    [
+        ("field_levels", 1),
+        ("field_levels", -2),
+        ("level_weight", 0.0),
+        ("item_weight", 1.5),
+        ("level_prior", 0.0),
+    ],
 )
 def test_bad_level_settings_are_refused(
     default_set: Trajectories, setting: str, value: float
