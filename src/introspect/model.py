@@ -300,8 +300,9 @@ class BehaviourModel:
         Observe every window also through its level in each feature field, one of this
         many equal-share bins of the field's z-score, beside its evidence item
         (:mod:`introspect.levels`); each state learns a distribution over each field's
-        levels in EM. 0 is the paper's model, the item alone. 16 by default: +0.10
-        held-out interpreted accuracy on the default set (docs/quality.md §7).
+        levels in EM. 0 is the paper's model, the item alone. 16 by default: with
+        the other level settings, +0.15 held-out interpreted accuracy on the default
+        set, 0.70 → 0.85 (docs/results.md, docs/quality.md §7).
     level_weight : float
         ``w`` in (0, 1]: the exponent of a window's whole product of item and level
         likelihoods, which tempers the fields' dependence.
