@@ -172,3 +172,22 @@ def test_novelty_reference_sampled_from_a_model_with_levels(
     items_only.levels_ = None
     other = model_novelty_reference(items_only, window=10, n_histories=20)
     assert not np.allclose(reference.quantiles, other.quantiles)
+
+
+def test_few_and_many_rows_give_the_same_codes_and_factors() -> None:
+    """The monitor's whole-array path (few rows) equals the field-by-field one."""
+    rng = np.random.default_rng(5)
+    edges = np.sort(rng.normal(size=(4, 7)), axis=1)
+    z = rng.normal(size=(300, 4))
+    z[0, 1] = edges[1, 2]  # on an edge: the level above it, as searchsorted(side="right")
+    expected = np.stack(
+        [np.searchsorted(edges[f], z[:, f], side="right") for f in range(4)], axis=1
+    )
+    np.testing.assert_array_equal(level_codes(z[:10], edges), expected[:10])
+    np.testing.assert_array_equal(level_codes(z, edges), expected)
+    levels = FieldLevels(edges, rng.dirichlet(np.ones(8), (4, 5)), 0.2, 1.0)
+    theta = rng.random((300, 5))
+    theta[:, 2] = 0.0
+    many = levels.frame_weights(theta, expected)
+    few = levels.frame_weights(theta[:10], expected[:10])
+    np.testing.assert_allclose(few, many[:10], rtol=1e-14)

@@ -31,6 +31,10 @@ __all__ = ["FieldLevels", "level_codes", "level_edges", "wrap_codes"]
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
+_FEW_ROWS = 256
+"""Up to this many rows, codes and factors are built by whole-array operations (the
+monitor's per-update cost); above it, field by field (memory)."""
+
 
 def level_edges(zscores: FloatArray, n_levels: int) -> FloatArray:
     """Inner edges of ``n_levels`` equal-share bins of each field, shape (n_fields, L - 1).
@@ -50,6 +54,9 @@ def level_edges(zscores: FloatArray, n_levels: int) -> FloatArray:
 def level_codes(zscores: FloatArray, edges: FloatArray) -> IntArray:
     """The level of every window in every field, shape (n_windows, n_fields), in [0, L)."""
     z = np.asarray(zscores, dtype=np.float64)
+    if z.shape[0] <= _FEW_ROWS:  # the monitor's few windows per update: one array operation
+        few: IntArray = (z[:, :, None] >= edges[None, :, :]).sum(axis=2, dtype=np.int64)
+        return few
     codes = np.empty(z.shape, dtype=np.int64)
     for f in range(edges.shape[0]):
         codes[:, f] = np.searchsorted(edges[f], z[:, f], side="right")
@@ -110,7 +117,9 @@ class FieldLevels:
         log_w *= self.weight * self.item_weight - 1.0
         table = self._weighted_log_levels
         seen = codes[:, 0] >= 0
-        if seen.all():
+        if codes.shape[0] <= _FEW_ROWS and seen.all():
+            log_w += table[np.arange(codes.shape[1]), codes].sum(axis=1)
+        elif seen.all():
             for f in range(codes.shape[1]):
                 log_w += table[f][codes[:, f]]
         else:
