@@ -196,7 +196,8 @@ def test_posterior_interpretation_reads_nomark_substates_by_observer_labels(
         model.evidence_items(ladders), ladders.lengths, model.map_.n_evidence
     )
     # independent reading: one posterior pass over all histories, masks built per window
-    gamma = posteriors(model.params_, X, lengths).smoothed
+    weights = model.frame_weights(ladders, X)  # the field levels' share of the frames
+    gamma = posteriors(model.params_, X, lengths, weights=weights).smoothed
     is_window = np.ones(X.shape[0], dtype=bool)
     is_window[np.cumsum(lengths) - 1] = False
     is_window[np.cumsum(lengths) - lengths] = False
@@ -215,7 +216,14 @@ def test_posterior_interpretation_reads_nomark_substates_by_observer_labels(
     labelled = space.ab != nomark
     np.testing.assert_array_equal(model.interpretation_[labelled], space.ab[labelled])
     chunked = posterior_interpretation(
-        model.params_, X, lengths, ladders.labels, space, structural.interpretation_, 100
+        model.params_,
+        X,
+        lengths,
+        ladders.labels,
+        space,
+        structural.interpretation_,
+        100,
+        weights=weights,
     )
     np.testing.assert_array_equal(chunked, model.interpretation_)
     with pytest.raises(ConfigError, match="unknown interpret 'vote'"):
