@@ -372,6 +372,18 @@ def _m_step(
     return replace(params, transmat=transmat, emissionprob=emissionprob), occupancy
 
 
+def _check_em_settings(max_iter: int, tol: float, n_threads: int | None) -> int:
+    """Refuse bad EM limits with a ConfigError; returns the number of E-step threads."""
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 1:
+        raise ConfigError(f"max_iter must be an integer >= 1; got {max_iter!r}")
+    if not np.isfinite(tol) or tol < 0:
+        raise ConfigError(f"tol must be a finite number >= 0; got {tol!r}")
+    threads = default_threads() if n_threads is None else n_threads
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ConfigError(f"n_threads must be an integer >= 1 or None; got {n_threads!r}")
+    return threads
+
+
 def baum_welch(
     params: HMMParams,
     X: npt.ArrayLike,
@@ -449,13 +461,7 @@ def baum_welch(
     Markov models*, Artificial Intelligence 170(2), §3.3. Rabiner (1989), *A tutorial
     on hidden Markov models*, Proc. IEEE 77(2), §V.
     """
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 1:
-        raise ConfigError(f"max_iter must be an integer >= 1; got {max_iter!r}")
-    if not np.isfinite(tol) or tol < 0:
-        raise ConfigError(f"tol must be a finite number >= 0; got {tol!r}")
-    threads = default_threads() if n_threads is None else n_threads
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ConfigError(f"n_threads must be an integer >= 1 or None; got {n_threads!r}")
+    threads = _check_em_settings(max_iter, tol, n_threads)
     given_symbols, offsets = check_histories(params.n_symbols, X, lengths)
     plan = plan_estep(offsets)
     symbols = given_symbols[plan.rows]
@@ -671,13 +677,7 @@ def baum_welch_channels(
         raise ConfigError(f"prior must be a positive number; got {prior!r}")
     if isinstance(n_levels, bool) or not isinstance(n_levels, int | np.integer) or n_levels < 1:
         raise ConfigError(f"n_levels must be a positive integer; got {n_levels!r}")
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 1:
-        raise ConfigError(f"max_iter must be an integer >= 1; got {max_iter!r}")
-    if not np.isfinite(tol) or tol < 0:
-        raise ConfigError(f"tol must be a finite number >= 0; got {tol!r}")
-    threads = default_threads() if n_threads is None else n_threads
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ConfigError(f"n_threads must be an integer >= 1 or None; got {n_threads!r}")
+    threads = _check_em_settings(max_iter, tol, n_threads)
     given_symbols, offsets = check_histories(params.n_symbols, X, lengths)
     n_steps, n_states = given_symbols.shape[0], params.n_states
     code_array = np.asarray(codes)
