@@ -898,9 +898,8 @@ def model_digest(model: BehaviourModel) -> str:
 
     The learned parameters (the field levels' too), the feature normalisation, the
     characteristic vectors, the state labels and interpretation, the label set and the
-    feature spec. A model saved
-    and loaded again has the same digest; another model (or the same data refitted with
-    another seed) has another.
+    feature spec. A model saved and loaded again has the same digest; another model (or
+    the same data refitted with another seed) has another.
     """
     model._check_fitted()
     h = hashlib.sha256()
