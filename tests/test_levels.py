@@ -58,10 +58,12 @@ def test_frame_weights_turn_theta_into_the_em_frames(item_weight: float) -> None
     codes = rng.integers(0, n_levels, (30, 2))
     codes[[0, 7]] = -1
     levels = FieldLevels(np.zeros((2, n_levels - 1)), phi, 0.3, item_weight)
-    frames = emission.T[symbols] * levels.frame_weights(emission.T[symbols], codes)
+    frames = emission.T[symbols] * levels.frame_weights(emission.T, symbols, codes)
     expected = np.exp(channel_log_frames(params, symbols, codes, phi, 0.3, item_weight))
     np.testing.assert_allclose(frames, expected, rtol=1e-12, atol=0)
     assert np.all(frames[symbols < 2, 1] == 0.0)  # structural zeros stay zeros
+    cached = levels.frame_weights(emission.T, symbols, codes, levels.item_factors(emission.T))
+    np.testing.assert_array_equal(cached, levels.frame_weights(emission.T, symbols, codes))
 
 
 def test_explain_and_score_use_the_levels_frames(
@@ -175,7 +177,7 @@ def test_novelty_reference_sampled_from_a_model_with_levels(
 
 
 def test_few_and_many_rows_give_the_same_codes_and_factors() -> None:
-    """The monitor's whole-array path (few rows) equals the field-by-field one."""
+    """The monitor's whole-array codes (few rows) equal the field-by-field ones."""
     rng = np.random.default_rng(5)
     edges = np.sort(rng.normal(size=(4, 7)), axis=1)
     z = rng.normal(size=(300, 4))
@@ -186,8 +188,16 @@ def test_few_and_many_rows_give_the_same_codes_and_factors() -> None:
     np.testing.assert_array_equal(level_codes(z[:10], edges), expected[:10])
     np.testing.assert_array_equal(level_codes(z, edges), expected)
     levels = FieldLevels(edges, rng.dirichlet(np.ones(8), (4, 5)), 0.2, 1.0)
-    theta = rng.random((300, 5))
-    theta[:, 2] = 0.0
-    many = levels.frame_weights(theta, expected)
-    few = levels.frame_weights(theta[:10], expected[:10])
-    np.testing.assert_allclose(few, many[:10], rtol=1e-14)
+    theta_t = rng.random((6, 5))
+    theta_t[:, 2] = 0.0
+    symbols = rng.integers(0, 6, 300)
+    many = levels.frame_weights(theta_t, symbols, expected)
+    few = levels.frame_weights(theta_t, symbols[:10], expected[:10])
+    np.testing.assert_array_equal(few, many[:10])
+    by_hand = np.where(theta_t > 0, theta_t, 1.0)[symbols] ** -0.8 * np.prod(
+        [levels.emissionprob[f].T[expected[:, f]] ** 0.2 for f in range(4)], axis=0
+    )
+    by_hand[:, 2] = np.prod(
+        [levels.emissionprob[f, 2][expected[:, f]] ** 0.2 for f in range(4)], axis=0
+    )
+    np.testing.assert_allclose(many, by_hand, rtol=1e-13)

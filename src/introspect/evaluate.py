@@ -247,7 +247,7 @@ def _ceiling(reference: BehaviourModel, train: Trajectories, test: Trajectories)
     if reference.levels_ is not None:
         levels = _counted_levels(reference.levels_, a, n)
         codes = wrap_codes(levels.codes(b.zscores), b.lengths)
-        weights = levels.frame_weights(emit.T[X], codes)
+        weights = levels.frame_weights(emit.T, X, codes)
     decoded = decode(params, X, lengths, weights=weights)
     states = np.concatenate([p[1:-1] for p in decoded.paths()]) - 1
     return _Outcome(states, states, ev_b, float("nan"), m, n)

@@ -25,6 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import ConfigError, InputError
+from .hmm._kernels import product_frames_into
 
 __all__ = ["FieldLevels", "level_codes", "level_edges", "wrap_codes"]
 
@@ -103,36 +104,51 @@ class FieldLevels:
         """Levels of windows given their z-scores (unwrapped)."""
         return level_codes(zscores, self.edges)
 
-    def frame_weights(self, theta: FloatArray, codes: IntArray) -> FloatArray:
+    def item_factors(self, emission_t: FloatArray) -> FloatArray:
+        """``θ^(w·a - 1)`` of every item and state, (M, N); 1 where θ is 0.
+
+        The item's share of :meth:`frame_weights` for the table ``emission_t`` (θ
+        transposed, (M, N)); a caller that weighs many batches under one θ (the
+        monitor) computes it once.
+        """
+        possible = emission_t > 0
+        factors: FloatArray = np.ones(emission_t.shape)
+        np.power(emission_t, self.weight * self.item_weight - 1.0, out=factors, where=possible)
+        return factors
+
+    def frame_weights(
+        self,
+        emission_t: FloatArray,
+        symbols: IntArray,
+        codes: IntArray,
+        item_factors: FloatArray | None = None,
+    ) -> FloatArray:
         """Factors that turn θ-frames into this model's frames, shape (T, N).
 
-        ``theta`` holds ``θ_s(e_t)`` per row (T, N) and ``codes`` the rows' levels (-1
-        rows are e_start/e_end). Multiplying ``theta`` by the result gives
-        ``(θ^a Π_f φ_f)^w`` (:func:`~introspect.hmm.em.channel_log_frames`), so the
-        inference functions, which take θ and multiplicative weights, see this model's
-        frames. Where θ is 0 the factor is 1 (the frame stays 0).
+        Row t is for the θ-frame ``emission_t[symbols[t]]`` (``emission_t`` is θ
+        transposed, (M, N)) and the levels ``codes[t]`` (-1 rows are e_start/e_end).
+        Multiplying the θ-frames by the result gives ``(θ^a Π_f φ_f)^w``
+        (:func:`~introspect.hmm.em.channel_log_frames`), so the inference functions,
+        which take θ and multiplicative weights, see this model's frames. Where θ is 0
+        the factor is 1 (the frame stays 0). A product of table rows, as EM builds its
+        frames (:func:`~introspect.hmm._kernels.product_frames_into`).
         """
-        possible = theta > 0
-        log_w = np.log(np.where(possible, theta, 1.0))
-        log_w *= self.weight * self.item_weight - 1.0
-        table = self._weighted_log_levels
-        seen = codes[:, 0] >= 0
-        if codes.shape[0] <= _FEW_ROWS and seen.all():
-            log_w += table[np.arange(codes.shape[1]), codes].sum(axis=1)
-        elif seen.all():
-            for f in range(codes.shape[1]):
-                log_w += table[f][codes[:, f]]
-        else:
-            for f in range(codes.shape[1]):
-                log_w[seen] += table[f][codes[seen, f]]
-        out: FloatArray = np.exp(log_w, out=log_w)
-        out[~possible] = 1.0
+        symbols = np.asarray(symbols, dtype=np.int64)
+        codes = np.asarray(codes, dtype=np.int64)
+        if item_factors is None:
+            item_factors = self.item_factors(emission_t)
+        n_rows = symbols.shape[0]
+        out = np.empty((n_rows, emission_t.shape[1]))
+        product_frames_into(
+            item_factors, symbols, self._powered_levels, codes, np.ones((1, out.shape[1])),
+            np.zeros(n_rows, dtype=np.int64), np.arange(n_rows, dtype=np.int64), out,
+        )  # fmt: skip
         return out
 
     @cached_property
-    def _weighted_log_levels(self) -> FloatArray:
-        """``w · log φ`` as (n_fields, L, N): one contiguous row per (field, level)."""
+    def _powered_levels(self) -> FloatArray:
+        """``φ^w`` as (n_fields, L, N): one contiguous row per (field, level)."""
         table: FloatArray = np.ascontiguousarray(
-            self.weight * np.log(self.emissionprob).transpose(0, 2, 1)
+            (self.emissionprob**self.weight).transpose(0, 2, 1)
         )
         return table

@@ -717,7 +717,7 @@ class BehaviourModel:
         if self.levels_ is None:
             return None
         codes = wrap_codes(self.levels_.codes(ladders.zscores), ladders.lengths)
-        return self.levels_.frame_weights(self.params_.emissionprob.T[X], codes)
+        return self.levels_.frame_weights(self.params_.emissionprob.T, X, codes)
 
     def explain(self, trajectories: Trajectories) -> list[Explanation]:
         """Viterbi explanation of every run (runs shorter than the window are left out)."""

@@ -553,7 +553,7 @@ def model_novelty_reference(
     if levels is not None:
         real = (states[rows] > 0) & (states[rows] < n - 1)
         codes = _sample_level_codes(levels, states[rows], real, rng)
-        weights = levels.frame_weights(p.emissionprob.T[kept_symbols], codes)
+        weights = levels.frame_weights(p.emissionprob.T, kept_symbols, codes)
     values, voffsets = _step_log_likelihoods(model, kept_symbols, lengths[keep], weights)
     return NoveltyReference.from_values(recent_means(values, voffsets, window), window, "model")
 
@@ -879,6 +879,9 @@ class FleetMonitor:
         m = model.map_.n_evidence
         self._frames = np.ascontiguousarray(params.emissionprob.T)  # (M + 2, N)
         self._levels = model.levels_
+        self._level_factors = (
+            None if self._levels is None else self._levels.item_factors(self._frames)
+        )
         self._e_start, self._e_end = m, m + 1
         start_belief, start_ll = filter_start(params.startprob, self._frames[self._e_start])
         if not np.isfinite(start_ll):
@@ -1168,7 +1171,9 @@ class FleetMonitor:
             e, out, z = self._evidence(buf if ready.size == self.n_robots else buf[:, ready])
             frames = self._frames[e]
             if self._levels is not None:
-                frames = frames * self._levels.frame_weights(frames, self._levels.codes(z))
+                frames = frames * self._levels.frame_weights(
+                    self._frames, e, self._levels.codes(z), self._level_factors
+                )
             new, log_norm = filter_step(self._beliefs[ready], self._transmat, frames)
             bad = ~np.isfinite(log_norm)
             if bad.any():

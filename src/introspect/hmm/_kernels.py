@@ -120,44 +120,39 @@ def frame_likelihoods_into(
 
 
 @_jit
-def channel_frames_into(
-    log_emission_t: FloatArray,
+def product_frames_into(
+    item_table: FloatArray,
     symbols: IntArray,
-    log_channel_t: FloatArray,
+    level_table: FloatArray,
     codes: IntArray,
-    weight: float,
-    item_weight: float,
     table: FloatArray,
     index: IntArray,
     rows: IntArray,
     out: FloatArray,
 ) -> None:
-    """``out[i, s] = exp(w · (a · log θ_s(e_r) + Σ_c log φ_{c,s}(codes[r, c]))) · κ[r, s]``.
+    """``out[i, s] = item_table[e_r, s] · Π_c level_table[c, codes[r, c], s] · κ[r, s]``.
 
-    With ``r = rows[i]`` and ``κ[r] = table[index[r]]``: the frames of an item and
-    further channels (see :func:`introspect.hmm.em.channel_log_frames`), in one pass.
-    ``log_emission_t`` is log θ transposed, (M, N), with ``-inf`` at structural zeros,
-    which stay zero whatever ``a``; ``log_channel_t`` is log φ as (C, L, N); a code of
-    -1 adds nothing.
+    With ``r = rows[i]``, ``e_r = symbols[r]`` and ``κ[r] = table[index[r]]``: the frames
+    of an item and further channels as a product of table rows, in one pass. EM passes
+    ``θᵀ`` raised to ``w · a`` and ``φ`` raised to ``w``, as (C, L, N), which makes the
+    tempered frames of :func:`introspect.hmm.em.channel_log_frames` without an ``exp``
+    or a ``log`` per entry (those were most of the cost); a code of -1 adds nothing.
     """
     n_states = out.shape[1]
     n_channels = codes.shape[1]
-    acc = np.empty(n_states)
     for i in range(rows.shape[0]):
         r = rows[i]
-        log_theta = log_emission_t[symbols[r]]
+        item = item_table[symbols[r]]
+        kappa = table[index[r]]
+        row = out[i]
         for s in range(n_states):
-            v = log_theta[s]
-            acc[s] = item_weight * v if v > -np.inf else -np.inf
+            row[s] = item[s] * kappa[s]
         for c in range(n_channels):
             code = codes[r, c]
             if code >= 0:
-                log_phi = log_channel_t[c, code]
+                level = level_table[c, code]
                 for s in range(n_states):
-                    acc[s] += log_phi[s]
-        w = index[r]
-        for s in range(n_states):
-            out[i, s] = np.exp(weight * acc[s]) * table[w, s]
+                    row[s] *= level[s]
 
 
 @_jit

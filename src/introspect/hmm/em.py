@@ -601,6 +601,21 @@ def channel_log_frames(
     return log_f
 
 
+def _channel_tables(
+    emissionprob: FloatArray, channel_prob: FloatArray, weight: float, item_weight: float
+) -> tuple[FloatArray, FloatArray]:
+    """The tables whose row products are the frames of :func:`channel_log_frames`.
+
+    ``θᵀ`` raised to ``w · a``, (M, N), with θ's structural zeros kept zero whatever
+    ``a``, and ``φ`` raised to ``w`` as (C, L, N), one contiguous row per (channel, code),
+    for :func:`~introspect.hmm._kernels.product_frames_into`.
+    """
+    theta_t = emissionprob.T
+    item_table = np.where(theta_t > 0, theta_t ** (weight * item_weight), 0.0)
+    level_table = np.ascontiguousarray((channel_prob**weight).transpose(0, 2, 1))
+    return item_table, level_table
+
+
 def _channel_m_step(counts: FloatArray, prior: float) -> FloatArray:
     """``φ_{c,s}`` from expected counts (C, N, L) plus ``prior`` per entry, rows normalised."""
     smoothed = counts + prior
@@ -746,12 +761,12 @@ def baum_welch_channels(
     def estep(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
         if iteration > 1:
             state["phi"] = _channel_m_step(level_counts(), prior)
-        with np.errstate(divide="ignore"):
-            log_theta_t = np.log(current.emissionprob.T)
-            log_phi_t = np.log(state["phi"]).transpose(0, 2, 1).copy()
-        _kernels.channel_frames_into(
-            log_theta_t, given_symbols, log_phi_t, code_array, weight, item_weight, table,
-            index, plan.rows, frameprob,
+        item_table, level_table = _channel_tables(
+            current.emissionprob, state["phi"], weight, item_weight
+        )
+        _kernels.product_frames_into(
+            item_table, given_symbols, level_table, code_array, table, index, plan.rows,
+            frameprob,
         )  # fmt: skip
         gamma.fill(0.0)
         counts = _expected_counts(
