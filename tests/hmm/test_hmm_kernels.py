@@ -328,7 +328,11 @@ def test_lockstep_layout_visits_every_step_of_running_histories_in_order(
 def _lockstep_statistics(
     startprob, transmat, frameprob, symbols, offsets, n_symbols, sparse=False, guard=None
 ):
-    """``estep_lockstep`` (or ``estep_sparse``) on all histories as one block."""
+    """``estep_lockstep`` (or ``estep_sparse``) on all histories as one block.
+
+    ``symbols`` is (T,) or (T, K): K count rows per step (targets, -1: none).
+    """
+    symbols = symbols.reshape(symbols.shape[0], -1)
     rows, active, history = k.lockstep_layout(offsets, 0, offsets.shape[0] - 1)
     n = transmat.shape[0]
     guard = k.UNDERFLOW_GUARD if guard is None else guard
@@ -497,6 +501,50 @@ def test_sparse_estep_takes_both_backward_paths_and_agrees_with_dense() -> None:
     np.testing.assert_allclose(sparse[1], dense[1], rtol=1e-11, atol=1e-15)
     np.testing.assert_allclose(sparse[2], dense[2], rtol=1e-11, atol=1e-15)
     assert sparse[3] == dense[3] == sum(map(sum, kept))
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+@pytest.mark.parametrize("guard", [1e-150, 1e-2])
+def test_several_count_rows_per_step_each_get_its_gamma(sparse: bool, guard: float) -> None:
+    """A step with K targets adds its γ to each (-1: none): K single-target E-steps summed.
+
+    The field levels' EM counts items and levels this way. The first column alone gives
+    the same transition sums and log-likelihoods bit for bit; with the narrow guard the
+    sparse kernel takes both backward paths (as in the test above).
+    """
+    rng = np.random.default_rng(11)
+    n_states, n_codes = 24, 7
+    lengths = np.array([40, 33, 25, 9, 1], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    startprob, transmat, frameprob = _tiny_problem(11, n_states, int(offsets[-1]), 0.0)
+    sharp = rng.random(frameprob.shape[0]) < 0.5
+    frameprob[sharp] *= 1e-3
+    frameprob[sharp, rng.integers(0, n_states, int(sharp.sum()))] = 1.0
+    targets = rng.integers(0, n_codes, size=(int(offsets[-1]), 3)).astype(np.int64)
+    targets[rng.random(targets.shape) < 0.3] = -1
+    targets[:, 0] = np.abs(targets[:, 0])  # the item column is always observed
+    log_probs, trans, obs, support = _lockstep_statistics(
+        startprob, transmat, frameprob, targets, offsets, n_codes, sparse, guard
+    )
+    first = _lockstep_statistics(
+        startprob, transmat, frameprob, targets[:, 0].copy(), offsets, n_codes, sparse, guard
+    )
+    np.testing.assert_array_equal(log_probs, first[0])
+    np.testing.assert_array_equal(trans, first[1])
+    assert support == first[3]
+    gamma = np.zeros((int(offsets[-1]), n_states))  # γ rows, from one-code-per-step runs
+    for step in range(int(offsets[-1])):
+        one_hot = np.full(int(offsets[-1]), 0, dtype=np.int64)
+        one_hot[step] = 1
+        gamma[step] = _lockstep_statistics(
+            startprob, transmat, frameprob, one_hot, offsets, 2, sparse, guard
+        )[2][:, 1]
+    expected = np.zeros((n_states, n_codes))
+    for col in range(3):
+        for step, code in enumerate(targets[:, col]):
+            if code >= 0:
+                expected[:, code] += gamma[step]
+    np.testing.assert_allclose(obs, expected, rtol=1e-11, atol=1e-15)
 
 
 @pytest.mark.parametrize("seed", range(8))

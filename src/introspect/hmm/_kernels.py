@@ -155,33 +155,6 @@ def product_frames_into(
                     row[s] *= level[s]
 
 
-@_jit
-def channel_counts_into(
-    gamma: FloatArray,
-    symbols: IntArray,
-    codes: IntArray,
-    item_counts_t: FloatArray,
-    channel_counts_t: FloatArray,
-) -> None:
-    """Add each row's γ to its item's and its channels' codes' expected counts.
-
-    ``item_counts_t[symbols[r]] += γ_r`` (M, N) and ``channel_counts_t[c, codes[r, c]] +=
-    γ_r`` (C, L, N) for every code that is not -1; ``gamma`` is (R, N).
-    """
-    n_states = gamma.shape[1]
-    for r in range(gamma.shape[0]):
-        g = gamma[r]
-        row = item_counts_t[symbols[r]]
-        for s in range(n_states):
-            row[s] += g[s]
-        for c in range(codes.shape[1]):
-            code = codes[r, c]
-            if code >= 0:
-                target = channel_counts_t[c, code]
-                for s in range(n_states):
-                    target[s] += g[s]
-
-
 # --------------------------------------------------------------------------- filter step
 
 
@@ -788,7 +761,7 @@ def _lockstep_forward(
 def _lockstep_backward(
     transmat_t: FloatArray,
     frameprob: FloatArray,
-    symbols: IntArray,
+    targets: IntArray,
     active: IntArray,
     starts: IntArray,
     alpha: FloatArray,
@@ -798,7 +771,7 @@ def _lockstep_backward(
     gamma: FloatArray,
     accumulate: bool,
 ) -> None:
-    """The backward pass in layout order: γ_t into ``gamma``, or into ``obs_t_acc`` (by symbol).
+    """The backward pass in layout order: γ_t into ``gamma``, or into ``obs_t_acc`` (by target).
 
     With ``accumulate``, ``g_lattice`` row ``r`` (step t of a history) gets
     ``f_{t+1} ∘ β̂_{t+1}`` of the same history (zero at its last step), the factor that
@@ -806,6 +779,8 @@ def _lockstep_backward(
     (the E-step's pruned lattice, see :func:`estep_lockstep`); otherwise ``gamma``
     (R, N) gets the smoothed probabilities, and may be ``g_lattice`` itself: a step's
     rows of ``g_lattice`` are read by its matrix product before its γ rows are written.
+    With ``accumulate``, row r's γ is added to ``obs_t_acc[targets[r, k]]`` for every
+    ``k`` whose target is not -1 (the first is the evidence item's).
     """
     n_states = transmat_t.shape[0]
     n_steps = active.shape[0]
@@ -825,7 +800,7 @@ def _lockstep_backward(
         for i in range(active[t]):  # a history's last step has β̂ = c and γ = α̂
             r = lo + i
             c = scaling[r]
-            out = obs_t_acc[symbols[r]] if accumulate else gamma[r]
+            out = obs_t_acc[targets[r, 0]] if accumulate else gamma[r]
             if i < m:
                 for s in range(n_states):
                     v = alpha[r, s] * ag[i, s]
@@ -837,6 +812,16 @@ def _lockstep_backward(
                     beta[i, s] = c
                     if accumulate:
                         g_lattice[r, s] = 0.0
+            if accumulate:
+                for k in range(1, targets.shape[1]):  # the same γ_t, to the other targets
+                    if targets[r, k] >= 0:
+                        more = obs_t_acc[targets[r, k]]
+                        if i < m:
+                            for s in range(n_states):
+                                more[s] += alpha[r, s] * ag[i, s]
+                        else:
+                            for s in range(n_states):
+                                more[s] += alpha[r, s]
 
 
 @_jit
@@ -854,7 +839,7 @@ def estep_lockstep(
     transmat: FloatArray,
     transmat_t: FloatArray,
     frameprob: FloatArray,
-    symbols: IntArray,
+    targets: IntArray,
     active: IntArray,
     history: IntArray,
     alpha: FloatArray,
@@ -883,8 +868,10 @@ def estep_lockstep(
         ``A`` and a C-contiguous copy of ``Aᵀ``.
     frameprob : array of shape (R, N)
         The block's frame likelihoods, rows in the layout's order.
-    symbols : int array of shape (R,)
-        The evidence item of each row.
+    targets : int array of shape (R, K)
+        The rows of ``obs_t_acc`` each row's γ is added to: its evidence item first,
+        then further codes (-1: none), such as the field levels' rows
+        (:func:`introspect.hmm.em.baum_welch_channels`).
     active, history : int arrays
         From :func:`lockstep_layout`.
     alpha, g_lattice : arrays of shape (R, N); scaling : array of shape (R,)
@@ -896,9 +883,9 @@ def estep_lockstep(
         Accumulator of the expected transition counts, transposed and not yet
         multiplied by ``A``: ``[j, i]`` gets ``Σ_t α̂_t(i) f_{t+1}(j) β̂_{t+1}(j)``.
         Turn it into ``Σ_t ξ_t(i, j)`` with ``transmat * trans_t_acc.T``.
-    obs_t_acc : array of shape (n_symbols, N)
+    obs_t_acc : array of shape (n_targets, N)
         Accumulator of the expected emission counts, transposed: ``[k, s]`` gets
-        ``Σ_{t: e_t = k} γ_t(s)``.
+        ``Σ_t γ_t(s)`` over the rows with target ``k``.
     guard : float
         Entries of α̂_t below it are set to 0 (see Notes).
 
@@ -923,7 +910,7 @@ def estep_lockstep(
         guard,
     )  # fmt: skip
     _lockstep_backward(
-        transmat_t, frameprob, symbols, active, starts, alpha, scaling, g_lattice, obs_t_acc,
+        transmat_t, frameprob, targets, active, starts, alpha, scaling, g_lattice, obs_t_acc,
         alpha[:0], True,
     )  # fmt: skip
     trans_t_acc += np.dot(g_lattice.T, alpha)
@@ -1029,8 +1016,10 @@ def _backward_pairs(
     obs_row: FloatArray,
     beta: FloatArray,
     c: float,
+    gam: FloatArray,
 ) -> None:
-    # one backward step over the (support × next support) pairs, for small supports
+    # one backward step over the (support × next support) pairs, for small supports;
+    # gam[q] gets γ on the support
     for q in range(k):
         s = support[q]
         a = values[q]
@@ -1041,7 +1030,8 @@ def _backward_pairs(
             j = next_support[q2]
             total += trans_row[j] * g[q2]
             acc_row[j] += a * g[q2]
-        obs_row[s] += a * total
+        gam[q] = a * total
+        obs_row[s] += gam[q]
         beta[q] = total * c
 
 
@@ -1060,6 +1050,7 @@ def _backward_rows(
     c: float,
     ag: FloatArray,
     g_dense: FloatArray,
+    gam: FloatArray,
 ) -> None:
     # the same step by whole rows (contiguous, so it vectorises), for larger supports:
     # ag = A g as Σ_j g_j Aᵀ[j], ξ rows as acc[s] += α̂(s) g; g_dense is all zeros on
@@ -1075,17 +1066,36 @@ def _backward_rows(
         for j in range(n):
             acc_row[j] += a * g_dense[j]
         total = ag[s]
-        obs_row[s] += a * total
+        gam[q] = a * total
+        obs_row[s] += gam[q]
         beta[q] = total * c
     for q2 in range(k_next):
         g_dense[next_support[q2]] = 0.0
+
+
+@_jit
+def _add_to_targets(
+    obs_t_acc: FloatArray,
+    targets: IntArray,
+    r: int,
+    support: npt.NDArray[np.int32],
+    gam: FloatArray,
+    k: int,
+) -> None:
+    """Add γ on the support (``gam[:k]``) to row r's targets after its first."""
+    for col in range(1, targets.shape[1]):
+        target = targets[r, col]
+        if target >= 0:
+            row = obs_t_acc[target]
+            for q in range(k):
+                row[support[q]] += gam[q]
 
 
 @_jit_nogil
 def _sparse_backward(
     transmat: FloatArray,
     frameprob: FloatArray,
-    symbols: IntArray,
+    targets: IntArray,
     active: IntArray,
     starts: IntArray,
     values: FloatArray,
@@ -1098,8 +1108,9 @@ def _sparse_backward(
     """The pruned backward pass in layout order, adding ξ and γ sums over the support only.
 
     ``trans_acc[i, j]`` gets ``Σ_t α̂_t(i) f_{t+1}(j) β̂_{t+1}(j)`` (not yet times
-    ``A(i, j)``), ``obs_t_acc[e_t, i]`` gets ``γ_t(i)``; each history's β̂_t is kept on
-    the support of its α̂_t only, in ``beta[rank]``.
+    ``A(i, j)``), ``obs_t_acc[k, i]`` gets ``γ_t(i)`` for each of the row's targets
+    ``k`` (as :func:`estep_lockstep`); each history's β̂_t is kept on the support of its
+    α̂_t only, in ``beta[rank]``.
     """
     n_states = transmat.shape[0]
     n_steps = active.shape[0]
@@ -1108,19 +1119,22 @@ def _sparse_backward(
     g = np.empty(n_states)
     ag = np.empty(n_states)
     g_dense = np.zeros(n_states)
+    gam = np.empty(n_states)
     for t in range(n_steps - 1, -1, -1):
         lo = starts[t]
         m = active[t + 1] if t + 1 < n_steps else 0
         for i in range(active[t]):
             r = lo + i
             c = scaling[r]
-            obs_row = obs_t_acc[symbols[r]]
+            obs_row = obs_t_acc[targets[r, 0]]
             row_support = support[r]
             row_values = values[r]
             if i >= m:  # a history's last step has β̂ = c and γ = α̂
                 for q in range(counts[r]):
                     obs_row[row_support[q]] += row_values[q]
+                    gam[q] = row_values[q]
                     beta[i, q] = c
+                _add_to_targets(obs_t_acc, targets, r, row_support, gam, counts[r])
                 continue
             nxt = starts[t + 1] + i
             k_next = counts[nxt]
@@ -1133,13 +1147,14 @@ def _sparse_backward(
             if k * k_next * _GATHER_COST <= (k + k_next) * n_states:
                 _backward_pairs(
                     transmat, trans_acc, row_support, row_values, k, next_support, g, k_next,
-                    obs_row, beta[i], c,
+                    obs_row, beta[i], c, gam,
                 )  # fmt: skip
             else:
                 _backward_rows(
                     transmat_t, trans_acc, row_support, row_values, k, next_support, g, k_next,
-                    obs_row, beta[i], c, ag, g_dense,
+                    obs_row, beta[i], c, ag, g_dense, gam,
                 )  # fmt: skip
+            _add_to_targets(obs_t_acc, targets, r, row_support, gam, k)
 
 
 @_jit_nogil
@@ -1147,7 +1162,7 @@ def estep_sparse(
     startprob: FloatArray,
     transmat: FloatArray,
     frameprob: FloatArray,
-    symbols: IntArray,
+    targets: IntArray,
     active: IntArray,
     history: IntArray,
     values: FloatArray,
@@ -1171,7 +1186,7 @@ def estep_sparse(
 
     Parameters
     ----------
-    startprob, transmat, frameprob, symbols, active, history
+    startprob, transmat, frameprob, targets, active, history
         As in :func:`estep_lockstep` (rows in the layout's order).
     values : array of shape (R, N); support : int32 array of shape (R, N) or wider
         Work space: row ``r`` gets α̂ on its support, ``support[r, :k]`` the states.
@@ -1200,7 +1215,7 @@ def estep_sparse(
         scaling, log_probs, guard,
     )  # fmt: skip
     _sparse_backward(
-        transmat, frameprob, symbols, active, starts, values, support, counts, scaling,
+        transmat, frameprob, targets, active, starts, values, support, counts, scaling,
         trans_acc, obs_t_acc,
     )  # fmt: skip
     return int(counts.sum())
@@ -1233,9 +1248,9 @@ def posteriors_lockstep(
         startprob, transmat, frameprob, active, history, starts, filtered, scaling, log_probs,
         UNDERFLOW_GUARD,
     )  # fmt: skip
-    no_symbols = np.zeros(n_rows, dtype=np.int64)
+    no_targets = np.zeros((n_rows, 1), dtype=np.int64)
     _lockstep_backward(
-        np.ascontiguousarray(transmat.T), frameprob, no_symbols, active, starts, filtered,
+        np.ascontiguousarray(transmat.T), frameprob, no_targets, active, starts, filtered,
         scaling, smoothed, smoothed[:0], smoothed, False,
     )  # fmt: skip
     return log_probs, filtered, smoothed

@@ -208,7 +208,6 @@ def _expected_counts(
     work: tuple[FloatArray, FloatArray, FloatArray] | None = None,
     sparse: bool = False,
     n_codes: int | None = None,
-    gamma: FloatArray | None = None,
 ) -> ExpectedCounts:
     """E-step over all histories, dense (lockstep) or ``sparse``; the same statistics.
 
@@ -220,16 +219,14 @@ def _expected_counts(
     the pool's threads if given); the blocks are then added in block order. BLAS runs on
     one thread meanwhile: the blocks are the parallelism, and the sums must not depend
     on how BLAS splits its work. ``symbols`` may be other codes than the evidence items
-    (``n_codes`` of them): the emission counts are then ``Σ_t γ_t(s)`` per code. Given
-    ``gamma`` (zeros shaped like ``frameprob``) and, as ``symbols``, each row's index
-    within its block, the kernels write every step's γ_t into it, in the plan's order,
-    and the emission counts come back empty.
+    (``n_codes`` of them): the emission counts are then ``Σ_t γ_t(s)`` per code. A 2-D
+    ``symbols`` (R, K) gives each row K codes (-1: none), and its γ_t counts for each
+    (:func:`baum_welch_channels`: the item and every field's level).
     """
     n_blocks = len(plan.blocks)
     n_states = params.n_states
     n_symbols = params.n_symbols if n_codes is None else n_codes
-    if gamma is not None:
-        n_symbols = 0
+    targets = symbols.reshape(symbols.shape[0], -1)
     log_probs = np.empty(plan.n_histories)
     trans_blocks = np.zeros((n_blocks, n_states, n_states))
     obs_blocks = np.zeros((n_blocks, n_symbols, n_states))
@@ -240,16 +237,16 @@ def _expected_counts(
     def run(b: int) -> None:
         block = plan.blocks[b]
         rows = slice(block.lo, block.hi)
-        obs = obs_blocks[b] if gamma is None else gamma[rows]
+        obs = obs_blocks[b]
         if sparse:
             supports[b] = _kernels.estep_sparse(
-                params.startprob, params.transmat, frameprob[rows], symbols[rows],
+                params.startprob, params.transmat, frameprob[rows], targets[rows],
                 block.active, block.history, alpha[rows], g_lattice[rows].view(np.int32),
                 scaling[rows], log_probs, trans_blocks[b], obs, ESTEP_GUARD,
             )  # fmt: skip
         else:
             supports[b] = _kernels.estep_lockstep(
-                params.startprob, params.transmat, transmat_t, frameprob[rows], symbols[rows],
+                params.startprob, params.transmat, transmat_t, frameprob[rows], targets[rows],
                 block.active, block.history, alpha[rows], scaling[rows], g_lattice[rows],
                 log_probs, trans_blocks[b], obs, ESTEP_GUARD,
             )  # fmt: skip
@@ -601,6 +598,19 @@ def channel_log_frames(
     return log_f
 
 
+def _channel_targets(symbols: IntArray, codes: IntArray, n_items: int, n_levels: int) -> IntArray:
+    """Each step's rows of the E-step's count table, (T, 1 + C): its item, then its levels.
+
+    Row ``e`` counts item e; row ``M + c·L + l`` counts level l of channel c; -1 where a
+    channel does not observe the step.
+    """
+    offsets = n_items + n_levels * np.arange(codes.shape[1], dtype=np.int64)
+    targets = np.empty((codes.shape[0], 1 + codes.shape[1]), dtype=np.int64)
+    targets[:, 0] = symbols
+    targets[:, 1:] = np.where(codes >= 0, codes + offsets, -1)
+    return targets
+
+
 def _channel_tables(
     emissionprob: FloatArray, channel_prob: FloatArray, weight: float, item_weight: float
 ) -> tuple[FloatArray, FloatArray]:
@@ -709,41 +719,33 @@ def baum_welch_channels(
             f"codes must be in [-1, {n_levels}); got {code_array.min()}..{code_array.max()}"
         )
     n_channels = code_array.shape[1]
+    n_items = params.n_symbols
     plan = plan_estep(offsets)
-    symbols = given_symbols[plan.rows]
-    plan_codes = code_array[plan.rows]
+    targets = _channel_targets(given_symbols[plan.rows], code_array[plan.rows], n_items, n_levels)
+    n_targets = n_items + n_channels * n_levels
     weight_rows = None
     if weights is not None:
         weight_rows = check_weight_rows(weights, n_steps, n_states)
-    local = np.empty(n_steps, dtype=np.int64)  # each row's index in its block
-    for block in plan.blocks:
-        local[block.lo : block.hi] = np.arange(block.hi - block.lo)
-    gamma = np.zeros((n_steps, n_states))
     frameprob = np.empty((n_steps, n_states))
     work = estep_workspace(frameprob)
-    item_counts_t = np.zeros((params.n_symbols, n_states))
-    level_counts_t = np.zeros((n_channels, n_levels, n_states))
     table, index = (
         weight_rows
         if weight_rows is not None
         else (np.ones((1, n_states)), np.zeros(n_steps, dtype=np.int64))
     )
+    last = {"obs": np.zeros((n_states, n_targets))}
 
-    def count_gamma() -> None:
-        item_counts_t.fill(0.0)
-        level_counts_t.fill(0.0)
-        _kernels.channel_counts_into(gamma, symbols, plan_codes, item_counts_t, level_counts_t)
-
-    def level_counts() -> FloatArray:
-        return np.ascontiguousarray(level_counts_t.transpose(0, 2, 1))  # (C, N, L)
+    def level_counts() -> FloatArray:  # (C, N, L)
+        by_level = last["obs"][:, n_items:].reshape(n_states, n_channels, n_levels)
+        return np.ascontiguousarray(by_level.transpose(1, 0, 2))
 
     if channel_prob is None:
         frames_into(params, given_symbols, weight_rows, plan.rows, frameprob)
-        first = _expected_counts(params, frameprob, local, plan, None, work, gamma=gamma)
+        first = _expected_counts(params, frameprob, targets, plan, None, work, n_codes=n_targets)
         _check_possible(
             params, given_symbols, offsets, frameprob, plan, first.log_probs, "channel start"
         )
-        count_gamma()
+        last["obs"] = first.obs_counts
         phi = _channel_m_step(level_counts(), prior)
     else:
         phi = np.array(channel_prob, dtype=np.float64)
@@ -768,18 +770,18 @@ def baum_welch_channels(
             item_table, given_symbols, level_table, code_array, table, index, plan.rows,
             frameprob,
         )  # fmt: skip
-        gamma.fill(0.0)
         counts = _expected_counts(
-            current, frameprob, local, plan, pool, work, sparse=density[0] < SPARSE_BELOW,
-            gamma=gamma,
+            current, frameprob, targets, plan, pool, work, sparse=density[0] < SPARSE_BELOW,
+            n_codes=n_targets,
         )  # fmt: skip
         density[0] = counts.density
         _check_possible(
             current, given_symbols, offsets, frameprob, plan, counts.log_probs,
             f"Baum-Welch iteration {iteration}",
         )  # fmt: skip
-        count_gamma()
-        return float(np.sum(counts.log_probs)), counts.trans_counts, item_counts_t.T.copy()
+        last["obs"] = counts.obs_counts
+        item_counts = np.ascontiguousarray(counts.obs_counts[:, :n_items])
+        return float(np.sum(counts.log_probs)), counts.trans_counts, item_counts
 
     density = [1.0]
     pool = ThreadPoolExecutor(threads) if threads > 1 and len(plan.blocks) > 1 else None
