@@ -29,6 +29,7 @@ from introspect.distributed import (
     SCHEDULER_ENV,
     HistoryPartition,
     LabelEvidence,
+    baum_welch_channels_partitioned,
     baum_welch_partitioned,
     load_partition,
     parallel_backend,
@@ -42,6 +43,7 @@ from introspect.distributed import (
 from introspect.errors import ConfigError, ConvergenceWarning, InputError, ModelError
 from introspect.evaluate import evaluate
 from introspect.hmm import EMResult, HMMParams, baum_welch
+from introspect.hmm.em import baum_welch_channels
 from introspect.simulate import simulate
 from introspect.trajectories import Trajectories
 
@@ -269,13 +271,17 @@ def test_split_histories_keeps_histories_whole_and_in_order() -> None:
 @pytest.mark.parametrize("suffix", [".npz", ".parquet"])
 def test_partition_files_round_trip(tmp_path: Path, suffix: str) -> None:
     _, X, lengths, rng = _problem(2, n_hist=12)
-    part = HistoryPartition(X, lengths, rng.random((X.shape[0], 6)), rng.integers(0, 4, X.shape[0]))
+    codes = rng.integers(-1, 5, (X.shape[0], 3))
+    part = HistoryPartition(
+        X, lengths, rng.random((X.shape[0], 6)), rng.integers(0, 4, X.shape[0]), codes
+    )
     back = load_partition(save_partition(part, tmp_path / f"p{suffix}"))
-    for name in ("X", "lengths", "weights", "labels"):
+    for name in ("X", "lengths", "weights", "labels", "codes"):
         np.testing.assert_array_equal(getattr(back, name), getattr(part, name))
     bare = load_partition(save_partition(HistoryPartition(X, lengths), tmp_path / f"q{suffix}"))
     assert bare.weights is None
     assert bare.labels is None
+    assert bare.codes is None
     paths = write_partitions(tmp_path / "many", X, lengths, max_steps=100, suffix=suffix)
     assert [p.name for p in paths][:2] == [f"part-00000{suffix}", f"part-00001{suffix}"]
     np.testing.assert_array_equal(np.concatenate([load_partition(p).X for p in paths]), X)
@@ -330,6 +336,83 @@ def test_partitioned_em_in_process_equals_baum_welch(kind: str) -> None:
         params, parts, weights=evidence, max_iter=500, tol=1e-4, n_threads=1
     )
     _assert_identical(one_thread, result)  # threads never change the sums
+
+
+def _channel_problem(seed: int) -> tuple[HMMParams, Any, Any, Any, Any]:
+    """A random model, histories, κ labels and 3 channels of 4 codes (-1 at some steps)."""
+    params, X, lengths, rng = _problem(seed)
+    codes = rng.integers(0, 4, (X.shape[0], 3))
+    codes[rng.random(X.shape[0]) < 0.05] = -1
+    labels = rng.integers(0, 5, size=X.shape[0])  # 4 = nomark
+    return params, X, lengths, codes, labels
+
+
+CHANNELS = {"weight": 0.4, "item_weight": 0.7, "prior": 0.5, "max_iter": 500, "tol": 1e-5}
+
+
+def test_partitioned_channel_em_equals_baum_welch_channels() -> None:
+    """The field levels' EM over partitions: the one-process EM, with κ, to rounding."""
+    params, X, lengths, codes, labels = _channel_problem(7)
+    evidence = LabelEvidence(np.array([0, 0, 1, 2, 2, 3]), 0.2, 4)
+    reference, phi = baum_welch_channels(
+        params, X, lengths, codes, 4, weights=evidence.weights(labels), **CHANNELS
+    )
+    assert reference.converged
+    assert reference.n_iter > 5
+    parts = split_histories(X, lengths, labels=labels, codes=codes, max_steps=200)
+    assert len(parts) >= 5
+    result, got = baum_welch_channels_partitioned(params, parts, 4, weights=evidence, **CHANNELS)
+    _assert_close(result, reference)
+    np.testing.assert_allclose(got, phi, rtol=0, atol=TOL)
+    one_thread, same = baum_welch_channels_partitioned(
+        params, parts, 4, weights=evidence, n_threads=1, **CHANNELS
+    )
+    _assert_identical(one_thread, result)
+    np.testing.assert_array_equal(same, got)
+    whole = HistoryPartition(X, lengths, evidence.weights(labels), codes=codes)
+    single, single_phi = baum_welch_channels_partitioned(params, [whole], 4, **CHANNELS)
+    _assert_identical(single, reference)  # one partition: the same sums in the same order
+    np.testing.assert_array_equal(single_phi, phi)
+
+
+def test_partitioned_channel_em_on_a_cluster_is_the_local_run(
+    client: Client, tmp_path: Path
+) -> None:
+    params, X, lengths, codes, labels = _channel_problem(8)
+    evidence = LabelEvidence(np.array([0, 0, 1, 2, 2, 3]), 0.2, 4)
+    settings = {**CHANNELS, "max_iter": 4, "tol": 0.0}
+    parts = split_histories(X, lengths, labels=labels, codes=codes, max_steps=250)
+    paths = write_partitions(
+        tmp_path / "pq", X, lengths, labels=labels, codes=codes, max_steps=250, suffix=".parquet"
+    )
+    with pytest.warns(ConvergenceWarning):
+        local, phi = baum_welch_channels_partitioned(params, parts, 4, weights=evidence, **settings)
+    with pytest.warns(ConvergenceWarning):
+        remote, remote_phi = baum_welch_channels_partitioned(
+            params, paths, 4, client=client, weights=evidence, **settings
+        )
+    _assert_identical(remote, local)
+    np.testing.assert_array_equal(remote_phi, phi)
+
+
+def test_partitioned_channel_em_errors_name_what_is_wrong() -> None:
+    params, X, lengths, codes, _ = _channel_problem(9)
+    without = split_histories(X, lengths, max_steps=300)
+    with pytest.raises(InputError, match=r"partition 0 .*has none; save the partitions with codes"):
+        baum_welch_channels_partitioned(params, without, 4)
+    with pytest.raises(InputError, match=r"codes must be in \[-1, 3\)"):
+        baum_welch_channels_partitioned(params, split_histories(
+            X, lengths, codes=codes, max_steps=300), 3)  # fmt: skip
+    mixed = [
+        HistoryPartition(X[:100], np.array([100]), codes=codes[:100]),
+        HistoryPartition(X[100:200], np.array([100]), codes=codes[100:200, :2]),
+    ]
+    with pytest.raises(InputError, match="different numbers of code channels"):
+        baum_welch_channels_partitioned(params, mixed, 4)
+    with pytest.raises(ConfigError, match="weight must be in"):
+        baum_welch_channels_partitioned(params, without, 4, weight=0.0)
+    with pytest.raises(InputError, match="codes must have shape"):
+        HistoryPartition(X, lengths, codes=codes[:10])
 
 
 def test_one_partition_is_baum_welch_bit_for_bit() -> None:

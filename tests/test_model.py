@@ -163,8 +163,26 @@ def test_partitioned_em_equals_one_piece(default_set: Trajectories) -> None:
     assert parts.n_iter_ == whole.n_iter_
     np.testing.assert_allclose(parts.params_.transmat, whole.params_.transmat, atol=1e-12)
     np.testing.assert_allclose(parts.params_.emissionprob, whole.params_.emissionprob, atol=1e-12)
-    with pytest.raises(ConfigError, match="field_levels = 0"):
-        BehaviourModel(map_dim=12, em_partition_steps=600).fit(runs)
+
+
+def test_partitioned_em_with_the_field_levels_equals_one_piece(default_set: Trajectories) -> None:
+    """The default model (levels, κ) fitted over partitions is the one-piece fit to rounding."""
+    runs = default_set.subset(range(8))
+    settings = {"map_dim": 12, "random_state": 5}
+    whole = BehaviourModel(**settings).fit(runs)
+    parts = BehaviourModel(**settings, em_partition_steps=600).fit(runs)
+    assert whole.levels_ is not None
+    assert parts.levels_ is not None
+    assert parts.n_iter_ == whole.n_iter_
+    np.testing.assert_allclose(parts.log_likelihoods_, whole.log_likelihoods_, rtol=1e-12)
+    np.testing.assert_allclose(parts.params_.transmat, whole.params_.transmat, atol=1e-12)
+    np.testing.assert_allclose(parts.params_.emissionprob, whole.params_.emissionprob, atol=1e-12)
+    np.testing.assert_allclose(parts.levels_.emissionprob, whole.levels_.emissionprob, atol=1e-12)
+    np.testing.assert_array_equal(parts.levels_.edges, whole.levels_.edges)
+    test = default_set.subset([9])
+    assert [e.states.tolist() for e in parts.explain(test)] == [
+        e.states.tolist() for e in whole.explain(test)
+    ]
 
 
 def test_map_trains_for_a_budget_of_updates_by_default(default_set: Trajectories) -> None:

@@ -17,6 +17,10 @@ Two things live here, both optional layers over the single-process code:
   processed one after the other in this process, so memory is bounded by the largest
   partition, not by the data.
 
+:func:`baum_welch_channels_partitioned` does the same for the field levels' EM
+(:func:`~introspect.hmm.em.baum_welch_channels`, the model's default): partitions also
+hold each step's level codes, and the level counts are summed with the rest.
+
 Label evidence κ (design §6) can travel as per-step labels (:class:`LabelEvidence`)
 instead of an (T, N) weight array: the weights are then made on the worker, so they are
 never stored or sent.
@@ -36,7 +40,7 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -44,7 +48,17 @@ import numpy.typing as npt
 from ._io import atomic_path
 from .errors import ConfigError, InputError, IntrospectError, ModelError
 from .hmm import em as hmm_em
-from .hmm.em import EMResult, _expected_counts, default_threads, em_loop, plan_estep
+from .hmm._kernels import product_frames_into
+from .hmm.em import (
+    EMResult,
+    _channel_m_step,
+    _channel_tables,
+    _channel_targets,
+    _expected_counts,
+    default_threads,
+    em_loop,
+    plan_estep,
+)
 from .hmm.inference import Histories, impossible_history_error, prepare
 from .hmm.params import HMMParams
 
@@ -57,6 +71,7 @@ __all__ = [
     "HistoryPartition",
     "LabelEvidence",
     "PartitionStatistics",
+    "baum_welch_channels_partitioned",
     "baum_welch_partitioned",
     "connect_scheduler",
     "load_partition",
@@ -284,6 +299,10 @@ class HistoryPartition:
     labels : int array of shape (T,), or None
         Observer label index of every step (``nomark`` where unlabelled, and at the
         supplementary observations); turned into weights by :class:`LabelEvidence`.
+    codes : int array of shape (T, C), or None
+        Each step's code in each of C further channels, -1 where it has none: the
+        field levels (:mod:`introspect.levels`) for
+        :func:`baum_welch_channels_partitioned`.
 
     Raises
     ------
@@ -296,6 +315,7 @@ class HistoryPartition:
     lengths: IntArray
     weights: FloatArray | None = None
     labels: IntArray | None = None
+    codes: IntArray | None = None
 
     def __post_init__(self) -> None:
         where = "history partition"
@@ -326,6 +346,18 @@ class HistoryPartition:
                     f"{labels.shape[0]}"
                 )
             object.__setattr__(self, "labels", labels)
+        if self.codes is not None:
+            codes = np.asarray(self.codes)
+            if codes.ndim != 2 or codes.shape[0] != x.shape[0]:
+                raise InputError(
+                    f"{where}: codes must have shape (len(X), n_channels) = ({x.shape[0]}, C); "
+                    f"got {codes.shape}"
+                )
+            if not np.issubdtype(codes.dtype, np.integer):
+                raise InputError(f"{where}: codes must be integers; got dtype {codes.dtype}")
+            object.__setattr__(
+                self, "codes", _read_only(np.ascontiguousarray(codes, dtype=np.int64))
+            )
 
     @property
     def n_histories(self) -> int:
@@ -416,6 +448,7 @@ def split_histories(
     *,
     weights: npt.ArrayLike | None = None,
     labels: npt.ArrayLike | None = None,
+    codes: npt.ArrayLike | None = None,
     max_steps: int,
 ) -> list[HistoryPartition]:
     """Cut concatenated histories into partitions of at most ``max_steps`` steps.
@@ -430,6 +463,7 @@ def split_histories(
     lengths : int array of shape (K,)
     weights : array of shape (T, N), optional
     labels : int array of shape (T,), optional
+    codes : int array of shape (T, C), optional
     max_steps : int
         At least 1.
 
@@ -445,6 +479,7 @@ def split_histories(
         np.asarray(lengths),
         None if weights is None else np.asarray(weights),
         None if labels is None else np.asarray(labels),
+        None if codes is None else np.asarray(codes),
     )
     offsets = np.concatenate([[0], np.cumsum(whole.lengths)])
     cuts = [0]
@@ -461,22 +496,23 @@ def split_histories(
                 whole.lengths[a:b],
                 None if whole.weights is None else whole.weights[lo:hi],
                 None if whole.labels is None else whole.labels[lo:hi],
+                None if whole.codes is None else whole.codes[lo:hi],
             )
         )
     return out
 
 
-_NPZ_KEYS = ("X", "lengths", "weights", "labels")
+_NPZ_KEYS = ("X", "lengths", "weights", "labels", "codes")
 _SUFFIXES = (".npz", ".parquet", ".pq")
 
 
 def save_partition(partition: HistoryPartition, path: str | os.PathLike[str]) -> Path:
     """Write a partition to ``path`` (``.npz`` or ``.parquet``), atomically.
 
-    ``.npz`` holds the arrays ``X``, ``lengths`` and, if present, ``weights`` and
-    ``labels``. ``.parquet`` holds one row per step: ``history`` (index of the step's
-    history in the partition), ``X``, and if present ``label`` and ``weight_0`` ..
-    ``weight_{N-1}``.
+    ``.npz`` holds the arrays ``X``, ``lengths`` and, if present, ``weights``,
+    ``labels`` and ``codes``. ``.parquet`` holds one row per step: ``history`` (index of
+    the step's history in the partition), ``X``, and if present ``label``, ``weight_0``
+    .. ``weight_{N-1}`` and ``code_0`` .. ``code_{C-1}``.
 
     Returns
     -------
@@ -495,6 +531,8 @@ def save_partition(partition: HistoryPartition, path: str | os.PathLike[str]) ->
                 arrays["weights"] = partition.weights
             if partition.labels is not None:
                 arrays["labels"] = partition.labels
+            if partition.codes is not None:
+                arrays["codes"] = partition.codes
             with open(tmp, "wb") as handle:
                 np.savez(handle, **arrays)
         else:
@@ -510,6 +548,9 @@ def save_partition(partition: HistoryPartition, path: str | os.PathLike[str]) ->
             if partition.weights is not None:
                 for s in range(partition.weights.shape[1]):
                     columns[f"weight_{s}"] = partition.weights[:, s]
+            if partition.codes is not None:
+                for c in range(partition.codes.shape[1]):
+                    columns[f"code_{c}"] = partition.codes[:, c]
             pq.write_table(pa.table(columns), tmp)
     return target
 
@@ -521,6 +562,7 @@ def write_partitions(
     *,
     weights: npt.ArrayLike | None = None,
     labels: npt.ArrayLike | None = None,
+    codes: npt.ArrayLike | None = None,
     max_steps: int,
     suffix: str = ".npz",
 ) -> list[Path]:
@@ -538,7 +580,9 @@ def write_partitions(
         raise ConfigError(f"suffix must be one of {list(_SUFFIXES)}; got {suffix!r}")
     folder = Path(directory)
     folder.mkdir(parents=True, exist_ok=True)
-    parts = split_histories(X, lengths, weights=weights, labels=labels, max_steps=max_steps)
+    parts = split_histories(
+        X, lengths, weights=weights, labels=labels, codes=codes, max_steps=max_steps
+    )
     return [save_partition(part, folder / f"part-{i:05d}{suffix}") for i, part in enumerate(parts)]
 
 
@@ -551,7 +595,7 @@ def _read_npz(path: Path) -> HistoryPartition:
             if missing:
                 raise InputError(
                     f"{path}: a partition file needs the arrays X and lengths (and optionally "
-                    f"weights, labels); {missing} missing, found {sorted(data.files)}"
+                    f"weights, labels, codes); {missing} missing, found {sorted(data.files)}"
                 )
             arrays = {k: data[k] for k in _NPZ_KEYS if k in data.files}
     except (OSError, ValueError, zipfile.BadZipFile) as err:
@@ -571,7 +615,7 @@ def _read_parquet(path: Path) -> HistoryPartition:
     if missing:
         raise InputError(
             f"{path}: a Parquet partition needs the columns history and X (and optionally "
-            f"label, weight_0..weight_N-1); {missing} missing"
+            f"label, weight_0..weight_N-1, code_0..code_C-1); {missing} missing"
         )
     if table.num_rows == 0:
         raise InputError(f"{path}: the partition has no rows")
@@ -583,19 +627,21 @@ def _read_parquet(path: Path) -> HistoryPartition:
             "appears in two separate runs of rows. Sort the rows by history, then step."
         )
     lengths = np.diff(np.concatenate([starts, [history.shape[0]]]))
-    n_weights = sum(1 for name in names if name.startswith("weight_"))
-    weights = None
-    if n_weights:
-        try:
-            weights = np.column_stack(
-                [table.column(f"weight_{s}").to_numpy() for s in range(n_weights)]
-            )
-        except KeyError as err:
-            raise InputError(
-                f"{path}: weight columns must be weight_0..weight_{n_weights - 1}; {err}"
-            ) from err
+    weights = _numbered(table, names, "weight", path)
     labels = table.column("label").to_numpy() if "label" in names else None
-    return HistoryPartition(table.column("X").to_numpy(), lengths, weights, labels)
+    codes = _numbered(table, names, "code", path)
+    return HistoryPartition(table.column("X").to_numpy(), lengths, weights, labels, codes)
+
+
+def _numbered(table: Any, names: set[str], stem: str, path: Path) -> npt.NDArray[Any] | None:
+    """Columns ``stem_0 .. stem_{C-1}`` of a Parquet table as a (rows, C) array, or None."""
+    n = sum(1 for name in names if name.startswith(f"{stem}_"))
+    if not n:
+        return None
+    try:
+        return np.column_stack([table.column(f"{stem}_{c}").to_numpy() for c in range(n)])
+    except KeyError as err:
+        raise InputError(f"{path}: {stem} columns must be {stem}_0..{stem}_{n - 1}; {err}") from err
 
 
 def load_partition(source: object) -> HistoryPartition:
@@ -605,7 +651,8 @@ def load_partition(source: object) -> HistoryPartition:
     ----------
     source : HistoryPartition, path, mapping, or zero-argument callable
         A path to an ``.npz`` or ``.parquet`` file (see :func:`save_partition`); a
-        mapping with keys ``X``, ``lengths`` and optionally ``weights``, ``labels``;
+        mapping with keys ``X``, ``lengths`` and optionally ``weights``, ``labels``,
+        ``codes``;
         or a callable returning any of these (a loader run where the partition is
         used).
 
@@ -638,7 +685,7 @@ def load_partition(source: object) -> HistoryPartition:
         if unknown or "X" not in source or "lengths" not in source:
             raise InputError(
                 f"a partition mapping needs the keys X and lengths (optionally weights, "
-                f"labels); got {sorted(source)}"
+                f"labels, codes); got {sorted(source)}"
             )
         return HistoryPartition(**source)
     if callable(source):
@@ -719,6 +766,61 @@ def _histories(
     return Histories(partition.X, offsets, frameprob)
 
 
+@dataclass(frozen=True, eq=False)
+class _ChannelStep:
+    """What a partition's E-step needs of the channels (:func:`baum_welch_channels_partitioned`).
+
+    ``tables`` are the frames' item and level tables of the current model
+    (:func:`introspect.hmm.em._channel_tables`), or None for the frames of θ alone (the
+    start, which only counts the levels).
+    """
+
+    n_levels: int
+    tables: tuple[FloatArray, FloatArray] | None
+
+
+def _channel_frames(
+    params: HMMParams,
+    partition: HistoryPartition,
+    data: Histories,
+    weights: FloatArray | None,
+    rows: IntArray,
+    channels: _ChannelStep,
+    validate: bool,
+) -> tuple[FloatArray, IntArray, int]:
+    """The frames (plan order), count targets and number of count rows of a channel E-step."""
+    codes = partition.codes
+    if codes is None:
+        raise InputError(
+            "the channel EM needs each partition's level codes, and this partition has "
+            "none; save the partitions with codes=..."
+        )
+    n_levels = channels.n_levels
+    if validate and codes.size and (codes.min() < -1 or codes.max() >= n_levels):
+        raise InputError(f"codes must be in [-1, {n_levels}); got {codes.min()}..{codes.max()}")
+    if channels.tables is None:
+        frameprob = data.frameprob[rows]
+    else:
+        item_table, level_table = channels.tables
+        if level_table.shape[0] != codes.shape[1]:
+            raise InputError(
+                f"the partition has {codes.shape[1]} code channels; the model has "
+                f"{level_table.shape[0]}"
+            )
+        n_steps = int(data.symbols.shape[0])
+        frameprob = np.empty((n_steps, params.n_states))
+        table, index = (
+            (np.ascontiguousarray(weights, dtype=np.float64), np.arange(n_steps, dtype=np.int64))
+            if weights is not None
+            else (np.ones((1, params.n_states)), np.zeros(n_steps, dtype=np.int64))
+        )
+        product_frames_into(
+            item_table, data.symbols, level_table, codes, table, index, rows, frameprob
+        )
+    targets = _channel_targets(data.symbols[rows], codes[rows], params.n_symbols, n_levels)
+    return frameprob, targets, params.n_symbols + codes.shape[1] * n_levels
+
+
 def _statistics(
     params: HMMParams,
     partition: HistoryPartition,
@@ -727,11 +829,19 @@ def _statistics(
     validate: bool,
     what: str,
     sparse: bool = False,
+    channels: _ChannelStep | None = None,
 ) -> PartitionStatistics:
-    data = _histories(params, partition, _partition_weights(partition, evidence), validate)
+    weights = _partition_weights(partition, evidence)
+    data = _histories(params, partition, weights, validate)
     plan = plan_estep(data.offsets)
+    if channels is None:
+        frameprob, targets, n_codes = data.frameprob[plan.rows], data.symbols[plan.rows], None
+    else:
+        frameprob, targets, n_codes = _channel_frames(
+            params, partition, data, weights, plan.rows, channels, validate
+        )
     counts = _expected_counts(
-        params, data.frameprob[plan.rows], data.symbols[plan.rows], plan, pool, sparse=sparse
+        params, frameprob, targets, plan, pool, sparse=sparse, n_codes=n_codes
     )
     log_probs, trans_counts, obs_counts = counts.log_probs, counts.trans_counts, counts.obs_counts
     impossible, first = None, -1
@@ -830,6 +940,7 @@ def _partition_task(
     validate: bool,
     iteration: int,
     sparse: bool,
+    channels: _ChannelStep | None = None,
 ) -> PartitionStatistics:
     """Load one partition and compute its statistics (on a worker, or in this process)."""
     try:
@@ -844,6 +955,7 @@ def _partition_task(
                 validate,
                 f"Baum-Welch iteration {iteration}, partition {index} ({description})",
                 sparse,
+                channels,
             )
         finally:
             if pool is not None:
@@ -909,6 +1021,7 @@ class _LocalMap:
         validate: bool,
         iteration: int,
         sparse: bool,
+        channels: _ChannelStep | None = None,
     ) -> list[PartitionStatistics]:
         out = []
         for index in range(len(self.sources)):
@@ -923,6 +1036,7 @@ class _LocalMap:
                     f"Baum-Welch iteration {iteration}, partition {index} "
                     f"({self.descriptions[index]})",
                     sparse,
+                    channels,
                 )
             except ModelError:
                 raise
@@ -966,6 +1080,7 @@ class _DaskMap:
         validate: bool,
         iteration: int,
         sparse: bool,
+        channels: _ChannelStep | None = None,
     ) -> list[PartitionStatistics]:
         dask = _dask()
         params_future = self.client.scatter(params, broadcast=True, hash=False)
@@ -981,6 +1096,7 @@ class _DaskMap:
                 validate,
                 iteration,
                 sparse,
+                channels,
             )
             for i, (source, desc) in enumerate(zip(self.sources, self.descriptions, strict=True))
         ]
@@ -1107,6 +1223,28 @@ def baum_welch_partitioned(
     Markov models*, Artificial Intelligence 170(2), §3.3.
     """
     _check_limits(max_iter, tol)
+
+    def loop(estep: _EStepMap) -> EMResult:
+        return _em_loop(params, estep, weights, int(max_iter), float(tol), progress)
+
+    return _on_partitions(params, partitions, client, weights, n_threads, persist, timeout, loop)
+
+
+_EStepMap = Callable[..., list[PartitionStatistics]]
+_R = TypeVar("_R")
+
+
+def _on_partitions(
+    params: HMMParams,
+    partitions: Iterable[object],
+    client: Client | str | None,
+    weights: LabelEvidence | None,
+    n_threads: int | None,
+    persist: bool,
+    timeout: float,
+    loop: Callable[[_EStepMap], _R],
+) -> _R:
+    """Check the settings, set up the E-step map (here or on a cluster) and run ``loop``."""
     sources = list(partitions)
     if not sources:
         raise ConfigError("no partitions given; pass at least one partition of histories")
@@ -1137,7 +1275,7 @@ def baum_welch_partitioned(
         else:
             estep = _DaskMap(client, sources, threads, persist)
         try:
-            return _em_loop(params, estep, weights, int(max_iter), float(tol), progress)
+            return loop(estep)
         finally:
             estep.close()
     finally:
@@ -1167,4 +1305,110 @@ def _em_loop(
         density[0] = sum(s.density * s.n_steps for s in stats) / max(steps, 1)
         return _reduce(stats, iteration)
 
-    return em_loop(params, reduced, max_iter, tol, progress, stacklevel=4)
+    return em_loop(params, reduced, max_iter, tol, progress, stacklevel=6)
+
+
+def baum_welch_channels_partitioned(
+    params: HMMParams,
+    partitions: Iterable[object],
+    n_levels: int,
+    *,
+    weight: float = 1.0,
+    item_weight: float = 1.0,
+    prior: float = 1e-2,
+    client: Client | str | None = None,
+    weights: LabelEvidence | None = None,
+    max_iter: int = 100,
+    tol: float = 1e-4,
+    progress: Callable[[int, float], object] | None = None,
+    n_threads: int | None = None,
+    persist: bool = False,
+    timeout: float = DEFAULT_TIMEOUT,
+) -> tuple[EMResult, FloatArray]:
+    """:func:`~introspect.hmm.em.baum_welch_channels` over histories kept in partitions.
+
+    The channel EM of the field levels (the model's default) as the map-reduce of
+    :func:`baum_welch_partitioned`: every partition holds its steps' level ``codes``
+    (:class:`HistoryPartition`), its E-step returns the emission counts of the items
+    and of every channel's codes (N × (M + C·L) numbers), and the client re-estimates
+    θ, δ and φ from their sums. φ starts, as there, from one E-step of λ0 over the items
+    alone. The result equals ``baum_welch_channels`` on the concatenated histories up
+    to the order of the floating-point additions (tested to 1e-10), whatever the client.
+
+    Parameters
+    ----------
+    params, partitions, client, weights, max_iter, tol, progress, n_threads, persist, timeout
+        As :func:`baum_welch_partitioned`.
+    n_levels, weight, item_weight, prior
+        As :func:`~introspect.hmm.em.baum_welch_channels`.
+
+    Returns
+    -------
+    EMResult
+        Its log-likelihoods are those of the tempered, weighted frames.
+    array of shape (C, N, L)
+        φ after the last update.
+
+    Raises
+    ------
+    ModelError, InputError, ConfigError
+        As :func:`baum_welch_partitioned`; InputError also for a partition without
+        codes, or with codes outside ``[-1, n_levels)`` or another number of channels.
+    """
+    _check_limits(max_iter, tol)
+    hmm_em.check_channel_settings(weight, item_weight, prior, n_levels)
+
+    def loop(estep: _EStepMap) -> tuple[EMResult, FloatArray]:
+        return _channel_em_loop(
+            params, estep, weights, n_levels, (weight, item_weight, prior),
+            (int(max_iter), float(tol)), progress,
+        )  # fmt: skip
+
+    return _on_partitions(params, partitions, client, weights, n_threads, persist, timeout, loop)
+
+
+def _channel_em_loop(
+    params: HMMParams,
+    estep: _EStepMap,
+    evidence: LabelEvidence | None,
+    n_levels: int,
+    settings: tuple[float, float, float],
+    limits: tuple[int, float],
+    progress: Callable[[int, float], object] | None,
+) -> tuple[EMResult, FloatArray]:
+    """:func:`_em_loop` with the channels' φ re-estimated from the summed level counts."""
+    weight, item_weight, prior = settings
+    n_items, n_states = params.n_symbols, params.n_states
+    start = estep(params, evidence, True, 0, False, _ChannelStep(n_levels, None))
+    widths = {s.obs_counts.shape[1] for s in start}
+    if len(widths) > 1:
+        raise InputError(
+            "the partitions hold different numbers of code channels "
+            f"({sorted((w - n_items) // n_levels for w in widths)})"
+        )
+    _, _, obs = _reduce(start, 0)
+    n_channels = (obs.shape[1] - n_items) // n_levels
+    last = {"obs": obs}
+
+    def phi() -> FloatArray:
+        by_level = last["obs"][:, n_items:].reshape(n_states, n_channels, n_levels)
+        return _channel_m_step(np.ascontiguousarray(by_level.transpose(1, 0, 2)), prior)
+
+    state = {"phi": phi()}
+    density = [1.0]
+
+    def reduced(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
+        if iteration > 1:
+            state["phi"] = phi()
+        tables = _channel_tables(current.emissionprob, state["phi"], weight, item_weight)
+        sparse = density[0] < hmm_em.SPARSE_BELOW
+        stats = estep(current, evidence, False, iteration, sparse, _ChannelStep(n_levels, tables))
+        steps = sum(s.n_steps for s in stats)
+        density[0] = sum(s.density * s.n_steps for s in stats) / max(steps, 1)
+        log_likelihood, trans_counts, obs_counts = _reduce(stats, iteration)
+        last["obs"] = obs_counts
+        return log_likelihood, trans_counts, np.ascontiguousarray(obs_counts[:, :n_items])
+
+    max_iter, tol = limits
+    result = em_loop(params, reduced, max_iter, tol, progress, stacklevel=6)
+    return result, phi()

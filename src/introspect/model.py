@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -35,6 +35,9 @@ from .labels import NOMARK, LabelSet
 from .levels import FieldLevels, level_codes, level_edges, wrap_codes
 from .som import EvidenceMap, KohonenMap
 from .trajectories import Trajectories
+
+if TYPE_CHECKING:
+    from .distributed import HistoryPartition, LabelEvidence
 
 __all__ = [
     "INTERPRETATIONS",
@@ -497,11 +500,6 @@ class BehaviourModel:
             raise ConfigError(f"item_weight must be in [0, 1]; got {self.item_weight!r}")
         if not (np.isfinite(self.level_prior) and self.level_prior > 0):
             raise ConfigError(f"level_prior must be a positive number; got {self.level_prior!r}")
-        if levels and self.em_partition_steps is not None:
-            raise ConfigError(
-                "em_partition_steps runs the paper's EM over the items alone; set "
-                "field_levels = 0 to use it"
-            )
         if not 0 <= self.kappa <= 1:
             raise ConfigError(f"kappa must be in [0, 1]; got {self.kappa}")
         if self.interpret not in INTERPRETATIONS:
@@ -549,7 +547,16 @@ class BehaviourModel:
             weights = label_evidence_rows(
                 ladders.labels, ladders.lengths, self.state_space_.ab, self.kappa, nomark
             )
-        if self.field_levels:
+        if self.field_levels and self.em_partition_steps is not None:
+            edges = level_edges(ladders.zscores, self.field_levels)
+            codes = wrap_codes(level_codes(ladders.zscores, edges), ladders.lengths)
+            result, phi = self._partitioned_channel_em(
+                initial, X, lengths, codes, ladders, nomark, em_progress
+            )
+            self.levels_ = FieldLevels(
+                edges, phi, float(self.level_weight), float(self.item_weight)
+            )
+        elif self.field_levels:
             edges = level_edges(ladders.zscores, self.field_levels)
             codes = wrap_codes(level_codes(ladders.zscores, edges), ladders.lengths)
             result, phi = baum_welch_channels(
@@ -606,6 +613,24 @@ class BehaviourModel:
         n_labels = len(self.label_set_.all)
         return code_book_counts(evidence, labels, self.map_.n_evidence, n_labels)
 
+    def _partitions(
+        self, X: IntArray, lengths: IntArray, ladders: Ladders, nomark: int, codes: IntArray | None
+    ) -> tuple[list[HistoryPartition], LabelEvidence | None]:
+        """The wrapped histories cut into partitions of ``em_partition_steps``, and κ."""
+        from .distributed import LabelEvidence, split_histories, wrap_labels
+
+        if self.em_partition_steps is None or self.em_partition_steps < 1:
+            raise ConfigError("em_partition_steps must be a positive number of steps")
+        evidence = None
+        labels = None
+        if self.kappa < 1:
+            evidence = LabelEvidence(self.state_space_.ab, self.kappa, nomark)
+            labels = wrap_labels(ladders.labels, ladders.lengths, nomark)
+        parts = split_histories(
+            X, lengths, labels=labels, codes=codes, max_steps=self.em_partition_steps
+        )
+        return parts, evidence
+
     def _partitioned_em(
         self,
         initial: HMMParams,
@@ -615,29 +640,32 @@ class BehaviourModel:
         nomark: int,
         progress: Callable[[int, float], None] | None,
     ) -> EMResult:
-        from .distributed import (
-            LabelEvidence,
-            baum_welch_partitioned,
-            split_histories,
-            wrap_labels,
-        )
+        from .distributed import baum_welch_partitioned
 
-        if self.em_partition_steps is None or self.em_partition_steps < 1:
-            raise ConfigError("em_partition_steps must be a positive number of steps")
-        evidence = None
-        labels = None
-        if self.kappa < 1:
-            evidence = LabelEvidence(self.state_space_.ab, self.kappa, nomark)
-            labels = wrap_labels(ladders.labels, ladders.lengths, nomark)
-        parts = split_histories(X, lengths, labels=labels, max_steps=self.em_partition_steps)
+        parts, evidence = self._partitions(X, lengths, ladders, nomark, None)
         return baum_welch_partitioned(
-            initial,
-            parts,
-            weights=evidence,
-            max_iter=self.max_iter,
-            tol=self.tol,
+            initial, parts, weights=evidence, max_iter=self.max_iter, tol=self.tol,
             progress=progress,
-        )
+        )  # fmt: skip
+
+    def _partitioned_channel_em(
+        self,
+        initial: HMMParams,
+        X: IntArray,
+        lengths: IntArray,
+        codes: IntArray,
+        ladders: Ladders,
+        nomark: int,
+        progress: Callable[[int, float], None] | None,
+    ) -> tuple[EMResult, FloatArray]:
+        from .distributed import baum_welch_channels_partitioned
+
+        parts, evidence = self._partitions(X, lengths, ladders, nomark, codes)
+        return baum_welch_channels_partitioned(
+            initial, parts, self.field_levels, weight=self.level_weight,
+            item_weight=self.item_weight, prior=self.level_prior, weights=evidence,
+            max_iter=self.max_iter, tol=self.tol, progress=progress,
+        )  # fmt: skip
 
     def _map_schedule(self) -> tuple[int, int | None]:
         """``(n_passes, n_updates)`` for :class:`KohonenMap` from the two options."""

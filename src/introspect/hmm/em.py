@@ -598,6 +598,18 @@ def channel_log_frames(
     return log_f
 
 
+def check_channel_settings(weight: float, item_weight: float, prior: float, n_levels: int) -> None:
+    """Raise the ConfigError of :func:`baum_welch_channels` for a bad channel setting."""
+    if not 0 < weight <= 1:
+        raise ConfigError(f"the channels' weight must be in (0, 1]; got {weight!r}")
+    if not 0 <= item_weight <= 1:
+        raise ConfigError(f"item_weight must be in [0, 1]; got {item_weight!r}")
+    if not (np.isfinite(prior) and prior > 0):
+        raise ConfigError(f"prior must be a positive number; got {prior!r}")
+    if isinstance(n_levels, bool) or not isinstance(n_levels, int | np.integer) or n_levels < 1:
+        raise ConfigError(f"n_levels must be a positive integer; got {n_levels!r}")
+
+
 def _channel_targets(symbols: IntArray, codes: IntArray, n_items: int, n_levels: int) -> IntArray:
     """Each step's rows of the E-step's count table, (T, 1 + C): its item, then its levels.
 
@@ -694,14 +706,7 @@ def baum_welch_channels(
     ModelError
         If a history is impossible.
     """
-    if not 0 < weight <= 1:
-        raise ConfigError(f"the channels' weight must be in (0, 1]; got {weight!r}")
-    if not 0 <= item_weight <= 1:
-        raise ConfigError(f"item_weight must be in [0, 1]; got {item_weight!r}")
-    if not (np.isfinite(prior) and prior > 0):
-        raise ConfigError(f"prior must be a positive number; got {prior!r}")
-    if isinstance(n_levels, bool) or not isinstance(n_levels, int | np.integer) or n_levels < 1:
-        raise ConfigError(f"n_levels must be a positive integer; got {n_levels!r}")
+    check_channel_settings(weight, item_weight, prior, n_levels)
     threads = _check_em_settings(max_iter, tol, n_threads)
     given_symbols, offsets = check_histories(params.n_symbols, X, lengths)
     n_steps, n_states = given_symbols.shape[0], params.n_states
