@@ -12,6 +12,7 @@ from introspect.codebook import wrap_histories
 from introspect.errors import ConfigError, ConvergenceWarning, ModelFileError, NotFittedError
 from introspect.hmm import posteriors
 from introspect.labels import NOMARK
+from introspect.levels import wrap_codes
 from introspect.model import MAP_UPDATES_PER_CELL, BehaviourModel, posterior_interpretation
 from introspect.modelfile import load_model, save_model
 from introspect.trajectories import Trajectories
@@ -244,5 +245,12 @@ def test_posterior_interpretation_reads_nomark_substates_by_observer_labels(
         weights=weights,
     )
     np.testing.assert_array_equal(chunked, model.interpretation_)
+    assert model.levels_ is not None
+    codes = wrap_codes(model.levels_.codes(ladders.zscores), ladders.lengths)
+    by_group = posterior_interpretation(
+        model.params_, X, lengths, ladders.labels, space, structural.interpretation_, 100,
+        levels=model.levels_, level_codes=codes,
+    )  # fmt: skip
+    np.testing.assert_array_equal(by_group, model.interpretation_)
     with pytest.raises(ConfigError, match="unknown interpret 'vote'"):
         BehaviourModel(interpret="vote").fit(runs)

@@ -143,6 +143,8 @@ def posterior_interpretation(
     fallback: IntArray,
     chunk_steps: int = 200_000,
     weights: FloatArray | None = None,
+    levels: FieldLevels | None = None,
+    level_codes: IntArray | None = None,
 ) -> IntArray:
     """Read each ``nomark`` substate as the observer label it explains most in training.
 
@@ -170,6 +172,10 @@ def posterior_interpretation(
     weights : array of shape (sum(lengths), n_states), optional
         Factors of the frame likelihoods (a model with field levels,
         :meth:`FieldLevels.frame_weights`).
+    levels, level_codes : FieldLevels and int array of shape (sum(lengths), C), optional
+        The same factors made group by group from the levels and the wrapped histories'
+        codes (:func:`~introspect.levels.wrap_codes`), so that no (T, N) array of all
+        steps is held; instead of ``weights``.
 
     Returns
     -------
@@ -196,6 +202,8 @@ def posterior_interpretation(
         codes = np.full(hi - lo, nomark, dtype=np.int64)  # nomark: not counted
         codes[inside] = labels[w_lo : w_lo + int(inside.sum())]
         part_weights = None if weights is None else weights[lo:hi]
+        if levels is not None and level_codes is not None:
+            part_weights = levels.frame_weights(params.emissionprob.T, X[lo:hi], level_codes[lo:hi])
         mass += expected_occupancy(params, X[lo:hi], part, codes, n_labels, part_weights)
         first = stop
     mass[:, nomark] = 0.0
@@ -318,9 +326,10 @@ class BehaviourModel:
         say less. 10 by default: +0.03 held-out accuracy over 0.01, and a model fitted
         on few runs no longer finds new runs of the same task novel (docs/quality.md §7).
     em_partition_steps : int or None
-        Run EM over partitions of at most this many steps, one at a time, so EM's memory
-        is bounded by a partition, not the data (:mod:`introspect.distributed`); the
-        result equals the one-piece EM to rounding. None: one piece.
+        Run EM (and the posterior interpretation after it) over partitions of at most
+        this many steps, one at a time, so their memory is bounded by a partition, not
+        the data (:mod:`introspect.distributed`); the result equals the one-piece EM to
+        rounding. None: one piece.
     random_state : int or None
         Seed of every random choice.
 
@@ -603,7 +612,9 @@ class BehaviourModel:
                 ladders.labels,
                 self.state_space_,
                 self.interpretation_,
-                weights=self.frame_weights(ladders, X),
+                chunk_steps=self.em_partition_steps or 200_000,
+                levels=self.levels_,
+                level_codes=self._wrapped_codes(ladders),
             )
             clock.lap("interpretation")
         self.timings_ = clock.timings
@@ -742,10 +753,16 @@ class BehaviourModel:
         ``X`` holds the wrapped histories of ``ladders`` (:func:`wrap_histories`); the
         inference functions multiply θ by these to get the model's frames.
         """
+        codes = self._wrapped_codes(ladders)
+        if self.levels_ is None or codes is None:
+            return None
+        return self.levels_.frame_weights(self.params_.emissionprob.T, X, codes)
+
+    def _wrapped_codes(self, ladders: Ladders) -> IntArray | None:
+        """The field levels of the wrapped histories of ``ladders`` (None: no levels)."""
         if self.levels_ is None:
             return None
-        codes = wrap_codes(self.levels_.codes(ladders.zscores), ladders.lengths)
-        return self.levels_.frame_weights(self.params_.emissionprob.T, X, codes)
+        return wrap_codes(self.levels_.codes(ladders.zscores), ladders.lengths)
 
     def explain(self, trajectories: Trajectories) -> list[Explanation]:
         """Viterbi explanation of every run (runs shorter than the window are left out)."""
