@@ -1084,6 +1084,9 @@ class _DaskMap:
     ) -> list[PartitionStatistics]:
         dask = _dask()
         params_future = self.client.scatter(params, broadcast=True, hash=False)
+        channels_future = (  # φ's tables, sent once per iteration like the model
+            None if channels is None else self.client.scatter(channels, broadcast=True, hash=False)
+        )
         task = dask.delayed(_partition_task, pure=False)
         graph = [
             task(
@@ -1096,7 +1099,7 @@ class _DaskMap:
                 validate,
                 iteration,
                 sparse,
-                channels,
+                channels_future,
             )
             for i, (source, desc) in enumerate(zip(self.sources, self.descriptions, strict=True))
         ]
