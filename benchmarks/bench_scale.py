@@ -21,7 +21,11 @@ run does the same fixed number of EM iterations (``tol=0``) after a JIT warm-up:
 A partition holds ``P`` copies of the 58 histories (P = 1 or 10). The final models of
 every partitioned run are compared with the ``local`` one of the same size.
 
-Run: ``python benchmarks/bench_scale.py [--scales 1,10,100] [--iterations 10]``
+With ``--levels`` every row runs the field levels' EM instead (the model's default):
+``baum_welch_channels`` locally, ``baum_welch_channels_partitioned`` over partitions
+that also hold each step's level codes; |Δλ| then covers φ too.
+
+Run: ``python benchmarks/bench_scale.py [--scales 1,10,100] [--iterations 10] [--levels]``
 """
 
 from __future__ import annotations
@@ -78,6 +82,7 @@ def prepare(workdir: Path, scales: list[int], parts: list[int]) -> dict[str, Any
     from introspect.codebook import wrap_histories
     from introspect.distributed import HistoryPartition, save_partition, wrap_labels
     from introspect.labels import NOMARK
+    from introspect.levels import wrap_codes
     from introspect.model import BehaviourModel
     from introspect.simulate import simulate
 
@@ -88,6 +93,8 @@ def prepare(workdir: Path, scales: list[int], parts: list[int]) -> dict[str, Any
     X, lengths = wrap_histories(evidence, ladders.lengths, model.map_.n_evidence)
     nomark = model.label_set_.index(NOMARK)
     space = model.state_space_
+    assert model.levels_ is not None  # the default model has field levels
+    codes = wrap_codes(model.levels_.codes(ladders.zscores), ladders.lengths)
     np.savez(
         workdir / MODEL,
         startprob=space.startprob,
@@ -98,14 +105,23 @@ def prepare(workdir: Path, scales: list[int], parts: list[int]) -> dict[str, Any
         nomark=nomark,
         window_labels=ladders.labels,
         window_lengths=ladders.lengths,
+        n_levels=model.field_levels,
+        level_weight=model.level_weight,
+        item_weight=model.item_weight,
+        level_prior=model.level_prior,
     )
-    base = HistoryPartition(X, lengths, labels=wrap_labels(ladders.labels, ladders.lengths, nomark))
+    base = HistoryPartition(
+        X, lengths, labels=wrap_labels(ladders.labels, ladders.lengths, nomark), codes=codes
+    )
     save_partition(base, workdir / BASE)
     for p in parts:
         folder = workdir / f"p{p}"
         folder.mkdir()
         tiled = HistoryPartition(
-            np.tile(base.X, p), np.tile(base.lengths, p), labels=np.tile(base.labels, p)
+            np.tile(base.X, p),
+            np.tile(base.lengths, p),
+            labels=np.tile(base.labels, p),
+            codes=np.tile(base.codes, (p, 1)),
         )
         first = save_partition(tiled, folder / "part-00000.npz")
         for i in range(1, max(scales) // p):
@@ -118,14 +134,20 @@ def prepare(workdir: Path, scales: list[int], parts: list[int]) -> dict[str, Any
     }
 
 
-def _load_model(workdir: Path) -> tuple[Any, Any]:
+def _load_model(workdir: Path) -> tuple[Any, Any, dict[str, Any]]:
     from introspect.distributed import LabelEvidence
     from introspect.hmm import HMMParams
 
     with np.load(workdir / MODEL) as f:
         params = HMMParams(f["startprob"], f["transmat"], f["emissionprob"])
         evidence = LabelEvidence(f["ab"], float(f["kappa"]), int(f["nomark"]))
-    return params, evidence
+        levels = {
+            "n_levels": int(f["n_levels"]),
+            "weight": float(f["level_weight"]),
+            "item_weight": float(f["item_weight"]),
+            "prior": float(f["level_prior"]),
+        }
+    return params, evidence, levels
 
 
 def _warm_worker(base: str) -> float:
@@ -149,14 +171,26 @@ def _em_usage(out: dict[str, Any], before: dict[str, float], after: dict[str, fl
     out["growth_mb"] = after["peak"] - before["now"]  # peak during EM over the memory before
 
 
-def child(mode: str, scale: int, part: int, iterations: int, workdir: Path) -> dict[str, Any]:
+def child(
+    mode: str, scale: int, part: int, iterations: int, workdir: Path, with_levels: bool
+) -> dict[str, Any]:
     """Run one row in this (fresh) process; return its measurements."""
     from introspect.codebook import label_evidence_rows
-    from introspect.distributed import baum_welch_partitioned
+    from introspect.distributed import baum_welch_channels_partitioned, baum_welch_partitioned
     from introspect.errors import ConvergenceWarning
     from introspect.hmm import baum_welch
+    from introspect.hmm.em import baum_welch_channels
 
-    params, evidence = _load_model(workdir)
+    params, evidence, levels = _load_model(workdir)
+    phi = None
+
+    def partitioned(paths: Any, **kwargs: Any) -> Any:
+        if not with_levels:
+            return baum_welch_partitioned(params, paths, **kwargs), None
+        n_levels = levels["n_levels"]
+        settings = {k: v for k, v in levels.items() if k != "n_levels"}
+        return baum_welch_channels_partitioned(params, paths, n_levels, **settings, **kwargs)
+
     warnings.simplefilter("ignore", ConvergenceWarning)  # a fixed number of iterations
     _warm_worker(str(workdir / BASE))
     baum_welch(params, *_tiny(workdir), max_iter=2, tol=0.0)
@@ -165,6 +199,7 @@ def child(mode: str, scale: int, part: int, iterations: int, workdir: Path) -> d
         before = _usage(reset=True)
         with np.load(workdir / BASE) as f:
             X, lengths = np.tile(f["X"], scale), np.tile(f["lengths"], scale)
+            codes = np.tile(f["codes"], (scale, 1))
         with np.load(workdir / MODEL) as f:
             window_labels = np.tile(f["window_labels"], scale)
             window_lengths = np.tile(f["window_lengths"], scale)
@@ -174,7 +209,15 @@ def child(mode: str, scale: int, part: int, iterations: int, workdir: Path) -> d
         )
         out["weights_seconds"] = time.perf_counter() - start
         start = time.perf_counter()
-        result = baum_welch(params, X, lengths, weights=weights, max_iter=iterations, tol=0.0)
+        if with_levels:
+            n_levels = levels["n_levels"]
+            settings = {k: v for k, v in levels.items() if k != "n_levels"}
+            result, phi = baum_welch_channels(
+                params, X, lengths, codes, n_levels, weights=weights, max_iter=iterations,
+                tol=0.0, **settings,
+            )  # fmt: skip
+        else:
+            result = baum_welch(params, X, lengths, weights=weights, max_iter=iterations, tol=0.0)
         out["seconds"] = time.perf_counter() - start
         _em_usage(out, before, _usage())
     else:
@@ -183,9 +226,7 @@ def child(mode: str, scale: int, part: int, iterations: int, workdir: Path) -> d
         if mode == "sequential":
             before = _usage(reset=True)
             start = time.perf_counter()
-            result = baum_welch_partitioned(
-                params, paths, weights=evidence, max_iter=iterations, tol=0.0
-            )
+            result, phi = partitioned(paths, weights=evidence, max_iter=iterations, tol=0.0)
             out["seconds"] = time.perf_counter() - start
             _em_usage(out, before, _usage())
         else:
@@ -204,8 +245,8 @@ def child(mode: str, scale: int, part: int, iterations: int, workdir: Path) -> d
                 workers_before = client.run(_usage, reset=True)
                 before = _usage(reset=True)
                 start = time.perf_counter()
-                result = baum_welch_partitioned(
-                    params, paths, client=client, weights=evidence, max_iter=iterations, tol=0.0
+                result, phi = partitioned(
+                    paths, client=client, weights=evidence, max_iter=iterations, tol=0.0
                 )
                 out["seconds"] = time.perf_counter() - start
                 after = _usage()
@@ -228,6 +269,7 @@ def child(mode: str, scale: int, part: int, iterations: int, workdir: Path) -> d
         workdir / f"result-{mode}-{scale}-{part}.npz",
         transmat=result.params.transmat,
         emissionprob=result.params.emissionprob,
+        channel_prob=np.zeros(0) if phi is None else phi,
     )
     return out
 
@@ -258,11 +300,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--scales", default="1,10,100", help="data sizes, in default sets")
     parser.add_argument("--iterations", type=int, default=10, help="EM iterations per run")
+    parser.add_argument(
+        "--levels", action="store_true", help="the field levels' EM (the model's default)"
+    )
     parser.add_argument("--child", nargs=4, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child is not None:
         mode, scale, part, workdir = args.child
-        row = child(mode, int(scale), int(part), args.iterations, Path(workdir))
+        row = child(mode, int(scale), int(part), args.iterations, Path(workdir), args.levels)
         print(json.dumps(row))
         return
 
@@ -277,6 +322,7 @@ def main() -> None:
     print(
         f"numpy {np.__version__}, numba {numba.__version__}, dask {dask.__version__}, "
         f"distributed {distributed.__version__}; {args.iterations} EM iterations per run"
+        + ("; the field levels' EM" if args.levels else "; the items-only EM")
     )
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(tmp)
@@ -294,6 +340,8 @@ def main() -> None:
         for mode, scale, part in plan:
             cmd = [sys.executable, __file__, "--iterations", str(args.iterations), "--child",
                    mode, str(scale), str(part), str(workdir)]  # fmt: skip
+            if args.levels:
+                cmd.append("--levels")
             done = subprocess.run(cmd, check=True, capture_output=True, text=True)
             rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
         _report(rows, info, workdir)
@@ -315,7 +363,10 @@ def _report(rows: list[dict[str, Any]], info: dict[str, Any], workdir: Path) -> 
                 np.load(workdir / f"result-{r['mode']}-{r['scale']}-{r['part']}.npz") as a,
                 np.load(workdir / f"result-local-{r['scale']}-0.npz") as b,
             ):
-                diff = max(np.abs(a[k] - b[k]).max() for k in ("transmat", "emissionprob"))
+                diff = max(
+                    np.abs(a[k] - b[k]).max(initial=0.0)
+                    for k in ("transmat", "emissionprob", "channel_prob")
+                )
             delta = f"{diff:.1e}"
         part = "—" if r["mode"] == "local" else f"{r['part']}×"
         print(
