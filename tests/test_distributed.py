@@ -574,6 +574,22 @@ def test_impossible_history_names_its_partition(client: Client) -> None:
         baum_welch_partitioned(params, parts, client=client)
 
 
+def test_impossible_history_names_its_partition_in_the_channel_em(client: Client) -> None:
+    params, parts = _impossible()
+    coded = [
+        HistoryPartition(p.X, p.lengths, codes=np.zeros((p.n_steps, 1), dtype=np.int64))
+        for p in parts
+    ]
+    pattern = (
+        r"the channel EM's start \(λ0 over the items\), partition 1 .*history 1 has zero "
+        r"probability.*history 4 of all"
+    )
+    with pytest.raises(ModelError, match=pattern):
+        baum_welch_channels_partitioned(params, coded, 2)
+    with pytest.raises(ModelError, match=pattern):
+        baum_welch_channels_partitioned(params, coded, 2, client=client)
+
+
 def test_bad_partitions_are_input_errors(tmp_path: Path, client: Client) -> None:
     params, X, lengths, _ = _problem(10, n_hist=6)
     good = save_partition(HistoryPartition(X, lengths), tmp_path / "good.npz")

@@ -754,12 +754,23 @@ def _partition_weights(
 
 
 def _histories(
-    params: HMMParams, partition: HistoryPartition, weights: FloatArray | None, validate: bool
+    params: HMMParams,
+    partition: HistoryPartition,
+    weights: FloatArray | None,
+    validate: bool,
+    frames: bool = True,
 ) -> Histories:
+    """The partition's histories, checked (``validate``) or not, with their θ-frames.
+
+    ``frames=False`` (unchecked only) leaves the frames empty, for an E-step that makes
+    its own (the field levels').
+    """
     if validate:
         return prepare(params, partition.X, partition.lengths, weights)
     offsets = np.zeros(partition.n_histories + 1, dtype=np.int64)
     np.cumsum(partition.lengths, out=offsets[1:])
+    if not frames:
+        return Histories(partition.X, offsets, np.empty((0, params.n_states)))
     frameprob = np.ascontiguousarray(params.emissionprob.T[partition.X])
     if weights is not None:
         frameprob *= weights
@@ -832,7 +843,8 @@ def _statistics(
     channels: _ChannelStep | None = None,
 ) -> PartitionStatistics:
     weights = _partition_weights(partition, evidence)
-    data = _histories(params, partition, weights, validate)
+    theta_frames = channels is None or channels.tables is None
+    data = _histories(params, partition, weights, validate, frames=theta_frames)
     plan = plan_estep(data.offsets)
     if channels is None:
         frameprob, targets, n_codes = data.frameprob[plan.rows], data.symbols[plan.rows], None
@@ -847,6 +859,8 @@ def _statistics(
     impossible, first = None, -1
     if not np.all(np.isfinite(log_probs)):
         first = int(np.flatnonzero(~np.isfinite(log_probs))[0])
+        if data.frameprob.shape[0] != data.symbols.shape[0]:  # the error names a step
+            data = _histories(params, partition, weights, False)
         impossible = str(impossible_history_error(params, data, log_probs, what))
     return PartitionStatistics(
         log_likelihood=float(np.sum(log_probs)),
@@ -930,6 +944,13 @@ def _load_task(source: object, index: int, description: str) -> HistoryPartition
         raise type(err)(f"partition {index} ({description}): {err}") from err
 
 
+def _step_name(iteration: int) -> str:
+    """How an error names the E-step: its EM iteration, or 0 for the channel EM's start."""
+    if iteration == 0:
+        return "the channel EM's start (λ0 over the items)"
+    return f"Baum-Welch iteration {iteration}"
+
+
 def _partition_task(
     params: HMMParams,
     source: object,
@@ -953,7 +974,7 @@ def _partition_task(
                 evidence,
                 pool,
                 validate,
-                f"Baum-Welch iteration {iteration}, partition {index} ({description})",
+                f"{_step_name(iteration)}, partition {index} ({description})",
                 sparse,
                 channels,
             )
@@ -1033,8 +1054,7 @@ class _LocalMap:
                     evidence,
                     self.pool,
                     validate,
-                    f"Baum-Welch iteration {iteration}, partition {index} "
-                    f"({self.descriptions[index]})",
+                    f"{_step_name(iteration)}, partition {index} ({self.descriptions[index]})",
                     sparse,
                     channels,
                 )
