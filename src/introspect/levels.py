@@ -33,8 +33,8 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 _FEW_ROWS = 256
-"""Up to this many rows, codes and factors are built by whole-array operations (the
-monitor's per-update cost); above it, field by field (memory)."""
+"""Up to this many rows, codes are found by one whole-array operation (the monitor's
+per-update cost); above it, field by field (memory)."""
 
 
 def level_edges(zscores: FloatArray, n_levels: int) -> FloatArray:

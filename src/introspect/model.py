@@ -556,32 +556,19 @@ class BehaviourModel:
             weights = label_evidence_rows(
                 ladders.labels, ladders.lengths, self.state_space_.ab, self.kappa, nomark
             )
-        if self.field_levels and self.em_partition_steps is not None:
+        if self.field_levels:
             edges = level_edges(ladders.zscores, self.field_levels)
             codes = wrap_codes(level_codes(ladders.zscores, edges), ladders.lengths)
-            result, phi = self._partitioned_channel_em(
-                initial, X, lengths, codes, ladders, nomark, em_progress
-            )
-            self.levels_ = FieldLevels(
-                edges, phi, float(self.level_weight), float(self.item_weight)
-            )
-        elif self.field_levels:
-            edges = level_edges(ladders.zscores, self.field_levels)
-            codes = wrap_codes(level_codes(ladders.zscores, edges), ladders.lengths)
-            result, phi = baum_welch_channels(
-                initial,
-                X,
-                lengths,
-                codes,
-                self.field_levels,
-                weight=self.level_weight,
-                item_weight=self.item_weight,
-                prior=self.level_prior,
-                weights=weights,
-                max_iter=self.max_iter,
-                tol=self.tol,
-                progress=em_progress,
-            )
+            if self.em_partition_steps is None:
+                result, phi = baum_welch_channels(
+                    initial, X, lengths, codes, self.field_levels, weight=self.level_weight,
+                    item_weight=self.item_weight, prior=self.level_prior, weights=weights,
+                    max_iter=self.max_iter, tol=self.tol, progress=em_progress,
+                )  # fmt: skip
+            else:
+                result, phi = self._partitioned_channel_em(
+                    initial, X, lengths, codes, ladders, nomark, em_progress
+                )
             self.levels_ = FieldLevels(
                 edges, phi, float(self.level_weight), float(self.item_weight)
             )
