@@ -16,7 +16,8 @@ Peers:
 * a naive per-robot numpy loop: ``window_features`` on each robot's last ``c`` samples,
   normalise, classify, ``(belief @ A) * frame`` normalised, one robot at a time;
 * hmmlearn's ``CategoricalHMM.predict_proba`` on the growing prefix of one robot's
-  wrapped history (its last row is the filtered belief), the HMM part only.
+  wrapped history (its last row is the filtered belief), the HMM part only, over the
+  model's own frames (items and field levels; see ``bench_hmmlearn``).
 
 Run: ``python benchmarks/bench_monitor.py`` (one core: ``NUMBA_NUM_THREADS=1`` is set).
 """
@@ -114,19 +115,41 @@ def bench_single(model, reference, runs, columns, hazard=None):  # type: ignore[
 
 
 def bench_hmmlearn(model, runs, run):  # type: ignore[no-untyped-def]
+    """hmmlearn's filter over the model's own frames (items × field levels).
+
+    hmmlearn has no field levels, so its HMM is given our frames through its documented
+    extension point (``_compute_likelihood`` / ``_compute_log_likelihood``): the
+    observations are step indices and the frame of step t is row t of
+    ``θ[e_t] · frame_weights``, which is what the monitor filters.
+    """
     from hmmlearn.hmm import CategoricalHMM
 
+    class FramesHMM(CategoricalHMM):  # type: ignore[misc]
+        frames: np.ndarray
+
+        def _compute_likelihood(self, X):  # type: ignore[no-untyped-def]
+            return self.frames[X[:, 0]]
+
+        def _compute_log_likelihood(self, X):  # type: ignore[no-untyped-def]
+            with np.errstate(divide="ignore"):
+                return np.log(self.frames[X[:, 0]])
+
     p = model.params_
-    hmm = CategoricalHMM(n_components=p.n_states, init_params="", params="")
-    hmm.n_features = p.n_symbols
-    hmm.startprob_ = p.startprob
-    hmm.transmat_ = p.transmat
-    hmm.emissionprob_ = p.emissionprob
     sub = runs.subset([run.id])
     ladders = model.ladders(sub)
     evidence = model.evidence_items(ladders)
     wrapped, _ = wrap_histories(evidence, ladders.lengths, model.map_.n_evidence)
-    history = wrapped[:-1].reshape(-1, 1)  # e_start, e_1..e_T
+    frames = p.emissionprob.T[wrapped]
+    weights = model.frame_weights(ladders, wrapped)
+    if weights is not None:
+        frames = frames * weights
+    hmm = FramesHMM(n_components=p.n_states, init_params="", params="")
+    hmm.n_features = frames.shape[0]
+    hmm.startprob_ = p.startprob
+    hmm.transmat_ = p.transmat
+    hmm.emissionprob_ = np.full((p.n_states, frames.shape[0]), 1.0 / frames.shape[0])
+    hmm.frames = frames
+    history = np.arange(frames.shape[0] - 1).reshape(-1, 1)  # e_start, e_1..e_T
     last = None
     start = time.perf_counter()
     for t in range(2, history.shape[0] + 1):
