@@ -51,10 +51,10 @@ from .hmm import em as hmm_em
 from .hmm._kernels import product_frames_into
 from .hmm.em import (
     EMResult,
-    _channel_m_step,
     _channel_tables,
     _channel_targets,
     _expected_counts,
+    _phi_from_counts,
     default_threads,
     em_loop,
     plan_estep,
@@ -1367,10 +1367,8 @@ def baum_welch_channels_partitioned(
 
     Returns
     -------
-    EMResult
-        Its log-likelihoods are those of the tempered, weighted frames.
-    array of shape (C, N, L)
-        φ after the last update.
+    (EMResult, array of shape (C, N, L))
+        As :func:`~introspect.hmm.em.baum_welch_channels`.
 
     Raises
     ------
@@ -1401,7 +1399,7 @@ def _channel_em_loop(
 ) -> tuple[EMResult, FloatArray]:
     """:func:`_em_loop` with the channels' φ re-estimated from the summed level counts."""
     weight, item_weight, prior = settings
-    n_items, n_states = params.n_symbols, params.n_states
+    n_items = params.n_symbols
     start = estep(params, evidence, True, 0, False, _ChannelStep(n_levels, None))
     widths = {s.obs_counts.shape[1] for s in start}
     if len(widths) > 1:
@@ -1410,12 +1408,10 @@ def _channel_em_loop(
             f"({sorted((w - n_items) // n_levels for w in widths)})"
         )
     _, _, obs = _reduce(start, 0)
-    n_channels = (obs.shape[1] - n_items) // n_levels
     last = {"obs": obs}
 
     def phi() -> FloatArray:
-        by_level = last["obs"][:, n_items:].reshape(n_states, n_channels, n_levels)
-        return _channel_m_step(np.ascontiguousarray(by_level.transpose(1, 0, 2)), prior)
+        return _phi_from_counts(last["obs"], n_items, n_levels, prior)
 
     state = {"phi": phi()}
     density = [1.0]

@@ -638,6 +638,16 @@ def _channel_tables(
     return item_table, level_table
 
 
+def _phi_from_counts(
+    obs_counts: FloatArray, n_items: int, n_levels: int, prior: float
+) -> FloatArray:
+    """φ (C, N, L) from an E-step's counts over the channel targets (N, M + C·L)."""
+    n_states = obs_counts.shape[0]
+    n_channels = (obs_counts.shape[1] - n_items) // n_levels
+    by_level = obs_counts[:, n_items:].reshape(n_states, n_channels, n_levels)
+    return _channel_m_step(np.ascontiguousarray(by_level.transpose(1, 0, 2)), prior)
+
+
 def _channel_m_step(counts: FloatArray, prior: float) -> FloatArray:
     """``φ_{c,s}`` from expected counts (C, N, L) plus ``prior`` per entry, rows normalised."""
     smoothed = counts + prior
@@ -740,10 +750,6 @@ def baum_welch_channels(
     )
     last = {"obs": np.zeros((n_states, n_targets))}
 
-    def level_counts() -> FloatArray:  # (C, N, L)
-        by_level = last["obs"][:, n_items:].reshape(n_states, n_channels, n_levels)
-        return np.ascontiguousarray(by_level.transpose(1, 0, 2))
-
     if channel_prob is None:
         frames_into(params, given_symbols, weight_rows, plan.rows, frameprob)
         first = _expected_counts(params, frameprob, targets, plan, None, work, n_codes=n_targets)
@@ -751,7 +757,7 @@ def baum_welch_channels(
             params, given_symbols, offsets, frameprob, plan, first.log_probs, "channel start"
         )
         last["obs"] = first.obs_counts
-        phi = _channel_m_step(level_counts(), prior)
+        phi = _phi_from_counts(last["obs"], n_items, n_levels, prior)
     else:
         phi = np.array(channel_prob, dtype=np.float64)
         if phi.shape != (n_channels, n_states, n_levels):
@@ -767,7 +773,7 @@ def baum_welch_channels(
 
     def estep(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
         if iteration > 1:
-            state["phi"] = _channel_m_step(level_counts(), prior)
+            state["phi"] = _phi_from_counts(last["obs"], n_items, n_levels, prior)
         item_table, level_table = _channel_tables(
             current.emissionprob, state["phi"], weight, item_weight
         )
@@ -795,4 +801,4 @@ def baum_welch_channels(
     finally:
         if pool is not None:
             pool.shutdown()
-    return result, _channel_m_step(level_counts(), prior)
+    return result, _phi_from_counts(last["obs"], n_items, n_levels, prior)
