@@ -517,6 +517,9 @@ def test_cli_json_lines_skip_malformed_lines(
     lines.insert(9, json.dumps(broken))
     lines.insert(12, "[1, 2]")
     lines.insert(13, "")
+    late = json.loads(lines[14])
+    late["t"] = float(run.t[0])
+    lines.insert(15, json.dumps(late))
     ui = _FakeUi()
     args = _args(model_dir, "-", tmp_path / "train.parquet")
     code = _cli_monitor.cmd(args, ui, stdin=io.StringIO("\n".join(lines) + "\n"))
@@ -530,7 +533,12 @@ def test_cli_json_lines_skip_malformed_lines(
     assert "line 7: no 't'" in err
     assert "line 10: column 'laser_min' must be a finite number; got 'far'" in err
     assert "line 13: expected a JSON object" in err
-    assert "skipped 4 malformed lines" in err
+    assert (
+        f"line 16: trajectory r1: t = {float(run.t[0])!r} is not after its previous sample"
+        in err
+    )
+    assert "np." not in err
+    assert "skipped 5 malformed lines" in err
 
     # the replayed log gives the same beliefs as the stream
     write_logs(runs.subset([10]), tmp_path / "run.parquet")

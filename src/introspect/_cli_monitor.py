@@ -342,12 +342,14 @@ def _stream(session: _Session, columns: Sequence[str], lines: Iterable[str], ui:
     for number, line in enumerate(lines, start=1):
         if not line.strip():
             continue
+        trajectory = None
         try:
             trajectory, t, values = _parse_line(line, columns)
             belief = session.monitor(trajectory).update(values, t)
         except (ValueError, IntrospectError) as err:
             skipped += 1
-            _error(ui, f"error: line {number}: {err}; line skipped")
+            name = "" if trajectory is None else f"trajectory {trajectory}: "
+            _error(ui, f"error: line {number}: {name}{err}; line skipped")
             continue
         session.emit(trajectory, belief)
     if skipped:

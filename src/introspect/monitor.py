@@ -1087,7 +1087,7 @@ class FleetMonitor:
         if bad.any():
             i, j = (int(v) for v in np.argwhere(bad)[0])
             raise InputError(
-                f"raw column {self.columns[j]!r} of robot row {i} is {x[i, j]!r}; raw values "
+                f"raw column {self.columns[j]!r} of robot row {i} is {float(x[i, j])!r}; raw values "
                 f"must be finite numbers within ±{MAX_RAW_VALUE:g}"
             )
         return x
@@ -1141,9 +1141,10 @@ class FleetMonitor:
         late = times <= self._last_t[idx]
         if late.any():
             i = int(np.flatnonzero(late)[0])
+            who = f"robot {int(idx[i])}: " if self.n_robots > 1 else ""
             raise InputError(
-                f"robot {int(idx[i])}: t = {times[i]!r} is not after its previous sample "
-                f"(t = {self._last_t[idx[i]]!r}); times must increase within a run"
+                f"{who}t = {float(times[i])!r} is not after its previous sample "
+                f"(t = {float(self._last_t[idx[i]])!r}); times must increase within a run"
             )
 
         # shift the window buffers and append the new samples
