@@ -5,8 +5,10 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
+from PIL import Image
 
 from introspect.cli import main
 from introspect.logs import load_logs
@@ -158,3 +160,24 @@ def test_evaluate_writes_a_results_folder(workspace: Path, tmp_path: Path) -> No
     }
     assert len(result.table) == 2 * len(methods)  # one row per method and fold
     assert result.table["accuracy"].between(0, 1).all()
+    assert not (out / "sweep.png").exists()  # one grid size: no sweep to draw
+
+
+def test_evaluate_draws_a_sweep_over_sizes_and_drops_it_when_rerun_at_one(
+    workspace: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "sweep"
+    code = main(["evaluate", str(workspace / "nav.parquet"), "--folds", "2", "--sizes", "6,8",
+                 "--splitting", "both", "--no-baselines", "--jobs", "1", "-q",
+                 "--out", str(out)])  # fmt: skip
+    assert code == 0
+    with Image.open(out / "sweep.png") as image:
+        assert image.format == "PNG"
+        pixels = np.asarray(image.convert("L"))
+    assert pixels.shape[1] > 600
+    assert pixels.min() < 100  # drawn, not blank
+    assert not list(out.glob(".*tmp*"))
+    code = main(["evaluate", str(workspace / "nav.parquet"), "--folds", "2", "--sizes", "8",
+                 "--no-baselines", "--jobs", "1", "-q", "--out", str(out)])  # fmt: skip
+    assert code == 0
+    assert not (out / "sweep.png").exists()

@@ -29,6 +29,7 @@ from .errors import IntrospectError, IntrospectWarning
 __all__ = ["main"]
 
 EXIT_ERROR = 2
+SWEEP_PLOT_NAME = "sweep.png"
 
 
 class _Ui:
@@ -277,9 +278,31 @@ def _cmd_evaluate(args: argparse.Namespace, ui: _Ui) -> int:
             )
     result = merge_results(results)
     save_results(result, args.out)
+    plot = _write_sweep_plot(result.summary(), Path(args.out))
     ui.table(_summary_table(result.summary()))
     ui.info(f"results written to {args.out}")
+    if plot is not None:
+        ui.info(f"sweep plot: {plot}")
     return 0
+
+
+def _write_sweep_plot(summary: Any, folder: Path) -> Path | None:
+    """The Fig. 19 plot of a sweep over two or more grid sizes as ``folder/sweep.png``.
+
+    A stale plot from an earlier sweep into the same folder is removed when this
+    evaluation has fewer than two sizes, so the folder never shows another run's plot.
+    """
+    from ._io import atomic_path
+    from .report.figures import sweep_figure, to_png
+
+    target = folder / SWEEP_PLOT_NAME
+    fig = sweep_figure(summary)
+    if fig is None:
+        target.unlink(missing_ok=True)
+        return None
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(to_png(fig, dpi=120))
+    return target
 
 
 def _stage_progress(

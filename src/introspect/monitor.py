@@ -1087,8 +1087,8 @@ class FleetMonitor:
         if bad.any():
             i, j = (int(v) for v in np.argwhere(bad)[0])
             raise InputError(
-                f"raw column {self.columns[j]!r} of robot row {i} is {float(x[i, j])!r}; raw values "
-                f"must be finite numbers within ±{MAX_RAW_VALUE:g}"
+                f"raw column {self.columns[j]!r} of robot row {i} is {float(x[i, j])!r}; raw "
+                f"values must be finite numbers within ±{MAX_RAW_VALUE:g}"
             )
         return x
 
