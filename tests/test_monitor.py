@@ -534,8 +534,7 @@ def test_cli_json_lines_skip_malformed_lines(
     assert "line 10: column 'laser_min' must be a finite number; got 'far'" in err
     assert "line 13: expected a JSON object" in err
     assert (
-        f"line 16: trajectory r1: t = {float(run.t[0])!r} is not after its previous sample"
-        in err
+        f"line 16: trajectory r1: t = {float(run.t[0])!r} is not after its previous sample" in err
     )
     assert "np." not in err
     assert "skipped 5 malformed lines" in err
