@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from introspect.codebook import wrap_histories
-from introspect.errors import ConfigError, ConvergenceWarning, ModelFileError, NotFittedError
+from introspect.errors import (
+    ConfigError,
+    ConvergenceWarning,
+    DataWarning,
+    ModelFileError,
+    NotFittedError,
+)
 from introspect.hmm import posteriors
 from introspect.labels import NOMARK
 from introspect.levels import wrap_codes
@@ -254,3 +262,24 @@ def test_posterior_interpretation_reads_nomark_substates_by_observer_labels(
     np.testing.assert_array_equal(by_group, model.interpretation_)
     with pytest.raises(ConfigError, match="unknown interpret 'vote'"):
         BehaviourModel(interpret="vote").fit(runs)
+
+
+@pytest.mark.filterwarnings("ignore::introspect.errors.ConvergenceWarning")
+def test_logs_without_observer_labels_warn_that_every_state_is_nomark(
+    default_set: Trajectories,
+) -> None:
+    part = default_set.subset(range(6))
+    unlabelled = dataclasses.replace(
+        part,
+        runs=tuple(
+            dataclasses.replace(r, labels=np.full(r.labels.shape, NOMARK)) for r in part.runs
+        ),
+    )
+    settings = {"random_state": 0, "map_dim": 8, "max_iter": 3}
+    with pytest.warns(DataWarning, match="no training window carries an observer label"):
+        model = BehaviourModel(**settings).fit(unlabelled)
+    names = model.state_space_.names
+    assert all(n.startswith(("nomark", "s_")) for n in names)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DataWarning)
+        BehaviourModel(**settings).fit(part)  # labelled: no such warning

@@ -10,6 +10,7 @@ probabilities; ``score`` gives the held-out log-likelihood. Saving and loading l
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -26,7 +27,7 @@ from .codebook import (
     label_evidence_rows,
     wrap_histories,
 )
-from .errors import ConfigError, NotFittedError
+from .errors import ConfigError, DataWarning, NotFittedError
 from .features import FeatureExtractor, FeatureSpec, Ladders
 from .hmm import EMResult, HMMParams, RowWeights, baum_welch, decode, posteriors
 from .hmm import score as score_histories
@@ -525,6 +526,15 @@ class BehaviourModel:
         clock: _Stopwatch,
     ) -> None:
         """Code book, state splitting, λ0, Baum–Welch and interpretation (Fig. 4 after the map)."""
+        if np.all(ladders.labels == self.label_set_.index(NOMARK)):
+            warnings.warn(
+                f"no training window carries an observer label (all {ladders.labels.shape[0]} "
+                "are nomark): every state is a nomark substate, so explanations will name "
+                "no behaviour; mark some windows in the logs' label column "
+                "(docs/input-format.md)",
+                DataWarning,
+                stacklevel=3,
+            )
         counts = self._code_book_counts(evidence, ladders.labels)
         self.state_space_ = build_state_space(
             counts,
