@@ -106,6 +106,24 @@ def test_learn_then_explain(workspace: Path, capsys: pytest.CaptureFixture[str])
     assert set(segments["label"]) <= set(windows["interpreted_label"])
     assert out.count("→") >= 6  # one summary line per run
 
+    # logs without a column the model's features read: the error names the file
+    short = workspace / "no-front.csv"
+    pd.read_parquet(workspace / "nav.parquet").drop(columns=["laser_front"]).to_csv(
+        short, index=False
+    )
+    for argv in (
+        ["explain", str(model), str(short), "--out", str(workspace / "never.csv")],
+        ["learn", str(short), "--out", str(workspace / "never")],
+        ["monitor", str(model), "--input", str(short)],
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1
+        assert err[0].startswith(f"error: {short}")
+        assert "['laser_front']" in err[0]
+    assert not (workspace / "never.csv").exists()
+    assert not (workspace / "never").exists()
+
 
 @pytest.mark.parametrize(
     ("argv", "message"),

@@ -358,13 +358,18 @@ def _stream(session: _Session, columns: Sequence[str], lines: Iterable[str], ui:
 
 
 def _replay(
-    session: _Session, columns: Sequence[str], runs: Any, realtime: bool, ui: _UiLike
+    session: _Session,
+    columns: Sequence[str],
+    runs: Any,
+    realtime: bool,
+    ui: _UiLike,
+    source: str = "the log",
 ) -> int:
     missing = [c for c in columns if c not in runs.columns]
     if missing:
         _error(
             ui,
-            f"error: the log lacks raw columns {missing} that the monitor reads; it has "
+            f"error: {source} lacks raw columns {missing} that the monitor reads; it has "
             f"{list(runs.columns)}",
         )
         return EXIT_ERROR
@@ -436,7 +441,7 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
             runs = read_bag(args.input, label_set=model.label_set_, rate_hz=args.rate)
         else:
             runs = load_logs(args.input, label_set=model.label_set_, rate_hz=args.rate)
-        return _replay(session, columns, runs, args.realtime, ui)
+        return _replay(session, columns, runs, args.realtime, ui, str(args.input))
     except IntrospectError as err:
         _error(ui, f"error: {err}")
         return EXIT_ERROR

@@ -154,8 +154,14 @@ def _rows_table(title: str, rows: Sequence[tuple[str, str]]) -> Table:
     return table
 
 
-def _load_runs(path: Path, config: Any, ui: _Ui) -> Any:
-    """Logs (CSV, Parquet, folder) or ROS bags, by what ``path`` is."""
+def _load_runs(path: Path, config: Any, ui: _Ui, spec: Any = None) -> Any:
+    """Logs (CSV, Parquet, folder) or ROS bags, by what ``path`` is.
+
+    With ``spec`` (a feature spec; default the config's), the logs must hold every raw
+    column it reads: the error names the file, before any work starts.
+    """
+    from .errors import InputError
+    from .features import FeatureExtractor
     from .logs import load_logs
     from .rosbag import is_bag, read_bag
 
@@ -164,6 +170,13 @@ def _load_runs(path: Path, config: Any, ui: _Ui) -> Any:
     else:
         runs = load_logs(path, label_set=config.label_set, rate_hz=config.rate_hz)
     ui.detail(f"loaded {len(runs)} runs, {runs.n_samples} samples from {path}")
+    reads = FeatureExtractor(config.feature_spec if spec is None else spec).spec_.raw_columns
+    missing = [c for c in reads if c not in runs.columns]
+    if missing:
+        raise InputError(
+            f"{path}: the feature spec reads raw columns {missing}, which the logs do not "
+            f"have; the logs have {list(runs.columns)}"
+        )
     return runs
 
 
@@ -220,7 +233,7 @@ def _cmd_explain(args: argparse.Namespace, ui: _Ui) -> int:
     model = load_model(args.model)
     config = load_config(args.config)
     config = config.with_label_set(model.label_set_)
-    runs = _load_runs(Path(args.logs), config, ui)
+    runs = _load_runs(Path(args.logs), config, ui, model.features_.spec_)
     explained = model.explain(runs)
     out = Path(args.out)
     segments = out.with_name(f"{out.stem}.segments{out.suffix}")
