@@ -762,6 +762,32 @@ class FleetBeliefs:
 # --------------------------------------------------------------------------- orchestrators
 
 
+def _check_monitor_settings(
+    n_robots: int,
+    horizon: int,
+    novelty_window: int,
+    alarm_quantile: float,
+    failure_threshold: float,
+    unseen_factor: float,
+    rate_hz: float,
+) -> None:
+    """ConfigError for the first of :class:`FleetMonitor`'s settings out of range."""
+    if not unseen_factor > 0:
+        raise ConfigError(f"unseen_factor must be positive; got {unseen_factor}")
+    if int(n_robots) < 1:
+        raise ConfigError(f"n_robots must be at least 1; got {n_robots}")
+    if int(horizon) < 1:
+        raise ConfigError(f"horizon must be at least 1 window; got {horizon}")
+    if int(novelty_window) < 1:
+        raise ConfigError(f"novelty_window must be at least 1 window; got {novelty_window}")
+    if not 0.0 < alarm_quantile < 1.0:
+        raise ConfigError(f"alarm_quantile must be in (0, 1); got {alarm_quantile}")
+    if not 0.0 <= failure_threshold <= 1.0:
+        raise ConfigError(f"failure_threshold must be in [0, 1]; got {failure_threshold}")
+    if not rate_hz > 0:
+        raise ConfigError(f"rate_hz must be positive; got {rate_hz}")
+
+
 class FleetMonitor:
     """Monitor ``n_robots`` runs at once with one fitted behaviour model.
 
@@ -838,20 +864,10 @@ class FleetMonitor:
         hazard: FailureHazard | None = None,
     ) -> None:
         model._check_fitted()
-        if not unseen_factor > 0:
-            raise ConfigError(f"unseen_factor must be positive; got {unseen_factor}")
-        if int(n_robots) < 1:
-            raise ConfigError(f"n_robots must be at least 1; got {n_robots}")
-        if int(horizon) < 1:
-            raise ConfigError(f"horizon must be at least 1 window; got {horizon}")
-        if int(novelty_window) < 1:
-            raise ConfigError(f"novelty_window must be at least 1 window; got {novelty_window}")
-        if not 0.0 < alarm_quantile < 1.0:
-            raise ConfigError(f"alarm_quantile must be in (0, 1); got {alarm_quantile}")
-        if not 0.0 <= failure_threshold <= 1.0:
-            raise ConfigError(f"failure_threshold must be in [0, 1]; got {failure_threshold}")
-        if not rate_hz > 0:
-            raise ConfigError(f"rate_hz must be positive; got {rate_hz}")
+        _check_monitor_settings(
+            n_robots, horizon, novelty_window, alarm_quantile, failure_threshold,
+            unseen_factor, rate_hz,
+        )  # fmt: skip
         self.model = model
         self.n_robots = int(n_robots)
         self.horizon = int(horizon)
@@ -859,12 +875,23 @@ class FleetMonitor:
         self.alarm_quantile = float(alarm_quantile)
         self.failure_threshold = float(failure_threshold)
         self.rate_hz = float(rate_hz)
+        self.unseen_factor = float(unseen_factor)
+        self.hazard = hazard
+        a = self._set_up_filter(model)
+        self._set_up_columns(model, hazard)
+        self._set_up_forecasts(model, a)
+        self._set_up_undesired(model, a, undesired)
+        self._set_up_paths(a)
+        self._set_up_novelty(model, reference)
+        self._hazard = (
+            None if hazard is None else hazard.tracker(model, self.n_robots, self.columns)
+        )
+        self._set_up_buffers()
 
+    def _set_up_filter(self, model: BehaviourModel) -> FloatArray:
+        """δ (guarded), the frames, the level factors and the start belief; returns δ."""
         params = model.params_
-        space = model.state_space_
-        label_set = model.label_set_
-        n = params.n_states
-        names = space.names
+        names = model.state_space_.names
         if names[0] != START or names[-1] != END:
             raise ConfigError(
                 f"the model's states must run from {START} to {END}; got {names[0]}..{names[-1]}"
@@ -888,17 +915,24 @@ class FleetMonitor:
             raise ConfigError(f"the model's start state cannot emit e_start; is {START} first?")
         self._start_belief = start_belief
         self._start_ll = float(start_ll)
-
         self.state_names = names
-        self.window = model.features_.spec_.window
-        model_columns = model.features_.spec_.raw_columns
+        return a
+
+    def _set_up_columns(self, model: BehaviourModel, hazard: FailureHazard | None) -> None:
+        """The raw columns a sample gives: the model's, then those only the hazard reads."""
+        self._spec = model.features_.spec_
+        self.window = self._spec.window
+        model_columns = self._spec.raw_columns
         self._n_model_columns = len(model_columns)
         extra = () if hazard is None else hazard.spec_.raw_columns
         self.columns = tuple(dict.fromkeys((*model_columns, *extra)))
-        self._spec = model.features_.spec_
         self._col = {name: i for i, name in enumerate(self.columns)}
 
-        all_labels = label_set.all
+    def _set_up_forecasts(self, model: BehaviourModel, a: FloatArray) -> None:
+        """State names per label and δ^k grouped by label (ab and interpreted)."""
+        space = model.state_space_
+        all_labels = model.label_set_.all
+        n = a.shape[0]
         self._label_names = tuple(
             all_labels[x] if x >= 0 else _SUPPLEMENTARY_LABEL for x in space.ab
         )
@@ -921,22 +955,32 @@ class FleetMonitor:
             power @ grouping(np.asarray(model.interpretation_))
         )
 
+    def _set_up_undesired(
+        self, model: BehaviourModel, a: FloatArray, undesired: Sequence[str] | None
+    ) -> None:
+        """The undesired states and each state's P(entering one within k windows)."""
+        label_set = model.label_set_
+        n = a.shape[0]
         wanted = label_set.undesired if undesired is None else tuple(undesired)
-        unknown = [u for u in wanted if u not in all_labels]
+        unknown = [u for u in wanted if u not in label_set.all]
         if unknown:
             raise ConfigError(
-                f"undesired labels {unknown} are not in the model's label set {list(all_labels)}"
+                f"undesired labels {unknown} are not in the model's label set {list(label_set.all)}"
             )
         codes = {label_set.index(u) for u in wanted}
         self.undesired = wanted
         self.undesired_states = np.array(
-            [s for s in range(1, n - 1) if int(space.ab[s]) in codes], dtype=np.int64
+            [s for s in range(1, n - 1) if int(model.state_space_.ab[s]) in codes],
+            dtype=np.int64,
         )
         absorbing = absorbing_transmat(a, self.undesired_states)
         hit = np.zeros(n)
         hit[self.undesired_states] = 1.0
         self._undesired = np.linalg.matrix_power(absorbing, self.horizon) @ hit  # (N,)
 
+    def _set_up_paths(self, a: FloatArray) -> None:
+        """Expected windows to the end, the reset prior and each state's likeliest route."""
+        n = a.shape[0]
         tau = expected_steps_to_absorption(a, n - 1)
         self._tau_infinite = ~np.isfinite(tau)
         self._tau = np.where(self._tau_infinite, 0.0, tau)
@@ -957,12 +1001,16 @@ class FleetMonitor:
                 route = [s]
             self._paths.append(
                 (
-                    tuple(names[i] for i in route),
+                    tuple(self.state_names[i] for i in route),
                     tuple(self._label_names[i] for i in route),
                     float(np.exp(log_path[s])),
                 )
             )
 
+    def _set_up_novelty(
+        self, model: BehaviourModel, reference: Trajectories | NoveltyReference | None
+    ) -> None:
+        """The novelty reference, the alarm threshold and the unseen-window limits."""
         if isinstance(reference, NoveltyReference):
             if reference.window != self.novelty_window:
                 raise ConfigError(
@@ -991,14 +1039,11 @@ class FleetMonitor:
                 f"the novelty reference's z_max has {z_max.shape[0]} fields; the model's "
                 f"feature spec has {n_fields}"
             )
-        self.unseen_factor = float(unseen_factor)
         self._z_limit = self.unseen_factor * np.maximum(z_max, 1e-12)
 
-        self.hazard = hazard
-        self._hazard = (
-            None if hazard is None else hazard.tracker(model, self.n_robots, self.columns)
-        )
-
+    def _set_up_buffers(self) -> None:
+        """Every robot's window buffer, belief and novelty ring, at the start of a run."""
+        n = self._transmat.shape[0]
         self._no_rows = np.empty((0, n))
         self._no_fields = np.empty((0, len(self._spec.fields)))
         self._no_steps = np.empty(0)
