@@ -247,8 +247,51 @@ def _hyperparameters(value: Any) -> dict[str, Any]:
 
 
 def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> BehaviourModel:
+    """The model a file's JSON and arrays describe, every part checked as it is read."""
     label_set = LabelSet.from_mapping(_mapping(meta["labels"], "labels"))
     spec = FeatureSpec.from_mapping(_mapping(meta["feature_spec"], "feature_spec"))
+    names, ev = _state_sets(meta)
+    n, nf = len(names), len(spec.fields)
+    evidence_map = _evidence_map(meta, arrays, ev, nf)
+    m = evidence_map.n_evidence
+    params, initial = _parameters(arrays, n, m)
+    ab = _need(arrays, "ab", (n,), "i")
+    interpretation = _need(arrays, "interpretation", (n,), "i")
+    n_labels = len(label_set.all)
+    for name, values in (("ab", ab), ("interpretation", interpretation)):
+        if np.any(values < -1) or np.any(values >= n_labels):
+            raise ModelFileError(f"{NPZ_NAME}: {name} names labels outside the label set")
+    counts = _need(arrays, "counts", (n_labels, m), "i")
+    if np.any(counts < 0):
+        raise ModelFileError(f"{NPZ_NAME}: counts must be non-negative")
+
+    hyper = _hyperparameters(meta["hyperparameters"])
+    hyper.setdefault("field_levels", 0)  # files of earlier versions: the items alone
+    model = BehaviourModel(feature_spec=spec, **hyper)
+    model._check_state_settings()
+    model.features_ = _features(arrays, spec)
+    model.label_set_ = label_set
+    model.map_ = evidence_map
+    model.map_quality_ = _numbers(meta.get("map_quality", {}), "map_quality", "names to numbers")
+    model.state_space_ = StateSpace(
+        names=names,
+        ab=ab,
+        ev=ev,
+        counts=counts,
+        startprob=initial.startprob,
+        transmat=initial.transmat,
+        emissionprob=initial.emissionprob,
+        label_set=label_set,
+    )
+    model.interpretation_ = interpretation
+    model.params_ = params
+    model.levels_ = _levels(model, arrays, nf, n)
+    _read_training(model, _mapping(meta["training"], "training"), n)
+    return model
+
+
+def _state_sets(meta: dict[str, Any]) -> tuple[tuple[str, ...], tuple[tuple[int, ...], ...]]:
+    """The states' names and evidence sets (``states.names``, ``states.ev``)."""
     states = _mapping(meta["states"], "states")
     if not isinstance(states["names"], list) or not isinstance(states["ev"], list):
         raise ModelFileError(f"{JSON_NAME}: states.names and states.ev must be lists")
@@ -260,9 +303,18 @@ def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Behavio
     if not all(isinstance(e, list) for e in states["ev"]):
         raise ModelFileError(f"{JSON_NAME}: states.ev must be lists of evidence items")
     ev = tuple(tuple(_integer(i, "an evidence item of states.ev") for i in e) for e in states["ev"])
-    n = len(names)
-    if len(ev) != n:
-        raise ModelFileError(f"{JSON_NAME}: {len(ev)} evidence sets for {n} states")
+    if len(ev) != len(names):
+        raise ModelFileError(f"{JSON_NAME}: {len(ev)} evidence sets for {len(names)} states")
+    return names, ev
+
+
+def _evidence_map(
+    meta: dict[str, Any],
+    arrays: dict[str, npt.NDArray[Any]],
+    ev: tuple[tuple[int, ...], ...],
+    n_fields: int,
+) -> EvidenceMap:
+    """The Kohonen map (``map`` and the ``map_*`` arrays), consistent with ``ev`` and the spec."""
     map_arrays = {k[4:]: v for k, v in arrays.items() if k.startswith("map_")}
     for name, kind in (("weights", "f"), ("hits", "i"), ("peaks", "i")):
         if name in map_arrays:
@@ -278,11 +330,15 @@ def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Behavio
     m = evidence_map.n_evidence
     if any(i >= m for e in ev for i in e):
         raise ModelFileError(f"{JSON_NAME}: states.ev names evidence items beyond the map's {m}")
-    nf = len(spec.fields)
-    if evidence_map.characteristic_vectors.shape[1] != nf:
+    if evidence_map.characteristic_vectors.shape[1] != n_fields:
         raise ModelFileError(
-            f"the map's vectors have {evidence_map.n_features} fields; the spec has {nf}"
+            f"the map's vectors have {evidence_map.n_features} fields; the spec has {n_fields}"
         )
+    return evidence_map
+
+
+def _parameters(arrays: dict[str, npt.NDArray[Any]], n: int, m: int) -> tuple[HMMParams, HMMParams]:
+    """λ and λ0 over ``n`` states and ``m`` evidence items (plus e_start, e_end)."""
 
     def probabilities(name: str, shape: tuple[int, ...]) -> Any:
         values = _need(arrays, name, shape)
@@ -306,47 +362,31 @@ def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Behavio
         )
     except ModelError as err:
         raise ModelFileError(f"{NPZ_NAME}: {err}") from err
-    ab = _need(arrays, "ab", (n,), "i")
-    interpretation = _need(arrays, "interpretation", (n,), "i")
-    n_labels = len(label_set.all)
-    for name, values in (("ab", ab), ("interpretation", interpretation)):
-        if np.any(values < -1) or np.any(values >= n_labels):
-            raise ModelFileError(f"{NPZ_NAME}: {name} names labels outside the label set")
-    counts = _need(arrays, "counts", (n_labels, m), "i")
-    if np.any(counts < 0):
-        raise ModelFileError(f"{NPZ_NAME}: counts must be non-negative")
+    return params, initial
 
-    hyper = _hyperparameters(meta["hyperparameters"])
-    hyper.setdefault("field_levels", 0)  # files of earlier versions: the items alone
-    model = BehaviourModel(feature_spec=spec, **hyper)
-    model._check_state_settings()
+
+def _features(arrays: dict[str, npt.NDArray[Any]], spec: FeatureSpec) -> FeatureExtractor:
+    """The fitted feature normalisation (``feature_mean``, ``feature_scale``)."""
+    nf = len(spec.fields)
     features = FeatureExtractor(spec)
     features.mean_ = _need(arrays, "feature_mean", (nf,))
     features.scale_ = _need(arrays, "feature_scale", (nf,))
     if np.any(features.scale_ < 1e-12):  # fitting makes a spread below 1e-12 into 1
         raise ModelFileError(f"{NPZ_NAME}: feature_scale must be positive (at least 1e-12)")
     features.columns_ = spec.raw_columns
-    model.features_ = features
-    model.label_set_ = label_set
-    model.map_ = evidence_map
-    quality = _mapping(meta.get("map_quality", {}), "map_quality")
-    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in quality.values()):
-        raise ModelFileError(f"{JSON_NAME}: map_quality must map names to numbers")
-    model.map_quality_ = {str(k): float(v) for k, v in quality.items()}
-    model.state_space_ = StateSpace(
-        names=names,
-        ab=ab,
-        ev=ev,
-        counts=counts,
-        startprob=initial.startprob,
-        transmat=initial.transmat,
-        emissionprob=initial.emissionprob,
-        label_set=label_set,
-    )
-    model.interpretation_ = interpretation
-    model.params_ = params
-    model.levels_ = _levels(model, arrays, nf, n)
-    training = _mapping(meta["training"], "training")
+    return features
+
+
+def _numbers(value: Any, where: str, what: str) -> dict[str, float]:
+    """A JSON object of numbers (not booleans) as a dict of floats; ``what`` for the error."""
+    table = _mapping(value, where)
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in table.values()):
+        raise ModelFileError(f"{JSON_NAME}: {where} must map {what}")
+    return {str(k): float(v) for k, v in table.items()}
+
+
+def _read_training(model: BehaviourModel, training: dict[str, Any], n: int) -> None:
+    """The ``training`` record: log-likelihoods, iterations, convergence, empty states."""
     history = training["log_likelihoods"]
     if not isinstance(history, list) or not all(
         isinstance(v, int | float) and not isinstance(v, bool) for v in history
@@ -363,11 +403,7 @@ def _build(meta: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Behavio
     model.empty_states_ = tuple(empty)
     model.n_windows_ = _integer(training["n_windows"], "training.n_windows")
     # Files of earlier versions hold the stage timings; they are read but no longer written.
-    timings = _mapping(training.get("timings", {}), "training.timings")
-    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in timings.values()):
-        raise ModelFileError(f"{JSON_NAME}: training.timings must map stages to seconds")
-    model.timings_ = {str(k): float(v) for k, v in timings.items()}
-    return model
+    model.timings_ = _numbers(training.get("timings", {}), "training.timings", "stages to seconds")
 
 
 def _levels(
