@@ -80,7 +80,11 @@ def test_no_labels_and_labels_all_nomark_give_the_same_model(
     frame.to_csv(tmp_path / "none.csv", index=False)
     frame.assign(label="").to_csv(tmp_path / "empty.csv", index=False)
     frame.assign(label=NOMARK).to_csv(tmp_path / "nomark.csv", index=False)
-    models = [_fit(load_logs(tmp_path / f"{name}.csv")) for name in ("none", "empty", "nomark")]
+    models = []
+    for name in ("none", "empty", "nomark"):
+        runs_read = load_logs(tmp_path / f"{name}.csv")
+        with pytest.warns(DataWarning, match="no training window carries an observer label"):
+            models.append(_fit(runs_read))
     for other in models[1:]:
         assert other.state_space_.names == models[0].state_space_.names
         assert other.params_.equals(models[0].params_)
