@@ -511,7 +511,8 @@ def _parser() -> argparse.ArgumentParser:
         help="held-out evaluation by trajectory folds, with baselines and a grid-size sweep",
         description=(
             "Cross-validate by trajectory: every score is on runs the model did not see. "
-            "Needs a 'truth' column."
+            "Needs a 'truth' column. Writes results.csv, summary.csv and, for two or more "
+            "grid sizes, sweep.png (accuracy against grid size) into the results folder."
         ),
         epilog="example: introspect evaluate nav.parquet --folds 5 --seeds 20 "
         "--sizes 15,20,25,30,35,40,45 --splitting both --out results",
