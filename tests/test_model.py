@@ -167,7 +167,7 @@ def test_unfitted_model() -> None:
 def test_partitioned_em_equals_one_piece(default_set: Trajectories) -> None:
     runs = default_set.subset(range(8))
     items = {"map_dim": 12, "random_state": 5, "field_levels": 0}
-    whole = BehaviourModel(**items).fit(runs)
+    whole = BehaviourModel(**items, em_precision="float64").fit(runs)  # as the partitions
     parts = BehaviourModel(**items, em_partition_steps=600).fit(runs)
     assert parts.n_iter_ == whole.n_iter_
     np.testing.assert_allclose(parts.params_.transmat, whole.params_.transmat, atol=1e-12)
@@ -178,7 +178,7 @@ def test_partitioned_em_with_the_field_levels_equals_one_piece(default_set: Traj
     """The default model (levels, κ) fitted over partitions is the one-piece fit to rounding."""
     runs = default_set.subset(range(8))
     settings = {"map_dim": 12, "random_state": 5}
-    whole = BehaviourModel(**settings).fit(runs)
+    whole = BehaviourModel(**settings, em_precision="float64").fit(runs)  # as the partitions
     parts = BehaviourModel(**settings, em_partition_steps=600).fit(runs)
     assert whole.levels_ is not None
     assert parts.levels_ is not None
@@ -283,3 +283,26 @@ def test_logs_without_observer_labels_warn_that_every_state_is_nomark(
     with warnings.catch_warnings():
         warnings.simplefilter("error", DataWarning)
         BehaviourModel(**settings).fit(part)  # labelled: no such warning
+
+
+def test_single_precision_em_gives_the_double_precision_model(default_set: Trajectories) -> None:
+    """The default float32 E-step: the float64 model to float32 rounding, the same paths."""
+    runs = default_set.subset(range(10))
+    settings = {"map_dim": 14, "random_state": 2}
+    single = BehaviourModel(**settings).fit(runs)
+    double = BehaviourModel(**settings, em_precision="float64").fit(runs)
+    assert single.em_precision == "float32"
+    assert single.n_iter_ == double.n_iter_
+    np.testing.assert_allclose(single.log_likelihoods_, double.log_likelihoods_, rtol=1e-6)
+    np.testing.assert_allclose(single.params_.transmat, double.params_.transmat, atol=1e-4)
+    assert single.levels_ is not None
+    assert double.levels_ is not None
+    np.testing.assert_allclose(single.levels_.emissionprob, double.levels_.emissionprob, atol=1e-4)
+    test = default_set.subset([11, 12])
+    same = [
+        np.mean(a.states == b.states)
+        for a, b in zip(single.explain(test), double.explain(test), strict=True)
+    ]
+    assert min(same) >= 0.99
+    with pytest.raises(ConfigError, match="unknown E-step precision"):
+        BehaviourModel(em_precision="half").fit(runs)

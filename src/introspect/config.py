@@ -64,6 +64,7 @@ MODEL_KEYS: dict[str, type | tuple[type, ...]] = {
     "item_weight": (int, float),
     "level_prior": (int, float),
     "em_partition_steps": int,
+    "em_precision": str,
     "random_state": int,
 }
 """Settings of ``[model]`` and their types (the keyword arguments of ``BehaviourModel``)."""

@@ -31,7 +31,7 @@ from .errors import ConfigError, DataWarning, NotFittedError
 from .features import FeatureExtractor, FeatureSpec, Ladders
 from .hmm import EMResult, HMMParams, RowWeights, baum_welch, decode, posteriors
 from .hmm import score as score_histories
-from .hmm.em import baum_welch_channels, expected_occupancy
+from .hmm.em import baum_welch_channels, check_precision, expected_occupancy
 from .labels import NOMARK, LabelSet
 from .levels import FieldLevels, level_codes, level_edges, wrap_codes
 from .som import EvidenceMap, KohonenMap
@@ -229,6 +229,7 @@ STATE_PARAMETERS: tuple[str, ...] = (
     "max_iter",
     "tol",
     "em_partition_steps",
+    "em_precision",
     "field_levels",
     "level_weight",
     "item_weight",
@@ -331,6 +332,11 @@ class BehaviourModel:
         this many steps, one at a time, so their memory is bounded by a partition, not
         the data (:mod:`introspect.distributed`); the result equals the one-piece EM to
         rounding. None: one piece.
+    em_precision : {"float32", "float64"}
+        Precision of the E-step's lattices and matrix products in the one-piece EM
+        (the partitioned EM runs in float64). float32 by default: EM 1.4–1.6× faster at
+        grids 30–45 with the same held-out accuracy and iterations (docs/decisions.md);
+        the counts and the log-likelihood are summed in float64.
     random_state : int or None
         Seed of every random choice.
 
@@ -382,6 +388,7 @@ class BehaviourModel:
         item_weight: float = 1.0,
         level_prior: float = 10.0,
         em_partition_steps: int | None = None,
+        em_precision: str = "float32",
         random_state: int | None = None,
     ) -> None:
         self.feature_spec = feature_spec
@@ -407,6 +414,7 @@ class BehaviourModel:
         self.item_weight = item_weight
         self.level_prior = level_prior
         self.em_partition_steps = em_partition_steps
+        self.em_precision = em_precision
         self.random_state = random_state
 
     def get_params(self) -> dict[str, Any]:
@@ -435,6 +443,7 @@ class BehaviourModel:
             "item_weight": self.item_weight,
             "level_prior": self.level_prior,
             "em_partition_steps": self.em_partition_steps,
+            "em_precision": self.em_precision,
             "random_state": self.random_state,
         }
 
@@ -512,6 +521,7 @@ class BehaviourModel:
             raise ConfigError(f"level_prior must be a positive number; got {self.level_prior!r}")
         if not 0 <= self.kappa <= 1:
             raise ConfigError(f"kappa must be in [0, 1]; got {self.kappa}")
+        check_precision(self.em_precision)
         if self.interpret not in INTERPRETATIONS:
             raise ConfigError(
                 f"unknown interpret {self.interpret!r}; valid names are "
@@ -574,6 +584,7 @@ class BehaviourModel:
                     initial, X, lengths, codes, self.field_levels, weight=self.level_weight,
                     item_weight=self.item_weight, prior=self.level_prior, weights=weights,
                     max_iter=self.max_iter, tol=self.tol, progress=em_progress,
+                    precision=self.em_precision,
                 )  # fmt: skip
             else:
                 result, phi = self._partitioned_channel_em(
@@ -591,6 +602,7 @@ class BehaviourModel:
                 max_iter=self.max_iter,
                 tol=self.tol,
                 progress=em_progress,
+                precision=self.em_precision,
             )
         else:
             result = self._partitioned_em(initial, X, lengths, ladders, nomark, em_progress)

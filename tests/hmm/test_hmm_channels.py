@@ -121,6 +121,18 @@ def test_em_equals_brute_force(weight: float, item_weight: float) -> None:
     np.testing.assert_allclose(phi_ours, phi_ref, atol=1e-11)
     assert np.all(np.diff(ours.log_likelihoods) >= -1e-10)  # EM never lowers it
 
+    # the single-precision E-step: the same brute-force EM to float32 rounding
+    with pytest.warns(ConvergenceWarning):
+        single, phi_single = baum_welch_channels(
+            params, X, lengths, codes, 2, channel_prob=phi, weight=weight,
+            item_weight=item_weight, prior=0.05, weights=RowWeights(table, index.ravel()),
+            max_iter=4, tol=0, precision="float32",
+        )  # fmt: skip
+    np.testing.assert_allclose(single.log_likelihoods, history, rtol=1e-6)
+    np.testing.assert_allclose(single.params.transmat, trans, atol=1e-5)
+    np.testing.assert_allclose(single.params.emissionprob, emit, atol=1e-5)
+    np.testing.assert_allclose(phi_single, phi_ref, atol=1e-5)
+
 
 def test_default_start_is_the_item_models_posteriors() -> None:
     params, X, lengths, codes, _ = _problem(3)

@@ -402,3 +402,46 @@ def test_bad_weight_rows_are_input_errors(table: object, index: object, match: s
     X = np.zeros(9, dtype=np.int64)
     with pytest.raises(InputError, match=match):
         baum_welch(params, X, [4, 5], weights=RowWeights(table, index))  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------- float32 E-step
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_single_precision_em_equals_hmmlearn_to_float32_rounding(seed: int) -> None:
+    """float32 lattices and products, float64 sums: hmmlearn's float64 EM to ~1e-6."""
+    params, X, lengths = _problem(seed, 6, 5, n_hist=BLOCK_HISTORIES + 6, max_len=80)
+    reference = hmmlearn_model(params, n_iter=5, tol=-np.inf)
+    reference.fit(X[:, None], lengths)
+    with expect_max_iter():
+        result = baum_welch(params, X, lengths, max_iter=5, tol=0.0, precision="float32")
+    np.testing.assert_allclose(result.params.transmat, reference.transmat_, rtol=0, atol=2e-5)
+    np.testing.assert_allclose(
+        result.params.emissionprob, reference.emissionprob_, rtol=0, atol=2e-5
+    )
+    np.testing.assert_allclose(result.log_likelihoods, reference.monitor_.history, rtol=1e-6)
+    # and not equal to float64 bit for bit: the single-precision path really ran
+    with expect_max_iter():
+        double = baum_welch(params, X, lengths, max_iter=5, tol=0.0)
+    assert not np.array_equal(result.params.transmat, double.params.transmat)
+
+
+def test_single_precision_frames_far_below_float32_stay_possible() -> None:
+    """Frames of 1e-60 (every step, every state) underflow float32; the rows are rescaled."""
+    params, X, lengths = _problem(3, 4, 3, n_hist=5)
+    n = params.n_states
+    tiny = RowWeights(np.full((1, n), 1e-60), np.zeros(X.shape[0], dtype=np.int64))
+    with expect_max_iter():
+        single = baum_welch(params, X, lengths, weights=tiny, max_iter=3, tol=0.0,
+                            precision="float32")  # fmt: skip
+    with expect_max_iter():
+        double = baum_welch(params, X, lengths, weights=tiny, max_iter=3, tol=0.0)
+    assert np.all(np.isfinite(single.log_likelihoods))
+    np.testing.assert_allclose(single.log_likelihoods, double.log_likelihoods, rtol=1e-6)
+    np.testing.assert_allclose(single.params.transmat, double.params.transmat, atol=2e-5)
+
+
+def test_unknown_precision_is_a_config_error() -> None:
+    params, X, lengths = _problem(0, 2, 2, n_hist=2)
+    with pytest.raises(ConfigError, match="unknown E-step precision 'float16'"):
+        baum_welch(params, X, lengths, precision="float16")

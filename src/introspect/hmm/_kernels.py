@@ -70,6 +70,8 @@ __all__ = [
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
+FrameArray = npt.NDArray[np.floating[Any]]
+"""Frames and lattices of the lockstep E-step: float64, or float32 (single precision)."""
 
 TINY = float(np.finfo(np.float64).tiny)
 """Predictive probabilities below this count as zero (hmmlearn's scaling pass does the same)."""
@@ -155,6 +157,35 @@ def product_frames_into(
                     row[s] *= level[s]
 
 
+@_jit
+def rescaled_rows_into(frames: FloatArray, out: FrameArray, log_scale: FloatArray) -> None:
+    """``out[i] = frames[i] / max(frames[i])`` and ``log_scale[i] = log max(frames[i])``.
+
+    For a single-precision E-step: a step's frame likelihoods can all lie below float32's
+    range (θ floors, many tempered channels), which would make a possible history look
+    impossible. Divided by their largest entry they lie in [0, 1] with a 1 in each row;
+    the forward pass normalises every step anyway, so γ and ξ are unchanged and the
+    log-likelihood is the scaled one plus ``Σ log_scale``. Entries below float32's range
+    relative to the row's largest become 0, as the lattice's guard would drop them. A row
+    of zeros stays zeros (``log_scale`` 0): the impossible step is still found.
+    """
+    for i in range(frames.shape[0]):
+        row = frames[i]
+        top = 0.0
+        for s in range(row.shape[0]):
+            if row[s] > top:
+                top = row[s]
+        if top > 0.0:
+            inv = 1.0 / top
+            for s in range(row.shape[0]):
+                out[i, s] = row[s] * inv
+            log_scale[i] = np.log(top)
+        else:
+            for s in range(row.shape[0]):
+                out[i, s] = 0.0
+            log_scale[i] = 0.0
+
+
 # --------------------------------------------------------------------------- filter step
 
 
@@ -202,7 +233,7 @@ def _condition_into(predicted: FloatArray, frame: FloatArray, out: FloatArray) -
 
 @_jit
 def _condition_guarded_into(
-    predicted: FloatArray, frame: FloatArray, out: FloatArray, guard: float
+    predicted: FrameArray, frame: FrameArray, out: FrameArray, guard: float
 ) -> float:
     """:func:`_condition_into` with entries of ``out`` below ``guard`` set to 0.
 
@@ -716,13 +747,13 @@ def lockstep_layout(
 
 @_jit_nogil
 def _lockstep_forward(
-    startprob: FloatArray,
-    transmat: FloatArray,
-    frameprob: FloatArray,
+    startprob: FrameArray,
+    transmat: FrameArray,
+    frameprob: FrameArray,
     active: IntArray,
     history: IntArray,
     starts: IntArray,
-    alpha: FloatArray,
+    alpha: FrameArray,
     scaling: FloatArray,
     log_probs: FloatArray,
     guard: float,
@@ -759,16 +790,16 @@ def _lockstep_forward(
 
 @_jit_nogil
 def _lockstep_backward(
-    transmat_t: FloatArray,
-    frameprob: FloatArray,
+    transmat_t: FrameArray,
+    frameprob: FrameArray,
     targets: IntArray,
     active: IntArray,
     starts: IntArray,
-    alpha: FloatArray,
+    alpha: FrameArray,
     scaling: FloatArray,
-    g_lattice: FloatArray,
+    g_lattice: FrameArray,
     obs_t_acc: FloatArray,
-    gamma: FloatArray,
+    gamma: FrameArray,
     accumulate: bool,
 ) -> None:
     """The backward pass in layout order: γ_t into ``gamma``, or into ``obs_t_acc`` (by target).
@@ -784,8 +815,8 @@ def _lockstep_backward(
     """
     n_states = transmat_t.shape[0]
     n_steps = active.shape[0]
-    beta = np.empty((active[0], n_states))
-    ag = np.empty((active[0], n_states))
+    beta = np.empty((active[0], n_states), dtype=alpha.dtype)
+    ag = np.empty((active[0], n_states), dtype=alpha.dtype)
     for t in range(n_steps - 1, -1, -1):
         lo = starts[t]
         m = active[t + 1] if t + 1 < n_steps else 0
@@ -835,16 +866,16 @@ def _lockstep_starts(active: IntArray) -> IntArray:
 
 @_jit_nogil
 def estep_lockstep(
-    startprob: FloatArray,
-    transmat: FloatArray,
-    transmat_t: FloatArray,
-    frameprob: FloatArray,
+    startprob: FrameArray,
+    transmat: FrameArray,
+    transmat_t: FrameArray,
+    frameprob: FrameArray,
     targets: IntArray,
     active: IntArray,
     history: IntArray,
-    alpha: FloatArray,
+    alpha: FrameArray,
     scaling: FloatArray,
-    g_lattice: FloatArray,
+    g_lattice: FrameArray,
     log_probs: FloatArray,
     trans_t_acc: FloatArray,
     obs_t_acc: FloatArray,
@@ -911,7 +942,7 @@ def estep_lockstep(
     )  # fmt: skip
     _lockstep_backward(
         transmat_t, frameprob, targets, active, starts, alpha, scaling, g_lattice, obs_t_acc,
-        alpha[:0], True,
+        obs_t_acc[:0], True,
     )  # fmt: skip
     trans_t_acc += np.dot(g_lattice.T, alpha)
     return support

@@ -21,6 +21,7 @@ import warnings
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -73,6 +74,51 @@ for the measurements behind the value.
 
 SPARSE_BELOW = 0.3
 """The E-step runs on the lattice's support once the last one kept fewer nodes than this share."""
+
+
+FrameArray = npt.NDArray[np.floating[Any]]
+"""Frame likelihoods and lattices: float64, or float32 in a single-precision E-step."""
+
+PRECISIONS = ("float64", "float32")
+"""The E-step's precisions: ``float32`` keeps the lattices and the matrix products in
+single precision (the counts and the log-likelihood are summed in double precision)."""
+
+
+def check_precision(precision: str) -> None:
+    """ConfigError unless ``precision`` is one of :data:`PRECISIONS`."""
+    if precision not in PRECISIONS:
+        raise ConfigError(
+            f"unknown E-step precision {precision!r}; valid names are " + ", ".join(PRECISIONS)
+        )
+
+
+class _Frames:
+    """An E-step's frame likelihoods: made in float64, used as they are or as float32 rows.
+
+    ``exact`` is what the frame kernels fill; :meth:`ready` gives the E-step its input,
+    in float32 each row divided by its largest entry
+    (:func:`~introspect.hmm._kernels.rescaled_rows_into`), and the log-likelihood that
+    division removed.
+    """
+
+    def __init__(self, n_rows: int, n_states: int, precision: str) -> None:
+        self.exact = np.empty((n_rows, n_states))
+        self.used: FrameArray = self.exact
+        self._log_scale: FloatArray | None = None
+        if precision == "float32":
+            self.used = np.empty((n_rows, n_states), dtype=np.float32)
+            self._log_scale = np.empty(n_rows)
+
+    @property
+    def single(self) -> bool:
+        return self._log_scale is not None
+
+    def ready(self) -> float:
+        """Bring :attr:`used` up to date with :attr:`exact`; returns ``Σ log scale``."""
+        if self._log_scale is None:
+            return 0.0
+        _kernels.rescaled_rows_into(self.exact, self.used, self._log_scale)
+        return float(np.sum(self._log_scale))
 
 
 def default_threads() -> int:
@@ -171,7 +217,7 @@ class EMResult:
     empty_states: tuple[int, ...]
 
 
-def estep_workspace(frameprob: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+def estep_workspace(frameprob: FrameArray) -> tuple[FrameArray, FrameArray, FloatArray]:
     """Work space of :func:`_expected_counts` for frame likelihoods shaped like ``frameprob``."""
     return np.empty_like(frameprob), np.empty_like(frameprob), np.empty(frameprob.shape[0])
 
@@ -201,11 +247,11 @@ class ExpectedCounts:
 
 def _expected_counts(
     params: HMMParams,
-    frameprob: FloatArray,
+    frameprob: FrameArray,
     symbols: IntArray,
     plan: EStepPlan,
     pool: ThreadPoolExecutor | None,
-    work: tuple[FloatArray, FloatArray, FloatArray] | None = None,
+    work: tuple[FrameArray, FrameArray, FloatArray] | None = None,
     sparse: bool = False,
     n_codes: int | None = None,
 ) -> ExpectedCounts:
@@ -231,7 +277,11 @@ def _expected_counts(
     trans_blocks = np.zeros((n_blocks, n_states, n_states))
     obs_blocks = np.zeros((n_blocks, n_symbols, n_states))
     supports = np.zeros(n_blocks, dtype=np.int64)
-    transmat_t = np.ascontiguousarray(params.transmat.T)
+    dtype = frameprob.dtype  # float32: the lattices and the products in single precision
+    sparse = sparse and dtype == np.float64  # the support kernel is double precision only
+    startprob = params.startprob.astype(dtype, copy=False)
+    transmat = np.ascontiguousarray(params.transmat, dtype=dtype)
+    transmat_t = np.ascontiguousarray(params.transmat.T, dtype=dtype)
     alpha, g_lattice, scaling = work if work is not None else estep_workspace(frameprob)
 
     def run(b: int) -> None:
@@ -239,14 +289,15 @@ def _expected_counts(
         rows = slice(block.lo, block.hi)
         obs = obs_blocks[b]
         if sparse:
-            supports[b] = _kernels.estep_sparse(
-                params.startprob, params.transmat, frameprob[rows], targets[rows],
-                block.active, block.history, alpha[rows], g_lattice[rows].view(np.int32),
+            supports[b] = _kernels.estep_sparse(  # float64 here (see `sparse`)
+                cast(FloatArray, startprob), cast(FloatArray, transmat),
+                cast(FloatArray, frameprob[rows]), targets[rows], block.active, block.history,
+                cast(FloatArray, alpha[rows]), g_lattice[rows].view(np.int32),
                 scaling[rows], log_probs, trans_blocks[b], obs, ESTEP_GUARD,
             )  # fmt: skip
         else:
             supports[b] = _kernels.estep_lockstep(
-                params.startprob, params.transmat, transmat_t, frameprob[rows], targets[rows],
+                startprob, transmat, transmat_t, frameprob[rows], targets[rows],
                 block.active, block.history, alpha[rows], scaling[rows], g_lattice[rows],
                 log_probs, trans_blocks[b], obs, ESTEP_GUARD,
             )  # fmt: skip
@@ -391,6 +442,7 @@ def baum_welch(
     tol: float = 1e-4,
     progress: Callable[[int, float], object] | None = None,
     n_threads: int | None = None,
+    precision: str = "float64",
 ) -> EMResult:
     """Re-estimate δ and θ from many histories by expectation maximisation.
 
@@ -419,6 +471,11 @@ def baum_welch(
     n_threads : int, optional
         Threads for the E-step; default: every CPU this process may use. The result
         does not depend on it.
+    precision : {"float64", "float32"}
+        Of the E-step's lattices and matrix products (:data:`PRECISIONS`). ``float32``
+        halves their memory traffic; the counts and the log-likelihood are still summed
+        in float64, and each step's frame likelihoods are divided by their largest
+        before they are rounded, so none underflows (docs/hmm.md).
 
     Returns
     -------
@@ -430,7 +487,8 @@ def baum_welch(
         If a history has zero probability under the current model (the message names
         the history and its first impossible step).
     ConfigError
-        If ``max_iter`` < 1, ``tol`` is negative or not finite, or ``n_threads`` < 1.
+        If ``max_iter`` < 1, ``tol`` is negative or not finite, ``n_threads`` < 1, or
+        ``precision`` is unknown.
     InputError
         If the histories or weights are malformed.
 
@@ -459,28 +517,31 @@ def baum_welch(
     on hidden Markov models*, Proc. IEEE 77(2), §V.
     """
     threads = _check_em_settings(max_iter, tol, n_threads)
+    check_precision(precision)
     given_symbols, offsets = check_histories(params.n_symbols, X, lengths)
     plan = plan_estep(offsets)
     symbols = given_symbols[plan.rows]
     weight_rows = None
     if weights is not None:
         weight_rows = check_weight_rows(weights, given_symbols.shape[0], params.n_states)
-    frameprob = np.empty((plan.rows.shape[0], params.n_states))
-    frames_into(params, given_symbols, weight_rows, plan.rows, frameprob)
-    work = estep_workspace(frameprob)
+    frames = _Frames(plan.rows.shape[0], params.n_states, precision)
+    frames_into(params, given_symbols, weight_rows, plan.rows, frames.exact)
+    work = estep_workspace(frames.used)
 
     def estep(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
         if iteration > 1:  # the frame likelihoods again, in place, in the plan's order
-            frames_into(current, given_symbols, weight_rows, plan.rows, frameprob)
+            frames_into(current, given_symbols, weight_rows, plan.rows, frames.exact)
+        shift = frames.ready()
         counts = _expected_counts(
-            current, frameprob, symbols, plan, pool, work, sparse=density[0] < SPARSE_BELOW
+            current, frames.used, symbols, plan, pool, work, sparse=density[0] < SPARSE_BELOW
         )
         density[0] = counts.density
         _check_possible(
-            current, given_symbols, offsets, frameprob, plan, counts.log_probs,
+            current, given_symbols, offsets, frames.exact, plan, counts.log_probs,
             f"Baum-Welch iteration {iteration}",
         )  # fmt: skip
-        return float(np.sum(counts.log_probs)), counts.trans_counts, counts.obs_counts
+        log_likelihood = float(np.sum(counts.log_probs)) + shift
+        return log_likelihood, counts.trans_counts, counts.obs_counts
 
     density = [1.0]  # of the last E-step's lattice; the first one runs dense
     pool = ThreadPoolExecutor(threads) if threads > 1 and len(plan.blocks) > 1 else None
@@ -670,6 +731,7 @@ def baum_welch_channels(
     tol: float = 1e-4,
     progress: Callable[[int, float], object] | None = None,
     n_threads: int | None = None,
+    precision: str = "float64",
 ) -> tuple[EMResult, FloatArray]:
     """Baum–Welch over the evidence item and further discrete channels of every step.
 
@@ -696,7 +758,7 @@ def baum_welch_channels(
         Initial φ. Default: φ's M-step on the posteriors of ``params`` over the items
         alone (with ``weights``): λ0 sets the states' meaning, the channels follow it.
     weight, item_weight, prior : float
-    weights, max_iter, tol, progress, n_threads
+    weights, max_iter, tol, progress, n_threads, precision
         As in :func:`baum_welch`.
 
     Returns
@@ -718,6 +780,7 @@ def baum_welch_channels(
     """
     check_channel_settings(weight, item_weight, prior, n_levels)
     threads = _check_em_settings(max_iter, tol, n_threads)
+    check_precision(precision)
     given_symbols, offsets = check_histories(params.n_symbols, X, lengths)
     n_steps, n_states = given_symbols.shape[0], params.n_states
     code_array = np.asarray(codes)
@@ -741,8 +804,8 @@ def baum_welch_channels(
     weight_rows = None
     if weights is not None:
         weight_rows = check_weight_rows(weights, n_steps, n_states)
-    frameprob = np.empty((n_steps, n_states))
-    work = estep_workspace(frameprob)
+    frames = _Frames(n_steps, n_states, precision)
+    work = estep_workspace(frames.used)
     table, index = (
         weight_rows
         if weight_rows is not None
@@ -751,10 +814,11 @@ def baum_welch_channels(
     last = {"obs": np.zeros((n_states, n_targets))}
 
     if channel_prob is None:
-        frames_into(params, given_symbols, weight_rows, plan.rows, frameprob)
-        first = _expected_counts(params, frameprob, targets, plan, None, work, n_codes=n_targets)
+        frames_into(params, given_symbols, weight_rows, plan.rows, frames.exact)
+        frames.ready()
+        first = _expected_counts(params, frames.used, targets, plan, None, work, n_codes=n_targets)
         _check_possible(
-            params, given_symbols, offsets, frameprob, plan, first.log_probs, "channel start"
+            params, given_symbols, offsets, frames.exact, plan, first.log_probs, "channel start"
         )
         last["obs"] = first.obs_counts
         phi = _phi_from_counts(last["obs"], n_items, n_levels, prior)
@@ -779,20 +843,22 @@ def baum_welch_channels(
         )
         _kernels.product_frames_into(
             item_table, given_symbols, level_table, code_array, table, index, plan.rows,
-            frameprob,
+            frames.exact,
         )  # fmt: skip
+        shift = frames.ready()
         counts = _expected_counts(
-            current, frameprob, targets, plan, pool, work, sparse=density[0] < SPARSE_BELOW,
+            current, frames.used, targets, plan, pool, work, sparse=density[0] < SPARSE_BELOW,
             n_codes=n_targets,
         )  # fmt: skip
         density[0] = counts.density
         _check_possible(
-            current, given_symbols, offsets, frameprob, plan, counts.log_probs,
+            current, given_symbols, offsets, frames.exact, plan, counts.log_probs,
             f"Baum-Welch iteration {iteration}",
         )  # fmt: skip
         last["obs"] = counts.obs_counts
         item_counts = np.ascontiguousarray(counts.obs_counts[:, :n_items])
-        return float(np.sum(counts.log_probs)), counts.trans_counts, item_counts
+        log_likelihood = float(np.sum(counts.log_probs)) + shift
+        return log_likelihood, counts.trans_counts, item_counts
 
     density = [1.0]
     pool = ThreadPoolExecutor(threads) if threads > 1 and len(plan.blocks) > 1 else None
