@@ -445,3 +445,21 @@ def test_unknown_precision_is_a_config_error() -> None:
     params, X, lengths = _problem(0, 2, 2, n_hist=2)
     with pytest.raises(ConfigError, match="unknown E-step precision 'float16'"):
         baum_welch(params, X, lengths, precision="float16")
+
+
+def test_single_precision_falls_back_to_double_for_a_path_below_float32() -> None:
+    """A history possible only through δ(0, 1) = 1e-50, which is 0 in float32."""
+    params = HMMParams(
+        np.array([1.0, 0.0]),
+        np.array([[1.0 - 1e-50, 1e-50], [0.5, 0.5]]),
+        np.array([[1.0, 0.0], [0.0, 1.0]]),
+    )
+    X, lengths = np.array([0, 1, 0, 0, 1, 1]), np.array([2, 4])
+    with expect_max_iter():
+        single = baum_welch(params, X, lengths, max_iter=2, tol=0.0, precision="float32")
+    with expect_max_iter():
+        double = baum_welch(params, X, lengths, max_iter=2, tol=0.0)
+    assert single.log_likelihoods[0] == double.log_likelihoods[0]  # redone in float64
+    assert single.log_likelihoods[0] < np.log(1e-49)
+    np.testing.assert_allclose(single.log_likelihoods, double.log_likelihoods, rtol=1e-6)
+    np.testing.assert_allclose(single.params.transmat, double.params.transmat, atol=1e-6)

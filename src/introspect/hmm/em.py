@@ -109,16 +109,38 @@ class _Frames:
             self.used = np.empty((n_rows, n_states), dtype=np.float32)
             self._log_scale = np.empty(n_rows)
 
-    @property
-    def single(self) -> bool:
-        return self._log_scale is not None
-
     def ready(self) -> float:
         """Bring :attr:`used` up to date with :attr:`exact`; returns ``Σ log scale``."""
         if self._log_scale is None:
             return 0.0
         _kernels.rescaled_rows_into(self.exact, self.used, self._log_scale)
         return float(np.sum(self._log_scale))
+
+    def counts(
+        self,
+        params: HMMParams,
+        targets: IntArray,
+        plan: EStepPlan,
+        pool: ThreadPoolExecutor | None,
+        work: tuple[FrameArray, FrameArray, FloatArray],
+        sparse: bool,
+        n_codes: int | None = None,
+    ) -> tuple[ExpectedCounts, float]:
+        """The E-step over the frames made last; its counts and the log-likelihood shift.
+
+        A float32 lattice can lose a path that exists only through probabilities below
+        float32's range (a transition δ(i, j) < 1e-38, say). If a history comes out
+        impossible in float32, the E-step is redone in float64, so float32 never reports
+        an impossible history that is possible.
+        """
+        shift = self.ready()
+        counts = _expected_counts(
+            params, self.used, targets, plan, pool, work, sparse=sparse, n_codes=n_codes
+        )
+        if self._log_scale is not None and not np.all(np.isfinite(counts.log_probs)):
+            counts = _expected_counts(params, self.exact, targets, plan, pool, n_codes=n_codes)
+            shift = 0.0
+        return counts, shift
 
 
 def default_threads() -> int:
@@ -531,9 +553,8 @@ def baum_welch(
     def estep(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
         if iteration > 1:  # the frame likelihoods again, in place, in the plan's order
             frames_into(current, given_symbols, weight_rows, plan.rows, frames.exact)
-        shift = frames.ready()
-        counts = _expected_counts(
-            current, frames.used, symbols, plan, pool, work, sparse=density[0] < SPARSE_BELOW
+        counts, shift = frames.counts(
+            current, symbols, plan, pool, work, sparse=density[0] < SPARSE_BELOW
         )
         density[0] = counts.density
         _check_possible(
@@ -815,8 +836,7 @@ def baum_welch_channels(
 
     if channel_prob is None:
         frames_into(params, given_symbols, weight_rows, plan.rows, frames.exact)
-        frames.ready()
-        first = _expected_counts(params, frames.used, targets, plan, None, work, n_codes=n_targets)
+        first, _ = frames.counts(params, targets, plan, None, work, False, n_codes=n_targets)
         _check_possible(
             params, given_symbols, offsets, frames.exact, plan, first.log_probs, "channel start"
         )
@@ -845,11 +865,9 @@ def baum_welch_channels(
             item_table, given_symbols, level_table, code_array, table, index, plan.rows,
             frames.exact,
         )  # fmt: skip
-        shift = frames.ready()
-        counts = _expected_counts(
-            current, frames.used, targets, plan, pool, work, sparse=density[0] < SPARSE_BELOW,
-            n_codes=n_targets,
-        )  # fmt: skip
+        counts, shift = frames.counts(
+            current, targets, plan, pool, work, density[0] < SPARSE_BELOW, n_codes=n_targets
+        )
         density[0] = counts.density
         _check_possible(
             current, given_symbols, offsets, frames.exact, plan, counts.log_probs,
