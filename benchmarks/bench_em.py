@@ -6,8 +6,10 @@ and histories sampled from it (lengths 150–450). Ours runs after a JIT warm-up
 time one EM step (E-step + M-step, π fixed), interleaved over several repeats so that
 load from other processes hits both alike: hmmlearn ``CategoricalHMM(
 implementation="scaling", params="te", init_params="", n_iter=1)`` against
-``baum_welch(max_iter=1)`` on one thread and on all. Prints median and best times, the
-median of the per-repeat ratios, and the largest difference between the updated models.
+``baum_welch(max_iter=1)`` on one thread and on all, in float64 and with the
+single-precision E-step (``precision="float32"``, the model's default). Prints median
+and best times, the median of the per-repeat ratios, and the largest difference between
+the updated models.
 
 Run: ``python benchmarks/bench_em.py [--repeats R] [--states N]`` (N = 40 by default; the
 default navigation model has about 170).
@@ -29,7 +31,7 @@ from hmmlearn.hmm import CategoricalHMM
 
 from introspect.errors import ConvergenceWarning
 from introspect.hmm import EMResult, HMMParams, baum_welch
-from introspect.hmm.em import default_threads
+from introspect.hmm.em import PRECISIONS, default_threads
 
 N_HISTORIES, N_STATES, N_SYMBOLS = 58, 40, 60  # --states changes N
 
@@ -68,10 +70,12 @@ def problem(n_states: int, seed: int = 0) -> tuple[HMMParams, np.ndarray, np.nda
     return params, X, lengths
 
 
-def fit_ours(params: HMMParams, X: np.ndarray, lengths: np.ndarray, threads: int) -> EMResult:
+def fit_ours(
+    params: HMMParams, X: np.ndarray, lengths: np.ndarray, threads: int, precision: str
+) -> EMResult:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)  # one iteration on purpose
-        return baum_welch(params, X, lengths, max_iter=1, n_threads=threads)
+        return baum_welch(params, X, lengths, max_iter=1, n_threads=threads, precision=precision)
 
 
 def fit_hmmlearn(params: HMMParams, X: np.ndarray, lengths: np.ndarray) -> CategoricalHMM:
@@ -109,10 +113,11 @@ def main() -> None:
     contenders: dict[str, Callable[[], object]] = {
         "hmmlearn CategoricalHMM (scaling)": lambda: fit_hmmlearn(params, X, lengths)
     }
-    for n in threads:
-        contenders[f"introspect baum_welch, {n} thread(s)"] = functools.partial(
-            fit_ours, params, X, lengths, n
-        )
+    for precision in PRECISIONS:
+        for n in threads:
+            contenders[f"introspect {precision}, {n} thread(s)"] = functools.partial(
+                fit_ours, params, X, lengths, n, precision
+            )
     for fit in contenders.values():  # warm-up: JIT (cached after the first run), caches
         fit()
     times: dict[str, list[float]] = {name: [] for name in contenders}

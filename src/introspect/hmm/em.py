@@ -21,7 +21,7 @@ import warnings
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
-from typing import Any, cast
+from typing import cast
 
 import numpy as np
 import numpy.typing as npt
@@ -76,8 +76,7 @@ SPARSE_BELOW = 0.3
 """The E-step runs on the lattice's support once the last one kept fewer nodes than this share."""
 
 
-FrameArray = npt.NDArray[np.floating[Any]]
-"""Frame likelihoods and lattices: float64, or float32 in a single-precision E-step."""
+FrameArray = _kernels.FrameArray
 
 PRECISIONS = ("float64", "float32")
 """The E-step's precisions: ``float32`` keeps the lattices and the matrix products in
