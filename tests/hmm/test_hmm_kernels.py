@@ -590,3 +590,51 @@ def test_frame_likelihoods_are_the_gathered_emissions_times_the_weights(
     index = rng.integers(0, 3, size=n_steps)
     k.frame_likelihoods_into(emission_t, symbols, table, index, rows, out)
     np.testing.assert_array_equal(out, emission_t[symbols[rows]] * table[index[rows]])
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n_steps=st.integers(0, 50),
+    n_states=st.integers(1, 21),
+    n_channels=st.integers(0, 9),
+)
+def test_product_frames_are_the_table_rows_multiplied_in_channel_order(
+    seed: int, n_steps: int, n_states: int, n_channels: int
+) -> None:
+    """Both product kernels against numpy, one channel at a time; the fused one rescaled."""
+    rng = np.random.default_rng(seed)
+    item_table = rng.random((4, n_states)) ** 6
+    item_table[0] = 0.0  # an item no state emits: a row of zeros
+    symbols = rng.integers(0, 4, size=n_steps)
+    level_table = rng.random((n_channels, 5, n_states)) ** 6
+    codes = rng.integers(-1, 5, size=(n_steps, n_channels))  # -1: not observed
+    table = rng.random((3, n_states))
+    index = rng.integers(0, 3, size=n_steps)
+    rows = rng.permutation(n_steps)
+
+    expected = item_table[symbols[rows]] * table[index[rows]]
+    for c in range(n_channels):  # the order the frames' products must keep
+        code = codes[rows, c]
+        expected = np.where(
+            (code >= 0)[:, None], expected * level_table[c, np.maximum(code, 0)], expected
+        )
+    out = np.full((n_steps, n_states), np.nan)
+    k.product_frames_into(item_table, symbols, level_table, codes, table, index, rows, out)
+    np.testing.assert_array_equal(out, expected)
+
+    top = expected.max(axis=1, initial=0.0)
+    live = top > 0
+    scaled = np.zeros((n_steps, n_states), dtype=np.float32)
+    scaled[live] = (expected[live] * (1.0 / top[live])[:, None]).astype(np.float32)
+    log_scale = np.where(live, np.log(np.where(live, top, 1.0)), 0.0)
+    single = np.full((n_steps, n_states), np.nan, dtype=np.float32)
+    logs = np.full(n_steps, np.nan)
+    k.product_frames_rescaled_into(
+        item_table, symbols, level_table, codes, table, index, rows, single, logs
+    )
+    np.testing.assert_array_equal(single, scaled)
+    np.testing.assert_array_equal(logs, log_scale)
+    again = np.full_like(single, np.nan)
+    k.rescaled_rows_into(out, again, logs)  # the two-kernel path: the same numbers
+    np.testing.assert_array_equal(again, single)

@@ -87,6 +87,11 @@ def _jit(fn: _F) -> _F:
     return cast(_F, numba.njit(cache=True)(fn))
 
 
+def _jit_inline(fn: _F) -> _F:
+    """:func:`_jit`, inlined into its callers (a call costs a reference count per array)."""
+    return cast(_F, numba.njit(cache=True, inline="always")(fn))
+
+
 def _jit_nogil(fn: _F) -> _F:
     """``numba.njit(cache=True, nogil=True)`` that keeps the function's type for mypy."""
     return cast(_F, numba.njit(cache=True, nogil=True)(fn))
@@ -121,6 +126,45 @@ def frame_likelihoods_into(
             out[i, s] = emission_t[code, s] * table[w, s]
 
 
+@_jit_inline
+def _product_row_into(
+    item: FloatArray,
+    kappa: FloatArray,
+    level_table: FloatArray,
+    codes: IntArray,
+    r: int,
+    ones: FloatArray,
+    row: FloatArray,
+) -> None:
+    # row = item ∘ κ ∘ Π_c level_table[c, codes[r, c]], multiplied in channel order, four
+    # channels per sweep over the states (a missing code multiplies by ones, exactly)
+    n_states = row.shape[0]
+    n_channels = codes.shape[1]
+    for s in range(n_states):
+        row[s] = item[s] * kappa[s]
+    c = 0
+    while c < n_channels:  # (measured: faster code than a `for` with `if`s)
+        l0 = level_table[c, codes[r, c]] if codes[r, c] >= 0 else ones
+        l1 = (
+            level_table[c + 1, codes[r, c + 1]]
+            if c + 1 < n_channels and codes[r, c + 1] >= 0
+            else ones
+        )
+        l2 = (
+            level_table[c + 2, codes[r, c + 2]]
+            if c + 2 < n_channels and codes[r, c + 2] >= 0
+            else ones
+        )
+        l3 = (
+            level_table[c + 3, codes[r, c + 3]]
+            if c + 3 < n_channels and codes[r, c + 3] >= 0
+            else ones
+        )
+        for s in range(n_states):
+            row[s] = ((row[s] * l0[s]) * l1[s]) * l2[s] * l3[s]
+        c += 4
+
+
 @_jit
 def product_frames_into(
     item_table: FloatArray,
@@ -139,22 +183,42 @@ def product_frames_into(
     ``θᵀ`` raised to ``w · a`` and ``φ`` raised to ``w``, as (C, L, N), which makes the
     tempered frames of :func:`introspect.hmm.em.channel_log_frames` without an ``exp``
     or a ``log`` per entry (those were most of the cost); a code of -1 adds nothing.
+    The factors are multiplied in channel order, so the result does not depend on how
+    many channels one sweep over the states takes.
     """
-    n_states = out.shape[1]
-    n_channels = codes.shape[1]
+    ones = np.ones(out.shape[1])
     for i in range(rows.shape[0]):
         r = rows[i]
-        item = item_table[symbols[r]]
-        kappa = table[index[r]]
-        row = out[i]
-        for s in range(n_states):
-            row[s] = item[s] * kappa[s]
-        for c in range(n_channels):
-            code = codes[r, c]
-            if code >= 0:
-                level = level_table[c, code]
-                for s in range(n_states):
-                    row[s] *= level[s]
+        _product_row_into(
+            item_table[symbols[r]], table[index[r]], level_table, codes, r, ones, out[i]
+        )
+
+
+@_jit_inline
+def _rescaled_row_into(row: FloatArray, out: FrameArray) -> float:
+    # out = row / max(row), rounded to out's precision; returns log max(row), or 0 (and
+    # zeros) for a row without a positive entry. The maximum is taken over eight lanes
+    # (an elementwise loop, so it vectorises): exact, so the same as one running maximum
+    n = row.shape[0]
+    lanes = np.zeros(8)
+    n_even = n - n % 8
+    for c0 in range(0, n_even, 8):
+        for j in range(8):
+            v = row[c0 + j]
+            lanes[j] = v if v > lanes[j] else lanes[j]
+    top = 0.0
+    for j in range(8):
+        top = lanes[j] if lanes[j] > top else top
+    for c in range(n_even, n):
+        top = row[c] if row[c] > top else top
+    if not top > 0.0:
+        for c in range(n):
+            out[c] = 0.0
+        return 0.0
+    inv = 1.0 / top
+    for c in range(n):
+        out[c] = row[c] * inv
+    return np.log(top)
 
 
 @_jit
@@ -170,20 +234,34 @@ def rescaled_rows_into(frames: FloatArray, out: FrameArray, log_scale: FloatArra
     of zeros stays zeros (``log_scale`` 0): the impossible step is still found.
     """
     for i in range(frames.shape[0]):
-        row = frames[i]
-        top = 0.0
-        for s in range(row.shape[0]):
-            if row[s] > top:
-                top = row[s]
-        if top > 0.0:
-            inv = 1.0 / top
-            for s in range(row.shape[0]):
-                out[i, s] = row[s] * inv
-            log_scale[i] = np.log(top)
-        else:
-            for s in range(row.shape[0]):
-                out[i, s] = 0.0
-            log_scale[i] = 0.0
+        log_scale[i] = _rescaled_row_into(frames[i], out[i])
+
+
+@_jit
+def product_frames_rescaled_into(
+    item_table: FloatArray,
+    symbols: IntArray,
+    level_table: FloatArray,
+    codes: IntArray,
+    table: FloatArray,
+    index: IntArray,
+    rows: IntArray,
+    out: FrameArray,
+    log_scale: FloatArray,
+) -> None:
+    """:func:`product_frames_into` then :func:`rescaled_rows_into`, row by row.
+
+    The same numbers as the two kernels one after the other, without the (R, N) array of
+    float64 frames between them: each row is made in float64 in a buffer that stays in
+    cache and is written once, rescaled, in ``out``'s precision.
+    """
+    n_states = out.shape[1]
+    ones = np.ones(n_states)
+    row = np.empty(n_states)
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        _product_row_into(item_table[symbols[r]], table[index[r]], level_table, codes, r, ones, row)
+        log_scale[i] = _rescaled_row_into(row, out[i])
 
 
 # --------------------------------------------------------------------------- filter step

@@ -92,28 +92,66 @@ def check_precision(precision: str) -> None:
 
 
 class _Frames:
-    """An E-step's frame likelihoods: made in float64, used as they are or as float32 rows.
+    """An E-step's frame likelihoods: float64, or float32 rows each divided by its largest.
 
-    ``exact`` is what the frame kernels fill; :meth:`ready` gives the E-step its input,
-    in float32 each row divided by its largest entry
+    :meth:`make` fills :attr:`used`, the E-step's input. In single precision each row is
+    divided by its largest entry before it is rounded
     (:func:`~introspect.hmm._kernels.rescaled_rows_into`), and the log-likelihood that
-    division removed.
+    division removed is kept; a kernel that makes the rescaled rows directly
+    (:func:`~introspect.hmm._kernels.product_frames_rescaled_into`) skips the float64
+    array, which :meth:`exact` then makes only when it is asked for.
     """
 
     def __init__(self, n_rows: int, n_states: int, precision: str) -> None:
-        self.exact = np.empty((n_rows, n_states))
-        self.used: FrameArray = self.exact
+        self._shape = (n_rows, n_states)
         self._log_scale: FloatArray | None = None
+        self._exact: FloatArray | None = None
         if precision == "float32":
-            self.used = np.empty((n_rows, n_states), dtype=np.float32)
+            self.used: FrameArray = np.empty(self._shape, dtype=np.float32)
             self._log_scale = np.empty(n_rows)
+        else:
+            self.used = self._exact = np.empty(self._shape)
+        self._exact_into: Callable[[FloatArray], None] | None = None
+        self._exact_current = True
+        self._shift = 0.0
 
-    def ready(self) -> float:
-        """Bring :attr:`used` up to date with :attr:`exact`; returns ``Σ log scale``."""
+    def make(
+        self,
+        exact_into: Callable[[FloatArray], None],
+        rescaled_into: Callable[[FrameArray, FloatArray], None] | None = None,
+    ) -> None:
+        """New frames: ``exact_into(out)`` writes them in float64, in the plan's order.
+
+        ``rescaled_into(out, log_scale)``, if given, writes the single-precision rows and
+        their log scales directly, as :func:`~introspect.hmm._kernels.rescaled_rows_into`
+        would from ``exact_into``'s.
+        """
+        self._exact_into = exact_into
         if self._log_scale is None:
-            return 0.0
-        _kernels.rescaled_rows_into(self.exact, self.used, self._log_scale)
-        return float(np.sum(self._log_scale))
+            exact_into(self._exact_buffer())  # `used` itself
+            return
+        if rescaled_into is not None:
+            rescaled_into(self.used, self._log_scale)
+            self._exact_current = False
+        else:
+            exact = self._exact_buffer()
+            exact_into(exact)
+            _kernels.rescaled_rows_into(exact, self.used, self._log_scale)
+            self._exact_current = True
+        self._shift = float(np.sum(self._log_scale))
+
+    def _exact_buffer(self) -> FloatArray:
+        if self._exact is None:
+            self._exact = np.empty(self._shape)
+        return self._exact
+
+    def exact(self) -> FloatArray:
+        """The last frames in float64 (made again if :meth:`make` went straight to float32)."""
+        exact = self._exact_buffer()
+        if not self._exact_current and self._exact_into is not None:
+            self._exact_into(exact)
+            self._exact_current = True
+        return exact
 
     def counts(
         self,
@@ -132,14 +170,15 @@ class _Frames:
         impossible in float32, the E-step is redone in float64, so float32 never reports
         an impossible history that is possible.
         """
-        shift = self.ready()
         counts = _expected_counts(
             params, self.used, targets, plan, pool, work, sparse=sparse, n_codes=n_codes
         )
-        if self._log_scale is not None and not np.all(np.isfinite(counts.log_probs)):
-            counts = _expected_counts(params, self.exact, targets, plan, pool, n_codes=n_codes)
-            shift = 0.0
-        return counts, shift
+        if self._log_scale is None:
+            return counts, 0.0
+        if not np.all(np.isfinite(counts.log_probs)):
+            counts = _expected_counts(params, self.exact(), targets, plan, pool, n_codes=n_codes)
+            return counts, 0.0
+        return counts, self._shift
 
 
 def default_threads() -> int:
@@ -379,7 +418,9 @@ def expected_occupancy(
     plan = plan_estep(offsets)
     frameprob = frame_probabilities_in_order(params, symbols, weights, plan.rows)
     counts = _expected_counts(params, frameprob, code_array[plan.rows], plan, None, n_codes=n_codes)
-    _check_possible(params, symbols, offsets, frameprob, plan, counts.log_probs, "interpretation")
+    _check_possible(
+        params, symbols, offsets, lambda: frameprob, plan, counts.log_probs, "interpretation"
+    )
     return counts.obs_counts
 
 
@@ -387,19 +428,21 @@ def _check_possible(
     params: HMMParams,
     symbols: IntArray,
     offsets: IntArray,
-    frameprob: FloatArray,
+    frameprob: Callable[[], FloatArray],
     plan: EStepPlan,
     log_probs: FloatArray,
     what: str,
 ) -> None:
     """Raise the ModelError naming the first impossible history, if there is one.
 
-    ``frameprob`` is in the plan's row order; the error needs it in the given order.
+    ``frameprob()`` gives the frames in the plan's row order (asked for only then); the
+    error needs them in the given order.
     """
     if np.all(np.isfinite(log_probs)):
         return
-    given_order = np.empty_like(frameprob)
-    given_order[plan.rows] = frameprob
+    in_plan_order = frameprob()
+    given_order = np.empty_like(in_plan_order)
+    given_order[plan.rows] = in_plan_order
     raise impossible_history_error(
         params, Histories(symbols, offsets, given_order), log_probs, what
     )
@@ -546,12 +589,11 @@ def baum_welch(
     if weights is not None:
         weight_rows = check_weight_rows(weights, given_symbols.shape[0], params.n_states)
     frames = _Frames(plan.rows.shape[0], params.n_states, precision)
-    frames_into(params, given_symbols, weight_rows, plan.rows, frames.exact)
     work = estep_workspace(frames.used)
 
     def estep(current: HMMParams, iteration: int) -> tuple[float, FloatArray, FloatArray]:
-        if iteration > 1:  # the frame likelihoods again, in place, in the plan's order
-            frames_into(current, given_symbols, weight_rows, plan.rows, frames.exact)
+        # the frame likelihoods of the current parameters, in place, in the plan's order
+        frames.make(lambda out: frames_into(current, given_symbols, weight_rows, plan.rows, out))
         counts, shift = frames.counts(
             current, symbols, plan, pool, work, sparse=density[0] < SPARSE_BELOW
         )
@@ -834,7 +876,7 @@ def baum_welch_channels(
     last = {"obs": np.zeros((n_states, n_targets))}
 
     if channel_prob is None:
-        frames_into(params, given_symbols, weight_rows, plan.rows, frames.exact)
+        frames.make(lambda out: frames_into(params, given_symbols, weight_rows, plan.rows, out))
         first, _ = frames.counts(params, targets, plan, None, work, False, n_codes=n_targets)
         _check_possible(
             params, given_symbols, offsets, frames.exact, plan, first.log_probs, "channel start"
@@ -860,10 +902,11 @@ def baum_welch_channels(
         item_table, level_table = _channel_tables(
             current.emissionprob, state["phi"], weight, item_weight
         )
-        _kernels.product_frames_into(
-            item_table, given_symbols, level_table, code_array, table, index, plan.rows,
-            frames.exact,
-        )  # fmt: skip
+        tables = (item_table, given_symbols, level_table, code_array, table, index, plan.rows)
+        frames.make(
+            lambda out: _kernels.product_frames_into(*tables, out),
+            lambda out, log_scale: _kernels.product_frames_rescaled_into(*tables, out, log_scale),
+        )
         counts, shift = frames.counts(
             current, targets, plan, pool, work, density[0] < SPARSE_BELOW, n_codes=n_targets
         )
