@@ -895,6 +895,7 @@ def _lockstep_backward(
     n_steps = active.shape[0]
     beta = np.empty((active[0], n_states), dtype=alpha.dtype)
     ag = np.empty((active[0], n_states), dtype=alpha.dtype)
+    gam = np.empty(n_states, dtype=obs_t_acc.dtype)  # γ_t in the accumulators' precision
     for t in range(n_steps - 1, -1, -1):
         lo = starts[t]
         m = active[t + 1] if t + 1 < n_steps else 0
@@ -909,28 +910,31 @@ def _lockstep_backward(
         for i in range(active[t]):  # a history's last step has β̂ = c and γ = α̂
             r = lo + i
             c = scaling[r]
-            out = obs_t_acc[targets[r, 0]] if accumulate else gamma[r]
+            if not accumulate:
+                out = gamma[r]
+                if i < m:
+                    for s in range(n_states):
+                        out[s] = alpha[r, s] * ag[i, s]
+                        beta[i, s] = ag[i, s] * c
+                else:
+                    for s in range(n_states):
+                        out[s] = alpha[r, s]
+                        beta[i, s] = c
+                continue
             if i < m:
                 for s in range(n_states):
-                    v = alpha[r, s] * ag[i, s]
-                    out[s] = out[s] + v if accumulate else v
+                    gam[s] = alpha[r, s] * ag[i, s]
                     beta[i, s] = ag[i, s] * c
             else:
                 for s in range(n_states):
-                    out[s] = out[s] + alpha[r, s] if accumulate else alpha[r, s]
+                    gam[s] = alpha[r, s]
                     beta[i, s] = c
-                    if accumulate:
-                        g_lattice[r, s] = 0.0
-            if accumulate:
-                for k in range(1, targets.shape[1]):  # the same γ_t, to the other targets
-                    if targets[r, k] >= 0:
-                        more = obs_t_acc[targets[r, k]]
-                        if i < m:
-                            for s in range(n_states):
-                                more[s] += alpha[r, s] * ag[i, s]
-                        else:
-                            for s in range(n_states):
-                                more[s] += alpha[r, s]
+                    g_lattice[r, s] = 0.0
+            for k in range(targets.shape[1]):  # γ_t, made once, to each target's row
+                if targets[r, k] >= 0:
+                    acc = obs_t_acc[targets[r, k]]
+                    for s in range(n_states):
+                        acc[s] += gam[s]
 
 
 @_jit
