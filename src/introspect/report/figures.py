@@ -35,7 +35,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import FancyBboxPatch, Patch
 
-from ..codebook import END, START
+from ..codebook import END, START, StateSpace
 from ..labels import NOMARK
 from ..model import BehaviourModel, Explanation
 from ..som import EvidenceMap
@@ -43,6 +43,7 @@ from ..trajectories import Trajectory
 from .analysis import (
     NOT_EXPLAINED,
     SUCCESS,
+    Edge,
     RunsSummary,
     sample_labels,
     state_groups,
@@ -273,144 +274,174 @@ def state_graph_figure(
     takes at least ``threshold`` of i's exits (:func:`~.analysis.transition_edges`),
     labelled with δ(i, j) and drawn wider the larger its exit share.
     """
-    import networkx as nx
-
     space = model.state_space_
     transmat = np.asarray(model.params_.transmat)
     groups = state_groups(space)
-    labels = space.label_set.all
-    graph = nx.DiGraph()
-    group_of: dict[int, str] = {}
-    for layer, (name, states) in enumerate(groups):
-        for s in states:
-            graph.add_node(s, layer=layer)
-            group_of[s] = name
     edges = transition_edges(transmat, threshold)
-    for edge in edges:
-        graph.add_edge(edge.source, edge.target)
-    pos = nx.multipartite_layout(graph, subset_key="layer", align="vertical")
-    xs = np.array([p[0] for p in pos.values()])
-    ys = np.array([p[1] for p in pos.values()])
-    span_x = float(np.ptp(xs)) or 1.0
-    column = span_x / max(len(groups) - 1, 1)
+    graph = _StateGraph(space, groups, edges, colours)
     widest = max(len(states) for _, states in groups)
-    row = float(np.ptp(ys)) / max(widest - 1, 1) if widest > 1 else column
-
-    def colour_of(s: int) -> str:
-        ab = int(space.ab[s])
-        return _colour(colours, SUPPLEMENTARY if ab < 0 else labels[ab])
-
-    width = max(7.0, 1.1 * len(groups) + 1.0)
-    height = max(3.6, 0.7 * widest + 1.6)
-    fig = _figure(width, height)
+    fig = _figure(max(7.0, 1.1 * len(groups) + 1.0), max(3.6, 0.7 * widest + 1.6))
     ax = fig.add_subplot()
     ax.set_axis_off()
-    pad_x, pad_y = 0.32 * column, 0.42 * row
-    for name, states in groups:
-        gx = [pos[s][0] for s in states]
-        gy = [pos[s][1] for s in states]
-        face = _colour(colours, SUPPLEMENTARY if name in (START, END) else name)
-        ax.add_patch(
-            FancyBboxPatch(
-                (min(gx) - pad_x, min(gy) - pad_y),
-                max(gx) - min(gx) + 2 * pad_x,
-                max(gy) - min(gy) + 2 * pad_y,
-                boxstyle=f"round,pad=0,rounding_size={0.15 * column}",
-                facecolor=face,
-                alpha=0.18,
-                edgecolor=face if name not in (START, END) else "0.6",
-                linewidth=1.0,
-                zorder=0,
-            )
-        )
-        ax.text(
-            float(np.mean(gx)),
-            max(gy) + pad_y + 0.05 * row,
-            name,
-            ha="center",
-            va="bottom",
-            fontsize=_FONT + 2,
-            fontweight="bold",
-            color="0.15",
-        )
-    node_size = 480
-    nodelist = list(graph.nodes)
-    nx.draw_networkx_nodes(
-        graph,
-        pos,
-        nodelist=nodelist,
-        node_color=[colour_of(s) for s in nodelist],
-        edgecolors="0.15",
-        linewidths=0.8,
-        node_size=node_size,
-        ax=ax,
-    )
-    first, last = 0, space.n_states - 1
-    for s in nodelist:
-        name = space.names[s]
-        if s in (first, last):
-            inside = "start" if s == first else "end"
-        else:
-            inside = name.rpartition(".")[2] if "." in name else ""  # substate number
-        ax.text(
-            pos[s][0],
-            pos[s][1],
-            inside,
-            ha="center",
-            va="center",
-            fontsize=_FONT,
-            color=text_colour(colour_of(s)),
-            zorder=5,
-        )
-        if s not in (first, last):
-            ax.text(
-                pos[s][0],
-                pos[s][1] - 0.3 * row,
-                f"↺{transmat[s, s]:.2f}",
-                ha="center",
-                va="top",
-                fontsize=_FONT - 1,
-                color="0.25",
-                zorder=5,
-            )
-    edge_list = [(e.source, e.target) for e in edges]
-    style = "arc3,rad=0.18"
-    if edge_list:
-        nx.draw_networkx_edges(
-            graph,
-            pos,
-            edgelist=edge_list,
-            width=[0.6 + 2.4 * e.share for e in edges],
-            edge_color=[
-                _EDGE_GREY if space.ab[e.source] < 0 else colour_of(e.source) for e in edges
-            ],
-            alpha=0.75,
-            arrows=True,
-            arrowstyle="-|>",
-            arrowsize=10,
-            node_size=node_size,
-            connectionstyle=style,
-            ax=ax,
-        )
-        nx.draw_networkx_edge_labels(
-            graph,
-            pos,
-            edge_labels={(e.source, e.target): f"{e.probability:.2f}" for e in edges},
-            font_size=_FONT - 1,
-            label_pos=0.45,
-            connectionstyle=style,
-            node_size=node_size,
-            bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.8},
-            ax=ax,
-        )
-    ax.set_xlim(xs.min() - 0.6 * column, xs.max() + 0.6 * column)
-    ax.set_ylim(ys.min() - 0.9 * row, ys.max() + 0.9 * row)
+    graph.draw_groups(ax)
+    graph.draw_states(ax, transmat)
+    graph.draw_transitions(ax)
+    xs, ys = graph.xs, graph.ys
+    ax.set_xlim(xs.min() - 0.6 * graph.column, xs.max() + 0.6 * graph.column)
+    ax.set_ylim(ys.min() - 0.9 * graph.row, ys.max() + 0.9 * graph.row)
     ax.set_title(
         f"{space.n_states - 2} states (+ s_start, s_end); edges taking ≥ {threshold:.0%} "
         "of a state's exits, labelled δ(i, j); ↺ = δ(s, s)",
         fontsize=_FONT + 3,
     )
     return fig
+
+
+class _StateGraph:
+    """The state graph's layout, and the steps that draw its groups, states and edges."""
+
+    NODE_SIZE = 480
+    EDGE_STYLE = "arc3,rad=0.18"
+
+    def __init__(
+        self,
+        space: StateSpace,
+        groups: list[tuple[str, list[int]]],
+        edges: list[Edge],
+        colours: Mapping[str, str],
+    ) -> None:
+        import networkx as nx
+
+        self.space, self.groups, self.edges, self.colours = space, groups, edges, colours
+        self.graph = nx.DiGraph()
+        for layer, (_, states) in enumerate(groups):
+            for s in states:
+                self.graph.add_node(s, layer=layer)
+        for edge in edges:
+            self.graph.add_edge(edge.source, edge.target)
+        self.pos = nx.multipartite_layout(self.graph, subset_key="layer", align="vertical")
+        self.xs = np.array([p[0] for p in self.pos.values()])
+        self.ys = np.array([p[1] for p in self.pos.values()])
+        # the spacing of the layers (column) and of the states in a layer (row)
+        self.column = (float(np.ptp(self.xs)) or 1.0) / max(len(groups) - 1, 1)
+        widest = max(len(states) for _, states in groups)
+        self.row = float(np.ptp(self.ys)) / max(widest - 1, 1) if widest > 1 else self.column
+
+    def colour_of(self, s: int) -> str:
+        ab = int(self.space.ab[s])
+        return _colour(self.colours, SUPPLEMENTARY if ab < 0 else self.space.label_set.all[ab])
+
+    def draw_groups(self, ax: Any) -> None:
+        """A rounded box in the label's colour around each label's states, named above."""
+        pad_x, pad_y = 0.32 * self.column, 0.42 * self.row
+        for name, states in self.groups:
+            gx = [self.pos[s][0] for s in states]
+            gy = [self.pos[s][1] for s in states]
+            face = _colour(self.colours, SUPPLEMENTARY if name in (START, END) else name)
+            ax.add_patch(
+                FancyBboxPatch(
+                    (min(gx) - pad_x, min(gy) - pad_y),
+                    max(gx) - min(gx) + 2 * pad_x,
+                    max(gy) - min(gy) + 2 * pad_y,
+                    boxstyle=f"round,pad=0,rounding_size={0.15 * self.column}",
+                    facecolor=face,
+                    alpha=0.18,
+                    edgecolor=face if name not in (START, END) else "0.6",
+                    linewidth=1.0,
+                    zorder=0,
+                )
+            )
+            ax.text(
+                float(np.mean(gx)),
+                max(gy) + pad_y + 0.05 * self.row,
+                name,
+                ha="center",
+                va="bottom",
+                fontsize=_FONT + 2,
+                fontweight="bold",
+                color="0.15",
+            )
+
+    def draw_states(self, ax: Any, transmat: FloatArray) -> None:
+        """The nodes, each with its substate number inside and δ(s, s) below."""
+        import networkx as nx
+
+        nodelist = list(self.graph.nodes)
+        nx.draw_networkx_nodes(
+            self.graph,
+            self.pos,
+            nodelist=nodelist,
+            node_color=[self.colour_of(s) for s in nodelist],
+            edgecolors="0.15",
+            linewidths=0.8,
+            node_size=self.NODE_SIZE,
+            ax=ax,
+        )
+        first, last = 0, self.space.n_states - 1
+        for s in nodelist:
+            x, y = self.pos[s]
+            name = self.space.names[s]
+            if s in (first, last):
+                inside = "start" if s == first else "end"
+            else:
+                inside = name.rpartition(".")[2] if "." in name else ""  # substate number
+            ax.text(
+                x,
+                y,
+                inside,
+                ha="center",
+                va="center",
+                fontsize=_FONT,
+                color=text_colour(self.colour_of(s)),
+                zorder=5,
+            )
+            if s not in (first, last):
+                ax.text(
+                    x,
+                    y - 0.3 * self.row,
+                    f"↺{transmat[s, s]:.2f}",
+                    ha="center",
+                    va="top",
+                    fontsize=_FONT - 1,
+                    color="0.25",
+                    zorder=5,
+                )
+
+    def draw_transitions(self, ax: Any) -> None:
+        """The edges, wider the larger their exit share, each labelled with δ(i, j)."""
+        import networkx as nx
+
+        edges = self.edges
+        if not edges:
+            return
+        nx.draw_networkx_edges(
+            self.graph,
+            self.pos,
+            edgelist=[(e.source, e.target) for e in edges],
+            width=[0.6 + 2.4 * e.share for e in edges],
+            edge_color=[
+                _EDGE_GREY if self.space.ab[e.source] < 0 else self.colour_of(e.source)
+                for e in edges
+            ],
+            alpha=0.75,
+            arrows=True,
+            arrowstyle="-|>",
+            arrowsize=10,
+            node_size=self.NODE_SIZE,
+            connectionstyle=self.EDGE_STYLE,
+            ax=ax,
+        )
+        nx.draw_networkx_edge_labels(
+            self.graph,
+            self.pos,
+            edge_labels={(e.source, e.target): f"{e.probability:.2f}" for e in edges},
+            font_size=_FONT - 1,
+            label_pos=0.45,
+            connectionstyle=self.EDGE_STYLE,
+            node_size=self.NODE_SIZE,
+            bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.8},
+            ax=ax,
+        )
 
 
 def code_book_figure(model: BehaviourModel, colours: Mapping[str, str]) -> Figure:
