@@ -952,32 +952,87 @@ def _align(
     label_set: LabelSet,
 ) -> pd.DataFrame:
     """One bag's long-format table on the fixed clock (one or more trajectories)."""
-    odom, scans = streams[options.odom], streams[options.scan]
     origin_ns = min(int(s.t_ns[0]) for s in streams.values())
     seconds = {topic: _seconds(s.t_ns, origin_ns) for topic, s in streams.items()}
+    start, end = _common_span(bag, streams, options, seconds)
+    grid = regular_grid(start, end, float(options.rate_hz))
+    keep, scan_index, notes = _kept_samples(streams, options, seconds, grid, start, end)
+    pieces = runs_of(keep)
+    if not pieces:
+        raise InputError(
+            f"{bag}: no grid sample between {start:.3f} s and {end:.3f} s has both "
+            "odometry and a scan within the tolerances; raise gap_tolerance or "
+            "scan_tolerance"
+        )
+    kept = np.flatnonzero(keep)
+    g = grid[kept]
+    piece_of = np.repeat(np.arange(len(pieces)), [b - a for a, b in pieces])
+    odom = streams[options.odom]
+    columns = _motion_columns(odom, seconds[options.odom], g, piece_of)
+    columns.update(_goal_columns(options.goal, columns["x"], columns["y"], columns["theta"]))
+    columns.update(_laser(streams[options.scan], scan_index[kept]))
+    if options.cmd is not None:
+        cmd = streams[options.cmd]
+        last = np.searchsorted(seconds[options.cmd], g + 1e-9, side="right") - 1
+        held = np.where((last >= 0)[:, None], cmd.values["twist"][np.maximum(last, 0)], 0.0)
+        for j, name in enumerate(CMD_VARIABLES):
+            columns[name] = held[:, j]
+    marks = _grid_marks(
+        bag, bag_id, streams, seconds, options, labels, label_set, origin_ns, grid, keep, notes
+    )
+    ids = [bag_id] if len(pieces) == 1 else [f"{bag_id}#{k + 1}" for k in range(len(pieces))]
+    frame = pd.DataFrame({"trajectory": np.asarray(ids)[piece_of], "t": g})
+    for name, values in columns.items():
+        frame[name] = values
+    frame["label"] = marks[kept]
+    if notes:
+        warnings.warn(f"{bag}: " + "; ".join(notes), DataWarning, stacklevel=4)
+    return frame
+
+
+def _common_span(
+    bag: Path, streams: dict[str, _Stream], options: BagTopics, seconds: dict[str, FloatArray]
+) -> tuple[float, float]:
+    """The time span, in seconds since the bag's start, that odometry and laser both cover."""
     t_odom, t_scan = seconds[options.odom], seconds[options.scan]
     start = max(float(t_odom[0]), float(t_scan[0]))
     end = min(float(t_odom[-1]), float(t_scan[-1]))
     if start > end:
         spans = ", ".join(
             f"{topic!r} {float(t[0]):.3f}–{float(t[-1]):.3f} s"
-            for topic, t in ((odom.topic, t_odom), (scans.topic, t_scan))
+            for topic, t in (
+                (streams[options.odom].topic, t_odom),
+                (streams[options.scan].topic, t_scan),
+            )
         )
         raise InputError(
             f"{bag}: the odometry and laser topics never overlap in time ({spans}, seconds "
             "since the bag start); nothing can be aligned. If one topic is stamped on "
             "another clock (e.g. simulated time), try time_source='log' (--time-source log)"
         )
-    rate = float(options.rate_hz)
-    tolerance = float(options.gap_tolerance)
-    grid = regular_grid(start, end, rate)
+    return start, end
 
-    # Which grid samples are kept: covered by odometry and laser, with a scan near enough.
+
+def _kept_samples(
+    streams: dict[str, _Stream],
+    options: BagTopics,
+    seconds: dict[str, FloatArray],
+    grid: FloatArray,
+    start: float,
+    end: float,
+) -> tuple[BoolArray, IntArray, list[str]]:
+    """Which grid samples are kept, each one's scan, and notes on what was left out.
+
+    A sample is kept when odometry and laser both cover it (no gap longer than
+    ``gap_tolerance``) and a scan lies within ``scan_tolerance`` of it.
+    """
+    odom, scans = streams[options.odom], streams[options.scan]
+    t_odom, t_scan = seconds[options.odom], seconds[options.scan]
+    tolerance = float(options.gap_tolerance)
     cov_odom = covered(t_odom, grid, tolerance)
     cov_scan = covered(t_scan, grid, tolerance)
     scan_index, scan_distance = nearest(t_scan, grid)
     attached = scan_distance <= options.scan_window + 1e-9
-    keep = cov_odom & cov_scan & attached
     gaps = _gap_notes(odom, t_odom, start, end, grid, tolerance)
     gaps += _gap_notes(scans, t_scan, start, end, grid, tolerance)
     notes: list[str] = []
@@ -993,17 +1048,18 @@ def _align(
             f"{_plural(int(unattached.sum()), 'grid sample')} with no scan within "
             f"scan_tolerance = {options.scan_window:g} s dropped (first at t = {first:.3f} s)"
         )
-    pieces = runs_of(keep)
-    if not pieces:
-        raise InputError(
-            f"{bag}: no grid sample between {start:.3f} s and {end:.3f} s has both "
-            "odometry and a scan within the tolerances; raise gap_tolerance or "
-            "scan_tolerance"
-        )
-    kept = np.flatnonzero(keep)
-    g = grid[kept]
+    return cov_odom & cov_scan & attached, scan_index, notes
 
-    # Pose on the grid: linear interpolation, heading unwrapped first.
+
+def _motion_columns(
+    odom: _Stream, t_odom: FloatArray, g: FloatArray, piece_of: IntArray
+) -> dict[str, Any]:
+    """Pose, velocities and distance travelled on the kept grid times ``g``, start frame.
+
+    The pose is interpolated linearly (the heading unwrapped first) and turned into the
+    frame of the first kept sample; the velocities come from the odometry's twist, or
+    are differentiated from the poses. ``dist`` is 0 at the start of each piece.
+    """
     yaw = np.unwrap(odom.values["yaw"])
     x_w = np.interp(g, t_odom, odom.values["x"])
     y_w = np.interp(g, t_odom, odom.values["y"])
@@ -1012,9 +1068,7 @@ def _align(
     c, s = math.cos(yaw0), math.sin(yaw0)
     x = c * (x_w - x0) + s * (y_w - y0)
     y = -s * (x_w - x0) + c * (y_w - y0)
-    theta = wrap_angle(yaw_g - yaw0)
 
-    # Velocities in the start frame, and the yaw rate.
     if "twist" in odom.values:
         body = odom.values["twist"]
         heading = yaw - yaw0
@@ -1028,63 +1082,66 @@ def _align(
         omega_m = np.gradient(yaw, t_odom)
     else:
         vx_m = vy_m = omega_m = np.zeros(1)
-    vx = np.interp(g, t_odom, vx_m)
-    vy = np.interp(g, t_odom, vy_m)
-    omega = np.interp(g, t_odom, omega_m)
 
-    # Distance since the previous sample, from the full-rate path; 0 at a piece's start.
+    # distance since the previous sample, from the full-rate path
     path = np.interp(g, t_odom, cumulative_path(odom.values["x"], odom.values["y"]))
     dist = np.concatenate(([0.0], np.diff(path)))
-    piece_of = np.repeat(np.arange(len(pieces)), [b - a for a, b in pieces])
     dist[np.flatnonzero(np.diff(piece_of) != 0) + 1] = 0.0
-
-    goal = options.goal if options.goal is not None else (float(x[-1]), float(y[-1]))
-    dx, dy = goal[0] - x, goal[1] - y
-    goal_dist = np.hypot(dx, dy)
-    goal_bearing = wrap_angle(np.arctan2(dy, dx) - theta)
-
-    columns: dict[str, Any] = {
+    return {
         "x": x,
         "y": y,
-        "theta": theta,
-        "vx": vx,
-        "vy": vy,
-        "omega": omega,
+        "theta": wrap_angle(yaw_g - yaw0),
+        "vx": np.interp(g, t_odom, vx_m),
+        "vy": np.interp(g, t_odom, vy_m),
+        "omega": np.interp(g, t_odom, omega_m),
         "dist": dist,
-        "goal_dist": goal_dist,
-        "goal_bearing": goal_bearing,
     }
-    columns.update(_laser(scans, scan_index[kept]))
-    if options.cmd is not None:
-        cmd = streams[options.cmd]
-        last = np.searchsorted(seconds[options.cmd], g + 1e-9, side="right") - 1
-        held = np.where((last >= 0)[:, None], cmd.values["twist"][np.maximum(last, 0)], 0.0)
-        for j, name in enumerate(CMD_VARIABLES):
-            columns[name] = held[:, j]
 
+
+def _goal_columns(
+    goal: tuple[float, float] | None, x: FloatArray, y: FloatArray, theta: FloatArray
+) -> dict[str, Any]:
+    """Distance and bearing to the goal (default: the last kept position)."""
+    gx, gy = goal if goal is not None else (float(x[-1]), float(y[-1]))
+    dx, dy = gx - x, gy - y
+    return {"goal_dist": np.hypot(dx, dy), "goal_bearing": wrap_angle(np.arctan2(dy, dx) - theta)}
+
+
+def _grid_marks(
+    bag: Path,
+    bag_id: str,
+    streams: dict[str, _Stream],
+    seconds: dict[str, FloatArray],
+    options: BagTopics,
+    labels: _LabelFile | None,
+    label_set: LabelSet,
+    origin_ns: int,
+    grid: FloatArray,
+    keep: BoolArray,
+    notes: list[str],
+) -> StrArray:
+    """The observer's label of every grid sample, from the label file or the label topic.
+
+    Appends to ``notes`` the label marks that no kept sample carries.
+    """
     marks: StrArray = np.full(grid.shape[0], NOMARK, dtype=object).astype(np.str_)
     if labels is not None:
-        marks = _interval_labels(labels, bag_id, origin_ns, grid, notes)
-    elif options.label_topic is not None:
-        marks, lost = _topic_labels(
-            streams[options.label_topic], seconds[options.label_topic], label_set, grid, rate, bag
+        return _interval_labels(labels, bag_id, origin_ns, grid, notes)
+    if options.label_topic is None:
+        return marks
+    topic = options.label_topic
+    marks, lost = _topic_labels(
+        streams[topic], seconds[topic], label_set, grid, float(options.rate_hz), bag
+    )
+    in_gap = [f"t = {float(grid[k]):.3f} s" for k in np.flatnonzero((marks != NOMARK) & ~keep)]
+    lost_text = [f"t = {tm:.3f} s" for tm in lost] + in_gap
+    if lost_text:
+        notes.append(
+            f"{_plural(len(lost_text), 'label mark')} of {topic!r} fall "
+            f"outside the aligned samples (before or after the time span, or in a gap) "
+            f"and are lost: {_listing(lost_text)}"
         )
-        in_gap = [f"t = {float(grid[k]):.3f} s" for k in np.flatnonzero((marks != NOMARK) & ~keep)]
-        lost_text = [f"t = {tm:.3f} s" for tm in lost] + in_gap
-        if lost_text:
-            notes.append(
-                f"{_plural(len(lost_text), 'label mark')} of {options.label_topic!r} fall "
-                f"outside the aligned samples (before or after the time span, or in a gap) "
-                f"and are lost: {_listing(lost_text)}"
-            )
-    ids = [bag_id] if len(pieces) == 1 else [f"{bag_id}#{k + 1}" for k in range(len(pieces))]
-    frame = pd.DataFrame({"trajectory": np.asarray(ids)[piece_of], "t": g})
-    for name, values in columns.items():
-        frame[name] = values
-    frame["label"] = marks[kept]
-    if notes:
-        warnings.warn(f"{bag}: " + "; ".join(notes), DataWarning, stacklevel=4)
-    return frame
+    return marks
 
 
 def _read_one(
