@@ -446,9 +446,28 @@ def _parser() -> argparse.ArgumentParser:
     noise.add_argument("-v", "--verbose", action="store_true", help="print more detail")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser(
+    _add_simulate_parser(sub, [common])
+    _add_learn_parser(sub, [common])
+    _add_explain_parser(sub, [common])
+    _add_evaluate_parser(sub, [common])
+    _add_import_parser(sub, [common])
+
+    from ._cli_monitor import add_hazard_parser
+    from ._cli_monitor import add_parser as add_monitor_parser
+    from ._cli_report import add_parser as add_report_parser
+
+    add_report_parser(sub, [common])
+    add_monitor_parser(sub, [common])
+    add_hazard_parser(sub, [common])
+    _add_demo_parser(sub, [common])
+    return parser
+
+
+def _add_simulate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
+    """Add ``simulate`` (navigation runs with ground truth) to the sub-commands."""
+    p = subparsers.add_parser(
         "simulate",
-        parents=[common],
+        parents=parents,
         help="simulate navigation runs with ground truth",
         description="Simulate runs of the built-in navigation task and write them as logs.",
         epilog="example: introspect simulate --runs 58 --seed 1 --out nav.parquet",
@@ -479,9 +498,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output .parquet or .csv")
     p.set_defaults(run=_cmd_simulate)
 
-    p = sub.add_parser(
+
+def _add_learn_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
+    """Add ``learn`` (a behaviour model from logs) to the sub-commands."""
+    p = subparsers.add_parser(
         "learn",
-        parents=[common],
+        parents=parents,
         help="learn a behaviour model from logs",
         description="Learn a behaviour HMM from logs (CSV, Parquet or a folder of them).",
         epilog="example: introspect learn nav.parquet --out model --seed 1",
@@ -492,9 +514,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="random seed")
     p.set_defaults(run=_cmd_learn)
 
-    p = sub.add_parser(
+
+def _add_explain_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
+    """Add ``explain`` (each window's state, label and probabilities) to the sub-commands."""
+    p = subparsers.add_parser(
         "explain",
-        parents=[common],
+        parents=parents,
         help="explain runs with a learned model (Viterbi)",
         description="Explain each window of each run: its state, label and probabilities.",
         epilog="example: introspect explain model nav.parquet --out explained.parquet",
@@ -505,9 +530,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, default=None, help="TOML configuration (bag topics)")
     p.set_defaults(run=_cmd_explain)
 
-    p = sub.add_parser(
+
+def _add_evaluate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
+    """Add ``evaluate`` (held-out scores, baselines, the grid-size sweep) to the sub-commands."""
+    p = subparsers.add_parser(
         "evaluate",
-        parents=[common],
+        parents=parents,
         help="held-out evaluation by trajectory folds, with baselines and a grid-size sweep",
         description=(
             "Cross-validate by trajectory: every score is on runs the model did not see. "
@@ -538,9 +566,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, default=None, help="TOML configuration file")
     p.set_defaults(run=_cmd_evaluate)
 
-    p = sub.add_parser(
+
+def _add_import_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
+    """Add ``import`` (bags onto the fixed clock) to the sub-commands."""
+    p = subparsers.add_parser(
         "import",
-        parents=[common],
+        parents=parents,
         help="turn ROS 1/ROS 2/MCAP bags into a log table",
         description="Read bags (no ROS installation needed) onto the fixed clock.",
         epilog="example: introspect import run.bag --odom /odom --scan /scan --out run.parquet",
@@ -559,17 +590,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output .parquet or .csv")
     p.set_defaults(run=_cmd_import)
 
-    from ._cli_monitor import add_hazard_parser
-    from ._cli_monitor import add_parser as add_monitor_parser
-    from ._cli_report import add_parser as add_report_parser
 
-    add_report_parser(sub, [common])
-    add_monitor_parser(sub, [common])
-    add_hazard_parser(sub, [common])
-
-    p = sub.add_parser(
+def _add_demo_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
+    """Add ``demo`` (the built-in example end to end) to the sub-commands."""
+    p = subparsers.add_parser(
         "demo",
-        parents=[common],
+        parents=parents,
         help="simulate the default data set and learn a model from it",
         description=(
             "The built-in example end to end: simulate, learn, explain, evaluate on held-out "
@@ -583,7 +609,6 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--folds", type=int, default=3, help="folds of the quick evaluation")
     p.set_defaults(run=_cmd_demo)
-    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
