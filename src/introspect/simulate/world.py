@@ -341,101 +341,22 @@ def generate_world(
         (float(goal[0]), float(goal[1]), 0.9 + robot_radius),
     ]
 
+    # the parts draw from rng in this order, which every simulated run depends on
     clutter = float(rng.uniform(*cfg.clutter))
-
-    # --- a U-shaped trap across the direct route, open towards the robot
     trap = bool(rng.random() < cfg.trap_probability) and hazard != "barrier"
     if trap:
-        along = float(rng.uniform(3.5, length - 3.0))
-        inner_w = float(rng.uniform(*cfg.trap_width))
-        depth = float(rng.uniform(*cfg.trap_depth))
-        offset = float(rng.normal(0.0, 0.15))
-        thick = 0.2
-        centre = start + along * route_dir + offset * route_normal  # middle of the mouth
-        ang = math.atan2(route_dir[1], route_dir[0])
-        back_c = centre + (depth + thick / 2) * route_dir
-        parts = [
-            _box(back_c, thick, inner_w + 2 * thick, ang),
-            _box(
-                centre + depth / 2 * route_dir + (inner_w + thick) / 2 * route_normal,
-                depth + thick,
-                thick,
-                ang,
-            ),
-            _box(
-                centre + depth / 2 * route_dir - (inner_w + thick) / 2 * route_normal,
-                depth + thick,
-                thick,
-                ang,
-            ),
-        ]
-        boxes.extend(parts)
-        mid = centre + depth / 2 * route_dir
-        keep_out.append((float(mid[0]), float(mid[1]), max(inner_w, depth) / 2 + 1.0))
-
-    # --- a stuck hazard: a row of boxes from wall to wall, gaps narrower than the robot
+        _add_trap(rng, cfg, length, start, route_dir, route_normal, boxes, keep_out)
     if hazard == "barrier":
-        bx = float(rng.uniform(0.45, 0.65)) * length
-        y = -w
-        while y < w:
-            gap = float(rng.uniform(*cfg.barrier_gap))
-            side = float(rng.uniform(0.5, 1.1))
-            y0, y1 = y + gap, min(y + gap + side, w)
-            if y1 - y0 > 0.1:
-                boxes.append(_box(np.array([bx, (y0 + y1) / 2]), 0.4, y1 - y0, 0.0))
-            y = y1
-        keep_out.append((bx, 0.0, 0.8))
-
-    # --- people lanes across the area, kept clear of furniture
-    n_people = int(rng.integers(cfg.people[0], cfg.people[1] + 1))
-    lanes = []
-    for _ in range(n_people):
-        for _attempt in range(20):
-            lx = float(rng.uniform(1.5, length - 1.0))
-            tilt = float(rng.uniform(-1.5, 1.5))
-            lane = np.array([lx - tilt, -w - 0.6, lx + tilt, w + 0.6])
-            if trap:
-                pts = np.array([[k[0], k[1]] for k in keep_out[2:3]])
-                if _segment_distance(pts, lane)[0] < keep_out[2][2] - 0.3:
-                    continue
-            if hazard == "barrier" and abs(lx - keep_out[-1][0]) < 1.2 + abs(tilt):
-                continue
-            lanes.append(lane)
-            break
-    lanes_arr = np.array(lanes, dtype=np.float64).reshape(-1, 4)
-    people_speed = rng.uniform(*cfg.people_speed, size=lanes_arr.shape[0])
-    people_phase = rng.uniform(0.0, 2.0, size=lanes_arr.shape[0])
-
-    # --- free-standing obstacles, denser with clutter, concentrated near the route
+        _add_barrier(rng, cfg, length, w, boxes, keep_out)
+    lanes_arr = _people_lanes(rng, cfg, length, w, trap, hazard == "barrier", keep_out)
+    n_lanes = int(lanes_arr.shape[0])
+    people_speed = rng.uniform(*cfg.people_speed, size=n_lanes)
+    people_phase = rng.uniform(0.0, 2.0, size=n_lanes)
     n_obs = round(cfg.n_obstacles[0] + clutter * (cfg.n_obstacles[1] - cfg.n_obstacles[0]))
-    placed = 0
-    tries = 0
-    while placed < n_obs and tries < 50 * (n_obs + 1):
-        tries += 1
-        s_along = float(rng.uniform(1.0, length - 0.6))
-        s_lat = float(rng.normal(0.0, cfg.route_spread))
-        p = start + s_along * route_dir + s_lat * route_normal
-        if not (x_lo + 0.5 < p[0] < x_hi - 0.5 and -w + 0.4 < p[1] < w - 0.4):
-            continue
-        is_box = bool(rng.random() < cfg.box_share)
-        if is_box:
-            bw, bh = rng.uniform(*cfg.box_size, size=2)
-            size = 0.5 * math.hypot(bw, bh)
-        else:
-            size = float(rng.uniform(*cfg.disc_radius))
-        if any(math.hypot(p[0] - kx, p[1] - ky) < kr + size for kx, ky, kr in keep_out):
-            continue
-        if (
-            lanes_arr.shape[0]
-            and min(float(_segment_distance(p[None, :], lane)[0]) for lane in lanes_arr)
-            < size + 0.6
-        ):
-            continue
-        if is_box:
-            boxes.append(_box(p, float(bw), float(bh), float(rng.uniform(0, math.pi))))
-        else:
-            discs.append((float(p[0]), float(p[1]), size))
-        placed += 1
+    _add_obstacles(
+        rng, cfg, n_obs, length, start, route_dir, route_normal, (x_lo, x_hi, w), lanes_arr,
+        keep_out, boxes, discs,
+    )  # fmt: skip
 
     for corners in boxes:
         segments.extend(_box_segments(corners))
@@ -455,6 +376,134 @@ def generate_world(
         walker_delay=float(rng.uniform(*cfg.walker_delay)) if hazard == "walker" else math.inf,
         bounds=(x_lo, -w, x_hi, w),
     )
+
+
+def _add_trap(
+    rng: np.random.Generator,
+    cfg: WorldConfig,
+    length: float,
+    start: FloatArray,
+    route_dir: FloatArray,
+    route_normal: FloatArray,
+    boxes: list[FloatArray],
+    keep_out: list[tuple[float, float, float]],
+) -> None:
+    """A U-shaped trap across the direct route, open towards the robot (three boxes)."""
+    along = float(rng.uniform(3.5, length - 3.0))
+    inner_w = float(rng.uniform(*cfg.trap_width))
+    depth = float(rng.uniform(*cfg.trap_depth))
+    offset = float(rng.normal(0.0, 0.15))
+    thick = 0.2
+    centre = start + along * route_dir + offset * route_normal  # middle of the mouth
+    ang = math.atan2(route_dir[1], route_dir[0])
+    back_c = centre + (depth + thick / 2) * route_dir
+    side = (inner_w + thick) / 2 * route_normal
+    boxes.extend(
+        [
+            _box(back_c, thick, inner_w + 2 * thick, ang),
+            _box(centre + depth / 2 * route_dir + side, depth + thick, thick, ang),
+            _box(centre + depth / 2 * route_dir - side, depth + thick, thick, ang),
+        ]
+    )
+    mid = centre + depth / 2 * route_dir
+    keep_out.append((float(mid[0]), float(mid[1]), max(inner_w, depth) / 2 + 1.0))
+
+
+def _add_barrier(
+    rng: np.random.Generator,
+    cfg: WorldConfig,
+    length: float,
+    w: float,
+    boxes: list[FloatArray],
+    keep_out: list[tuple[float, float, float]],
+) -> None:
+    """The stuck hazard: a row of boxes from wall to wall, gaps narrower than the robot."""
+    bx = float(rng.uniform(0.45, 0.65)) * length
+    y = -w
+    while y < w:
+        gap = float(rng.uniform(*cfg.barrier_gap))
+        side = float(rng.uniform(0.5, 1.1))
+        y0, y1 = y + gap, min(y + gap + side, w)
+        if y1 - y0 > 0.1:
+            boxes.append(_box(np.array([bx, (y0 + y1) / 2]), 0.4, y1 - y0, 0.0))
+        y = y1
+    keep_out.append((bx, 0.0, 0.8))
+
+
+def _people_lanes(
+    rng: np.random.Generator,
+    cfg: WorldConfig,
+    length: float,
+    w: float,
+    trap: bool,
+    barrier: bool,
+    keep_out: list[tuple[float, float, float]],
+) -> FloatArray:
+    """People's lanes across the area, (n, 4) segments, kept clear of the trap and barrier."""
+    n_people = int(rng.integers(cfg.people[0], cfg.people[1] + 1))
+    lanes = []
+    for _ in range(n_people):
+        for _attempt in range(20):
+            lx = float(rng.uniform(1.5, length - 1.0))
+            tilt = float(rng.uniform(-1.5, 1.5))
+            lane = np.array([lx - tilt, -w - 0.6, lx + tilt, w + 0.6])
+            if trap:
+                pts = np.array([[k[0], k[1]] for k in keep_out[2:3]])
+                if _segment_distance(pts, lane)[0] < keep_out[2][2] - 0.3:
+                    continue
+            if barrier and abs(lx - keep_out[-1][0]) < 1.2 + abs(tilt):
+                continue
+            lanes.append(lane)
+            break
+    return np.array(lanes, dtype=np.float64).reshape(-1, 4)
+
+
+def _add_obstacles(
+    rng: np.random.Generator,
+    cfg: WorldConfig,
+    n_obs: int,
+    length: float,
+    start: FloatArray,
+    route_dir: FloatArray,
+    route_normal: FloatArray,
+    area: tuple[float, float, float],
+    lanes: FloatArray,
+    keep_out: list[tuple[float, float, float]],
+    boxes: list[FloatArray],
+    discs: list[tuple[float, float, float]],
+) -> None:
+    """Free-standing boxes and discs near the route, clear of the kept-free places and lanes.
+
+    ``area`` is ``(x_lo, x_hi, half_width)``; at most ``50 (n_obs + 1)`` draws are tried.
+    """
+    x_lo, x_hi, w = area
+    placed = 0
+    tries = 0
+    while placed < n_obs and tries < 50 * (n_obs + 1):
+        tries += 1
+        s_along = float(rng.uniform(1.0, length - 0.6))
+        s_lat = float(rng.normal(0.0, cfg.route_spread))
+        p = start + s_along * route_dir + s_lat * route_normal
+        if not (x_lo + 0.5 < p[0] < x_hi - 0.5 and -w + 0.4 < p[1] < w - 0.4):
+            continue
+        is_box = bool(rng.random() < cfg.box_share)
+        if is_box:
+            bw, bh = rng.uniform(*cfg.box_size, size=2)
+            size = 0.5 * math.hypot(bw, bh)
+        else:
+            size = float(rng.uniform(*cfg.disc_radius))
+        if any(math.hypot(p[0] - kx, p[1] - ky) < kr + size for kx, ky, kr in keep_out):
+            continue
+        if (
+            lanes.shape[0]
+            and min(float(_segment_distance(p[None, :], lane)[0]) for lane in lanes) < size + 0.6
+        ):
+            continue
+        if is_box:
+            boxes.append(_box(p, float(bw), float(bh), float(rng.uniform(0, math.pi))))
+        else:
+            discs.append((float(p[0]), float(p[1]), size))
+        placed += 1
 
 
 # --------------------------------------------------------------------------- people
