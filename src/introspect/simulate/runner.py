@@ -62,6 +62,7 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
+StrArray = npt.NDArray[np.str_]
 
 RAW_COLUMNS: tuple[str, ...] = NAVIGATION_VARIABLES
 """The 16 raw variables the simulator records, in order."""
@@ -267,6 +268,41 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+def _draw_fault(fault_rng: np.random.Generator, fcfg: FaultConfig) -> tuple[str, float]:
+    """The run's injected fault and its onset in seconds (``"none"`` and ``inf``: no fault)."""
+    if fcfg.rate > 0.0 and fault_rng.random() < fcfg.rate:
+        fault = fcfg.kinds[int(fault_rng.integers(len(fcfg.kinds)))]
+        return fault, float(fault_rng.uniform(*fcfg.onset))
+    return "none", math.inf
+
+
+def _odometry_row(
+    odo_pose: FloatArray, odo_vel: FloatArray, dist: float, goal_odo: FloatArray
+) -> list[float]:
+    """A logged sample's odometry fields: pose, velocities, distance, goal distance, bearing."""
+    rel = goal_odo - odo_pose[:2]
+    return [
+        float(odo_pose[0]),
+        float(odo_pose[1]),
+        _wrap(float(odo_pose[2])),
+        float(odo_vel[0]),
+        float(odo_vel[1]),
+        float(odo_vel[2]),
+        dist,
+        float(np.hypot(*rel)),
+        _wrap(math.atan2(rel[1], rel[0]) - float(odo_pose[2])),
+    ]
+
+
+def _truth(modes: list[str], outcome: str, config: SimConfig) -> StrArray:
+    """The samples' true behaviour: the controller's modes, and a failure's last window."""
+    truth = np.array(modes, dtype="<U18")
+    if outcome in ("collision", "stuck"):
+        n_fail = max(1, round(config.failure_window * config.rate_hz))
+        truth[-n_fail:] = outcome
+    return truth
+
+
 def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> SimRun:
     """Simulate run ``index`` (kernel of :func:`simulate`)."""
     hazard_rng, world_rng, robot_rng, observer_rng = _streams(seed_seq)
@@ -277,10 +313,7 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     world = generate_world(world_rng, config.world, hazard=hazard, robot_radius=rcfg.radius)
     fcfg = config.faults
     fault_rng = _fault_stream(seed_seq)
-    fault, onset = "none", math.inf
-    if fcfg.rate > 0.0 and fault_rng.random() < fcfg.rate:
-        fault = fcfg.kinds[int(fault_rng.integers(len(fcfg.kinds)))]
-        onset = float(fault_rng.uniform(*fcfg.onset))
+    fault, onset = _draw_fault(fault_rng, fcfg)
     person: FloatArray | None = None  # the fault's person (pusher, blocker), world frame
     runaway: FloatArray | None = None  # the velocity a runaway drive heads for
     person_disc = np.zeros((0, 3))
@@ -348,20 +381,7 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
         if step % sps == 0:
             dist = float(np.hypot(*(odo_pose[:2] - last_odo))) if rows else 0.0
             last_odo = odo_pose[:2].copy()
-            rel = goal_odo - odo_pose[:2]
-            rows.append(
-                [
-                    float(odo_pose[0]),
-                    float(odo_pose[1]),
-                    _wrap(float(odo_pose[2])),
-                    float(odo_vel[0]),
-                    float(odo_vel[1]),
-                    float(odo_vel[2]),
-                    dist,
-                    float(np.hypot(*rel)),
-                    _wrap(math.atan2(rel[1], rel[0]) - float(odo_pose[2])),
-                ]
-            )
+            rows.append(_odometry_row(odo_pose, odo_vel, dist, goal_odo))
             commands.append(command)
             modes.append(mode)
             path.append(pose.copy())
@@ -410,10 +430,7 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
         raw = np.column_stack([raw, np.array(commands, dtype=np.float64)])
     if n_ring:
         raw = np.column_stack([raw, np.array(rings, dtype=np.float64)])
-    truth = np.array(modes, dtype="<U18")
-    if outcome in ("collision", "stuck"):
-        n_fail = max(1, round(config.failure_window * config.rate_hz))
-        truth[-n_fail:] = outcome
+    truth = _truth(modes, outcome, config)
     labels = observe(truth, observer_rng, config.observer, config.rate_hz)
     t_axis = np.arange(raw.shape[0]) / config.rate_hz
     trajectory = Trajectory(f"run{index:03d}", t_axis, raw, labels, truth)
