@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from hmm_helpers import brute_force, random_params
-from introspect.errors import ConfigError, ConvergenceWarning, InputError
+from introspect.errors import ConfigError, ConvergenceWarning, InputError, ModelError
 from introspect.hmm import HMMParams, RowWeights, baum_welch
 from introspect.hmm.em import baum_welch_channels, channel_log_frames
 
@@ -185,3 +185,49 @@ def test_bad_settings_and_codes_are_refused() -> None:
         baum_welch_channels(params, X, lengths, codes + 1, 2)
     with pytest.raises(InputError, match="channel_prob"):
         baum_welch_channels(params, X, lengths, codes, 2, channel_prob=phi[:1])
+
+
+def _path_below_float32() -> tuple[HMMParams, np.ndarray, np.ndarray, np.ndarray]:
+    """Histories possible only through δ(0, 1) = 1e-50, which is 0 in float32."""
+    params = HMMParams(
+        np.array([1.0, 0.0]),
+        np.array([[1.0 - 1e-50, 1e-50], [0.5, 0.5]]),
+        np.array([[1.0, 0.0], [0.0, 1.0]]),
+    )
+    X, lengths = np.array([0, 1, 0, 0, 1, 1]), np.array([2, 4])
+    codes = np.array([[0], [1], [-1], [0], [1], [0]])
+    return params, X, lengths, codes
+
+
+def test_single_precision_channels_fall_back_to_double_frames() -> None:
+    """The float32 channel E-step keeps no float64 frames; a fallback makes them again."""
+    params, X, lengths, codes = _path_below_float32()
+    phi = np.array([[[0.7, 0.3], [0.2, 0.8]]])
+    kwargs = {"channel_prob": phi, "weight": 0.5, "max_iter": 2, "tol": 0.0}
+    with pytest.warns(ConvergenceWarning):
+        single, phi_single = baum_welch_channels(
+            params, X, lengths, codes, 2, precision="float32", **kwargs
+        )
+    with pytest.warns(ConvergenceWarning):
+        double, phi_double = baum_welch_channels(params, X, lengths, codes, 2, **kwargs)
+    assert single.log_likelihoods[0] == double.log_likelihoods[0]  # redone in float64
+    assert single.log_likelihoods[0] < np.log(1e-49)
+    np.testing.assert_allclose(single.log_likelihoods, double.log_likelihoods, rtol=1e-6)
+    np.testing.assert_allclose(single.params.transmat, double.params.transmat, atol=1e-6)
+    np.testing.assert_allclose(phi_single, phi_double, atol=1e-6)
+
+
+def test_single_precision_channels_name_an_impossible_history() -> None:
+    """The error's frames are made in float64 when asked for: the same message as float64."""
+    params, X, lengths, codes = _path_below_float32()
+    params = HMMParams(params.startprob, np.array([[1.0, 0.0], [0.5, 0.5]]), params.emissionprob)
+    phi = np.array([[[0.7, 0.3], [0.2, 0.8]]])
+    messages = []
+    for precision in ("float32", "float64"):
+        with pytest.raises(ModelError) as caught:
+            baum_welch_channels(params, X, lengths, codes, 2, channel_prob=phi, precision=precision)
+        messages.append(str(caught.value))
+    assert messages[0] == messages[1]
+    # the diagnosis reads the frames: the step where history 0 becomes impossible
+    assert "history 0 has zero probability" in messages[0]
+    assert "evidence item 1 at step 1" in messages[0]
