@@ -195,12 +195,13 @@ def product_frames_into(
 
 
 @_jit_inline
-def _rescaled_row_into(row: FloatArray, out: FrameArray) -> float:
+def _rescaled_row_into(row: FloatArray, out: FrameArray, lanes: FloatArray) -> float:
     # out = row / max(row), rounded to out's precision; returns log max(row), or 0 (and
-    # zeros) for a row without a positive entry. The maximum is taken over eight lanes
-    # (an elementwise loop, so it vectorises): exact, so the same as one running maximum
+    # zeros) for a row without a positive entry. The maximum is taken over the eight
+    # `lanes` (an elementwise loop, so it vectorises): exact, so the same as one running
+    # maximum
     n = row.shape[0]
-    lanes = np.zeros(8)
+    lanes[:] = 0.0
     n_even = n - n % 8
     for c0 in range(0, n_even, 8):
         for j in range(8):
@@ -233,8 +234,9 @@ def rescaled_rows_into(frames: FloatArray, out: FrameArray, log_scale: FloatArra
     relative to the row's largest become 0, as the lattice's guard would drop them. A row
     of zeros stays zeros (``log_scale`` 0): the impossible step is still found.
     """
+    lanes = np.empty(8)
     for i in range(frames.shape[0]):
-        log_scale[i] = _rescaled_row_into(frames[i], out[i])
+        log_scale[i] = _rescaled_row_into(frames[i], out[i], lanes)
 
 
 @_jit
@@ -258,10 +260,11 @@ def product_frames_rescaled_into(
     n_states = out.shape[1]
     ones = np.ones(n_states)
     row = np.empty(n_states)
+    lanes = np.empty(8)
     for i in range(rows.shape[0]):
         r = rows[i]
         _product_row_into(item_table[symbols[r]], table[index[r]], level_table, codes, r, ones, row)
-        log_scale[i] = _rescaled_row_into(row, out[i])
+        log_scale[i] = _rescaled_row_into(row, out[i], lanes)
 
 
 # --------------------------------------------------------------------------- filter step
