@@ -869,6 +869,27 @@ def _lockstep_forward(
     return support
 
 
+@_jit_inline
+def _gamma_beta_into(
+    alpha_row: FrameArray,
+    ag_row: FrameArray,
+    c: float,
+    has_next: bool,
+    out: FloatArray,
+    beta_row: FrameArray,
+) -> None:
+    # one backward step of one history: γ_t = α̂_t ∘ (A g_{t+1}) into `out` and
+    # β̂_t = c_t (A g_{t+1}) into `beta_row`; at its last step (no next step) γ = α̂, β̂ = c
+    if has_next:
+        for s in range(out.shape[0]):
+            out[s] = alpha_row[s] * ag_row[s]
+            beta_row[s] = ag_row[s] * c
+    else:
+        for s in range(out.shape[0]):
+            out[s] = alpha_row[s]
+            beta_row[s] = c
+
+
 @_jit_nogil
 def _lockstep_backward(
     transmat_t: FrameArray,
@@ -912,27 +933,12 @@ def _lockstep_backward(
             np.dot(g_lattice[lo : lo + m], transmat_t, ag[:m])
         for i in range(active[t]):  # a history's last step has β̂ = c and γ = α̂
             r = lo + i
-            c = scaling[r]
             if not accumulate:
-                out = gamma[r]
-                if i < m:
-                    for s in range(n_states):
-                        out[s] = alpha[r, s] * ag[i, s]
-                        beta[i, s] = ag[i, s] * c
-                else:
-                    for s in range(n_states):
-                        out[s] = alpha[r, s]
-                        beta[i, s] = c
+                _gamma_beta_into(alpha[r], ag[i], scaling[r], i < m, gamma[r], beta[i])
                 continue
-            if i < m:
-                for s in range(n_states):
-                    gam[s] = alpha[r, s] * ag[i, s]
-                    beta[i, s] = ag[i, s] * c
-            else:
-                for s in range(n_states):
-                    gam[s] = alpha[r, s]
-                    beta[i, s] = c
-                    g_lattice[r, s] = 0.0
+            _gamma_beta_into(alpha[r], ag[i], scaling[r], i < m, gam, beta[i])
+            if i >= m:
+                g_lattice[r] = 0.0
             for k in range(targets.shape[1]):  # γ_t, made once, to each target's row
                 if targets[r, k] >= 0:
                     acc = obs_t_acc[targets[r, k]]
