@@ -1124,11 +1124,11 @@ def _grid_marks(
 
     Appends to ``notes`` the label marks that no kept sample carries.
     """
-    marks: StrArray = np.full(grid.shape[0], NOMARK, dtype=object).astype(np.str_)
     if labels is not None:
         return _interval_labels(labels, bag_id, origin_ns, grid, notes)
     if options.label_topic is None:
-        return marks
+        unlabelled: StrArray = np.full(grid.shape[0], NOMARK, dtype=object).astype(np.str_)
+        return unlabelled
     topic = options.label_topic
     marks, lost = _topic_labels(
         streams[topic], seconds[topic], label_set, grid, float(options.rate_hz), bag
