@@ -180,3 +180,53 @@ def test_one_blas_thread_holds_every_blas_library_to_one_thread() -> None:
         inside = [i for i in threadpool_info() if i["user_api"] == "blas"]
     assert any("scipy" in i["filepath"] for i in inside)
     assert all(i["num_threads"] == 1 for i in inside)
+
+
+# --------------------------------------------------------------------------- BLAS calls
+
+
+class _Library:
+    def __init__(self, internal_api: str, architecture: str) -> None:
+        self.internal_api = internal_api
+        self.architecture = architecture
+
+
+class _Controller:
+    def __init__(self, libraries: list[_Library]) -> None:
+        self.libraries = libraries
+
+    def select(self, **_: object) -> object:
+        return type("Selection", (), {"lib_controllers": self.libraries})()
+
+
+SKYLAKEX = _Library("openblas", "SkylakeX")
+
+
+@pytest.mark.parametrize(
+    ("libraries", "dtype", "n_states", "expected"),
+    [
+        ([SKYLAKEX, _Library("openblas", "Cooperlake")], np.float32, 257, 8),
+        ([SKYLAKEX], np.float32, 353, 8),  # 8 × 353² ≤ 100³
+        ([SKYLAKEX], np.float32, 354, 0),  # past the bound even in calls of 8 rows
+        ([SKYLAKEX], np.float64, 257, 0),
+        ([SKYLAKEX, _Library("openblas", "Haswell")], np.float32, 257, 0),
+        ([_Library("openblas", "Zen")], np.float32, 257, 0),
+        ([SKYLAKEX, _Library("mkl", "")], np.float32, 257, 0),
+        ([], np.float32, 257, 0),
+    ],
+)
+def test_step_products_go_in_calls_of_few_rows_only_where_openblas_has_small_kernels(
+    monkeypatch: pytest.MonkeyPatch,
+    libraries: list[_Library],
+    dtype: type,
+    n_states: int,
+    expected: int,
+) -> None:
+    from introspect.hmm import inference
+
+    monkeypatch.setattr(inference, "_blas", lambda: _Controller(libraries))
+    inference._small_products.cache_clear()
+    try:
+        assert inference.product_rows(dtype, n_states) == expected
+    finally:
+        inference._small_products.cache_clear()

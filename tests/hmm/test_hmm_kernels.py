@@ -415,6 +415,46 @@ def test_lockstep_estep_equals_the_per_history_statistics(seed: int, sparse: boo
     np.testing.assert_allclose(obs, expected_obs, rtol=1e-12, atol=1e-15)
 
 
+def _lockstep_in_calls(startprob, transmat, frameprob, symbols, offsets, n_symbols, rows):
+    """``estep_lockstep`` of all histories with ``product_rows=rows``: (log_probs, acc, obs)."""
+    layout, active, history = k.lockstep_layout(offsets, 0, offsets.shape[0] - 1)
+    n = transmat.shape[0]
+    log_probs = np.full(offsets.shape[0] - 1, np.nan)
+    acc, obs_t = np.zeros((n, n)), np.zeros((n_symbols, n))
+    alpha = np.empty((layout.size, n), dtype=frameprob.dtype)
+    g_lattice = np.empty_like(alpha)
+    k.estep_lockstep(
+        startprob, transmat, np.ascontiguousarray(transmat.T), frameprob[layout],
+        symbols[layout].reshape(-1, 1), active, history, alpha, np.empty(layout.size),
+        g_lattice, log_probs, acc, obs_t, k.UNDERFLOW_GUARD, rows,
+    )  # fmt: skip
+    return log_probs, acc, obs_t
+
+
+@pytest.mark.parametrize("rows", [1, 3, 8])
+def test_lockstep_products_in_calls_of_few_rows_give_the_same_statistics(rows: int) -> None:
+    """Steps past the small-matrix bound (30 rows × 200² > 100³) made in calls of few rows.
+
+    In double precision the calls' sums differ from one call's by rounding only; a row
+    left out or made twice would change them by far more.
+    """
+    rng = np.random.default_rng(5)
+    n_states, n_symbols = 200, 4
+    assert 30 * n_states * n_states > k.SMALL_PRODUCT_MNK
+    lengths = rng.integers(2, 9, size=30)
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    startprob, transmat, frameprob = _tiny_problem(5, n_states, int(offsets[-1]), zero_frac=0.0)
+    symbols = rng.integers(0, n_symbols, size=int(offsets[-1])).astype(np.int64)
+    one = _lockstep_in_calls(startprob, transmat, frameprob, symbols, offsets, n_symbols, 0)
+    calls = _lockstep_in_calls(startprob, transmat, frameprob, symbols, offsets, n_symbols, rows)
+    for a, b in zip(one, calls, strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-300)
+    f32 = [a.astype(np.float32) for a in (startprob, transmat, frameprob)]
+    single = _lockstep_in_calls(*f32, symbols, offsets, n_symbols, rows)
+    for a, b in zip(one, single, strict=True):
+        np.testing.assert_allclose(b, a, rtol=2e-4)
+
+
 @pytest.mark.parametrize("sparse", [False, True])
 def test_lockstep_impossible_history_adds_nothing_and_spares_the_others(sparse: bool) -> None:
     startprob, transmat, frameprob = _tiny_problem(3, 3, 17, zero_frac=0.0)

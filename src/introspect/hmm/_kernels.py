@@ -826,6 +826,23 @@ def lockstep_layout(
     return rows, active, history
 
 
+SMALL_PRODUCT_MNK = 100**3
+"""OpenBLAS's bound on rows × inner × columns of a product for its small-matrix kernels."""
+
+
+@_jit_inline
+def _rows_dot_into(a: FrameArray, b: FrameArray, out: FrameArray, rows: int) -> None:
+    # out ← a @ b as one BLAS call; or, if rows > 0 and the call is past the small-matrix
+    # bound, as calls of `rows` rows of `a` each (see `product_rows` in estep_lockstep)
+    m = a.shape[0]
+    if rows <= 0 or m * a.shape[1] * b.shape[1] <= SMALL_PRODUCT_MNK:
+        np.dot(a, b, out)
+        return
+    for lo in range(0, m, rows):
+        hi = min(m, lo + rows)
+        np.dot(a[lo:hi], b, out[lo:hi])
+
+
 @_jit_nogil
 def _lockstep_forward(
     startprob: FrameArray,
@@ -838,6 +855,7 @@ def _lockstep_forward(
     scaling: FloatArray,
     log_probs: FloatArray,
     guard: float,
+    product_rows: int,
 ) -> int:
     """α̂_t = normalise((α̂_{t-1} A) ∘ f_t) for every running history at once, in layout order.
 
@@ -853,7 +871,7 @@ def _lockstep_forward(
         m = active[t]
         if t > 0:
             prev = starts[t - 1]
-            np.dot(alpha[prev : prev + m], transmat, alpha[lo : lo + m])
+            _rows_dot_into(alpha[prev : prev + m], transmat, alpha[lo : lo + m], product_rows)
         for i in range(m):
             r = lo + i
             predicted = startprob if t == 0 else alpha[r]
@@ -903,6 +921,7 @@ def _lockstep_backward(
     obs_t_acc: FloatArray,
     gamma: FrameArray,
     accumulate: bool,
+    product_rows: int,
 ) -> None:
     """The backward pass in layout order: γ_t into ``gamma``, or into ``obs_t_acc`` (by target).
 
@@ -930,7 +949,7 @@ def _lockstep_backward(
                     v = frameprob[nxt + i, j] * beta[i, j]
                     keep = v >= UNDERFLOW_GUARD and (alpha[nxt + i, j] > 0.0 or not accumulate)
                     g_lattice[lo + i, j] = v if keep else 0.0
-            np.dot(g_lattice[lo : lo + m], transmat_t, ag[:m])
+            _rows_dot_into(g_lattice[lo : lo + m], transmat_t, ag[:m], product_rows)
         for i in range(active[t]):  # a history's last step has β̂ = c and γ = α̂
             r = lo + i
             if not accumulate:
@@ -971,6 +990,7 @@ def estep_lockstep(
     trans_t_acc: FloatArray,
     obs_t_acc: FloatArray,
     guard: float,
+    product_rows: int = 0,
 ) -> int:
     """Add the E-step statistics of a block of histories, run in lockstep, to the accumulators.
 
@@ -1010,6 +1030,13 @@ def estep_lockstep(
         ``Σ_t γ_t(s)`` over the rows with target ``k``.
     guard : float
         Entries of α̂_t below it are set to 0 (see Notes).
+    product_rows : int
+        If positive, a step's product whose rows × N × N is past
+        :data:`SMALL_PRODUCT_MNK` is made as BLAS calls of this many rows each
+        (:func:`introspect.hmm.inference.product_rows`): within the bound OpenBLAS
+        multiplies the rows by the N × N matrix without first copying it into its packed
+        layout (its small-matrix kernels), up to twice as fast at N = 257. 0: one call
+        per step.
 
     Returns
     -------
@@ -1029,11 +1056,11 @@ def estep_lockstep(
     starts = _lockstep_starts(active)
     support = _lockstep_forward(
         startprob, transmat, frameprob, active, history, starts, alpha, scaling, log_probs,
-        guard,
+        guard, product_rows,
     )  # fmt: skip
     _lockstep_backward(
         transmat_t, frameprob, targets, active, starts, alpha, scaling, g_lattice, obs_t_acc,
-        obs_t_acc[:0], True,
+        obs_t_acc[:0], True, product_rows,
     )  # fmt: skip
     trans_t_acc += np.dot(g_lattice.T, alpha)
     return support
@@ -1368,12 +1395,12 @@ def posteriors_lockstep(
     log_probs = np.zeros(n_histories)
     _lockstep_forward(
         startprob, transmat, frameprob, active, history, starts, filtered, scaling, log_probs,
-        UNDERFLOW_GUARD,
+        UNDERFLOW_GUARD, 0,
     )  # fmt: skip
     no_targets = np.zeros((n_rows, 1), dtype=np.int64)
     _lockstep_backward(
         np.ascontiguousarray(transmat.T), frameprob, no_targets, active, starts, filtered,
-        scaling, smoothed, smoothed[:0], smoothed, False,
+        scaling, smoothed, smoothed[:0], smoothed, False, 0,
     )  # fmt: skip
     return log_probs, filtered, smoothed
 

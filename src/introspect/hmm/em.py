@@ -37,6 +37,7 @@ from .inference import (
     frames_into,
     impossible_history_error,
     one_blas_thread,
+    product_rows,
 )
 from .params import HMMParams
 
@@ -343,6 +344,7 @@ def _expected_counts(
     transmat = np.ascontiguousarray(params.transmat, dtype=dtype)
     transmat_t = np.ascontiguousarray(params.transmat.T, dtype=dtype)
     alpha, g_lattice, scaling = work if work is not None else estep_workspace(frameprob)
+    rows_per_product = product_rows(dtype, n_states)
 
     def run(b: int) -> None:
         block = plan.blocks[b]
@@ -359,7 +361,7 @@ def _expected_counts(
             supports[b] = _kernels.estep_lockstep(
                 startprob, transmat, transmat_t, frameprob[rows], targets[rows],
                 block.active, block.history, alpha[rows], scaling[rows], g_lattice[rows],
-                log_probs, trans_blocks[b], obs, ESTEP_GUARD,
+                log_probs, trans_blocks[b], obs, ESTEP_GUARD, rows_per_product,
             )  # fmt: skip
 
     with one_blas_thread():
