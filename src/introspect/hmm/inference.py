@@ -69,8 +69,8 @@ def product_rows(dtype: npt.DTypeLike, n_states: int) -> int:
     A single-precision step whose rows × N × N is past OpenBLAS's small-matrix bound
     (:data:`~introspect.hmm._kernels.SMALL_PRODUCT_MNK`) goes in calls of
     :data:`SMALL_PRODUCT_ROWS` rows when OpenBLAS has small-matrix kernels (its AVX-512
-    cores) and 8 N² is within the bound: at N = 257 a step of 21 rows then takes 27 µs
-    instead of 50 (docs/hmm.md). Elsewhere (other BLAS cores, where calls of 8 rows are
+    cores) and 8 N² is within the bound: at N = 257 a step of 21 rows then takes 27–30
+    µs instead of 64 (docs/hmm.md). Elsewhere (other BLAS cores, where calls of 8 rows are
     slower; double precision, which gains little) a step is one call. The choice
     depends on the machine's BLAS only, so a seed gives the same model on it.
     """
