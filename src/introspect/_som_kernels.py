@@ -18,8 +18,8 @@ How the training pass is made fast (each point keeps the update rule exact):
   matrix of the block: ``u_c·x_b' += γ_c (x_b·x_b')`` for the later inputs b';
 * the sweeps ``u_c += γ_c x_b`` of a block's steps are left pending and applied after
   the block, grid rows at a time, just before those rows' dot products with the next
-  block; on rows where the block's neighbourhoods are large they run as one sweep of
-  eight terms per feature;
+  block; on rows that the block's neighbourhoods fill by more than a quarter they run
+  as one sweep of eight terms per feature, over whole rows joined into one run;
 * the rate 1 / (1 + n) needs no division once it is at its floor.
 
 Every sum of products is written as a chain of explicit fused multiply-adds
@@ -131,7 +131,7 @@ _RESCALE_ABOVE = 1e30  # ‖u‖² beyond which a cell's stored vector is rescal
 _BLOCK = 8  # steps whose dot products with all cells are computed together
 _CHUNK = 256  # cells (whole grid rows) per chunk of the block sweeps
 _GROUP = 64  # cells per test whether all rates are at their floor
-_DENSE_ABOVE = 4  # a row's pending sweeps run as one where they fill over 1/4 of its span
+_DENSE_ABOVE = 4  # a row's pending sweeps run as one where they fill over 1/4 of it
 _LANES = 32  # running maxima of the winner search
 
 
@@ -599,21 +599,21 @@ def _apply_updates(
 ) -> None:
     # u_c += γ_sc x_s (x_s = xst[:, s]) for the steps s0 <= s < s1 of a block, in step
     # order, on the cells of grid rows r_lo .. r_hi-1 that each step's neighbourhood
-    # holds. On a grid row where a whole block's neighbourhoods fill most of the span
-    # span[0, i] .. span[1, i]-1 they cover, γ_sc is set to 0 on the span's other cells
-    # and the span takes the eight steps in one sweep per two features (u + 0 x = u; for
-    # u = -0 it gives +0, a sign the training never makes). Other rows go step by step.
+    # holds. On a grid row that a whole block's neighbourhoods fill by more than
+    # 1/_DENSE_ABOVE, γ_sc is set to 0 on the row's other cells and the row, joined with
+    # the next such rows into one run of cells, takes the eight steps in one sweep per
+    # two features (u + 0 x = u; for u = -0 it gives +0, a sign the training never
+    # makes): a row's own runs are too short to vectorise well. Other rows go step by
+    # step.
     m = ut.shape[0]
     for i in range(r_lo, r_hi):
-        lo = (i + 1) * dim
-        hi = i * dim
+        lo = i * dim
+        hi = (i + 1) * dim
         covered = 0
         for s in range(s0, s1):
             if rows[s, 0] <= i <= rows[s, 1]:
-                lo = min(lo, seg_lo[s, i])
-                hi = max(hi, seg_hi[s, i])
                 covered += seg_hi[s, i] - seg_lo[s, i]
-        dense = s1 - s0 == _BLOCK and hi > lo and covered * _DENSE_ABOVE > _BLOCK * (hi - lo)
+        dense = s1 - s0 == _BLOCK and covered * _DENSE_ABOVE > _BLOCK * dim
         span[0, i] = lo if dense else 0
         span[1, i] = hi if dense else 0
         if dense:
