@@ -627,12 +627,11 @@ def _apply_updates(
                     coef[s, c] = 0.0
     i = r_lo
     while i < r_hi:
-        lo = span[0, i]
-        hi = span[1, i]
-        if hi > lo:
-            while i + 1 < r_hi and hi == (i + 1) * dim and span[0, i + 1] == hi:
+        if span[1, i] > 0:  # a dense row: it and the dense rows after it are one run
+            lo = span[0, i]
+            while i + 1 < r_hi and span[1, i + 1] > 0:
                 i += 1
-                hi = span[1, i]
+            hi = span[1, i]
             zero = int(np.int64(0))  # typed int64, not a literal: one compiled kernel
             for k in range(0, m, 2):
                 if k + 1 < m:
