@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from hmm_helpers import brute_force, random_params, random_stochastic
 from introspect.hmm import _kernels as k
 from introspect.hmm import filter_start, filter_step
+from introspect.hmm._products import no_packing, pack_columns
 
 
 def _log(a: np.ndarray) -> np.ndarray:
@@ -349,6 +350,7 @@ def _lockstep_statistics(
     support = k.estep_lockstep(
         startprob, transmat, np.ascontiguousarray(transmat.T), frameprob[rows], symbols[rows],
         active, history, alpha, scaling, g_lattice, log_probs, acc, obs_t, guard,
+        no_packing(n), no_packing(n),
     )  # fmt: skip
     return log_probs, transmat * acc.T, obs_t.T, support
 
@@ -415,44 +417,42 @@ def test_lockstep_estep_equals_the_per_history_statistics(seed: int, sparse: boo
     np.testing.assert_allclose(obs, expected_obs, rtol=1e-12, atol=1e-15)
 
 
-def _lockstep_in_calls(startprob, transmat, frameprob, symbols, offsets, n_symbols, rows):
-    """``estep_lockstep`` of all histories with ``product_rows=rows``: (log_probs, acc, obs)."""
+def _lockstep_packed(startprob, transmat, frameprob, symbols, offsets, n_symbols, packed):
+    """``estep_lockstep`` of all histories, step products packed or not: (log_probs, acc, obs)."""
     layout, active, history = k.lockstep_layout(offsets, 0, offsets.shape[0] - 1)
     n = transmat.shape[0]
+    transmat_t = np.ascontiguousarray(transmat.T)
+    pair = (pack_columns(transmat), pack_columns(transmat_t)) if packed else (no_packing(n),) * 2
     log_probs = np.full(offsets.shape[0] - 1, np.nan)
     acc, obs_t = np.zeros((n, n)), np.zeros((n_symbols, n))
     alpha = np.empty((layout.size, n), dtype=frameprob.dtype)
     g_lattice = np.empty_like(alpha)
     k.estep_lockstep(
-        startprob, transmat, np.ascontiguousarray(transmat.T), frameprob[layout],
-        symbols[layout].reshape(-1, 1), active, history, alpha, np.empty(layout.size),
-        g_lattice, log_probs, acc, obs_t, k.UNDERFLOW_GUARD, rows,
+        startprob, transmat, transmat_t, frameprob[layout], symbols[layout].reshape(-1, 1),
+        active, history, alpha, np.empty(layout.size), g_lattice, log_probs, acc, obs_t,
+        k.UNDERFLOW_GUARD, *pair,
     )  # fmt: skip
     return log_probs, acc, obs_t
 
 
-@pytest.mark.parametrize("rows", [1, 3, 8])
-def test_lockstep_products_in_calls_of_few_rows_give_the_same_statistics(rows: int) -> None:
-    """Steps past the small-matrix bound (30 rows × 200² > 100³) made in calls of few rows.
+def test_single_precision_estep_with_packed_products_equals_double_precision() -> None:
+    """Steps of 1 to 70 rows (over 64 go to BLAS), N = 201: 12 panels and one column.
 
-    In double precision the calls' sums differ from one call's by rounding only; a row
-    left out or made twice would change them by far more.
+    The packed products' sums differ from BLAS's by float32 rounding only; a row or a
+    panel left out, or a product made twice, would change the statistics by far more.
     """
     rng = np.random.default_rng(5)
-    n_states, n_symbols = 200, 4
-    assert 30 * n_states * n_states > k.SMALL_PRODUCT_MNK
-    lengths = rng.integers(2, 9, size=30)
+    n_states, n_symbols = 201, 4
+    lengths = rng.integers(2, 12, size=70)
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
     startprob, transmat, frameprob = _tiny_problem(5, n_states, int(offsets[-1]), zero_frac=0.0)
     symbols = rng.integers(0, n_symbols, size=int(offsets[-1])).astype(np.int64)
-    one = _lockstep_in_calls(startprob, transmat, frameprob, symbols, offsets, n_symbols, 0)
-    calls = _lockstep_in_calls(startprob, transmat, frameprob, symbols, offsets, n_symbols, rows)
-    for a, b in zip(one, calls, strict=True):
-        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-300)
+    double = _lockstep_packed(startprob, transmat, frameprob, symbols, offsets, n_symbols, False)
     f32 = [a.astype(np.float32) for a in (startprob, transmat, frameprob)]
-    single = _lockstep_in_calls(*f32, symbols, offsets, n_symbols, rows)
-    for a, b in zip(one, single, strict=True):
-        np.testing.assert_allclose(b, a, rtol=2e-4)
+    for packed in (False, True):
+        single = _lockstep_packed(*f32, symbols, offsets, n_symbols, packed)
+        for a, b in zip(double, single, strict=True):
+            np.testing.assert_allclose(b, a, rtol=2e-4)
 
 
 @pytest.mark.parametrize("sparse", [False, True])

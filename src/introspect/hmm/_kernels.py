@@ -49,6 +49,8 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from introspect.hmm._products import PANEL, F32Array, step_product_into
+
 __all__ = [
     "TINY",
     "UNDERFLOW_GUARD",
@@ -826,23 +828,6 @@ def lockstep_layout(
     return rows, active, history
 
 
-SMALL_PRODUCT_MNK = 100**3
-"""OpenBLAS's bound on rows × inner × columns of a product for its small-matrix kernels."""
-
-
-@_jit_inline
-def _rows_dot_into(a: FrameArray, b: FrameArray, out: FrameArray, rows: int) -> None:
-    # out ← a @ b as one BLAS call; or, if rows > 0 and the call is past the small-matrix
-    # bound, as calls of `rows` rows of `a` each (see `product_rows` in estep_lockstep)
-    m = a.shape[0]
-    if rows <= 0 or m * a.shape[1] * b.shape[1] <= SMALL_PRODUCT_MNK:
-        np.dot(a, b, out)
-        return
-    for lo in range(0, m, rows):
-        hi = min(m, lo + rows)
-        np.dot(a[lo:hi], b, out[lo:hi])
-
-
 @_jit_nogil
 def _lockstep_forward(
     startprob: FrameArray,
@@ -855,9 +840,12 @@ def _lockstep_forward(
     scaling: FloatArray,
     log_probs: FloatArray,
     guard: float,
-    product_rows: int,
+    packed: F32Array,
 ) -> int:
     """α̂_t = normalise((α̂_{t-1} A) ∘ f_t) for every running history at once, in layout order.
+
+    ``packed`` is ``A`` packed for the single-precision step products
+    (:func:`~introspect.hmm._products.pack_columns`), or empty (BLAS).
 
     Entries of α̂_t below ``guard`` are set to 0; returns how many are not (the support).
     An impossible step gets ``c = 0`` (not ``inf``), which makes the backward vectors,
@@ -871,7 +859,7 @@ def _lockstep_forward(
         m = active[t]
         if t > 0:
             prev = starts[t - 1]
-            _rows_dot_into(alpha[prev : prev + m], transmat, alpha[lo : lo + m], product_rows)
+            step_product_into(alpha[prev : prev + m], transmat, packed, alpha[lo : lo + m])
         for i in range(m):
             r = lo + i
             predicted = startprob if t == 0 else alpha[r]
@@ -921,7 +909,7 @@ def _lockstep_backward(
     obs_t_acc: FloatArray,
     gamma: FrameArray,
     accumulate: bool,
-    product_rows: int,
+    packed_t: F32Array,
 ) -> None:
     """The backward pass in layout order: γ_t into ``gamma``, or into ``obs_t_acc`` (by target).
 
@@ -949,7 +937,7 @@ def _lockstep_backward(
                     v = frameprob[nxt + i, j] * beta[i, j]
                     keep = v >= UNDERFLOW_GUARD and (alpha[nxt + i, j] > 0.0 or not accumulate)
                     g_lattice[lo + i, j] = v if keep else 0.0
-            _rows_dot_into(g_lattice[lo : lo + m], transmat_t, ag[:m], product_rows)
+            step_product_into(g_lattice[lo : lo + m], transmat_t, packed_t, ag[:m])
         for i in range(active[t]):  # a history's last step has β̂ = c and γ = α̂
             r = lo + i
             if not accumulate:
@@ -990,7 +978,8 @@ def estep_lockstep(
     trans_t_acc: FloatArray,
     obs_t_acc: FloatArray,
     guard: float,
-    product_rows: int = 0,
+    packed: F32Array,
+    packed_t: F32Array,
 ) -> int:
     """Add the E-step statistics of a block of histories, run in lockstep, to the accumulators.
 
@@ -1030,13 +1019,11 @@ def estep_lockstep(
         ``Σ_t γ_t(s)`` over the rows with target ``k``.
     guard : float
         Entries of α̂_t below it are set to 0 (see Notes).
-    product_rows : int
-        If positive, a step's product whose rows × N × N is past
-        :data:`SMALL_PRODUCT_MNK` is made as BLAS calls of this many rows each
-        (:func:`introspect.hmm.inference.product_rows`): within the bound OpenBLAS
-        multiplies the rows by the N × N matrix without first copying it into its packed
-        layout (its small-matrix kernels), up to twice as fast at N = 257. 0: one call
-        per step.
+    packed, packed_t : float32 arrays of shape (⌈N/16⌉, N, 16)
+        ``A`` and ``Aᵀ`` packed for the single-precision step products
+        (:func:`~introspect.hmm._products.pack_columns`), or both empty
+        (:func:`~introspect.hmm._products.no_packing`): every step goes to BLAS. A
+        float64 E-step ignores them.
 
     Returns
     -------
@@ -1056,11 +1043,11 @@ def estep_lockstep(
     starts = _lockstep_starts(active)
     support = _lockstep_forward(
         startprob, transmat, frameprob, active, history, starts, alpha, scaling, log_probs,
-        guard, product_rows,
+        guard, packed,
     )  # fmt: skip
     _lockstep_backward(
         transmat_t, frameprob, targets, active, starts, alpha, scaling, g_lattice, obs_t_acc,
-        obs_t_acc[:0], True, product_rows,
+        obs_t_acc[:0], True, packed_t,
     )  # fmt: skip
     trans_t_acc += np.dot(g_lattice.T, alpha)
     return support
@@ -1393,14 +1380,15 @@ def posteriors_lockstep(
     smoothed = np.empty((n_rows, n_states))
     scaling = np.empty(n_rows)
     log_probs = np.zeros(n_histories)
+    blas = np.zeros((0, n_states, PANEL), dtype=np.float32)  # float64: BLAS products
     _lockstep_forward(
         startprob, transmat, frameprob, active, history, starts, filtered, scaling, log_probs,
-        UNDERFLOW_GUARD, 0,
+        UNDERFLOW_GUARD, blas,
     )  # fmt: skip
     no_targets = np.zeros((n_rows, 1), dtype=np.int64)
     _lockstep_backward(
         np.ascontiguousarray(transmat.T), frameprob, no_targets, active, starts, filtered,
-        scaling, smoothed, smoothed[:0], smoothed, False, 0,
+        scaling, smoothed, smoothed[:0], smoothed, False, blas,
     )  # fmt: skip
     return log_probs, filtered, smoothed
 

@@ -28,6 +28,7 @@ import numpy.typing as npt
 
 from ..errors import ConfigError, ConvergenceWarning, InputError
 from . import _kernels
+from ._products import no_packing, pack_columns
 from .inference import (
     Histories,
     RowWeights,
@@ -37,7 +38,6 @@ from .inference import (
     frames_into,
     impossible_history_error,
     one_blas_thread,
-    product_rows,
 )
 from .params import HMMParams
 
@@ -344,7 +344,10 @@ def _expected_counts(
     transmat = np.ascontiguousarray(params.transmat, dtype=dtype)
     transmat_t = np.ascontiguousarray(params.transmat.T, dtype=dtype)
     alpha, g_lattice, scaling = work if work is not None else estep_workspace(frameprob)
-    rows_per_product = product_rows(dtype, n_states)
+    # single precision: A and Aᵀ packed once for the step products (hmm/_products.py)
+    single = dtype == np.float32 and not sparse
+    packed = pack_columns(transmat) if single else no_packing(n_states)
+    packed_t = pack_columns(transmat_t) if single else no_packing(n_states)
 
     def run(b: int) -> None:
         block = plan.blocks[b]
@@ -361,7 +364,7 @@ def _expected_counts(
             supports[b] = _kernels.estep_lockstep(
                 startprob, transmat, transmat_t, frameprob[rows], targets[rows],
                 block.active, block.history, alpha[rows], scaling[rows], g_lattice[rows],
-                log_probs, trans_blocks[b], obs, ESTEP_GUARD, rows_per_product,
+                log_probs, trans_blocks[b], obs, ESTEP_GUARD, packed, packed_t,
             )  # fmt: skip
 
     with one_blas_thread():

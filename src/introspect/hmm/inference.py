@@ -45,42 +45,6 @@ def one_blas_thread() -> Any:
     return _blas().limit(limits=1, user_api="blas")
 
 
-SMALL_PRODUCT_ROWS = 8
-"""Rows per BLAS call of a large lockstep step's product where OpenBLAS has small-matrix kernels."""
-
-_SMALL_PRODUCT_CORES = frozenset({"skylakex", "cooperlake", "sapphirerapids"})
-
-
-@functools.cache
-def _small_products() -> bool:
-    # every loaded BLAS is OpenBLAS running AVX-512 kernels: the ones with small-matrix
-    # sgemm kernels, which multiply few rows by an N × N matrix without packing it
-    libraries = _blas().select(user_api="blas").lib_controllers
-    return bool(libraries) and all(
-        lib.internal_api == "openblas"
-        and str(getattr(lib, "architecture", "")).lower() in _SMALL_PRODUCT_CORES
-        for lib in libraries
-    )
-
-
-def product_rows(dtype: npt.DTypeLike, n_states: int) -> int:
-    """Rows per BLAS call of the lockstep E-step's large step products (0: one call).
-
-    A single-precision step whose rows × N × N is past OpenBLAS's small-matrix bound
-    (:data:`~introspect.hmm._kernels.SMALL_PRODUCT_MNK`) goes in calls of
-    :data:`SMALL_PRODUCT_ROWS` rows when OpenBLAS has small-matrix kernels (its AVX-512
-    cores) and 8 N² is within the bound: at N = 257 a step of 21 rows then takes 27–30
-    µs instead of 64 (docs/hmm.md). Elsewhere (other BLAS cores, where calls of 8 rows are
-    slower; double precision, which gains little) a step is one call. The choice
-    depends on the machine's BLAS only, so a seed gives the same model on it.
-    """
-    if np.dtype(dtype) != np.float32 or not _small_products():
-        return 0
-    if SMALL_PRODUCT_ROWS * n_states * n_states > _kernels.SMALL_PRODUCT_MNK:
-        return 0
-    return SMALL_PRODUCT_ROWS
-
-
 def _frozen(array: _A) -> _A:
     array.flags.writeable = False
     return array
