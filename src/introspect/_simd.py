@@ -1,16 +1,17 @@
-"""Eight single-precision lanes as one numba value: the vector type of the packed products.
+"""One vector register as a numba value: the lanes of the register-tiled kernels.
 
 numba has no vector type, and LLVM does not block a matrix product into registers by
 itself: it vectorises the innermost loop and keeps the running sums in memory. A kernel
 that holds a tile of the result in registers across the whole inner dimension (the way
 BLAS micro-kernels are written) needs the tile's sums to be values. :data:`f32x8` is an
-LLVM ``<8 x float>`` (one AVX register; two SSE registers where AVX is missing), and the
-intrinsics below are the few operations such a kernel needs: zero, load, store,
-broadcast, fused multiply-add, add and lane extraction.
+LLVM ``<8 x float>`` and :data:`f64x4` a ``<4 x double>`` (one AVX register each; two
+SSE registers where AVX is missing), and the intrinsics below are the few operations
+such kernels need: zero, load, store, broadcast, multiply, fused multiply-add, add and
+lane extraction. Each takes the lanes of its array's dtype (float32: 8, float64: 4).
 
-The loads and stores take a C-contiguous float32 array and a flat element offset, and
-check nothing: the caller keeps ``offset + 8`` within the array. They assume only
-4-byte alignment.
+The loads and stores take a C-contiguous array and a flat element offset, and check
+nothing: the caller keeps ``offset + lanes`` within the array. They assume only the
+element's alignment.
 """
 
 from __future__ import annotations
@@ -26,40 +27,49 @@ from numba.extending import intrinsic, models, register_model
 
 __all__ = [
     "Lanes",
-    "add8",
-    "broadcast8",
     "f32x8",
-    "fma8",
-    "lane8",
-    "load8",
-    "store8",
-    "zeros8",
+    "f64x4",
+    "vadd",
+    "vbroadcast",
+    "vfma",
+    "vlane",
+    "vload",
+    "vmul",
+    "vstore",
+    "vzeros",
 ]
 
-_LANES = 8
-_VECTOR = ir.VectorType(ir.FloatType(), _LANES)
 _INDEX = ir.IntType(32)
 
 
-class F32x8(types.Type):
-    """numba type of eight float32 lanes (an LLVM ``<8 x float>``)."""
+class _Lanes(types.Type):
+    """numba type of one register of float lanes."""
 
-    def __init__(self) -> None:
-        super().__init__(name="f32x8")
+    def __init__(self, name: str, dtype: Any, vector: ir.VectorType) -> None:
+        self.dtype = dtype
+        self.vector = vector
+        self.count = vector.count
+        super().__init__(name=name)
 
 
-f32x8 = F32x8()
-"""The numba type instance of eight float32 lanes."""
+f32x8 = _Lanes("f32x8", types.float32, ir.VectorType(ir.FloatType(), 8))
+"""Eight float32 lanes (an LLVM ``<8 x float>``)."""
+f64x4 = _Lanes("f64x4", types.float64, ir.VectorType(ir.DoubleType(), 4))
+"""Four float64 lanes (an LLVM ``<4 x double>``)."""
+_BY_DTYPE = {types.float32: f32x8, types.float64: f64x4}
 
 
-@register_model(F32x8)
-class _F32x8Model(models.PrimitiveModel):
+@register_model(_Lanes)
+class _LanesModel(models.PrimitiveModel):
     def __init__(self, dmm: Any, fe_type: Any) -> None:
-        super().__init__(dmm, fe_type, _VECTOR)  # type: ignore[no-untyped-call]
+        super().__init__(dmm, fe_type, fe_type.vector)  # type: ignore[no-untyped-call]
 
 
-def _is_f32_array(ty: Any) -> bool:
-    return isinstance(ty, types.Array) and ty.dtype == types.float32 and ty.layout == "C"
+def _lanes_of(ary: Any) -> _Lanes | None:
+    # the register type of a C-contiguous float32 or float64 array, else None
+    if isinstance(ary, types.Array) and ary.layout == "C":
+        return _BY_DTYPE.get(ary.dtype)
+    return None
 
 
 def _element(context: Any, builder: Any, aryty: Any, ary: Any, offset: Any) -> Any:
@@ -68,114 +78,149 @@ def _element(context: Any, builder: Any, aryty: Any, ary: Any, offset: Any) -> A
     return builder.gep(data, [offset])
 
 
-def _vector_at(context: Any, builder: Any, aryty: Any, ary: Any, offset: Any) -> Any:
+def _register_at(context: Any, builder: Any, aryty: Any, ary: Any, offset: Any) -> Any:
     element = _element(context, builder, aryty, ary, offset)
-    return builder.bitcast(element, _VECTOR.as_pointer())
+    return builder.bitcast(element, _lanes_of(aryty).vector.as_pointer())  # type: ignore[union-attr]
+
+
+def _alignment(lanes: _Lanes) -> int:
+    return 4 if lanes is f32x8 else 8
 
 
 @intrinsic
-def _zeros8(typingctx: Any) -> Any:
-    """Eight lanes of +0."""
-
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        return ir.Constant(_VECTOR, [0.0] * _LANES)
-
-    return f32x8(), codegen
-
-
-@intrinsic
-def _load8(typingctx: Any, ary: Any, offset: Any) -> Any:
-    """The eight elements ``ary.flat[offset : offset + 8]``."""
-    if not (_is_f32_array(ary) and isinstance(offset, types.Integer)):
+def _vzeros(typingctx: Any, like: Any) -> Any:
+    lanes = _lanes_of(like)
+    if lanes is None:
         return None
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        return builder.load(_vector_at(context, builder, signature.args[0], *args), align=4)
+        return ir.Constant(lanes.vector, [0.0] * lanes.count)
 
-    return f32x8(ary, offset), codegen
+    return lanes(like), codegen
 
 
 @intrinsic
-def _store8(typingctx: Any, ary: Any, offset: Any, value: Any) -> Any:
-    """``ary.flat[offset : offset + 8] = value``."""
-    if not (_is_f32_array(ary) and isinstance(offset, types.Integer) and value == f32x8):
+def _vload(typingctx: Any, ary: Any, offset: Any) -> Any:
+    lanes = _lanes_of(ary)
+    if lanes is None or not isinstance(offset, types.Integer):
         return None
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        target = _vector_at(context, builder, signature.args[0], args[0], args[1])
-        builder.store(args[2], target, align=4)
+        address = _register_at(context, builder, signature.args[0], *args)
+        return builder.load(address, align=_alignment(lanes))
+
+    return lanes(ary, offset), codegen
+
+
+@intrinsic
+def _vstore(typingctx: Any, ary: Any, offset: Any, value: Any) -> Any:
+    lanes = _lanes_of(ary)
+    if lanes is None or not isinstance(offset, types.Integer) or value != lanes:
+        return None
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        address = _register_at(context, builder, signature.args[0], args[0], args[1])
+        builder.store(args[2], address, align=_alignment(lanes))
         return context.get_dummy_value()
 
     return types.void(ary, offset, value), codegen
 
 
 @intrinsic
-def _broadcast8(typingctx: Any, ary: Any, offset: Any) -> Any:
-    """``ary.flat[offset]`` in all eight lanes."""
-    if not (_is_f32_array(ary) and isinstance(offset, types.Integer)):
+def _vbroadcast(typingctx: Any, ary: Any, offset: Any) -> Any:
+    lanes = _lanes_of(ary)
+    if lanes is None or not isinstance(offset, types.Integer):
         return None
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
         scalar = builder.load(_element(context, builder, signature.args[0], *args))
-        undefined = ir.Constant(_VECTOR, ir.Undefined)
+        undefined = ir.Constant(lanes.vector, ir.Undefined)
         first = builder.insert_element(undefined, scalar, ir.Constant(_INDEX, 0))
-        lanes = ir.Constant(ir.VectorType(_INDEX, _LANES), [0] * _LANES)
-        return builder.shuffle_vector(first, undefined, lanes)
+        every = ir.Constant(ir.VectorType(_INDEX, lanes.count), [0] * lanes.count)
+        return builder.shuffle_vector(first, undefined, every)
 
-    return f32x8(ary, offset), codegen
+    return lanes(ary, offset), codegen
+
+
+def _same_lanes(*values: Any) -> _Lanes | None:
+    first = values[0]
+    if isinstance(first, _Lanes) and all(v == first for v in values):
+        return first
+    return None
 
 
 @intrinsic
-def _fma8(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
-    """``a * b + c`` lane by lane, each rounded once (``llvm.fma``)."""
-    if not (a == f32x8 and b == f32x8 and c == f32x8):
+def _vfma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
+    lanes = _same_lanes(a, b, c)
+    if lanes is None:
         return None
+    suffix = "v8f32" if lanes is f32x8 else "v4f64"
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
         module = builder.module
-        name = "llvm.fma.v8f32"
+        name = f"llvm.fma.{suffix}"
         fn = module.globals.get(name)
         if fn is None:
-            fn = ir.Function(module, ir.FunctionType(_VECTOR, [_VECTOR] * 3), name=name)
+            fn = ir.Function(module, ir.FunctionType(lanes.vector, [lanes.vector] * 3), name=name)
         return builder.call(fn, args)
 
-    return f32x8(a, b, c), codegen
+    return lanes(a, b, c), codegen
 
 
 @intrinsic
-def _add8(typingctx: Any, a: Any, b: Any) -> Any:
-    """``a + b`` lane by lane."""
-    if not (a == f32x8 and b == f32x8):
+def _vmul(typingctx: Any, a: Any, b: Any) -> Any:
+    lanes = _same_lanes(a, b)
+    if lanes is None:
+        return None
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return builder.fmul(args[0], args[1])
+
+    return lanes(a, b), codegen
+
+
+@intrinsic
+def _vadd(typingctx: Any, a: Any, b: Any) -> Any:
+    lanes = _same_lanes(a, b)
+    if lanes is None:
         return None
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
         return builder.fadd(args[0], args[1])
 
-    return f32x8(a, b), codegen
+    return lanes(a, b), codegen
 
 
 @intrinsic
-def _lane8(typingctx: Any, value: Any, lane: Any) -> Any:
-    """Lane ``lane`` (0–7) of ``value``, as a float32."""
-    if not (value == f32x8 and isinstance(lane, types.Integer)):
+def _vlane(typingctx: Any, value: Any, lane: Any) -> Any:
+    if not (isinstance(value, _Lanes) and isinstance(lane, types.Integer)):
         return None
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
         index = builder.trunc(args[1], _INDEX) if args[1].type.width > 32 else args[1]
         return builder.extract_element(args[0], index)
 
-    return types.float32(value, lane), codegen
+    return value.dtype(value, lane), codegen
 
 
 class Lanes:
-    """What mypy sees of an :data:`f32x8` value: the intrinsics exist in compiled code only."""
+    """What mypy sees of a register value: the intrinsics exist in compiled code only."""
 
 
-_F32 = npt.NDArray[np.float32]
-zeros8 = cast(Callable[[], Lanes], _zeros8)
-load8 = cast(Callable[[_F32, int], Lanes], _load8)
-store8 = cast(Callable[[_F32, int, Lanes], None], _store8)
-broadcast8 = cast(Callable[[_F32, int], Lanes], _broadcast8)
-fma8 = cast(Callable[[Lanes, Lanes, Lanes], Lanes], _fma8)
-add8 = cast(Callable[[Lanes, Lanes], Lanes], _add8)
-lane8 = cast(Callable[[Lanes, int], float], _lane8)
+_Floats = npt.NDArray[np.floating[Any]]
+vzeros = cast(Callable[[_Floats], Lanes], _vzeros)
+"""``vzeros(like)``: a register of +0 in the lanes of ``like``'s dtype."""
+vload = cast(Callable[[_Floats, int], Lanes], _vload)
+"""``vload(ary, offset)``: ``ary.flat[offset : offset + lanes]``."""
+vstore = cast(Callable[[_Floats, int, Lanes], None], _vstore)
+"""``vstore(ary, offset, value)``: ``ary.flat[offset : offset + lanes] = value``."""
+vbroadcast = cast(Callable[[_Floats, int], Lanes], _vbroadcast)
+"""``vbroadcast(ary, offset)``: ``ary.flat[offset]`` in every lane."""
+vfma = cast(Callable[[Lanes, Lanes, Lanes], Lanes], _vfma)
+"""``vfma(a, b, c)``: ``a * b + c`` lane by lane, each rounded once (``llvm.fma``)."""
+vmul = cast(Callable[[Lanes, Lanes], Lanes], _vmul)
+"""``vmul(a, b)``: ``a * b`` lane by lane."""
+vadd = cast(Callable[[Lanes, Lanes], Lanes], _vadd)
+"""``vadd(a, b)``: ``a + b`` lane by lane."""
+vlane = cast(Callable[[Lanes, int], float], _vlane)
+"""``vlane(value, i)``: lane ``i`` of ``value`` as a scalar of its dtype."""

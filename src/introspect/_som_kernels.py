@@ -14,12 +14,14 @@ How the training pass is made fast (each point keeps the update rule exact):
   squared norm tracked, so an update is one sweep ``u_c += γ x`` (no norm sweep, no
   rescaling sweep);
 * the dot products of ``_BLOCK`` consecutive inputs with all cells are computed together,
-  two inputs per sweep over the cells, then corrected after each step with the Gram
-  matrix of the block: ``u_c·x_b' += γ_c (x_b·x_b')`` for the later inputs b';
+  a tile of the eight inputs × four cells held in registers over every feature
+  (:mod:`introspect._simd`), then corrected after each step with the Gram matrix of the
+  block: ``u_c·x_b' += γ_c (x_b·x_b')`` for the later inputs b';
 * the sweeps ``u_c += γ_c x_b`` of a block's steps are left pending and applied after
   the block, grid rows at a time, just before those rows' dot products with the next
   block; on rows that the block's neighbourhoods fill by more than a quarter they run
-  as one sweep of eight terms per feature, over whole rows joined into one run;
+  as one sweep over whole rows joined into one run, four cells at a time with the
+  block's eight rows of coefficients in registers;
 * the rate 1 / (1 + n) needs no division once it is at its floor.
 
 Every sum of products is written as a chain of explicit fused multiply-adds
@@ -39,6 +41,8 @@ import numba
 import numpy as np
 import numpy.typing as npt
 from numba.extending import intrinsic
+
+from introspect._simd import vbroadcast, vfma, vload, vmul, vstore
 
 __all__ = [
     "COUNT_NEIGHBOURHOOD",
@@ -133,6 +137,7 @@ _CHUNK = 256  # cells (whole grid rows) per chunk of the block sweeps
 _GROUP = 64  # cells per test whether all rates are at their floor
 _DENSE_ABOVE = 4  # a row's pending sweeps run as one where they fill over 1/4 of it
 _LANES = 32  # running maxima of the winner search
+_LANES_F64 = 4  # float64 lanes of one register (introspect._simd.f64x4)
 
 
 @intrinsic
@@ -151,189 +156,59 @@ def _fma_intrinsic(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
 
 _fma = cast(Callable[[float, float, float], float], _fma_intrinsic)
 
-# Sums of products, two at a time: for lo <= c < hi,
-#     d0[i0, c] ← d0[i0, c] + Σ_t rows[k + t, c] a[ia0, ka + t]
-# and the same for d1[i1, c] with a[ia1, ka + t] (the two sums share the loads of rows),
-# the terms added left to right, each as one fused multiply-add onto the running sum: a
-# sum spread over several of these calls, in the same order of terms, is rounded exactly
-# as one chain. The _start kernels begin a sum instead (its first term is a plain
-# product). Rows are indexed in place: views would cost reference counting on every
-# call.
 
-
-@_jit
-def _start_terms9(
-    d0: npt.NDArray[np.float64],
-    i0: int,
-    d1: npt.NDArray[np.float64],
-    i1: int,
-    rows: npt.NDArray[np.float64],
-    a: npt.NDArray[np.float64],
-    ia0: int,
-    ia1: int,
-    lo: int,
-    hi: int,
+@_jit_inline
+def _dots_tile(
+    ut: npt.NDArray[np.float64],
+    xb: npt.NDArray[np.float64],
+    out: npt.NDArray[np.float64],
+    c: int,
 ) -> None:
-    # d0[i0, c] ← rows[0, c] a[ia0, 0] + ... + rows[8, c] a[ia0, 8], d1 likewise
-    p0, p1, p2, p3, p4 = a[ia0, 0], a[ia0, 1], a[ia0, 2], a[ia0, 3], a[ia0, 4]
-    p5, p6, p7, p8 = a[ia0, 5], a[ia0, 6], a[ia0, 7], a[ia0, 8]
-    q0, q1, q2, q3, q4 = a[ia1, 0], a[ia1, 1], a[ia1, 2], a[ia1, 3], a[ia1, 4]
-    q5, q6, q7, q8 = a[ia1, 5], a[ia1, 6], a[ia1, 7], a[ia1, 8]
-    for c in range(np.uint64(lo), np.uint64(hi)):
-        v0, v1, v2, v3, v4 = rows[0, c], rows[1, c], rows[2, c], rows[3, c], rows[4, c]
-        v5, v6, v7, v8 = rows[5, c], rows[6, c], rows[7, c], rows[8, c]
-        s0 = _fma(v4, p4, _fma(v3, p3, _fma(v2, p2, _fma(v1, p1, v0 * p0))))
-        d0[i0, c] = _fma(v8, p8, _fma(v7, p7, _fma(v6, p6, _fma(v5, p5, s0))))
-        s1 = _fma(v4, q4, _fma(v3, q3, _fma(v2, q2, _fma(v1, q1, v0 * q0))))
-        d1[i1, c] = _fma(v8, q8, _fma(v7, q7, _fma(v6, q6, _fma(v5, q5, s1))))
-
-
-@_jit
-def _start_terms1(
-    d0: npt.NDArray[np.float64],
-    i0: int,
-    d1: npt.NDArray[np.float64],
-    i1: int,
-    rows: npt.NDArray[np.float64],
-    a: npt.NDArray[np.float64],
-    ia0: int,
-    ia1: int,
-    lo: int,
-    hi: int,
-) -> None:
-    # d0[i0, c] ← rows[0, c] a[ia0, 0], d1 likewise
-    p0, q0 = a[ia0, 0], a[ia1, 0]
-    for c in range(np.uint64(lo), np.uint64(hi)):
-        d0[i0, c] = rows[0, c] * p0
-        d1[i1, c] = rows[0, c] * q0
-
-
-@_jit
-def _add_terms8(
-    d0: npt.NDArray[np.float64],
-    i0: int,
-    d1: npt.NDArray[np.float64],
-    i1: int,
-    rows: npt.NDArray[np.float64],
-    k: int,
-    a: npt.NDArray[np.float64],
-    ia0: int,
-    ia1: int,
-    ka: int,
-    lo: int,
-    hi: int,
-) -> None:
-    p0, p1, p2, p3 = a[ia0, ka], a[ia0, ka + 1], a[ia0, ka + 2], a[ia0, ka + 3]
-    p4, p5, p6, p7 = a[ia0, ka + 4], a[ia0, ka + 5], a[ia0, ka + 6], a[ia0, ka + 7]
-    q0, q1, q2, q3 = a[ia1, ka], a[ia1, ka + 1], a[ia1, ka + 2], a[ia1, ka + 3]
-    q4, q5, q6, q7 = a[ia1, ka + 4], a[ia1, ka + 5], a[ia1, ka + 6], a[ia1, ka + 7]
-    for c in range(np.uint64(lo), np.uint64(hi)):
-        v0, v1, v2, v3 = rows[k, c], rows[k + 1, c], rows[k + 2, c], rows[k + 3, c]
-        v4, v5, v6, v7 = rows[k + 4, c], rows[k + 5, c], rows[k + 6, c], rows[k + 7, c]
-        s0 = _fma(v3, p3, _fma(v2, p2, _fma(v1, p1, _fma(v0, p0, d0[i0, c]))))
-        d0[i0, c] = _fma(v7, p7, _fma(v6, p6, _fma(v5, p5, _fma(v4, p4, s0))))
-        s1 = _fma(v3, q3, _fma(v2, q2, _fma(v1, q1, _fma(v0, q0, d1[i1, c]))))
-        d1[i1, c] = _fma(v7, q7, _fma(v6, q6, _fma(v5, q5, _fma(v4, q4, s1))))
-
-
-@_jit
-def _add_terms4(
-    d0: npt.NDArray[np.float64],
-    i0: int,
-    d1: npt.NDArray[np.float64],
-    i1: int,
-    rows: npt.NDArray[np.float64],
-    k: int,
-    a: npt.NDArray[np.float64],
-    ia0: int,
-    ia1: int,
-    ka: int,
-    lo: int,
-    hi: int,
-) -> None:
-    p0, p1, p2, p3 = a[ia0, ka], a[ia0, ka + 1], a[ia0, ka + 2], a[ia0, ka + 3]
-    q0, q1, q2, q3 = a[ia1, ka], a[ia1, ka + 1], a[ia1, ka + 2], a[ia1, ka + 3]
-    for c in range(np.uint64(lo), np.uint64(hi)):
-        v0, v1, v2, v3 = rows[k, c], rows[k + 1, c], rows[k + 2, c], rows[k + 3, c]
-        d0[i0, c] = _fma(v3, p3, _fma(v2, p2, _fma(v1, p1, _fma(v0, p0, d0[i0, c]))))
-        d1[i1, c] = _fma(v3, q3, _fma(v2, q2, _fma(v1, q1, _fma(v0, q0, d1[i1, c]))))
-
-
-@_jit
-def _add_terms2(
-    d0: npt.NDArray[np.float64],
-    i0: int,
-    d1: npt.NDArray[np.float64],
-    i1: int,
-    rows: npt.NDArray[np.float64],
-    k: int,
-    a: npt.NDArray[np.float64],
-    ia0: int,
-    ia1: int,
-    ka: int,
-    lo: int,
-    hi: int,
-) -> None:
-    p0, p1, q0, q1 = a[ia0, ka], a[ia0, ka + 1], a[ia1, ka], a[ia1, ka + 1]
-    for c in range(np.uint64(lo), np.uint64(hi)):
-        v0, v1 = rows[k, c], rows[k + 1, c]
-        d0[i0, c] = _fma(v1, p1, _fma(v0, p0, d0[i0, c]))
-        d1[i1, c] = _fma(v1, q1, _fma(v0, q0, d1[i1, c]))
-
-
-@_jit
-def _add_terms1(
-    d0: npt.NDArray[np.float64],
-    i0: int,
-    d1: npt.NDArray[np.float64],
-    i1: int,
-    rows: npt.NDArray[np.float64],
-    k: int,
-    a: npt.NDArray[np.float64],
-    ia0: int,
-    ia1: int,
-    ka: int,
-    lo: int,
-    hi: int,
-) -> None:
-    p0, q0 = a[ia0, ka], a[ia1, ka]
-    for c in range(np.uint64(lo), np.uint64(hi)):
-        d0[i0, c] = _fma(rows[k, c], p0, d0[i0, c])
-        d1[i1, c] = _fma(rows[k, c], q0, d1[i1, c])
+    # out[b, c .. c+3] for the _BLOCK samples b, eight sums in registers over every k:
+    # s = ut[0] xb[b, 0], then s = fma(ut[k], xb[b, k], s) in k order
+    m, n_cells = ut.shape
+    u = vload(ut, c)
+    s0, s1 = vmul(u, vbroadcast(xb, 0)), vmul(u, vbroadcast(xb, m))
+    s2, s3 = vmul(u, vbroadcast(xb, 2 * m)), vmul(u, vbroadcast(xb, 3 * m))
+    s4, s5 = vmul(u, vbroadcast(xb, 4 * m)), vmul(u, vbroadcast(xb, 5 * m))
+    s6, s7 = vmul(u, vbroadcast(xb, 6 * m)), vmul(u, vbroadcast(xb, 7 * m))
+    for k in range(1, m):
+        u = vload(ut, k * n_cells + c)
+        s0, s1 = vfma(u, vbroadcast(xb, k), s0), vfma(u, vbroadcast(xb, m + k), s1)
+        s2, s3 = vfma(u, vbroadcast(xb, 2 * m + k), s2), vfma(u, vbroadcast(xb, 3 * m + k), s3)
+        s4, s5 = vfma(u, vbroadcast(xb, 4 * m + k), s4), vfma(u, vbroadcast(xb, 5 * m + k), s5)
+        s6, s7 = vfma(u, vbroadcast(xb, 6 * m + k), s6), vfma(u, vbroadcast(xb, 7 * m + k), s7)
+    vstore(out, c, s0)
+    vstore(out, n_cells + c, s1)
+    vstore(out, 2 * n_cells + c, s2)
+    vstore(out, 3 * n_cells + c, s3)
+    vstore(out, 4 * n_cells + c, s4)
+    vstore(out, 5 * n_cells + c, s5)
+    vstore(out, 6 * n_cells + c, s6)
+    vstore(out, 7 * n_cells + c, s7)
 
 
 @_jit
 def _dots_cells(
     ut: npt.NDArray[np.float64],
     xb: npt.NDArray[np.float64],
-    nb: int,
     out: npt.NDArray[np.float64],
     lo: int,
     hi: int,
 ) -> None:
-    # out[b, c] = Σ_k ut[k, c] xb[b, k] for b < nb and lo <= c < hi, summed in k order:
-    # one sweep over the cells for k < 9 (or k = 0 alone), then one per group of 8, 4, 2
-    # or 1 k. Samples go in pairs; for an odd nb the pair's second row is the spare row
-    # nb of out and xb (nb < _BLOCK then), computed and ignored.
+    # out[b, c] = Σ_k ut[k, c] xb[b, k] for every row b of xb (_BLOCK rows; those past a
+    # short block's samples hold finite values and are ignored) and lo <= c < hi,
+    # summed in k order: four cells at a time, the rest one by one in the same order
     m = ut.shape[0]
-    for b in range(0, nb, 2):
-        if m >= 9:
-            _start_terms9(out, b, out, b + 1, ut, xb, b, b + 1, lo, hi)
-            k = 9
-        else:
-            _start_terms1(out, b, out, b + 1, ut, xb, b, b + 1, lo, hi)
-            k = 1
-        while k + 8 <= m:
-            _add_terms8(out, b, out, b + 1, ut, k, xb, b, b + 1, k, lo, hi)
-            k += 8
-        if k + 4 <= m:
-            _add_terms4(out, b, out, b + 1, ut, k, xb, b, b + 1, k, lo, hi)
-            k += 4
-        if k + 2 <= m:
-            _add_terms2(out, b, out, b + 1, ut, k, xb, b, b + 1, k, lo, hi)
-            k += 2
-        if k < m:
-            _add_terms1(out, b, out, b + 1, ut, k, xb, b, b + 1, k, lo, hi)
+    tail = hi - (hi - lo) % _LANES_F64
+    for c in range(lo, tail, _LANES_F64):
+        _dots_tile(ut, xb, out, c)
+    for c in range(tail, hi):
+        for b in range(_BLOCK):
+            s = ut[0, c] * xb[b, 0]
+            for k in range(1, m):
+                s = _fma(ut[k, c], xb[b, k], s)
+            out[b, c] = s
 
 
 @_jit_inline
@@ -561,24 +436,81 @@ def _add_step(
     s: int,
     lo: int,
     hi: int,
+    row_lo: int,
+    row_hi: int,
 ) -> None:
-    # u_c += γ_sc x_s on the cells lo .. hi-1, four features per sweep
+    # u_c += γ_sc x_s on the cells lo .. hi-1 of the grid row row_lo .. row_hi-1, four
+    # cells at a time over every feature. The run is first widened to a multiple of four
+    # cells within its row, with γ_sc = 0 on the cells added (u + 0 x = u, as in the dense
+    # sweeps; no other step reads γ_sc outside step s's neighbourhood); where it cannot
+    # be, its last cells go one by one
+    m, n_cells = ut.shape
+    pad = (lo - hi) % _LANES_F64
+    if pad > 0 and hi + pad <= row_hi:
+        for c in range(hi, hi + pad):
+            coef[s, c] = 0.0
+        hi += pad
+    elif pad > 0 and lo - pad >= row_lo:
+        for c in range(lo - pad, lo):
+            coef[s, c] = 0.0
+        lo -= pad
+    tail = hi - (hi - lo) % _LANES_F64
+    for c in range(lo, tail, _LANES_F64):
+        g = vload(coef, s * n_cells + c)
+        for k in range(m):
+            at = k * n_cells + c
+            vstore(ut, at, vfma(g, vbroadcast(xst, k * _BLOCK + s), vload(ut, at)))
+    for c in range(tail, hi):
+        for k in range(m):
+            ut[k, c] = _fma(coef[s, c], xst[k, s], ut[k, c])
+
+
+@_jit_inline
+def _dense_tile(
+    ut: npt.NDArray[np.float64],
+    xst: npt.NDArray[np.float64],
+    coef: npt.NDArray[np.float64],
+    c: int,
+) -> None:
+    # ut[k, c .. c+3] += Σ_s coef[s, c ..] xst[k, s] for every feature k, the eight steps s
+    # in order, each a fused multiply-add onto the running value; the eight rows of
+    # coefficients stay in registers over the features
+    m, n_cells = ut.shape
+    g0, g1 = vload(coef, c), vload(coef, n_cells + c)
+    g2, g3 = vload(coef, 2 * n_cells + c), vload(coef, 3 * n_cells + c)
+    g4, g5 = vload(coef, 4 * n_cells + c), vload(coef, 5 * n_cells + c)
+    g6, g7 = vload(coef, 6 * n_cells + c), vload(coef, 7 * n_cells + c)
+    for k in range(m):
+        at = k * n_cells + c
+        x = k * _BLOCK
+        u = vload(ut, at)
+        u = vfma(g1, vbroadcast(xst, x + 1), vfma(g0, vbroadcast(xst, x), u))
+        u = vfma(g3, vbroadcast(xst, x + 3), vfma(g2, vbroadcast(xst, x + 2), u))
+        u = vfma(g5, vbroadcast(xst, x + 5), vfma(g4, vbroadcast(xst, x + 4), u))
+        u = vfma(g7, vbroadcast(xst, x + 7), vfma(g6, vbroadcast(xst, x + 6), u))
+        vstore(ut, at, u)
+
+
+@_jit_inline
+def _dense_sweep(
+    ut: npt.NDArray[np.float64],
+    xst: npt.NDArray[np.float64],
+    coef: npt.NDArray[np.float64],
+    lo: int,
+    hi: int,
+) -> None:
+    # a block's eight pending steps on the cells lo .. hi-1: four cells at a time, the
+    # rest one by one in the same order
     m = ut.shape[0]
-    k = 0
-    while k + 4 <= m:
-        x0, x1, x2, x3 = xst[k, s], xst[k + 1, s], xst[k + 2, s], xst[k + 3, s]
-        for c in range(np.uint64(lo), np.uint64(hi)):
-            g = coef[s, c]
-            ut[k, c] = _fma(g, x0, ut[k, c])
-            ut[k + 1, c] = _fma(g, x1, ut[k + 1, c])
-            ut[k + 2, c] = _fma(g, x2, ut[k + 2, c])
-            ut[k + 3, c] = _fma(g, x3, ut[k + 3, c])
-        k += 4
-    while k < m:
-        xk = xst[k, s]
-        for c in range(np.uint64(lo), np.uint64(hi)):
-            ut[k, c] = _fma(coef[s, c], xk, ut[k, c])
-        k += 1
+    tail = hi - (hi - lo) % _LANES_F64
+    for c in range(lo, tail, _LANES_F64):
+        _dense_tile(ut, xst, coef, c)
+    for c in range(tail, hi):
+        for k in range(m):
+            u = ut[k, c]
+            for s in range(_BLOCK):
+                u = _fma(coef[s, c], xst[k, s], u)
+            ut[k, c] = u
 
 
 @_jit
@@ -594,18 +526,16 @@ def _apply_updates(
     dim: int,
     r_lo: int,
     r_hi: int,
-    spare: npt.NDArray[np.float64],
     span: npt.NDArray[np.int64],
 ) -> None:
     # u_c += γ_sc x_s (x_s = xst[:, s]) for the steps s0 <= s < s1 of a block, in step
     # order, on the cells of grid rows r_lo .. r_hi-1 that each step's neighbourhood
     # holds. On a grid row that a whole block's neighbourhoods fill by more than
     # 1/_DENSE_ABOVE, γ_sc is set to 0 on the row's other cells and the row, joined with
-    # the next such rows into one run of cells, takes the eight steps in one sweep per
-    # two features (u + 0 x = u; for u = -0 it gives +0, a sign the training never
+    # the next such rows into one run of cells, takes the eight steps in one sweep
+    # (_dense_sweep; u + 0 x = u, and for u = -0 it gives +0, a sign the training never
     # makes): a row's own runs are too short to vectorise well. Other rows go step by
     # step.
-    m = ut.shape[0]
     for i in range(r_lo, r_hi):
         lo = i * dim
         hi = (i + 1) * dim
@@ -632,17 +562,12 @@ def _apply_updates(
             while i + 1 < r_hi and span[1, i + 1] > 0:
                 i += 1
             hi = span[1, i]
-            zero = int(np.int64(0))  # typed int64, not a literal: one compiled kernel
-            for k in range(0, m, 2):
-                if k + 1 < m:
-                    _add_terms8(ut, k, ut, k + 1, coef, zero, xst, k, k + 1, zero, lo, hi)
-                else:  # an odd m's last feature: its twin sum goes to the spare row
-                    _add_terms8(ut, k, spare, zero, coef, zero, xst, k, k, zero, lo, hi)
+            _dense_sweep(ut, xst, coef, lo, hi)
         i += 1
     for s in range(s0, s1):
         for i in range(max(r_lo, rows[s, 0]), min(r_hi - 1, rows[s, 1]) + 1):
             if span[1, i] == 0:
-                _add_step(ut, xst, coef, s, seg_lo[s, i], seg_hi[s, i])
+                _add_step(ut, xst, coef, s, seg_lo[s, i], seg_hi[s, i], i * dim, (i + 1) * dim)
 
 
 @_jit
@@ -657,9 +582,7 @@ def _refresh_block(
     seg_hi: npt.NDArray[np.int64],
     dim: int,
     xb: npt.NDArray[np.float64],
-    nb: int,
     block_dots: npt.NDArray[np.float64],
-    spare: npt.NDArray[np.float64],
     span: npt.NDArray[np.int64],
 ) -> None:
     # apply the previous block's pending updates (steps s0 .. s1-1, inputs xst), then
@@ -668,8 +591,8 @@ def _refresh_block(
     per_chunk = max(1, _CHUNK // dim)
     for r_lo in range(0, dim, per_chunk):
         r_hi = min(dim, r_lo + per_chunk)
-        _apply_updates(ut, xst, coef, s0, s1, rows, seg_lo, seg_hi, dim, r_lo, r_hi, spare, span)
-        _dots_cells(ut, xb, nb, block_dots, r_lo * dim, r_hi * dim)
+        _apply_updates(ut, xst, coef, s0, s1, rows, seg_lo, seg_hi, dim, r_lo, r_hi, span)
+        _dots_cells(ut, xb, block_dots, r_lo * dim, r_hi * dim)
 
 
 @_jit
@@ -712,7 +635,6 @@ def _rescue(
     xb: npt.NDArray[np.float64],
     xbt: npt.NDArray[np.float64],
     block_dots: npt.NDArray[np.float64],
-    spare: npt.NDArray[np.float64],
     b: int,
     nb: int,
     pending: int,
@@ -724,7 +646,7 @@ def _rescue(
     m = ut.shape[0]
     span = np.empty((2, dim), dtype=np.int64)
     row0 = int(np.int64(0))  # typed int64, not a literal: one compiled kernel
-    _apply_updates(ut, xbt, coef, pending, b + 1, rows, seg_lo, seg_hi, dim, row0, dim, spare, span)
+    _apply_updates(ut, xbt, coef, pending, b + 1, rows, seg_lo, seg_hi, dim, row0, dim, span)
     for i in range(rows[b, 0], rows[b, 1] + 1):
         for c in range(seg_lo[b, i], seg_hi[b, i]):
             if sqnorm[c] < 0.0:
@@ -764,7 +686,6 @@ def _step(
     xbt: npt.NDArray[np.float64],
     gram: npt.NDArray[np.float64],
     block_dots: npt.NDArray[np.float64],
-    spare: npt.NDArray[np.float64],
     b: int,
     nb: int,
     pending: int,
@@ -837,7 +758,7 @@ def _step(
     if n_bad == 0:
         return pending
     _rescue(
-        ut, sqnorm, nrm, inv, coef, rows, seg_lo, seg_hi, xb, xbt, block_dots, spare, b, nb,
+        ut, sqnorm, nrm, inv, coef, rows, seg_lo, seg_hi, xb, xbt, block_dots, b, nb,
         pending, dim,
     )  # fmt: skip
     return b + 1
@@ -927,7 +848,6 @@ def train_pass(
     seg_lo = np.empty((_BLOCK, dim), dtype=np.int64)
     seg_hi = np.empty((_BLOCK, dim), dtype=np.int64)
     span = np.empty((2, dim), dtype=np.int64)
-    spare = np.empty((1, n_cells))
     nrm = np.empty(n_cells)
     inv = np.empty(n_cells)
     lane_best = np.empty(_LANES)
@@ -964,20 +884,18 @@ def train_pass(
                     v += xb[b, k] * xb[later, k]
                 gram[b, later] = v
         _refresh_block(
-            ut, xt_prev, coef, pending, n_prev, rows, seg_lo, seg_hi, dim, xb, nb, block_dots,
-            spare, span,
+            ut, xt_prev, coef, pending, n_prev, rows, seg_lo, seg_hi, dim, xb, block_dots, span,
         )  # fmt: skip
         pending = zero
         for b in range(nb):
             sigma = sigma0 * math.exp(log_ratio * (step0 + s_block + b) / denom)  # σ(t)
             pending = _step(
                 ut, sqnorm, counts, nrm, inv, coef, lane_best, lane_where, g, gcol, h, fused,
-                rows, seg_lo, seg_hi, xb, xbt, gram, block_dots, spare, b, nb, pending, sigma,
+                rows, seg_lo, seg_hi, xb, xbt, gram, block_dots, b, nb, pending, sigma,
                 kind, dim, rate_floor, floored_from, count_mode,
             )  # fmt: skip
         n_prev = nb
         xt_prev[:, :] = xbt
     _apply_updates(
-        ut, xt_prev, coef, pending, n_prev, rows, seg_lo, seg_hi, dim, zero, dim, spare,
-        span,
+        ut, xt_prev, coef, pending, n_prev, rows, seg_lo, seg_hi, dim, zero, dim, span,
     )  # fmt: skip

@@ -6,7 +6,7 @@ import numba
 import numpy as np
 import pytest
 
-from introspect._simd import load8
+from introspect._simd import vload
 from introspect.hmm._products import (
     PACKED_MAX_ROWS,
     PANEL,
@@ -108,10 +108,10 @@ def test_step_product_in_double_precision_is_blas() -> None:
     np.testing.assert_array_equal(out, x @ matrix)
 
 
-def test_vector_loads_refuse_an_array_that_is_not_float32() -> None:
+def test_vector_loads_refuse_an_array_of_integers() -> None:
     @numba.njit(cache=False)
     def load_first(a):  # type: ignore[no-untyped-def]
-        return load8(a, 0)
+        return vload(a, 0)
 
     with pytest.raises(numba.TypingError):
-        load_first(np.zeros(8))
+        load_first(np.zeros(8, dtype=np.int64))

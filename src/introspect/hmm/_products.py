@@ -30,7 +30,7 @@ import numpy.typing as npt
 from numba import types
 from numba.extending import overload
 
-from introspect._simd import Lanes, add8, broadcast8, fma8, lane8, load8, store8, zeros8
+from introspect._simd import Lanes, vadd, vbroadcast, vfma, vlane, vload, vstore, vzeros
 
 __all__ = ["PACKED_MAX_ROWS", "PANEL", "no_packing", "pack_columns", "step_product_into"]
 
@@ -72,13 +72,13 @@ def _put(out: F32Array, r: int, col: int, width: int, low: Lanes, high: Lanes) -
     # row r, columns col .. col + min(width, 16) - 1 of out ← the lanes of (low, high)
     if width >= PANEL:
         at = r * out.shape[1] + col
-        store8(out, at, low)
-        store8(out, at + 8, high)
+        vstore(out, at, low)
+        vstore(out, at + 8, high)
         return
     for j in range(min(width, 8)):
-        out[r, col + j] = lane8(low, j)
+        out[r, col + j] = vlane(low, j)
     for j in range(8, width):
-        out[r, col + j] = lane8(high, j - 8)
+        out[r, col + j] = vlane(high, j - 8)
 
 
 @_jit_inline
@@ -87,21 +87,21 @@ def _tile4(
 ) -> None:
     # rows r0 .. r0 + 3 of out, one panel: eight sums over the inner index k
     n_inner = x.shape[1]
-    s00, s01, s10, s11 = zeros8(), zeros8(), zeros8(), zeros8()
-    s20, s21, s30, s31 = zeros8(), zeros8(), zeros8(), zeros8()
+    s00, s01, s10, s11 = vzeros(packed), vzeros(packed), vzeros(packed), vzeros(packed)
+    s20, s21, s30, s31 = vzeros(packed), vzeros(packed), vzeros(packed), vzeros(packed)
     x0 = r0 * n_inner
     x1, x2, x3 = x0 + n_inner, x0 + 2 * n_inner, x0 + 3 * n_inner
     for k in range(n_inner):
         at = base + k * PANEL
-        low, high = load8(packed, at), load8(packed, at + 8)
-        b = broadcast8(x, x0 + k)
-        s00, s01 = fma8(b, low, s00), fma8(b, high, s01)
-        b = broadcast8(x, x1 + k)
-        s10, s11 = fma8(b, low, s10), fma8(b, high, s11)
-        b = broadcast8(x, x2 + k)
-        s20, s21 = fma8(b, low, s20), fma8(b, high, s21)
-        b = broadcast8(x, x3 + k)
-        s30, s31 = fma8(b, low, s30), fma8(b, high, s31)
+        low, high = vload(packed, at), vload(packed, at + 8)
+        b = vbroadcast(x, x0 + k)
+        s00, s01 = vfma(b, low, s00), vfma(b, high, s01)
+        b = vbroadcast(x, x1 + k)
+        s10, s11 = vfma(b, low, s10), vfma(b, high, s11)
+        b = vbroadcast(x, x2 + k)
+        s20, s21 = vfma(b, low, s20), vfma(b, high, s21)
+        b = vbroadcast(x, x3 + k)
+        s30, s31 = vfma(b, low, s30), vfma(b, high, s31)
     _put(out, r0, col, width, s00, s01)
     _put(out, r0 + 1, col, width, s10, s11)
     _put(out, r0 + 2, col, width, s20, s21)
@@ -114,18 +114,25 @@ def _tile3(
 ) -> None:
     # rows r0 .. r0 + 2 of out, one panel: six sums
     n_inner = x.shape[1]
-    s00, s01, s10, s11, s20, s21 = zeros8(), zeros8(), zeros8(), zeros8(), zeros8(), zeros8()
+    s00, s01, s10, s11, s20, s21 = (
+        vzeros(packed),
+        vzeros(packed),
+        vzeros(packed),
+        vzeros(packed),
+        vzeros(packed),
+        vzeros(packed),
+    )
     x0 = r0 * n_inner
     x1, x2 = x0 + n_inner, x0 + 2 * n_inner
     for k in range(n_inner):
         at = base + k * PANEL
-        low, high = load8(packed, at), load8(packed, at + 8)
-        b = broadcast8(x, x0 + k)
-        s00, s01 = fma8(b, low, s00), fma8(b, high, s01)
-        b = broadcast8(x, x1 + k)
-        s10, s11 = fma8(b, low, s10), fma8(b, high, s11)
-        b = broadcast8(x, x2 + k)
-        s20, s21 = fma8(b, low, s20), fma8(b, high, s21)
+        low, high = vload(packed, at), vload(packed, at + 8)
+        b = vbroadcast(x, x0 + k)
+        s00, s01 = vfma(b, low, s00), vfma(b, high, s01)
+        b = vbroadcast(x, x1 + k)
+        s10, s11 = vfma(b, low, s10), vfma(b, high, s11)
+        b = vbroadcast(x, x2 + k)
+        s20, s21 = vfma(b, low, s20), vfma(b, high, s21)
     _put(out, r0, col, width, s00, s01)
     _put(out, r0 + 1, col, width, s10, s11)
     _put(out, r0 + 2, col, width, s20, s21)
@@ -138,33 +145,33 @@ def _tile2(
     # rows r0, r0 + 1 of out, one panel: the even and the odd k in separate sums, added
     # at the end
     n_inner = x.shape[1]
-    s00, s01, s10, s11 = zeros8(), zeros8(), zeros8(), zeros8()
-    t00, t01, t10, t11 = zeros8(), zeros8(), zeros8(), zeros8()
+    s00, s01, s10, s11 = vzeros(packed), vzeros(packed), vzeros(packed), vzeros(packed)
+    t00, t01, t10, t11 = vzeros(packed), vzeros(packed), vzeros(packed), vzeros(packed)
     x0 = r0 * n_inner
     x1 = x0 + n_inner
     k = 0
     while k + 2 <= n_inner:
         at = base + k * PANEL
-        low, high = load8(packed, at), load8(packed, at + 8)
-        low2, high2 = load8(packed, at + PANEL), load8(packed, at + PANEL + 8)
-        b = broadcast8(x, x0 + k)
-        s00, s01 = fma8(b, low, s00), fma8(b, high, s01)
-        b = broadcast8(x, x1 + k)
-        s10, s11 = fma8(b, low, s10), fma8(b, high, s11)
-        b = broadcast8(x, x0 + k + 1)
-        t00, t01 = fma8(b, low2, t00), fma8(b, high2, t01)
-        b = broadcast8(x, x1 + k + 1)
-        t10, t11 = fma8(b, low2, t10), fma8(b, high2, t11)
+        low, high = vload(packed, at), vload(packed, at + 8)
+        low2, high2 = vload(packed, at + PANEL), vload(packed, at + PANEL + 8)
+        b = vbroadcast(x, x0 + k)
+        s00, s01 = vfma(b, low, s00), vfma(b, high, s01)
+        b = vbroadcast(x, x1 + k)
+        s10, s11 = vfma(b, low, s10), vfma(b, high, s11)
+        b = vbroadcast(x, x0 + k + 1)
+        t00, t01 = vfma(b, low2, t00), vfma(b, high2, t01)
+        b = vbroadcast(x, x1 + k + 1)
+        t10, t11 = vfma(b, low2, t10), vfma(b, high2, t11)
         k += 2
     if k < n_inner:
         at = base + k * PANEL
-        low, high = load8(packed, at), load8(packed, at + 8)
-        b = broadcast8(x, x0 + k)
-        s00, s01 = fma8(b, low, s00), fma8(b, high, s01)
-        b = broadcast8(x, x1 + k)
-        s10, s11 = fma8(b, low, s10), fma8(b, high, s11)
-    _put(out, r0, col, width, add8(s00, t00), add8(s01, t01))
-    _put(out, r0 + 1, col, width, add8(s10, t10), add8(s11, t11))
+        low, high = vload(packed, at), vload(packed, at + 8)
+        b = vbroadcast(x, x0 + k)
+        s00, s01 = vfma(b, low, s00), vfma(b, high, s01)
+        b = vbroadcast(x, x1 + k)
+        s10, s11 = vfma(b, low, s10), vfma(b, high, s11)
+    _put(out, r0, col, width, vadd(s00, t00), vadd(s01, t01))
+    _put(out, r0 + 1, col, width, vadd(s10, t10), vadd(s11, t11))
 
 
 @_jit_inline
@@ -173,28 +180,28 @@ def _tile1(
 ) -> None:
     # row r0 of out, one panel: k mod 4 in four separate sums, added pairwise at the end
     n_inner = x.shape[1]
-    s0, s1, t0, t1 = zeros8(), zeros8(), zeros8(), zeros8()
-    u0, u1, v0, v1 = zeros8(), zeros8(), zeros8(), zeros8()
+    s0, s1, t0, t1 = vzeros(packed), vzeros(packed), vzeros(packed), vzeros(packed)
+    u0, u1, v0, v1 = vzeros(packed), vzeros(packed), vzeros(packed), vzeros(packed)
     x0 = r0 * n_inner
     k = 0
     while k + 4 <= n_inner:
         at = base + k * PANEL
-        b = broadcast8(x, x0 + k)
-        s0, s1 = fma8(b, load8(packed, at), s0), fma8(b, load8(packed, at + 8), s1)
-        b = broadcast8(x, x0 + k + 1)
-        t0, t1 = fma8(b, load8(packed, at + 16), t0), fma8(b, load8(packed, at + 24), t1)
-        b = broadcast8(x, x0 + k + 2)
-        u0, u1 = fma8(b, load8(packed, at + 32), u0), fma8(b, load8(packed, at + 40), u1)
-        b = broadcast8(x, x0 + k + 3)
-        v0, v1 = fma8(b, load8(packed, at + 48), v0), fma8(b, load8(packed, at + 56), v1)
+        b = vbroadcast(x, x0 + k)
+        s0, s1 = vfma(b, vload(packed, at), s0), vfma(b, vload(packed, at + 8), s1)
+        b = vbroadcast(x, x0 + k + 1)
+        t0, t1 = vfma(b, vload(packed, at + 16), t0), vfma(b, vload(packed, at + 24), t1)
+        b = vbroadcast(x, x0 + k + 2)
+        u0, u1 = vfma(b, vload(packed, at + 32), u0), vfma(b, vload(packed, at + 40), u1)
+        b = vbroadcast(x, x0 + k + 3)
+        v0, v1 = vfma(b, vload(packed, at + 48), v0), vfma(b, vload(packed, at + 56), v1)
         k += 4
     while k < n_inner:
         at = base + k * PANEL
-        b = broadcast8(x, x0 + k)
-        s0, s1 = fma8(b, load8(packed, at), s0), fma8(b, load8(packed, at + 8), s1)
+        b = vbroadcast(x, x0 + k)
+        s0, s1 = vfma(b, vload(packed, at), s0), vfma(b, vload(packed, at + 8), s1)
         k += 1
-    low = add8(add8(s0, t0), add8(u0, v0))
-    high = add8(add8(s1, t1), add8(u1, v1))
+    low = vadd(vadd(s0, t0), vadd(u0, v0))
+    high = vadd(vadd(s1, t1), vadd(u1, v1))
     _put(out, r0, col, width, low, high)
 
 
