@@ -702,3 +702,34 @@ def test_init_only_stores_parameters() -> None:
 def test_winners_function_uses_numpy_tie_rule() -> None:
     w = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
     np.testing.assert_array_equal(winners(np.array([[1.0, 0.0], [0.0, 1.0]]), w), [0, 2])
+
+
+def _first_best(scores: np.ndarray) -> int:
+    """The first cell of largest score (NaN never wins); all -inf or NaN: the first -inf, or 0."""
+    finite = np.where(np.isnan(scores), -np.inf, scores)
+    top = finite.max()
+    if top == -np.inf:
+        at = np.flatnonzero(scores == -np.inf)
+        return int(at[0]) if at.size else 0
+    return int(np.flatnonzero(finite == top)[0])
+
+
+@pytest.mark.parametrize("n_cells", [3, 16, 33, 225, 2025])
+def test_winner_is_the_first_cell_of_largest_score_with_ties_and_nan(n_cells: int) -> None:
+    """The vectorised search (16 running maxima) against a plain scan, ties included."""
+    rng = np.random.default_rng(n_cells)
+    best = np.empty(kernels._LANES)
+    where = np.empty(kernels._LANES, dtype=np.int64)
+    for trial in range(200):
+        dots = rng.integers(-3, 4, size=(8, n_cells)).astype(np.float64)  # many ties
+        inv = rng.choice([0.5, 1.0, 2.0], size=n_cells)
+        if trial % 4 == 1:
+            dots[rng.random(dots.shape) < 0.3] = np.nan
+        if trial % 4 == 2:
+            dots[:] = -np.inf
+            dots[rng.random(dots.shape) < 0.5] = np.nan
+        if trial % 4 == 3:
+            dots[:] = np.nan
+        for b in range(8):
+            got = kernels._winner(dots, b, inv, best, where)
+            assert got == _first_best(dots[b] * inv), (trial, b)

@@ -6,8 +6,9 @@ that holds a tile of the result in registers across the whole inner dimension (t
 BLAS micro-kernels are written) needs the tile's sums to be values. :data:`f32x8` is an
 LLVM ``<8 x float>`` and :data:`f64x4` a ``<4 x double>`` (one AVX register each; two
 SSE registers where AVX is missing), and the intrinsics below are the few operations
-such kernels need: zero, load, store, broadcast, multiply, fused multiply-add, add and
-lane extraction. Each takes the lanes of its array's dtype (float32: 8, float64: 4).
+such kernels need: zero, splat, lane indices, load, store, broadcast, multiply, fused
+multiply-add, add, a compare-and-select and lane extraction. Each takes the lanes of
+its array's dtype (float32: 8, float64: 4).
 
 The loads and stores take a C-contiguous array and a flat element offset, and check
 nothing: the caller keeps ``offset + lanes`` within the array. They assume only the
@@ -32,9 +33,12 @@ __all__ = [
     "vadd",
     "vbroadcast",
     "vfma",
+    "vindices",
     "vlane",
     "vload",
     "vmul",
+    "vselect_greater",
+    "vsplat",
     "vstore",
     "vzeros",
 ]
@@ -203,6 +207,47 @@ def _vlane(typingctx: Any, value: Any, lane: Any) -> Any:
     return value.dtype(value, lane), codegen
 
 
+@intrinsic
+def _vsplat(typingctx: Any, like: Any, value: Any) -> Any:
+    lanes = _lanes_of(like)
+    if lanes is None or not isinstance(value, types.Number):
+        return None
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        scalar = context.cast(builder, args[1], signature.args[1], lanes.dtype)
+        undefined = ir.Constant(lanes.vector, ir.Undefined)
+        first = builder.insert_element(undefined, scalar, ir.Constant(_INDEX, 0))
+        every = ir.Constant(ir.VectorType(_INDEX, lanes.count), [0] * lanes.count)
+        return builder.shuffle_vector(first, undefined, every)
+
+    return lanes(like, value), codegen
+
+
+@intrinsic
+def _vindices(typingctx: Any, like: Any) -> Any:
+    lanes = _lanes_of(like)
+    if lanes is None:
+        return None
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return ir.Constant(lanes.vector, [float(i) for i in range(lanes.count)])
+
+    return lanes(like), codegen
+
+
+@intrinsic
+def _vselect_greater(typingctx: Any, x: Any, y: Any, a: Any, b: Any) -> Any:
+    lanes = _same_lanes(x, y, a, b)
+    if lanes is None:
+        return None
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        greater = builder.fcmp_ordered(">", args[0], args[1])  # false where either is NaN
+        return builder.select(greater, args[2], args[3])
+
+    return lanes(x, y, a, b), codegen
+
+
 class Lanes:
     """What mypy sees of a register value: the intrinsics exist in compiled code only."""
 
@@ -224,3 +269,9 @@ vadd = cast(Callable[[Lanes, Lanes], Lanes], _vadd)
 """``vadd(a, b)``: ``a + b`` lane by lane."""
 vlane = cast(Callable[[Lanes, int], float], _vlane)
 """``vlane(value, i)``: lane ``i`` of ``value`` as a scalar of its dtype."""
+vsplat = cast(Callable[[_Floats, float], Lanes], _vsplat)
+"""``vsplat(like, value)``: ``value`` in every lane of ``like``'s dtype."""
+vindices = cast(Callable[[_Floats], Lanes], _vindices)
+"""``vindices(like)``: the lane numbers 0, 1, ... as values of ``like``'s dtype."""
+vselect_greater = cast(Callable[[Lanes, Lanes, Lanes, Lanes], Lanes], _vselect_greater)
+"""``vselect_greater(x, y, a, b)``: lane by lane ``a if x > y else b`` (``b`` at a NaN)."""

@@ -42,7 +42,19 @@ import numpy as np
 import numpy.typing as npt
 from numba.extending import intrinsic
 
-from introspect._simd import vbroadcast, vfma, vload, vmul, vstore
+from introspect._simd import (
+    vadd,
+    vbroadcast,
+    vfma,
+    vindices,
+    vlane,
+    vload,
+    vmul,
+    vselect_greater,
+    vsplat,
+    vstore,
+    vzeros,
+)
 
 __all__ = [
     "COUNT_NEIGHBOURHOOD",
@@ -136,7 +148,7 @@ _BLOCK = 8  # steps whose dot products with all cells are computed together
 _CHUNK = 256  # cells (whole grid rows) per chunk of the block sweeps
 _GROUP = 64  # cells per test whether all rates are at their floor
 _DENSE_ABOVE = 4  # a row's pending sweeps run as one where they fill over 1/4 of it
-_LANES = 32  # running maxima of the winner search
+_LANES = 16  # running maxima of the winner search (four registers of four)
 _LANES_F64 = 4  # float64 lanes of one register (introspect._simd.f64x4)
 
 
@@ -164,28 +176,41 @@ def _dots_tile(
     out: npt.NDArray[np.float64],
     c: int,
 ) -> None:
-    # out[b, c .. c+3] for the _BLOCK samples b, eight sums in registers over every k:
-    # s = ut[0] xb[b, 0], then s = fma(ut[k], xb[b, k], s) in k order
+    # out[b, c .. c+7] for the _BLOCK samples b, four samples at a time: eight sums in
+    # registers over every k, s = ut[0] xb[b, 0], then s = fma(ut[k], xb[b, k], s) in
+    # k order
     m, n_cells = ut.shape
-    u = vload(ut, c)
-    s0, s1 = vmul(u, vbroadcast(xb, 0)), vmul(u, vbroadcast(xb, m))
-    s2, s3 = vmul(u, vbroadcast(xb, 2 * m)), vmul(u, vbroadcast(xb, 3 * m))
-    s4, s5 = vmul(u, vbroadcast(xb, 4 * m)), vmul(u, vbroadcast(xb, 5 * m))
-    s6, s7 = vmul(u, vbroadcast(xb, 6 * m)), vmul(u, vbroadcast(xb, 7 * m))
-    for k in range(1, m):
-        u = vload(ut, k * n_cells + c)
-        s0, s1 = vfma(u, vbroadcast(xb, k), s0), vfma(u, vbroadcast(xb, m + k), s1)
-        s2, s3 = vfma(u, vbroadcast(xb, 2 * m + k), s2), vfma(u, vbroadcast(xb, 3 * m + k), s3)
-        s4, s5 = vfma(u, vbroadcast(xb, 4 * m + k), s4), vfma(u, vbroadcast(xb, 5 * m + k), s5)
-        s6, s7 = vfma(u, vbroadcast(xb, 6 * m + k), s6), vfma(u, vbroadcast(xb, 7 * m + k), s7)
-    vstore(out, c, s0)
-    vstore(out, n_cells + c, s1)
-    vstore(out, 2 * n_cells + c, s2)
-    vstore(out, 3 * n_cells + c, s3)
-    vstore(out, 4 * n_cells + c, s4)
-    vstore(out, 5 * n_cells + c, s5)
-    vstore(out, 6 * n_cells + c, s6)
-    vstore(out, 7 * n_cells + c, s7)
+    for first in range(0, _BLOCK, 4):
+        r = first * m
+        u, w = vload(ut, c), vload(ut, c + 4)
+        x = vbroadcast(xb, r)
+        s0, t0 = vmul(u, x), vmul(w, x)
+        x = vbroadcast(xb, r + m)
+        s1, t1 = vmul(u, x), vmul(w, x)
+        x = vbroadcast(xb, r + 2 * m)
+        s2, t2 = vmul(u, x), vmul(w, x)
+        x = vbroadcast(xb, r + 3 * m)
+        s3, t3 = vmul(u, x), vmul(w, x)
+        for k in range(1, m):
+            at = k * n_cells + c
+            u, w = vload(ut, at), vload(ut, at + 4)
+            x = vbroadcast(xb, r + k)
+            s0, t0 = vfma(u, x, s0), vfma(w, x, t0)
+            x = vbroadcast(xb, r + m + k)
+            s1, t1 = vfma(u, x, s1), vfma(w, x, t1)
+            x = vbroadcast(xb, r + 2 * m + k)
+            s2, t2 = vfma(u, x, s2), vfma(w, x, t2)
+            x = vbroadcast(xb, r + 3 * m + k)
+            s3, t3 = vfma(u, x, s3), vfma(w, x, t3)
+        at = first * n_cells + c
+        vstore(out, at, s0)
+        vstore(out, at + 4, t0)
+        vstore(out, at + n_cells, s1)
+        vstore(out, at + n_cells + 4, t1)
+        vstore(out, at + 2 * n_cells, s2)
+        vstore(out, at + 2 * n_cells + 4, t2)
+        vstore(out, at + 3 * n_cells, s3)
+        vstore(out, at + 3 * n_cells + 4, t3)
 
 
 @_jit
@@ -198,10 +223,10 @@ def _dots_cells(
 ) -> None:
     # out[b, c] = Σ_k ut[k, c] xb[b, k] for every row b of xb (_BLOCK rows; those past a
     # short block's samples hold finite values and are ignored) and lo <= c < hi,
-    # summed in k order: four cells at a time, the rest one by one in the same order
+    # summed in k order: eight cells at a time, the rest one by one in the same order
     m = ut.shape[0]
-    tail = hi - (hi - lo) % _LANES_F64
-    for c in range(lo, tail, _LANES_F64):
+    tail = hi - (hi - lo) % (2 * _LANES_F64)
+    for c in range(lo, tail, 2 * _LANES_F64):
         _dots_tile(ut, xb, out, c)
     for c in range(tail, hi):
         for b in range(_BLOCK):
@@ -220,19 +245,36 @@ def _winner(
     where: npt.NDArray[np.int64],
 ) -> int:
     # the first cell of largest score block_dots[b, c] inv[c] (a NaN score never wins),
-    # as numpy.argmax finds it: the running maximum of every _LANES-th cell and where it
-    # first occurred (an elementwise loop, so it vectorises), then the lanes compared
+    # as numpy.argmax finds it: the running maximum of every 16th cell and where it
+    # first occurred, in four registers of scores and four of cell numbers, then the
+    # sixteen lanes compared
     n = block_dots.shape[1]
-    for j in range(_LANES):
-        best[j] = -np.inf
-        where[j] = 0
+    base = b * n
+    top0 = vsplat(inv, -np.inf)
+    top1, top2, top3 = top0, top0, top0
+    at0 = vzeros(inv)
+    at1, at2, at3 = at0, at0, at0
+    lanes = vindices(inv)
     n_even = n - n % _LANES
     for c0 in range(0, n_even, _LANES):
-        for j in range(_LANES):
-            v = block_dots[b, c0 + j] * inv[c0 + j]
-            up = v > best[j]
-            best[j] = v if up else best[j]
-            where[j] = c0 + j if up else where[j]
+        v0 = vmul(vload(block_dots, base + c0), vload(inv, c0))
+        v1 = vmul(vload(block_dots, base + c0 + 4), vload(inv, c0 + 4))
+        v2 = vmul(vload(block_dots, base + c0 + 8), vload(inv, c0 + 8))
+        v3 = vmul(vload(block_dots, base + c0 + 12), vload(inv, c0 + 12))
+        i0 = vadd(lanes, vsplat(inv, c0))
+        at0 = vselect_greater(v0, top0, i0, at0)
+        top0 = vselect_greater(v0, top0, v0, top0)
+        at1 = vselect_greater(v1, top1, vadd(i0, vsplat(inv, 4.0)), at1)
+        top1 = vselect_greater(v1, top1, v1, top1)
+        at2 = vselect_greater(v2, top2, vadd(i0, vsplat(inv, 8.0)), at2)
+        top2 = vselect_greater(v2, top2, v2, top2)
+        at3 = vselect_greater(v3, top3, vadd(i0, vsplat(inv, 12.0)), at3)
+        top3 = vselect_greater(v3, top3, v3, top3)
+    for j in range(4):
+        best[j], where[j] = vlane(top0, j), int(vlane(at0, j))
+        best[4 + j], where[4 + j] = vlane(top1, j), int(vlane(at1, j))
+        best[8 + j], where[8 + j] = vlane(top2, j), int(vlane(at2, j))
+        best[12 + j], where[12 + j] = vlane(top3, j), int(vlane(at3, j))
     top = -np.inf
     win = 0
     for j in range(_LANES):
