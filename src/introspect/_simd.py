@@ -13,6 +13,9 @@ its array's dtype (float32: 8, float64: 4).
 The loads and stores take a C-contiguous array and a flat element offset, and check
 nothing: the caller keeps ``offset + lanes`` within the array. They assume only the
 element's alignment.
+
+numba's cache checks only the source file of each cached kernel, and kernels of other
+modules inline this one: after editing it, run ``make clean-cache``.
 """
 
 from __future__ import annotations

@@ -17,6 +17,9 @@ their own, with the inner index split into two or four interleaved sums where a 
 has too few sums to hide the latency of a fused multiply-add. Every sum is a fixed
 chain of fused multiply-adds, so a given row, matrix and row count always give the same
 result.
+
+numba's cache checks only the source file of each cached kernel, and kernels of other
+modules inline this one: after editing it, run ``make clean-cache``.
 """
 
 from __future__ import annotations
