@@ -14,21 +14,23 @@ How the training pass is made fast (each point keeps the update rule exact):
   squared norm tracked, so an update is one sweep ``u_c += γ x`` (no norm sweep, no
   rescaling sweep);
 * the dot products of ``_BLOCK`` consecutive inputs with all cells are computed together,
-  a tile of the eight inputs × four cells held in registers over every feature
-  (:mod:`introspect._simd`), then corrected after each step with the Gram matrix of the
-  block: ``u_c·x_b' += γ_c (x_b·x_b')`` for the later inputs b';
+  as tiles of four inputs × eight cells whose sums stay in registers over every
+  feature (:mod:`introspect._simd`), then corrected after each step with the Gram
+  matrix of the block: ``u_c·x_b' += γ_c (x_b·x_b')`` for the later inputs b';
 * the sweeps ``u_c += γ_c x_b`` of a block's steps are left pending and applied after
   the block, grid rows at a time, just before those rows' dot products with the next
   block; on rows that the block's neighbourhoods fill by more than a quarter they run
   as one sweep over whole rows joined into one run, four cells at a time with the
-  block's eight rows of coefficients in registers;
+  block's eight rows of coefficients in registers, and the other rows' sweeps go step
+  by step, four cells at a time over every feature;
+* the winner search keeps its running maxima and their cells in registers;
 * the rate 1 / (1 + n) needs no division once it is at its floor.
 
 Every sum of products is written as a chain of explicit fused multiply-adds
-(:func:`_fma`), so its rounding is fixed by the code and the same in every compiled copy
-of a kernel. The one sum the earlier kernel left to the compiler, 2 u·x + γ x·x in the
-new squared norm, is rounded as that kernel's compiled loop did (see :func:`_profile`),
-which keeps the maps of the earlier version.
+(:func:`_fma`, or :func:`~introspect._simd.vfma` lane by lane), so its rounding is fixed
+by the code and the same in every compiled copy of a kernel. The one sum the earlier
+kernel left to the compiler, 2 u·x + γ x·x in the new squared norm, is rounded as that
+kernel's compiled loop did (see :func:`_profile`), which keeps the maps of the earlier version.
 """
 
 from __future__ import annotations

@@ -345,7 +345,7 @@ def _expected_counts(
     transmat_t = np.ascontiguousarray(params.transmat.T, dtype=dtype)
     alpha, g_lattice, scaling = work if work is not None else estep_workspace(frameprob)
     # single precision: A and Aᵀ packed once for the step products (hmm/_products.py)
-    single = dtype == np.float32 and not sparse
+    single = dtype == np.float32
     packed = pack_columns(transmat) if single else no_packing(n_states)
     packed_t = pack_columns(transmat_t) if single else no_packing(n_states)
 
