@@ -174,28 +174,24 @@ def _vfma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
     return lanes(a, b, c), codegen
 
 
-@intrinsic
-def _vmul(typingctx: Any, a: Any, b: Any) -> Any:
-    lanes = _same_lanes(a, b)
-    if lanes is None:
-        return None
+def _lanewise(operation: str) -> Any:
+    # the intrinsic a `operation` b, lane by lane, for an IRBuilder method such as "fmul"
+    @intrinsic
+    def lanewise(typingctx: Any, a: Any, b: Any) -> Any:
+        lanes = _same_lanes(a, b)
+        if lanes is None:
+            return None
 
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        return builder.fmul(args[0], args[1])
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            return getattr(builder, operation)(args[0], args[1])
 
-    return lanes(a, b), codegen
+        return lanes(a, b), codegen
+
+    return lanewise
 
 
-@intrinsic
-def _vadd(typingctx: Any, a: Any, b: Any) -> Any:
-    lanes = _same_lanes(a, b)
-    if lanes is None:
-        return None
-
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        return builder.fadd(args[0], args[1])
-
-    return lanes(a, b), codegen
+_vmul = _lanewise("fmul")
+_vadd = _lanewise("fadd")
 
 
 @intrinsic

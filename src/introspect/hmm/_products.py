@@ -12,9 +12,10 @@ sizes EM meets.
 Layout: panel ``p`` holds columns ``16p .. 16p + 15`` of the matrix, row after row, so a
 tile reads one contiguous 64-byte line per inner index (zeros past the last column). A
 tile of the result (4 rows × 16 columns, eight :data:`~introspect._simd.f32x8` sums)
-stays in registers over the whole inner dimension; the 1–3 rows left over take tiles of
-their own, with the inner index split into two or four interleaved sums where a tile
-has too few sums to hide the latency of a fused multiply-add. Every sum is a fixed
+stays in registers over the whole inner dimension. Three rows left over take the same
+tile with their last row read twice; two or one take tiles of their own, with the
+inner index split into two or four interleaved sums, as they have too few sums to hide
+the latency of a fused multiply-add. Every sum is a fixed
 chain of fused multiply-adds, so a given row, matrix and row count always give the same
 result.
 
@@ -86,14 +87,24 @@ def _put(out: F32Array, r: int, col: int, width: int, low: Lanes, high: Lanes) -
 
 @_jit_inline
 def _tile4(
-    x: F32Array, r0: int, packed: F32Array, base: int, out: F32Array, col: int, width: int
+    x: F32Array,
+    r0: int,
+    rows: int,
+    packed: F32Array,
+    base: int,
+    out: F32Array,
+    col: int,
+    width: int,
 ) -> None:
-    # rows r0 .. r0 + 3 of out, one panel: eight sums over the inner index k
+    # rows r0 .. r0 + rows - 1 (rows = 3 or 4) of out, one panel: eight sums over the
+    # inner index k. Three rows take the tile with their last row read twice and its
+    # fourth row's sums dropped: as fast as a tile of their own, and the same sums.
     n_inner = x.shape[1]
     s00, s01, s10, s11 = vzeros(packed), vzeros(packed), vzeros(packed), vzeros(packed)
     s20, s21, s30, s31 = vzeros(packed), vzeros(packed), vzeros(packed), vzeros(packed)
     x0 = r0 * n_inner
-    x1, x2, x3 = x0 + n_inner, x0 + 2 * n_inner, x0 + 3 * n_inner
+    x1, x2 = x0 + n_inner, x0 + 2 * n_inner
+    x3 = x0 + (rows - 1) * n_inner
     for k in range(n_inner):
         at = base + k * PANEL
         low, high = vload(packed, at), vload(packed, at + 8)
@@ -108,37 +119,8 @@ def _tile4(
     _put(out, r0, col, width, s00, s01)
     _put(out, r0 + 1, col, width, s10, s11)
     _put(out, r0 + 2, col, width, s20, s21)
-    _put(out, r0 + 3, col, width, s30, s31)
-
-
-@_jit_inline
-def _tile3(
-    x: F32Array, r0: int, packed: F32Array, base: int, out: F32Array, col: int, width: int
-) -> None:
-    # rows r0 .. r0 + 2 of out, one panel: six sums
-    n_inner = x.shape[1]
-    s00, s01, s10, s11, s20, s21 = (
-        vzeros(packed),
-        vzeros(packed),
-        vzeros(packed),
-        vzeros(packed),
-        vzeros(packed),
-        vzeros(packed),
-    )
-    x0 = r0 * n_inner
-    x1, x2 = x0 + n_inner, x0 + 2 * n_inner
-    for k in range(n_inner):
-        at = base + k * PANEL
-        low, high = vload(packed, at), vload(packed, at + 8)
-        b = vbroadcast(x, x0 + k)
-        s00, s01 = vfma(b, low, s00), vfma(b, high, s01)
-        b = vbroadcast(x, x1 + k)
-        s10, s11 = vfma(b, low, s10), vfma(b, high, s11)
-        b = vbroadcast(x, x2 + k)
-        s20, s21 = vfma(b, low, s20), vfma(b, high, s21)
-    _put(out, r0, col, width, s00, s01)
-    _put(out, r0 + 1, col, width, s10, s11)
-    _put(out, r0 + 2, col, width, s20, s21)
+    if rows == 4:
+        _put(out, r0 + 3, col, width, s30, s31)
 
 
 @_jit_inline
@@ -223,11 +205,11 @@ def packed_product_into(x: F32Array, packed: F32Array, out: F32Array) -> None:
         width = n_cols - col
         r0 = 0
         while r0 + 4 <= m:
-            _tile4(x, r0, packed, base, out, col, width)
+            _tile4(x, r0, 4, packed, base, out, col, width)
             r0 += 4
         left = m - r0
         if left == 3:
-            _tile3(x, r0, packed, base, out, col, width)
+            _tile4(x, r0, 3, packed, base, out, col, width)
         elif left == 2:
             _tile2(x, r0, packed, base, out, col, width)
         elif left == 1:
