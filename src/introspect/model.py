@@ -146,6 +146,7 @@ def posterior_interpretation(
     weights: FloatArray | None = None,
     levels: FieldLevels | None = None,
     level_codes: IntArray | None = None,
+    precision: str = "float64",
 ) -> IntArray:
     """Read each ``nomark`` substate as the observer label it explains most in training.
 
@@ -177,6 +178,8 @@ def posterior_interpretation(
         The same factors made group by group from the levels and the wrapped histories'
         codes (:func:`~introspect.levels.wrap_codes`), so that no (T, N) array of all
         steps is held; instead of ``weights``.
+    precision : {"float64", "float32"}
+        The E-step's precision (:data:`~introspect.hmm.em.PRECISIONS`).
 
     Returns
     -------
@@ -205,7 +208,9 @@ def posterior_interpretation(
         part_weights = None if weights is None else weights[lo:hi]
         if levels is not None and level_codes is not None:
             part_weights = levels.frame_weights(params.emissionprob.T, X[lo:hi], level_codes[lo:hi])
-        mass += expected_occupancy(params, X[lo:hi], part, codes, n_labels, part_weights)
+        mass += expected_occupancy(
+            params, X[lo:hi], part, codes, n_labels, part_weights, precision
+        )
         first = stop
     mass[:, nomark] = 0.0
     out = fallback.copy()
@@ -334,9 +339,10 @@ class BehaviourModel:
         rounding. None: one piece.
     em_precision : {"float32", "float64"}
         Precision of the E-step's lattices and matrix products in the one-piece EM
-        (the partitioned EM runs in float64). float32 by default: EM 1.4–1.6× faster at
-        grids 30–45 with the same held-out accuracy and iterations (docs/decisions.md);
-        the counts and the log-likelihood are summed in float64.
+        and the posterior interpretation after it (the partitioned EM runs in float64).
+        float32 by default: EM 1.4–1.6× faster at grids 30–45 with the same held-out
+        accuracy and iterations (docs/decisions.md); the counts and the log-likelihood
+        are summed in float64.
     random_state : int or None
         Seed of every random choice.
 
@@ -624,6 +630,8 @@ class BehaviourModel:
                 chunk_steps=self.em_partition_steps or 200_000,
                 levels=self.levels_,
                 level_codes=self._wrapped_codes(ladders),
+                # as EM's: the partitioned EM (bounded memory) runs in float64
+                precision=self.em_precision if self.em_partition_steps is None else "float64",
             )
             clock.lap("interpretation")
         self.timings_ = clock.timings

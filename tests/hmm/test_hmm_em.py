@@ -356,7 +356,10 @@ def test_weights_of_the_wrong_shape_are_an_input_error_not_an_index_error() -> N
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_expected_occupancy_sums_the_smoothed_posteriors_by_code(seed: int) -> None:
+@pytest.mark.parametrize(("precision", "rtol"), [("float64", 1e-11), ("float32", 2e-5)])
+def test_expected_occupancy_sums_the_smoothed_posteriors_by_code(
+    seed: int, precision: str, rtol: float
+) -> None:
     from introspect.hmm import posteriors
     from introspect.hmm.em import expected_occupancy
 
@@ -365,8 +368,29 @@ def test_expected_occupancy_sums_the_smoothed_posteriors_by_code(seed: int) -> N
     codes = rng.integers(0, 3, size=X.shape[0])
     smoothed = posteriors(params, X, lengths).smoothed
     expected = np.stack([smoothed[codes == c].sum(axis=0) for c in range(3)], axis=1)
-    got = expected_occupancy(params, X, lengths, codes, 3)
-    np.testing.assert_allclose(got, expected, rtol=1e-11, atol=1e-13)
+    got = expected_occupancy(params, X, lengths, codes, 3, precision=precision)
+    # a float32 lattice: each γ_t within a few float32 roundings of the float64 one
+    np.testing.assert_allclose(got, expected, rtol=rtol, atol=1e-13)
+    if precision == "float32":
+        assert not np.array_equal(got, expected_occupancy(params, X, lengths, codes, 3))
+
+
+def test_expected_occupancy_in_float32_names_an_impossible_history_and_refuses_a_bad_precision(
+) -> None:
+    from introspect.hmm.em import expected_occupancy
+
+    params = HMMParams(
+        np.array([1.0, 0.0]),
+        np.array([[0.5, 0.5], [0.0, 1.0]]),
+        np.array([[1.0, 0.0], [0.0, 1.0]]),
+    )
+    X = np.array([0, 0, 1, 0, 1, 1, 0, 1, 0])  # history 2 = [0, 1, 0]: 1 cannot go back
+    lengths = np.array([3, 3, 3])
+    codes = np.zeros(9, dtype=np.int64)
+    with pytest.raises(ModelError, match=r"^interpretation: history 2 has zero probability"):
+        expected_occupancy(params, X, lengths, codes, 1, precision="float32")
+    with pytest.raises(ConfigError, match="unknown E-step precision 'float16'"):
+        expected_occupancy(params, X, lengths, codes, 1, precision="float16")
 
 
 @settings(max_examples=10, deadline=None)

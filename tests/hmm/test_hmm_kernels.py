@@ -636,7 +636,7 @@ def test_frame_likelihoods_are_the_gathered_emissions_times_the_weights(
 @given(
     seed=st.integers(0, 2**32 - 1),
     n_steps=st.integers(0, 50),
-    n_states=st.integers(1, 21),
+    n_states=st.integers(1, 40),
     n_channels=st.integers(0, 9),
 )
 def test_product_frames_are_the_table_rows_multiplied_in_channel_order(
@@ -646,6 +646,7 @@ def test_product_frames_are_the_table_rows_multiplied_in_channel_order(
     rng = np.random.default_rng(seed)
     item_table = rng.random((4, n_states)) ** 6
     item_table[0] = 0.0  # an item no state emits: a row of zeros
+    given = np.asfortranarray(item_table)  # as θᵀ comes: the kernels read its rows in C order
     symbols = rng.integers(0, 4, size=n_steps)
     level_table = rng.random((n_channels, 5, n_states)) ** 6
     codes = rng.integers(-1, 5, size=(n_steps, n_channels))  # -1: not observed
@@ -660,7 +661,7 @@ def test_product_frames_are_the_table_rows_multiplied_in_channel_order(
             (code >= 0)[:, None], expected * level_table[c, np.maximum(code, 0)], expected
         )
     out = np.full((n_steps, n_states), np.nan)
-    k.product_frames_into(item_table, symbols, level_table, codes, table, index, rows, out)
+    k.product_frames_into(given, symbols, level_table, codes, table, index, rows, out)
     np.testing.assert_array_equal(out, expected)
 
     top = expected.max(axis=1, initial=0.0)
@@ -671,7 +672,7 @@ def test_product_frames_are_the_table_rows_multiplied_in_channel_order(
     single = np.full((n_steps, n_states), np.nan, dtype=np.float32)
     logs = np.full(n_steps, np.nan)
     k.product_frames_rescaled_into(
-        item_table, symbols, level_table, codes, table, index, rows, single, logs
+        given, symbols, level_table, codes, table, index, rows, single, logs
     )
     np.testing.assert_array_equal(single, scaled)
     np.testing.assert_array_equal(logs, log_scale)

@@ -49,6 +49,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from introspect._simd import vlane, vload, vmul, vselect_greater, vstore, vzeros
 from introspect.hmm._products import PANEL, F32Array, step_product_into
 
 __all__ = [
@@ -129,42 +130,66 @@ def frame_likelihoods_into(
 
 
 @_jit_inline
+def _channel_offsets(level_table: FloatArray, codes: IntArray, r: int, offsets: IntArray) -> int:
+    # flat offsets in level_table of step r's rows, in channel order, missing codes (-1)
+    # left out; returns how many
+    n_levels, n_states = level_table.shape[1], level_table.shape[2]
+    n_used = 0
+    for c in range(codes.shape[1]):
+        if codes[r, c] >= 0:
+            offsets[n_used] = (c * n_levels + codes[r, c]) * n_states
+            n_used += 1
+    return n_used
+
+
+@_jit_inline
 def _product_row_into(
     item: FloatArray,
     kappa: FloatArray,
     level_table: FloatArray,
-    codes: IntArray,
-    r: int,
-    ones: FloatArray,
+    offsets: IntArray,
+    n_used: int,
     row: FloatArray,
-) -> None:
-    # row = item ∘ κ ∘ Π_c level_table[c, codes[r, c]], multiplied in channel order, four
-    # channels per sweep over the states (a missing code multiplies by ones, exactly)
+) -> float:
+    # row = item ∘ κ ∘ the level rows at `offsets`, multiplied in channel order; returns
+    # the row's largest entry (0 if none is positive). Sixteen states at a time, their
+    # running products in four registers over every channel (a loop over the row per
+    # channel reloaded and stored the row each time); the maximum is taken in registers
+    # too, exactly (a compare and select per entry)
     n_states = row.shape[0]
-    n_channels = codes.shape[1]
-    for s in range(n_states):
-        row[s] = item[s] * kappa[s]
-    c = 0
-    while c < n_channels:  # (measured: faster code than a `for` with `if`s)
-        l0 = level_table[c, codes[r, c]] if codes[r, c] >= 0 else ones
-        l1 = (
-            level_table[c + 1, codes[r, c + 1]]
-            if c + 1 < n_channels and codes[r, c + 1] >= 0
-            else ones
-        )
-        l2 = (
-            level_table[c + 2, codes[r, c + 2]]
-            if c + 2 < n_channels and codes[r, c + 2] >= 0
-            else ones
-        )
-        l3 = (
-            level_table[c + 3, codes[r, c + 3]]
-            if c + 3 < n_channels and codes[r, c + 3] >= 0
-            else ones
-        )
-        for s in range(n_states):
-            row[s] = ((row[s] * l0[s]) * l1[s]) * l2[s] * l3[s]
-        c += 4
+    top0 = top1 = top2 = top3 = vzeros(row)
+    tiled = n_states - n_states % 16
+    for s in range(0, tiled, 16):
+        a0 = vmul(vload(item, s), vload(kappa, s))
+        a1 = vmul(vload(item, s + 4), vload(kappa, s + 4))
+        a2 = vmul(vload(item, s + 8), vload(kappa, s + 8))
+        a3 = vmul(vload(item, s + 12), vload(kappa, s + 12))
+        for q in range(n_used):
+            at = offsets[q] + s
+            a0 = vmul(a0, vload(level_table, at))
+            a1 = vmul(a1, vload(level_table, at + 4))
+            a2 = vmul(a2, vload(level_table, at + 8))
+            a3 = vmul(a3, vload(level_table, at + 12))
+        vstore(row, s, a0)
+        vstore(row, s + 4, a1)
+        vstore(row, s + 8, a2)
+        vstore(row, s + 12, a3)
+        top0 = vselect_greater(a0, top0, a0, top0)
+        top1 = vselect_greater(a1, top1, a1, top1)
+        top2 = vselect_greater(a2, top2, a2, top2)
+        top3 = vselect_greater(a3, top3, a3, top3)
+    top = 0.0
+    for j in range(4):
+        for v in (vlane(top0, j), vlane(top1, j), vlane(top2, j), vlane(top3, j)):
+            top = v if v > top else top
+    flat = level_table.reshape(level_table.size)
+    for s in range(tiled, n_states):
+        v = item[s] * kappa[s]
+        for q in range(n_used):
+            v = v * flat[offsets[q] + s]
+        row[s] = v
+        top = v if v > top else top
+    return top
 
 
 @_jit
@@ -188,12 +213,14 @@ def product_frames_into(
     The factors are multiplied in channel order, so the result does not depend on how
     many channels one sweep over the states takes.
     """
-    ones = np.ones(out.shape[1])
+    items = np.ascontiguousarray(item_table)
+    kappas = np.ascontiguousarray(table)
+    levels = np.ascontiguousarray(level_table)
+    offsets = np.empty(codes.shape[1], dtype=np.int64)
     for i in range(rows.shape[0]):
         r = rows[i]
-        _product_row_into(
-            item_table[symbols[r]], table[index[r]], level_table, codes, r, ones, out[i]
-        )
+        n_used = _channel_offsets(levels, codes, r, offsets)
+        _product_row_into(items[symbols[r]], kappas[index[r]], levels, offsets, n_used, out[i])
 
 
 @_jit_inline
@@ -214,6 +241,13 @@ def _rescaled_row_into(row: FloatArray, out: FrameArray, lanes: FloatArray) -> f
         top = lanes[j] if lanes[j] > top else top
     for c in range(n_even, n):
         top = row[c] if row[c] > top else top
+    return _scaled_row_into(row, top, out)
+
+
+@_jit_inline
+def _scaled_row_into(row: FloatArray, top: float, out: FrameArray) -> float:
+    # out = row / top for the row's largest entry `top`, as _rescaled_row_into
+    n = row.shape[0]
     if not top > 0.0:
         for c in range(n):
             out[c] = 0.0
@@ -259,14 +293,16 @@ def product_frames_rescaled_into(
     float64 frames between them: each row is made in float64 in a buffer that stays in
     cache and is written once, rescaled, in ``out``'s precision.
     """
-    n_states = out.shape[1]
-    ones = np.ones(n_states)
-    row = np.empty(n_states)
-    lanes = np.empty(8)
+    items = np.ascontiguousarray(item_table)
+    kappas = np.ascontiguousarray(table)
+    levels = np.ascontiguousarray(level_table)
+    offsets = np.empty(codes.shape[1], dtype=np.int64)
+    row = np.empty(out.shape[1])
     for i in range(rows.shape[0]):
         r = rows[i]
-        _product_row_into(item_table[symbols[r]], table[index[r]], level_table, codes, r, ones, row)
-        log_scale[i] = _rescaled_row_into(row, out[i], lanes)
+        n_used = _channel_offsets(levels, codes, r, offsets)
+        top = _product_row_into(items[symbols[r]], kappas[index[r]], levels, offsets, n_used, row)
+        log_scale[i] = _scaled_row_into(row, top, out[i])
 
 
 # --------------------------------------------------------------------------- filter step

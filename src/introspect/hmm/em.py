@@ -34,7 +34,6 @@ from .inference import (
     RowWeights,
     check_histories,
     check_weight_rows,
-    frame_probabilities_in_order,
     frames_into,
     impossible_history_error,
     one_blas_thread,
@@ -390,6 +389,7 @@ def expected_occupancy(
     codes: npt.ArrayLike,
     n_codes: int,
     weights: npt.ArrayLike | RowWeights | None = None,
+    precision: str = "float64",
 ) -> FloatArray:
     """``Σ_t γ_t(s)`` over the steps of each code: the E-step's emission counts, other codes.
 
@@ -397,6 +397,9 @@ def expected_occupancy(
     item: what the interpretation of ``nomark`` substates needs, without the (T, N)
     lattice of smoothed probabilities. (Dense: a fitted model's emission floor keeps
     about 90 % of the nodes of an unweighted lattice, where the sparse kernel is slower.)
+    In ``precision`` float32 the lattices and products are single precision, as in
+    :func:`baum_welch` (the counts are still summed in double precision), and a history
+    that comes out impossible is redone in float64.
 
     Parameters
     ----------
@@ -408,6 +411,8 @@ def expected_occupancy(
     n_codes : int
     weights : array-like of shape (sum(lengths), N), RowWeights, or None
         Factors of the frame likelihoods, as :func:`baum_welch` takes them.
+    precision : {"float64", "float32"}
+        The E-step's precision (:data:`PRECISIONS`).
 
     Returns
     -------
@@ -417,14 +422,23 @@ def expected_occupancy(
     ------
     ModelError
         If a history is impossible under ``params``.
+    ConfigError
+        If ``precision`` is unknown.
     """
+    check_precision(precision)
     symbols, offsets = check_histories(params.n_symbols, X, lengths)
     code_array = np.asarray(codes, dtype=np.int64)
     plan = plan_estep(offsets)
-    frameprob = frame_probabilities_in_order(params, symbols, weights, plan.rows)
-    counts = _expected_counts(params, frameprob, code_array[plan.rows], plan, None, n_codes=n_codes)
+    weight_rows = None
+    if weights is not None:
+        weight_rows = check_weight_rows(weights, symbols.shape[0], params.n_states)
+    frames = _Frames(plan.rows.shape[0], params.n_states, precision)
+    frames.make(lambda out: frames_into(params, symbols, weight_rows, plan.rows, out))
+    counts, _ = frames.counts(
+        params, code_array[plan.rows], plan, None, estep_workspace(frames.used), False, n_codes
+    )
     _check_possible(
-        params, symbols, offsets, lambda: frameprob, plan, counts.log_probs, "interpretation"
+        params, symbols, offsets, frames.exact, plan, counts.log_probs, "interpretation"
     )
     return counts.obs_counts
 
@@ -761,7 +775,8 @@ def _channel_tables(
     for :func:`~introspect.hmm._kernels.product_frames_into`.
     """
     theta_t = emissionprob.T
-    item_table = np.where(theta_t > 0, theta_t ** (weight * item_weight), 0.0)
+    # C order: each step reads one item's row (np.where keeps θᵀ's Fortran order)
+    item_table = np.ascontiguousarray(np.where(theta_t > 0, theta_t ** (weight * item_weight), 0.0))
     level_table = np.ascontiguousarray((channel_prob**weight).transpose(0, 2, 1))
     return item_table, level_table
 
