@@ -208,9 +208,7 @@ def posterior_interpretation(
         part_weights = None if weights is None else weights[lo:hi]
         if levels is not None and level_codes is not None:
             part_weights = levels.frame_weights(params.emissionprob.T, X[lo:hi], level_codes[lo:hi])
-        mass += expected_occupancy(
-            params, X[lo:hi], part, codes, n_labels, part_weights, precision
-        )
+        mass += expected_occupancy(params, X[lo:hi], part, codes, n_labels, part_weights, precision)
         first = stop
     mass[:, nomark] = 0.0
     out = fallback.copy()

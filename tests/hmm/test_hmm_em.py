@@ -375,8 +375,7 @@ def test_expected_occupancy_sums_the_smoothed_posteriors_by_code(
         assert not np.array_equal(got, expected_occupancy(params, X, lengths, codes, 3))
 
 
-def test_expected_occupancy_in_float32_names_an_impossible_history_and_refuses_a_bad_precision(
-) -> None:
+def test_float32_occupancy_names_an_impossible_history_and_refuses_a_bad_precision() -> None:
     from introspect.hmm.em import expected_occupancy
 
     params = HMMParams(
