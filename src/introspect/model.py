@@ -340,7 +340,7 @@ class BehaviourModel:
         and the posterior interpretation after it (the partitioned EM runs in float64).
         float32 by default: EM 1.4–1.6× faster at grids 30–45 with the same held-out
         accuracy and iterations (docs/decisions.md); the counts and the log-likelihood
-        are summed in float64.
+        are summed in float64 (the emission counts' γ first in float32 over 16 steps).
     random_state : int or None
         Seed of every random choice.
 

@@ -455,6 +455,49 @@ def test_single_precision_estep_with_packed_products_equals_double_precision() -
             np.testing.assert_allclose(b, a, rtol=2e-4)
 
 
+def test_single_precision_emission_counts_keep_every_step_of_their_float32_partial_sums() -> None:
+    """Histories of 1 to 90 steps, three targets a row (some none), N = 37.
+
+    The float32 E-step sums γ over groups of ``PARTIAL_STEPS`` steps before the float64
+    counts take them; each sum is within a few hundred float32 roundings. A group left
+    out, added twice or added to the wrong row would move the counts by percents.
+    """
+    rng = np.random.default_rng(11)
+    n_states, n_codes = 37, 9
+    lengths = rng.integers(1, 91, size=40)
+    assert lengths.max() > 4 * k.PARTIAL_STEPS
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    n_steps = int(offsets[-1])
+    startprob, transmat, frameprob = _tiny_problem(11, n_states, n_steps, zero_frac=0.0)
+    targets = rng.integers(-1, n_codes, size=(n_steps, 3))  # -1: no target
+    layout, active, history = k.lockstep_layout(offsets, 0, offsets.shape[0] - 1)
+
+    def run(dtype: type) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a, pi, f = (x.astype(dtype) for x in (transmat, startprob, frameprob))
+        a_t = np.ascontiguousarray(a.T)
+        packing = (
+            (pack_columns(a), pack_columns(a_t))
+            if dtype == np.float32
+            else (no_packing(n_states),) * 2
+        )
+        log_probs = np.full(lengths.size, np.nan)
+        acc, obs_t = np.zeros((n_states, n_states)), np.zeros((n_codes, n_states))
+        alpha = np.empty((n_steps, n_states), dtype=dtype)
+        k.estep_lockstep(
+            pi, a, a_t, f[layout], targets[layout], active, history, alpha, np.empty(n_steps),
+            np.empty_like(alpha), log_probs, acc, obs_t, k.UNDERFLOW_GUARD, *packing,
+        )  # fmt: skip
+        return log_probs, acc, obs_t
+
+    double, single = run(np.float64), run(np.float32)
+    np.testing.assert_allclose(single[2], double[2], rtol=5e-5)
+    np.testing.assert_allclose(single[1], double[1], rtol=5e-5)
+    np.testing.assert_allclose(single[0], double[0], rtol=1e-6)
+    # every row's γ sums to 1: each code's counts total the rows that name it
+    per_code = np.bincount(targets[targets >= 0], minlength=n_codes)
+    np.testing.assert_allclose(single[2].sum(axis=1), per_code, rtol=1e-5)
+
+
 @pytest.mark.parametrize("sparse", [False, True])
 def test_lockstep_impossible_history_adds_nothing_and_spares_the_others(sparse: bool) -> None:
     startprob, transmat, frameprob = _tiny_problem(3, 3, 17, zero_frac=0.0)

@@ -48,6 +48,8 @@ from typing import Any, TypeVar, cast
 import numba
 import numpy as np
 import numpy.typing as npt
+from numba import types
+from numba.extending import overload
 
 from introspect._simd import vlane, vload, vmul, vselect_greater, vstore, vzeros
 from introspect.hmm._products import PANEL, F32Array, step_product_into
@@ -917,7 +919,7 @@ def _gamma_beta_into(
     ag_row: FrameArray,
     c: float,
     has_next: bool,
-    out: FloatArray,
+    out: FrameArray,
     beta_row: FrameArray,
 ) -> None:
     # one backward step of one history: γ_t = α̂_t ∘ (A g_{t+1}) into `out` and
@@ -930,6 +932,62 @@ def _gamma_beta_into(
         for s in range(out.shape[0]):
             out[s] = alpha_row[s]
             beta_row[s] = c
+
+
+PARTIAL_STEPS = 16
+"""Steps of a single-precision backward pass whose γ are summed in float32 before the
+float64 emission counts take them (:func:`gamma_partials`)."""
+
+
+def gamma_partials(lattice: FrameArray, acc: FloatArray) -> FrameArray:
+    """Where the backward pass sums γ before ``acc`` takes them, for ``lattice``'s dtype.
+
+    float64: ``acc`` itself. float32: zeros shaped like ``acc``, in float32, which
+    :func:`flush_partials` adds to ``acc`` every :data:`PARTIAL_STEPS` steps. Adding each
+    γ_t row straight to the float64 counts made a read, a conversion, an add and a
+    write of 8 bytes per entry, about a tenth of a single-precision E-step; a partial
+    sum of at most ``PARTIAL_STEPS`` × (histories) float32 terms is within that many
+    float32 roundings, the order of the products' own error. Compiled code only.
+    """
+    raise NotImplementedError("gamma_partials runs in compiled code only")
+
+
+def flush_partials(partials: FrameArray, acc: FloatArray) -> None:
+    """``acc += partials`` and ``partials ← 0`` for float32 partial sums; else nothing."""
+    raise NotImplementedError("flush_partials runs in compiled code only")
+
+
+@overload(gamma_partials, inline="always")
+def _gamma_partials(lattice: Any, acc: Any) -> Any:
+    if lattice.dtype == types.float32:
+
+        def single(lattice: Any, acc: Any) -> Any:
+            return np.zeros(acc.shape, dtype=np.float32)
+
+        return single
+
+    def double(lattice: Any, acc: Any) -> Any:
+        return acc
+
+    return double
+
+
+@overload(flush_partials, inline="always")
+def _flush_partials(partials: Any, acc: Any) -> Any:
+    if partials.dtype == types.float32:
+
+        def single(partials: Any, acc: Any) -> None:
+            for k in range(acc.shape[0]):
+                for s in range(acc.shape[1]):
+                    acc[k, s] += partials[k, s]
+                    partials[k, s] = 0.0
+
+        return single
+
+    def double(partials: Any, acc: Any) -> None:
+        pass
+
+    return double
 
 
 @_jit_nogil
@@ -962,8 +1020,11 @@ def _lockstep_backward(
     n_steps = active.shape[0]
     beta = np.empty((active[0], n_states), dtype=alpha.dtype)
     ag = np.empty((active[0], n_states), dtype=alpha.dtype)
-    gam = np.empty(n_states, dtype=obs_t_acc.dtype)  # γ_t in the accumulators' precision
+    gam = np.empty(n_states, dtype=alpha.dtype)
+    sums = gamma_partials(alpha, obs_t_acc)  # obs_t_acc itself in float64
     for t in range(n_steps - 1, -1, -1):
+        if accumulate and t < n_steps - 1 and (n_steps - 1 - t) % PARTIAL_STEPS == 0:
+            flush_partials(sums, obs_t_acc)
         lo = starts[t]
         m = active[t + 1] if t + 1 < n_steps else 0
         if m > 0:
@@ -984,9 +1045,11 @@ def _lockstep_backward(
                 g_lattice[r] = 0.0
             for k in range(targets.shape[1]):  # γ_t, made once, to each target's row
                 if targets[r, k] >= 0:
-                    acc = obs_t_acc[targets[r, k]]
+                    acc = sums[targets[r, k]]
                     for s in range(n_states):
                         acc[s] += gam[s]
+    if accumulate:
+        flush_partials(sums, obs_t_acc)
 
 
 @_jit

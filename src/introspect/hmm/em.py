@@ -80,7 +80,9 @@ FrameArray = _kernels.FrameArray
 
 PRECISIONS = ("float64", "float32")
 """The E-step's precisions: ``float32`` keeps the lattices and the matrix products in
-single precision (the counts and the log-likelihood are summed in double precision)."""
+single precision (the counts and the log-likelihood are summed in double precision, the
+emission counts' γ first in float32 over :data:`~introspect.hmm._kernels.PARTIAL_STEPS`
+steps)."""
 
 
 def check_precision(precision: str) -> None:
@@ -398,8 +400,8 @@ def expected_occupancy(
     lattice of smoothed probabilities. (Dense: a fitted model's emission floor keeps
     about 90 % of the nodes of an unweighted lattice, where the sparse kernel is slower.)
     In ``precision`` float32 the lattices and products are single precision, as in
-    :func:`baum_welch` (the counts are still summed in double precision), and a history
-    that comes out impossible is redone in float64.
+    :func:`baum_welch` (the counts are summed in double precision, see
+    :data:`PRECISIONS`), and a history that comes out impossible is redone in float64.
 
     Parameters
     ----------
