@@ -148,16 +148,17 @@ def _channel_offsets(level_table: FloatArray, codes: IntArray, r: int, offsets: 
 def _product_row_into(
     item: FloatArray,
     kappa: FloatArray,
-    level_table: FloatArray,
+    levels: FloatArray,
     offsets: IntArray,
     n_used: int,
     row: FloatArray,
 ) -> float:
-    # row = item ∘ κ ∘ the level rows at `offsets`, multiplied in channel order; returns
-    # the row's largest entry (0 if none is positive). Sixteen states at a time, their
-    # running products in four registers over every channel (a loop over the row per
-    # channel reloaded and stored the row each time); the maximum is taken in registers
-    # too, exactly (a compare and select per entry)
+    # row = item ∘ κ ∘ the level rows at `offsets` of the flat level table `levels`,
+    # multiplied in channel order; returns the row's largest entry (0 if none is
+    # positive). Sixteen states at a time, their running products in four registers over
+    # every channel (a loop over the row per channel reloaded and stored the row each
+    # time), and the maximum taken there, exactly (a compare and select per entry); then
+    # four states at a time, then one
     n_states = row.shape[0]
     top0 = top1 = top2 = top3 = vzeros(row)
     tiled = n_states - n_states % 16
@@ -168,10 +169,10 @@ def _product_row_into(
         a3 = vmul(vload(item, s + 12), vload(kappa, s + 12))
         for q in range(n_used):
             at = offsets[q] + s
-            a0 = vmul(a0, vload(level_table, at))
-            a1 = vmul(a1, vload(level_table, at + 4))
-            a2 = vmul(a2, vload(level_table, at + 8))
-            a3 = vmul(a3, vload(level_table, at + 12))
+            a0 = vmul(a0, vload(levels, at))
+            a1 = vmul(a1, vload(levels, at + 4))
+            a2 = vmul(a2, vload(levels, at + 8))
+            a3 = vmul(a3, vload(levels, at + 12))
         vstore(row, s, a0)
         vstore(row, s + 4, a1)
         vstore(row, s + 8, a2)
@@ -180,15 +181,21 @@ def _product_row_into(
         top1 = vselect_greater(a1, top1, a1, top1)
         top2 = vselect_greater(a2, top2, a2, top2)
         top3 = vselect_greater(a3, top3, a3, top3)
+    quads = n_states - n_states % 4
+    for s in range(tiled, quads, 4):
+        a0 = vmul(vload(item, s), vload(kappa, s))
+        for q in range(n_used):
+            a0 = vmul(a0, vload(levels, offsets[q] + s))
+        vstore(row, s, a0)
+        top0 = vselect_greater(a0, top0, a0, top0)
     top = 0.0
     for j in range(4):
         for v in (vlane(top0, j), vlane(top1, j), vlane(top2, j), vlane(top3, j)):
             top = v if v > top else top
-    flat = level_table.reshape(level_table.size)
-    for s in range(tiled, n_states):
+    for s in range(quads, n_states):
         v = item[s] * kappa[s]
         for q in range(n_used):
-            v = v * flat[offsets[q] + s]
+            v *= levels[offsets[q] + s]
         row[s] = v
         top = v if v > top else top
     return top
@@ -218,11 +225,12 @@ def product_frames_into(
     items = np.ascontiguousarray(item_table)
     kappas = np.ascontiguousarray(table)
     levels = np.ascontiguousarray(level_table)
+    flat = levels.reshape(levels.size)
     offsets = np.empty(codes.shape[1], dtype=np.int64)
     for i in range(rows.shape[0]):
         r = rows[i]
         n_used = _channel_offsets(levels, codes, r, offsets)
-        _product_row_into(items[symbols[r]], kappas[index[r]], levels, offsets, n_used, out[i])
+        _product_row_into(items[symbols[r]], kappas[index[r]], flat, offsets, n_used, out[i])
 
 
 @_jit_inline
@@ -298,12 +306,13 @@ def product_frames_rescaled_into(
     items = np.ascontiguousarray(item_table)
     kappas = np.ascontiguousarray(table)
     levels = np.ascontiguousarray(level_table)
+    flat = levels.reshape(levels.size)
     offsets = np.empty(codes.shape[1], dtype=np.int64)
     row = np.empty(out.shape[1])
     for i in range(rows.shape[0]):
         r = rows[i]
         n_used = _channel_offsets(levels, codes, r, offsets)
-        top = _product_row_into(items[symbols[r]], kappas[index[r]], levels, offsets, n_used, row)
+        top = _product_row_into(items[symbols[r]], kappas[index[r]], flat, offsets, n_used, row)
         log_scale[i] = _scaled_row_into(row, top, out[i])
 
 
