@@ -77,10 +77,15 @@ def test_viterbi_equals_brute_force(seed: int, n_states: int, n_steps: int) -> N
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_viterbi_breaks_ties_to_the_lowest_state_as_numpy_argmax(seed: int) -> None:
-    """Log-probabilities on a coarse grid tie often; the kernel must pick what argmax picks."""
+@pytest.mark.parametrize("n_states", [9, 16, 37])
+def test_viterbi_breaks_ties_to_the_lowest_state_as_numpy_argmax(seed: int, n_states: int) -> None:
+    """Log-probabilities on a coarse grid tie often; the kernel must pick what argmax picks.
+
+    9 states: the plain loop only; 16 and 37: the 16-state register tiles, and the
+    5 states after two of them.
+    """
     rng = np.random.default_rng(seed)
-    n_states, n_steps = 9, 30
+    n_steps = 30
     log_start = -rng.integers(0, 3, n_states).astype(float)
     log_trans = -rng.integers(0, 3, (n_states, n_states)).astype(float)
     log_trans[rng.random(log_trans.shape) < 0.2] = -np.inf

@@ -51,7 +51,17 @@ import numpy.typing as npt
 from numba import types
 from numba.extending import overload
 
-from introspect._simd import vlane, vload, vmul, vselect_greater, vstore, vzeros
+from introspect._simd import (
+    vadd,
+    vbroadcast,
+    vlane,
+    vload,
+    vmul,
+    vselect_greater,
+    vsplat,
+    vstore,
+    vzeros,
+)
 from introspect.hmm._products import PANEL, F32Array, step_product_into
 
 __all__ = [
@@ -1556,6 +1566,38 @@ def log_likelihoods(
 # --------------------------------------------------------------------------- Viterbi
 
 
+@_jit_inline
+def _best_predecessors(
+    delta: FloatArray, log_transmat: FloatArray, j0: int, new: FloatArray, best_from: FloatArray
+) -> None:
+    # new[j] = max_i delta[i] + log A[i, j] and best_from[j] its first i, for the 16 states
+    # j0 <= j < j0 + 16: their maxima and i's in eight registers over every i, in order
+    # (a sweep of whole rows per i kept both in memory, two stores per entry)
+    n_states = delta.shape[0]
+    b0 = b1 = b2 = b3 = vsplat(delta, -np.inf)
+    w0 = w1 = w2 = w3 = vzeros(delta)
+    for i in range(n_states):
+        d = vbroadcast(delta, i)
+        source = vsplat(delta, i)
+        at = i * n_states + j0
+        v0 = vadd(d, vload(log_transmat, at))
+        v1 = vadd(d, vload(log_transmat, at + 4))
+        v2 = vadd(d, vload(log_transmat, at + 8))
+        v3 = vadd(d, vload(log_transmat, at + 12))
+        w0, b0 = vselect_greater(v0, b0, source, w0), vselect_greater(v0, b0, v0, b0)
+        w1, b1 = vselect_greater(v1, b1, source, w1), vselect_greater(v1, b1, v1, b1)
+        w2, b2 = vselect_greater(v2, b2, source, w2), vselect_greater(v2, b2, v2, b2)
+        w3, b3 = vselect_greater(v3, b3, source, w3), vselect_greater(v3, b3, v3, b3)
+    vstore(new, j0, b0)
+    vstore(new, j0 + 4, b1)
+    vstore(new, j0 + 8, b2)
+    vstore(new, j0 + 12, b3)
+    vstore(best_from, j0, w0)
+    vstore(best_from, j0 + 4, w1)
+    vstore(best_from, j0 + 8, w2)
+    vstore(best_from, j0 + 12, w3)
+
+
 @_jit
 def viterbi(
     log_startprob: FloatArray, log_transmat: FloatArray, log_frameprob: FloatArray
@@ -1584,24 +1626,26 @@ def viterbi(
     new = np.empty(n_states)
     for j in range(n_states):
         delta[j] = log_startprob[j] + log_frameprob[0, j]
-    best_from = np.empty(n_states, dtype=np.int64)
+    best_from = np.empty(n_states)  # the best i of each j, as a float (exact)
+    tiled = n_states - n_states % 16
     for t in range(1, n_steps):
-        # new[j] = max_i delta[i] + log A[i, j], first i on ties: sweeping i in order over
-        # whole rows keeps the inner loop elementwise over j, so it vectorises
-        for j in range(n_states):
+        # new[j] = max_i delta[i] + log A[i, j], first i on ties (i in order, strict >)
+        for j0 in range(0, tiled, 16):
+            _best_predecessors(delta, log_transmat, j0, new, best_from)
+        for j in range(tiled, n_states):
             new[j] = -np.inf
-            best_from[j] = 0
+            best_from[j] = 0.0
         for i in range(n_states):
             d = delta[i]
             row = log_transmat[i]
-            for j in range(n_states):
+            for j in range(tiled, n_states):
                 v = d + row[j]
                 better = v > new[j]
                 new[j] = v if better else new[j]
                 best_from[j] = i if better else best_from[j]
         for j in range(n_states):
             new[j] += log_frameprob[t, j]
-            backptr[t, j] = best_from[j]
+            backptr[t, j] = int(best_from[j])
         delta, new = new, delta
     path = np.empty(n_steps, dtype=np.int64)
     best = -np.inf
