@@ -235,12 +235,17 @@ def test_sparse_estep_gives_the_dense_result_once_the_lattice_thins(
 # --------------------------------------------------------------------------- edge cases
 
 
-def test_zero_probability_history_names_it() -> None:
-    params = HMMParams(
+def _one_way_params() -> HMMParams:
+    """Two states, each emitting its own item; state 1 never goes back to state 0."""
+    return HMMParams(
         np.array([1.0, 0.0]),
         np.array([[0.5, 0.5], [0.0, 1.0]]),
         np.array([[1.0, 0.0], [0.0, 1.0]]),
     )
+
+
+def test_zero_probability_history_names_it() -> None:
+    params = _one_way_params()
     X = np.array([0, 0, 1, 0, 1, 1, 0, 1, 0])  # history 2 = [0, 1, 0]: 1 cannot go back
     lengths = np.array([3, 3, 3])
     with pytest.raises(ModelError, match=r"history 2 has zero probability.*at step 2"):
@@ -378,11 +383,7 @@ def test_expected_occupancy_sums_the_smoothed_posteriors_by_code(
 def test_float32_occupancy_names_an_impossible_history_and_refuses_a_bad_precision() -> None:
     from introspect.hmm.em import expected_occupancy
 
-    params = HMMParams(
-        np.array([1.0, 0.0]),
-        np.array([[0.5, 0.5], [0.0, 1.0]]),
-        np.array([[1.0, 0.0], [0.0, 1.0]]),
-    )
+    params = _one_way_params()
     X = np.array([0, 0, 1, 0, 1, 1, 0, 1, 0])  # history 2 = [0, 1, 0]: 1 cannot go back
     lengths = np.array([3, 3, 3])
     codes = np.zeros(9, dtype=np.int64)
