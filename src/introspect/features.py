@@ -21,7 +21,7 @@ from contextvars import ContextVar
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -335,8 +335,8 @@ def _label_indices(values: npt.NDArray[np.str_], label_set: LabelSet) -> IntArra
     return codes[inverse.reshape(-1)]
 
 
-_WindowKey = tuple[int, "FeatureSpec", tuple[int, ...]]
-_shared: ContextVar[dict[_WindowKey, tuple[Trajectory, FloatArray]] | None] = ContextVar(
+_SharedKey = tuple[Any, ...]  # what is shared, the run's id(), then what it depends on
+_shared: ContextVar[dict[_SharedKey, tuple[Trajectory, Any]] | None] = ContextVar(
     "introspect_shared_windows", default=None
 )
 
@@ -347,15 +347,38 @@ def shared_windows() -> Iterator[None]:
 
     Every :class:`FeatureExtractor` that fits or transforms the same
     :class:`~introspect.trajectories.Trajectory` object under the same spec then reuses
-    them: an evaluation fits models of several grid sizes on the same runs, and each
-    model transforms its training runs twice and the test runs three times. The cache
-    holds the runs it has seen until the block ends, so it is scoped, not global.
+    them, and the label indices of its windows: an evaluation fits models of several
+    grid sizes on the same runs, and each model transforms its training runs twice and
+    the test runs three times. The cache holds the runs it has seen until the block
+    ends, so it is scoped, not global.
     """
     token = _shared.set({})
     try:
         yield
     finally:
         _shared.reset(token)
+
+
+def _window_codes(
+    run: Trajectory, label_set: LabelSet, window: int, nomark: int
+) -> tuple[IntArray, IntArray | None]:
+    """The run's window labels (:func:`window_labels`) and window truths as label indices.
+
+    Shared within :func:`shared_windows`, like the window features: the indices come
+    from a string lookup that costs more than the windows' labels themselves.
+    """
+    cache = _shared.get()
+    key = ("labels", id(run), label_set, window)
+    if cache is not None and key in cache:
+        return cast(tuple[IntArray, IntArray | None], cache[key][1])
+    labels = window_labels(_label_indices(run.labels, label_set), window, nomark)
+    truth = None if run.truth is None else _label_indices(run.truth[window - 1 :], label_set)
+    if cache is not None:  # read-only: every ladder concatenates copies of them
+        labels.flags.writeable = False
+        if truth is not None:
+            truth.flags.writeable = False
+        cache[key] = (run, (labels, truth))
+    return labels, truth
 
 
 def _check_finite_features(block: FloatArray, run_id: str, spec: FeatureSpec) -> None:
@@ -409,7 +432,7 @@ class FeatureExtractor:
         cache = _shared.get()
         blocks = []
         for run in trajectories:
-            key = (id(run), spec, tuple(index))
+            key = ("windows", id(run), spec, tuple(index))
             if cache is not None and key in cache:
                 blocks.append(cache[key][1])
                 continue
@@ -471,9 +494,10 @@ class FeatureExtractor:
         for run, block in zip(trajectories, blocks, strict=True):
             if block.shape[0] == 0:
                 continue
-            labels.append(window_labels(_label_indices(run.labels, label_set), spec.window, nomark))
-            if run.truth is not None:
-                truths.append(_label_indices(run.truth[spec.window - 1 :], label_set))
+            run_labels, run_truth = _window_codes(run, label_set, spec.window, nomark)
+            labels.append(run_labels)
+            if run_truth is not None:
+                truths.append(run_truth)
             times.append(run.t[spec.window - 1 :])
             lengths.append(block.shape[0])
             ids.append(run.id)

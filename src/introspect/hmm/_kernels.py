@@ -907,19 +907,25 @@ def _lockstep_forward(
     Entries of α̂_t below ``guard`` are set to 0; returns how many are not (the support).
     An impossible step gets ``c = 0`` (not ``inf``), which makes the backward vectors,
     hence γ and ξ, of its history zero.
+
+    Each step's product goes to a small buffer that stays in cache, and conditioning
+    writes the lattice's rows one after the other: a product written straight into the
+    lattice stores to lines not yet in cache, a panel of each row at a time, which made
+    the forward pass 5–8 % slower (docs/hmm.md).
     """
     support = 0
     for i in range(active[0]):
         log_probs[history[i]] = 0.0
+    predicted_rows = np.empty((active[0], alpha.shape[1]), dtype=alpha.dtype)
     for t in range(active.shape[0]):
         lo = starts[t]
         m = active[t]
         if t > 0:
             prev = starts[t - 1]
-            step_product_into(alpha[prev : prev + m], transmat, packed, alpha[lo : lo + m])
+            step_product_into(alpha[prev : prev + m], transmat, packed, predicted_rows[:m])
         for i in range(m):
             r = lo + i
-            predicted = startprob if t == 0 else alpha[r]
+            predicted = startprob if t == 0 else predicted_rows[i]
             norm = _condition_guarded_into(predicted, frameprob[r], alpha[r], guard)
             for s in range(alpha.shape[1]):  # the row is still in cache
                 support += 1 if alpha[r, s] > 0.0 else 0
