@@ -196,18 +196,31 @@ def test_shared_windows_compute_each_run_once_and_change_nothing(
         calls.append("x")
         return compute(raw, index, spec)
 
+    lookups: list[str] = []
+    label_indices = features._label_indices
+
+    def counted_lookup(values, label_set):  # type: ignore[no-untyped-def]
+        lookups.append("x")
+        return label_indices(values, label_set)
+
     monkeypatch.setattr(features, "window_features", counted)
+    monkeypatch.setattr(features, "_label_indices", counted_lookup)
     with shared_windows():
         for _ in range(3):  # as three models of a sweep would
             model = FeatureExtractor(spec).fit(train)
             _ladders_equal(model.transform(train), plain[0])
             _ladders_equal(model.transform(test), plain[1])
         assert len(calls) == 4  # each of the four runs once
+        assert len(lookups) == 8  # each run's labels and truth once
         other = FeatureSpec((FeatureField("m", "mean", ("c2",)),), window=4)
         FeatureExtractor(other).fit(train)
         assert len(calls) == 7  # another spec is other features
+        wider = FeatureSpec((FeatureField("m", "mean", ("c0",)),), window=6)
+        wide = FeatureExtractor(wider).fit(train)
+        _ladders_equal(wide.transform(test), FeatureExtractor(wider).fit(train).transform(test))
+        assert len(lookups) == 12  # another window is other window labels
     FeatureExtractor(spec).fit(train)
-    assert len(calls) == 10  # the cache ended with the block
+    assert len(calls) == 14  # the cache ended with the block (11 inside it)
     assert features._shared.get() is None
 
 
