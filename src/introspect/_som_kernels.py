@@ -24,7 +24,10 @@ How the training pass is made fast (each point keeps the update rule exact):
   block's eight rows of coefficients in registers, and the other rows' sweeps go step
   by step, four cells at a time over every feature;
 * the winner search keeps its running maxima and their cells in registers;
-* the rate 1 / (1 + n) needs no division once it is at its floor.
+* the rate 1 / (1 + n) needs no division once it is at its floor, and no test of the
+  counts once every cell's is (the counts only grow);
+* each row's run of the neighbourhood is found from the last row's, without a square
+  root.
 
 Every sum of products is written as a chain of explicit fused multiply-adds
 (:func:`_fma`, or :func:`~introspect._simd.vfma` lane by lane), so its rounding is fixed
@@ -314,18 +317,6 @@ def _run_end(
 
 
 @_jit_inline
-def _half_width(r: int, di2: int, reach2: float) -> int:
-    # the largest hw <= r with hw² + di² <= reach² (0 if none): started from the root and
-    # corrected by the same test, as hw² + di² only grows with hw
-    hw = min(r, int(math.sqrt(max(reach2 - di2, 0.0))))
-    while hw < r and float((hw + 1) * (hw + 1) + di2) <= reach2:
-        hw += 1
-    while hw > 0 and float(hw * hw + di2) > reach2:
-        hw -= 1
-    return hw
-
-
-@_jit_inline
 def _profile(
     b: int,
     i0: int,
@@ -351,7 +342,10 @@ def _profile(
         n_vec = (hi - lo) // np.uint64(8) * np.uint64(8) if hi - lo >= np.uint64(12) else 0
         for c in range(lo, hi):
             h[c] = gdi * gcol[c - base]
-            fused[c] = c < lo + n_vec
+        for c in range(lo, lo + n_vec):  # two filled runs: a compare per cell packed
+            fused[c] = True  # into bytes cost more than the h loop
+        for c in range(lo + n_vec, hi):
+            fused[c] = False
 
 
 @_jit_inline
@@ -406,11 +400,13 @@ def _coefficients(
     rate_floor: float,
     floored_from: float,
     count_share: float,
+    all_floored: bool,
 ) -> int:
     # γ = a h ‖u‖ (into coef[b]) for every cell of step b's neighbourhood, the counts and
     # the new norms; returns how many norms must be recomputed exactly (sqnorm = -1).
     # Cells go in groups of _GROUP; a group whose every 1 + n_c >= floored_from has the
-    # rate a = rate_floor without a division
+    # rate a = rate_floor without a division, and with all_floored (every cell's is) no
+    # group is tested
     n_bad = 0
     i = i0
     while i <= i1:
@@ -419,8 +415,9 @@ def _coefficients(
         for lo in range(np.uint64(seg_lo[b, i]), run_hi, np.uint64(_GROUP)):
             hi = min(lo + np.uint64(_GROUP), run_hi)
             n_low = 0
-            for c in range(lo, hi):
-                n_low += 1 if 1.0 + counts[c] < floored_from else 0
+            if not all_floored:
+                for c in range(lo, hi):
+                    n_low += 1 if 1.0 + counts[c] < floored_from else 0
             if n_low == 0:
                 for c in range(lo, hi):
                     n_bad += _new_norm(
@@ -739,6 +736,7 @@ def _step(
     rate_floor: float,
     floored_from: float,
     count_mode: int,
+    all_floored: bool,
 ) -> int:
     # one training step: sample b of the current block, radius sigma. Its sweep
     # u_c += γ_c x over the neighbourhood is left pending (steps `pending` .. b of the
@@ -768,10 +766,22 @@ def _step(
     i1 = min(dim - 1, wi + r)
     rows[b, 0] = i0
     rows[b, 1] = i1
-    for i in range(i0, i1 + 1):  # every row within r is reached (di ≤ r ≤ reach)
-        hw = _half_width(r, (i - wi) * (i - wi), reach2)
-        seg_lo[b, i] = i * dim + max(0, wj - hw)
-        seg_hi[b, i] = i * dim + min(dim - 1, wj + hw) + 1
+    # the half width hw of the run on the rows di above and below the winner's: the
+    # largest hw <= r with hw² + di² <= reach² (0 if none). It only shrinks as di grows,
+    # so each row's starts from the last row's (r at di = 0, as r <= reach)
+    hw = r
+    for di in range(max(wi - i0, i1 - wi) + 1):  # every row within r is reached (di ≤ r)
+        di2 = di * di
+        while hw > 0 and float(hw * hw + di2) > reach2:
+            hw -= 1
+        if wi - di >= i0:
+            i = wi - di
+            seg_lo[b, i] = i * dim + max(0, wj - hw)
+            seg_hi[b, i] = i * dim + min(dim - 1, wj + hw) + 1
+        if di > 0 and wi + di <= i1:
+            i = wi + di
+            seg_lo[b, i] = i * dim + max(0, wj - hw)
+            seg_hi[b, i] = i * dim + min(dim - 1, wj + hw) + 1
 
     # coefficients γ = a h ‖u_c‖ and the new norms
     _profile(b, i0, i1, wi, dim, seg_lo, seg_hi, g, gcol, h, fused)
@@ -793,6 +803,7 @@ def _step(
         rate_floor,
         floored_from,
         count_share,
+        all_floored,
     )
     if count_mode == COUNT_WINNER:
         counts[best] += 1.0
@@ -915,7 +926,15 @@ def train_pass(
     zero = int(np.int64(0))
     pending = zero
     n_prev = zero
+    all_floored = False
     for s_block in range(0, n_steps, _BLOCK):
+        if not all_floored:  # counts only grow: once every rate is at its floor, it stays
+            # there, and the groups' tests are skipped for the rest of the pass
+            all_floored = True
+            for c in range(n_cells):
+                if 1.0 + counts[c] < floored_from:
+                    all_floored = False
+                    break
         nb = min(_BLOCK, n_steps - s_block)
         for b in range(nb):
             for k in range(m):
@@ -936,7 +955,7 @@ def train_pass(
             pending = _step(
                 ut, sqnorm, counts, nrm, inv, coef, lane_best, lane_where, g, gcol, h, fused,
                 rows, seg_lo, seg_hi, xb, xbt, gram, block_dots, b, nb, pending, sigma,
-                kind, dim, rate_floor, floored_from, count_mode,
+                kind, dim, rate_floor, floored_from, count_mode, all_floored,
             )  # fmt: skip
         n_prev = nb
         xt_prev[:, :] = xbt
