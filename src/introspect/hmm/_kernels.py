@@ -911,7 +911,7 @@ def _lockstep_forward(
     Each step's product goes to a small buffer that stays in cache, and conditioning
     writes the lattice's rows one after the other: a product written straight into the
     lattice stores to lines not yet in cache, a panel of each row at a time, which made
-    the forward pass 5–8 % slower (docs/hmm.md).
+    the step products 20–30 % slower (docs/hmm.md).
     """
     support = 0
     for i in range(active[0]):
