@@ -774,14 +774,10 @@ def _step(
         di2 = di * di
         while hw > 0 and float(hw * hw + di2) > reach2:
             hw -= 1
-        if wi - di >= i0:
-            i = wi - di
-            seg_lo[b, i] = i * dim + max(0, wj - hw)
-            seg_hi[b, i] = i * dim + min(dim - 1, wj + hw) + 1
-        if di > 0 and wi + di <= i1:
-            i = wi + di
-            seg_lo[b, i] = i * dim + max(0, wj - hw)
-            seg_hi[b, i] = i * dim + min(dim - 1, wj + hw) + 1
+        for i in (wi - di, wi + di):  # at di = 0 the winner's row, twice
+            if i0 <= i <= i1:
+                seg_lo[b, i] = i * dim + max(0, wj - hw)
+                seg_hi[b, i] = i * dim + min(dim - 1, wj + hw) + 1
 
     # coefficients γ = a h ‖u_c‖ and the new norms
     _profile(b, i0, i1, wi, dim, seg_lo, seg_hi, g, gcol, h, fused)
