@@ -380,6 +380,30 @@ def test_expected_occupancy_sums_the_smoothed_posteriors_by_code(
         assert not np.array_equal(got, expected_occupancy(params, X, lengths, codes, 3))
 
 
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_an_estep_without_transitions_gives_the_same_emission_counts(precision: str) -> None:
+    from introspect.hmm.em import _expected_counts, _Frames
+    from introspect.hmm.inference import check_histories, frames_into
+
+    params, X, lengths = _problem(4, 6, 4, n_hist=2 * BLOCK_HISTORIES + 5, max_len=30)
+    symbols, offsets = check_histories(params.n_symbols, X, lengths)
+    plan = plan_estep(offsets)
+    frames = _Frames(plan.rows.shape[0], params.n_states, precision)
+    frames.make(lambda out: frames_into(params, symbols, None, plan.rows, out))
+    full, _ = frames.counts(params, symbols[plan.rows], plan, None, None, False)
+    emissions, _ = frames.counts(
+        params, symbols[plan.rows], plan, None, None, False, transitions=False
+    )
+    assert full.trans_counts.shape == (6, 6)
+    assert full.trans_counts.sum() > 0
+    assert emissions.trans_counts.shape == (0, 0)
+    np.testing.assert_array_equal(emissions.obs_counts, full.obs_counts)
+    np.testing.assert_array_equal(emissions.log_probs, full.log_probs)
+    with pytest.raises(ValueError, match="sparse"):
+        _expected_counts(params, frames.used, symbols[plan.rows], plan, None, None, True,
+                         transitions=False)  # fmt: skip
+
+
 def test_float32_occupancy_names_an_impossible_history_and_refuses_a_bad_precision() -> None:
     from introspect.hmm.em import expected_occupancy
 

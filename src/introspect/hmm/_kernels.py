@@ -1134,10 +1134,12 @@ def estep_lockstep(
     log_probs : array of shape (K,)
         Output: ``log P(h_k)`` of the block's histories (``-inf`` if impossible; an
         impossible history adds no statistics).
-    trans_t_acc : array of shape (N, N)
+    trans_t_acc : array of shape (N, N), or (0, 0)
         Accumulator of the expected transition counts, transposed and not yet
         multiplied by ``A``: ``[j, i]`` gets ``Σ_t α̂_t(i) f_{t+1}(j) β̂_{t+1}(j)``.
-        Turn it into ``Σ_t ξ_t(i, j)`` with ``transmat * trans_t_acc.T``.
+        Turn it into ``Σ_t ξ_t(i, j)`` with ``transmat * trans_t_acc.T``. An empty one
+        skips the final product, a quarter of a large E-step's time, where only the
+        emission counts are wanted.
     obs_t_acc : array of shape (n_targets, N)
         Accumulator of the expected emission counts, transposed: ``[k, s]`` gets
         ``Σ_t γ_t(s)`` over the rows with target ``k``.
@@ -1173,7 +1175,8 @@ def estep_lockstep(
         transmat_t, frameprob, targets, active, starts, alpha, scaling, g_lattice, obs_t_acc,
         obs_t_acc[:0], True, packed_t,
     )  # fmt: skip
-    trans_t_acc += np.dot(g_lattice.T, alpha)
+    if trans_t_acc.shape[0]:  # empty: the caller needs no transition statistics
+        trans_t_acc += np.dot(g_lattice.T, alpha)
     return support
 
 

@@ -164,6 +164,7 @@ class _Frames:
         work: tuple[FrameArray, FrameArray, FloatArray],
         sparse: bool,
         n_codes: int | None = None,
+        transitions: bool = True,
     ) -> tuple[ExpectedCounts, float]:
         """The E-step over the frames made last; its counts and the log-likelihood shift.
 
@@ -173,12 +174,14 @@ class _Frames:
         an impossible history that is possible.
         """
         counts = _expected_counts(
-            params, self.used, targets, plan, pool, work, sparse=sparse, n_codes=n_codes
+            params, self.used, targets, plan, pool, work, sparse, n_codes, transitions
         )
         if self._log_scale is None:
             return counts, 0.0
         if not np.all(np.isfinite(counts.log_probs)):
-            counts = _expected_counts(params, self.exact(), targets, plan, pool, n_codes=n_codes)
+            counts = _expected_counts(
+                params, self.exact(), targets, plan, pool, None, False, n_codes, transitions
+            )
             return counts, 0.0
         return counts, self._shift
 
@@ -292,8 +295,9 @@ class ExpectedCounts:
     ----------
     log_probs : array of shape (K,)
         ``log P(h_k)`` of each history (``-inf`` if impossible).
-    trans_counts : array of shape (N, N)
-        ``Σ ξ_t(i, j)`` over all histories.
+    trans_counts : array of shape (N, N), or (0, 0)
+        ``Σ ξ_t(i, j)`` over all histories; empty if the E-step was asked for the
+        emission counts only.
     obs_counts : array of shape (N, M)
         ``Σ_{t: e_t = k} γ_t(s)``.
     density : float
@@ -316,6 +320,7 @@ def _expected_counts(
     work: tuple[FrameArray, FrameArray, FloatArray] | None = None,
     sparse: bool = False,
     n_codes: int | None = None,
+    transitions: bool = True,
 ) -> ExpectedCounts:
     """E-step over all histories, dense (lockstep) or ``sparse``; the same statistics.
 
@@ -329,14 +334,18 @@ def _expected_counts(
     on how BLAS splits its work. ``symbols`` may be other codes than the evidence items
     (``n_codes`` of them): the emission counts are then ``Σ_t γ_t(s)`` per code. A 2-D
     ``symbols`` (R, K) gives each row K codes (-1: none), and its γ_t counts for each
-    (:func:`baum_welch_channels`: the item and every field's level).
+    (:func:`baum_welch_channels`: the item and every field's level). Without
+    ``transitions`` (dense only) the transition counts are skipped and come back empty.
     """
+    if sparse and not transitions:
+        raise ValueError("the sparse E-step always counts transitions")
     n_blocks = len(plan.blocks)
     n_states = params.n_states
     n_symbols = params.n_symbols if n_codes is None else n_codes
     targets = symbols.reshape(symbols.shape[0], -1)
     log_probs = np.empty(plan.n_histories)
-    trans_blocks = np.zeros((n_blocks, n_states, n_states))
+    n_trans = n_states if transitions else 0
+    trans_blocks = np.zeros((n_blocks, n_trans, n_trans))
     obs_blocks = np.zeros((n_blocks, n_symbols, n_states))
     supports = np.zeros(n_blocks, dtype=np.int64)
     dtype = frameprob.dtype  # float32: the lattices and the products in single precision
@@ -379,7 +388,7 @@ def _expected_counts(
     for b in range(1, n_blocks):  # fixed order: bit-identical for any thread count
         trans += trans_blocks[b]
         obs_t += obs_blocks[b]
-    trans_counts = params.transmat * (trans if sparse else trans.T)
+    trans_counts = params.transmat * (trans if sparse else trans.T) if transitions else trans
     density = float(supports.sum()) / max(frameprob.size, 1)
     return ExpectedCounts(log_probs, trans_counts, np.ascontiguousarray(obs_t.T), density)
 
@@ -436,9 +445,9 @@ def expected_occupancy(
         weight_rows = check_weight_rows(weights, symbols.shape[0], params.n_states)
     frames = _Frames(plan.rows.shape[0], params.n_states, precision)
     frames.make(lambda out: frames_into(params, symbols, weight_rows, plan.rows, out))
-    counts, _ = frames.counts(
-        params, code_array[plan.rows], plan, None, estep_workspace(frames.used), False, n_codes
-    )
+    work = estep_workspace(frames.used)
+    targets = code_array[plan.rows]
+    counts, _ = frames.counts(params, targets, plan, None, work, False, n_codes, transitions=False)
     _check_possible(
         params, symbols, offsets, frames.exact, plan, counts.log_probs, "interpretation"
     )
@@ -899,7 +908,9 @@ def baum_welch_channels(
 
     if channel_prob is None:
         frames.make(lambda out: frames_into(params, given_symbols, weight_rows, plan.rows, out))
-        first, _ = frames.counts(params, targets, plan, None, work, False, n_codes=n_targets)
+        first, _ = frames.counts(
+            params, targets, plan, None, work, False, n_codes=n_targets, transitions=False
+        )
         _check_possible(
             params, given_symbols, offsets, frames.exact, plan, first.log_probs, "channel start"
         )
