@@ -9,7 +9,7 @@ import pytest
 from sklearn.metrics import accuracy_score, f1_score
 
 from introspect.errors import ConfigError
-from introspect.evaluate import _explain_with, evaluate, kfold_runs, score_windows
+from introspect.evaluate import _explain_with, _pieces, evaluate, kfold_runs, score_windows
 from introspect.model import BehaviourModel
 from introspect.simulate import simulate
 from introspect.trajectories import Trajectories
@@ -138,7 +138,12 @@ def test_the_items_method_is_the_pipeline_without_field_levels(runs: Trajectorie
 
 def test_a_sweep_over_sizes_and_seeds_equals_one_run_per_point(runs: Trajectories) -> None:
     settings = {"folds": 2, "methods": ("introspect",), "params": {"tol": 1e-2}}
-    sweep = evaluate(runs, seeds=(0, 1), sizes=(6, 8), n_jobs=2, **settings).table
+    calls: list[tuple[int, int]] = []
+    sweep = evaluate(
+        runs, seeds=(0, 1), sizes=(6, 8), n_jobs=2, progress=lambda *c: calls.append(c), **settings
+    ).table
+    # the first two (seed, fold) tasks whole, the last two size by size
+    assert calls == [(2, 8), (4, 8), (5, 8), (6, 8), (7, 8), (8, 8)]
     # rows by size, then seed, then fold, as if each point had been run alone
     assert list(zip(sweep["map_dim"], sweep["seed"], sweep["fold"], strict=True)) == [
         (size, seed, fold) for size in (6, 8) for seed in (0, 1) for fold in (0, 1)
@@ -147,6 +152,21 @@ def test_a_sweep_over_sizes_and_seeds_equals_one_run_per_point(runs: Trajectorie
         alone = evaluate(runs, seeds=(seed,), sizes=(size,), **settings).table
         for column in ["accuracy", "accuracy_interpreted", "log_likelihood", "n_evidence"]:
             np.testing.assert_array_equal(mine[column], alone[column], err_msg=column)
+
+
+def test_the_last_tasks_are_cut_into_sizes_largest_first() -> None:
+    tasks = [(seed, fold) for seed in range(3) for fold in range(2)]
+    sizes = [20, 45, 30]
+    pieces = _pieces(tasks, sizes, 2)
+    assert pieces[:4] == [(task, (0, 1, 2)) for task in tasks[:4]]
+    assert pieces[4:] == [
+        ((2, 0), (1,)), ((2, 1), (1,)), ((2, 0), (2,)), ((2, 1), (2,)),
+        ((2, 0), (0,)), ((2, 1), (0,)),
+    ]  # fmt: skip
+    points = [(task, i) for task, piece in pieces for i in piece]
+    assert sorted(points) == sorted(itertools.product(tasks, range(3)))
+    assert _pieces(tasks, sizes, 1) == [(task, (0, 1, 2)) for task in tasks]
+    assert _pieces(tasks[:1], sizes, 4) == [((0, 0), (1,)), ((0, 0), (2,)), ((0, 0), (0,))]
 
 
 def test_the_gaussian_hmm_baseline_explains_held_out_runs(runs: Trajectories) -> None:

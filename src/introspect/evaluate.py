@@ -419,6 +419,28 @@ def _run_point(
     return rows
 
 
+def _pieces(
+    tasks: list[tuple[int, int]], sizes: list[int], n_workers: int
+) -> list[tuple[tuple[int, int], tuple[int, ...]]]:
+    """The sweep's work: (seed, fold) tasks with the indices of their grid sizes.
+
+    A task runs all its sizes so that they share the fold's window features. The last
+    ``n_workers`` tasks are cut into one piece per size, the largest maps first, so the
+    workers finish together instead of one waiting out a whole task alone.
+    """
+    every = tuple(range(len(sizes)))
+    if n_workers < 2 or len(sizes) < 2:
+        return [(task, every) for task in tasks]
+    split_from = max(len(tasks) - n_workers, 0)
+    whole = [(task, every) for task in tasks[:split_from]]
+    by_cost = sorted(every, key=lambda i: -sizes[i])
+    return whole + [(task, (i,)) for i in by_cost for task in tasks[split_from:]]
+
+
+def _at(sizes: list[int], piece: tuple[int, ...]) -> tuple[int, ...]:
+    return tuple(sizes[i] for i in piece)
+
+
 def evaluate(
     runs: Trajectories,
     *,
@@ -449,9 +471,10 @@ def evaluate(
     n_jobs : int
         Worker processes (joblib); every task is seeded, so results do not depend on it.
     progress : callable(done, total), optional
-        Called as each (seed, fold) finishes, all its grid sizes done.
+        Called as each piece of work finishes, with the sweep's points (seed, fold, grid
+        size) done so far and in all.
     """
-    from joblib import Parallel, delayed
+    from joblib import Parallel, delayed, effective_n_jobs
 
     if not runs.has_truth:
         raise InputError("evaluation needs a 'truth' column in every run")
@@ -465,19 +488,22 @@ def evaluate(
     sizes, splitting, seeds = list(sizes), list(splitting), list(seeds)
     splits = tuple(dict.fromkeys(bool(s) for s in splitting))
     tasks = [(seed, fold) for seed in seeds for fold in range(folds)]
-    total = len(tasks)
+    pieces = _pieces(tasks, sizes, effective_n_jobs(n_jobs))
+    total, done = len(tasks) * len(sizes), 0
+    run_task = delayed(_run_task)
     jobs = (
-        delayed(_run_task)(runs, split_folds, params, tuple(methods), tuple(sizes), splits, *task)
-        for task in tasks
+        run_task(runs, split_folds, params, tuple(methods), _at(sizes, piece), splits, *task)
+        for task, piece in pieces
     )
     runner = Parallel(n_jobs=n_jobs, return_as="generator")
-    by_task: list[list[list[dict[str, Any]]]] = []
-    for done, result in enumerate(runner(jobs), start=1):
-        by_task.append(result)
+    by_point: dict[tuple[int, int, int], list[dict[str, Any]]] = {}
+    for (task, piece), result in zip(pieces, runner(jobs), strict=True):
+        by_point.update({(*task, i): rows for i, rows in zip(piece, result, strict=True)})
+        done += len(piece)
         if progress is not None:
             progress(done, total)
-    # rows by size, then seed, then fold: each task returned its rows size by size
-    rows = [row for i in range(len(sizes)) for result in by_task for row in result[i]]
+    # rows by size, then seed, then fold
+    rows = [row for i in range(len(sizes)) for task in tasks for row in by_point[(*task, i)]]
     table = pd.DataFrame(rows)
     confusion: dict[str, IntArray] = {}
     for method, group in table.groupby("method"):
