@@ -39,7 +39,7 @@ def _sweep(runs: Any, n_seeds: int, n_jobs: int) -> tuple[float, Any]:
     def progress(done: int, total: int) -> None:
         elapsed = time.perf_counter() - start
         print(
-            f"\r  {done}/{total} (seed, fold) tasks of 7 sizes each, {elapsed:.0f} s",
+            f"\r  {done}/{total} points (seed, fold, grid size), {elapsed:.0f} s",
             end="",
             file=sys.stderr,
         )
