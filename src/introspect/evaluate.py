@@ -302,7 +302,7 @@ def _run_task(
     seed: int,
     fold: int,
 ) -> list[list[dict[str, Any]]]:
-    """Every method at every grid size for one (seed, fold): the rows of each size.
+    """Every method at each of ``sizes`` for one (seed, fold): the rows of each size.
 
     The sizes share the fold's runs, so each run's window features are computed once
     (:func:`~introspect.features.shared_windows`).
@@ -438,6 +438,7 @@ def _pieces(
 
 
 def _at(sizes: list[int], piece: tuple[int, ...]) -> tuple[int, ...]:
+    """The grid sizes a piece of :func:`_pieces` names by index."""
     return tuple(sizes[i] for i in piece)
 
 
