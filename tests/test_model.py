@@ -63,6 +63,23 @@ def test_explanations_cover_every_window(
         assert e.log_probability <= e.log_likelihood + 1e-9
 
 
+def test_window_states_are_the_explanations_states_and_log_likelihood(
+    default_set: Trajectories, default_model: BehaviourModel
+) -> None:
+    runs = default_set.subset([3, 4, 5, 6])
+    explained = default_model.explain(runs)
+    decoded = default_model.window_states(runs)
+    np.testing.assert_array_equal(decoded.states, np.concatenate([e.states for e in explained]))
+    np.testing.assert_array_equal(decoded.evidence, np.concatenate([e.evidence for e in explained]))
+    # the same forward pass, summed in the same order: equal, not just close
+    assert decoded.log_likelihood == sum(e.log_likelihood for e in explained)
+    windows = decoded.states.shape[0]
+    assert decoded.log_likelihood / windows == pytest.approx(default_model.score(runs), rel=1e-12)
+    empty = default_model.window_states(default_set.subset([]))
+    assert empty.states.shape == empty.evidence.shape == (0,)
+    assert empty.log_likelihood == 0.0
+
+
 def test_explanation_beats_chance_on_held_out_runs(default_set: Trajectories) -> None:
     """Trained on 40 runs, the explanation of 18 others agrees with truth far above the
     majority-class rate (a broken pipeline, e.g. shuffled states, sits at or below it)."""

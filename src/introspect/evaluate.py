@@ -140,20 +140,16 @@ class _Outcome:
 
 
 def _explain_with(model: BehaviourModel, test: Trajectories) -> _Outcome:
-    index = {name: i for i, name in enumerate(test.label_set.all)}
-    explained = model.explain(test)
-    strict = np.array([index[x] for e in explained for x in e.labels], dtype=np.int64)
-    interp = np.array([index[x] for e in explained for x in e.interpreted_labels], dtype=np.int64)
-    evidence = np.concatenate([e.evidence for e in explained])
-    # model.score(test), from the explanation's own posteriors instead of a second pass
-    n_windows = max(sum(e.times.shape[0] for e in explained), 1)
+    # the explanation's states and log-likelihood, without its probabilities
+    decoded = model.window_states(test)
+    space = model.state_space_
     return _Outcome(
-        strict,
-        interp,
-        evidence,
-        sum(e.log_likelihood for e in explained) / n_windows,
+        space.ab[decoded.states].astype(np.int64),
+        model.interpretation_[decoded.states].astype(np.int64),
+        decoded.evidence,
+        decoded.log_likelihood / max(decoded.states.shape[0], 1),
         model.map_.n_evidence,
-        model.state_space_.n_states,
+        space.n_states,
     )
 
 

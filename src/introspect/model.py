@@ -13,7 +13,7 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -47,6 +47,7 @@ __all__ = [
     "BehaviourModel",
     "Explanation",
     "Progress",
+    "WindowStates",
     "interpret_states",
     "posterior_interpretation",
 ]
@@ -59,6 +60,26 @@ IntArray = npt.NDArray[np.int64]
 
 Progress = Callable[[str, int, int, dict[str, Any]], None]
 """``progress(stage, done, total, info)``: called as a long stage advances (the CLI draws bars)."""
+
+
+class WindowStates(NamedTuple):
+    """The Viterbi substates of some runs' windows (:meth:`BehaviourModel.window_states`)."""
+
+    evidence: IntArray
+    """(n_windows,) evidence item of each window, the runs back to back."""
+    states: IntArray
+    """(n_windows,) Viterbi substate of each window (the supplementary states left out)."""
+    log_likelihood: float
+    """log P of the runs' wrapped histories, summed over the runs."""
+
+
+class _Decoded(NamedTuple):
+    evidence: IntArray
+    X: IntArray
+    lengths: IntArray
+    weights: FloatArray | None
+    paths: list[IntArray]
+    log_probs: FloatArray
 
 
 @dataclass(frozen=True, eq=False)
@@ -779,24 +800,47 @@ class BehaviourModel:
             return None
         return wrap_codes(self.levels_.codes(ladders.zscores), ladders.lengths)
 
+    def _decoded(self, ladders: Ladders) -> _Decoded:
+        """Evidence items, wrapped histories, frame factors and Viterbi paths of ``ladders``."""
+        evidence = self.evidence_items(ladders)
+        X, lengths = wrap_histories(evidence, ladders.lengths, self.map_.n_evidence)
+        weights = self.frame_weights(ladders, X)
+        decoded = decode(self.params_, X, lengths, weights=weights)
+        return _Decoded(evidence, X, lengths, weights, decoded.paths(), decoded.log_probs)
+
+    def window_states(self, trajectories: Trajectories) -> WindowStates:
+        """The Viterbi substate of every window, and the runs' log-likelihood.
+
+        What :meth:`explain` decodes, without the filtered and smoothed probabilities
+        (a backward pass): all that scoring an explanation against the truth needs. The
+        log-likelihood is the sum of :meth:`explain`'s, bit for bit.
+        """
+        self._check_fitted()
+        ladders = self.ladders(trajectories)
+        if not ladders.ids:
+            return WindowStates(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), 0.0)
+        d = self._decoded(ladders)
+        _, per_run = score_histories(self.params_, d.X, d.lengths, weights=d.weights)
+        states = np.concatenate([path[1:-1] for path in d.paths])  # drop e_start, e_end
+        # summed run by run, as the sum of the explanations' log-likelihoods would be
+        total = sum(float(v) for v in per_run)
+        return WindowStates(d.evidence, states.astype(np.int64), total)
+
     def explain(self, trajectories: Trajectories) -> list[Explanation]:
         """Viterbi explanation of every run (runs shorter than the window are left out)."""
         self._check_fitted()
         ladders = self.ladders(trajectories)
         if not ladders.ids:
             return []
-        evidence = self.evidence_items(ladders)
-        X, lengths = wrap_histories(evidence, ladders.lengths, self.map_.n_evidence)
+        d = self._decoded(ladders)
+        evidence, X, lengths, weights = d.evidence, d.X, d.lengths, d.weights
         label_names = np.array(self.label_set_.all)
         out = []
         offsets = np.concatenate([[0], np.cumsum(lengths)])
-        weights = self.frame_weights(ladders, X)
-        decoded = decode(self.params_, X, lengths, weights=weights)
-        paths = decoded.paths()
         post = posteriors(self.params_, X, lengths, weights=weights)
         for k, run_id in enumerate(ladders.ids):
             sl = slice(int(offsets[k]) + 1, int(offsets[k + 1]) - 1)  # drop e_start, e_end
-            states = paths[k][1:-1]
+            states = d.paths[k][1:-1]
             rows = np.arange(states.shape[0])
             filtered = post.filtered[sl][rows, states]
             smoothed = post.smoothed[sl][rows, states]
@@ -815,7 +859,7 @@ class BehaviourModel:
                     ),
                     filtered_probability=filtered,
                     smoothed_probability=smoothed,
-                    log_probability=float(decoded.log_probs[k]),
+                    log_probability=float(d.log_probs[k]),
                     log_likelihood=float(post.log_likelihoods[k]),
                 )
             )

@@ -59,6 +59,31 @@ def test_score_decode_posteriors_equal_hmmlearn(seed: int) -> None:
     np.testing.assert_allclose(post.filtered.sum(axis=1), 1.0, rtol=1e-12)
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_score_is_the_forward_pass_of_posteriors_bit_for_bit(seed: int) -> None:
+    """score runs posteriors' lockstep forward pass alone: the same log-likelihoods.
+
+    hmmlearn checks the values above; this checks that a held-out score and an
+    explanation's log-likelihood never disagree, with weights and an impossible history.
+    """
+    params, X, lengths = _problem(10 + seed, n_states=9, n_symbols=7)
+    rng = np.random.default_rng(seed)
+    weights = rng.uniform(0.1, 1.0, size=(X.shape[0], params.n_states))
+    for w in (None, weights):
+        _, per_history = score(params, X, lengths, weights=w, allow_zero=True)
+        post = posteriors(params, X, lengths, weights=w, allow_zero=True)
+        assert np.array_equal(per_history, post.log_likelihoods)
+    impossible = weights.copy()
+    # a step of the second history that no state can emit
+    impossible[int(lengths[0]) + min(2, int(lengths[1]) - 1)] = 0.0
+    _, per_history = score(params, X, lengths, weights=impossible, allow_zero=True)
+    post = posteriors(params, X, lengths, weights=impossible, allow_zero=True)
+    assert per_history[1] == -np.inf
+    assert np.array_equal(per_history, post.log_likelihoods)
+    with pytest.raises(ModelError, match="history 1"):
+        score(params, X, lengths, weights=impossible)
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_viterbi_path_equals_hmmlearn_without_ties(seed: int) -> None:
     """No evidence item repeats within a history, so no two paths share their factors.

@@ -76,7 +76,7 @@ __all__ = [
     "forward",
     "frame_likelihoods_into",
     "lockstep_layout",
-    "log_likelihoods",
+    "log_likelihoods_lockstep",
     "posteriors",
     "posteriors_lockstep",
     "sufficient_statistics",
@@ -1521,55 +1521,31 @@ def posteriors_lockstep(
 
 
 @_jit
-def _log_prob_into(
+def log_likelihoods_lockstep(
     startprob: FloatArray,
     transmat: FloatArray,
     frameprob: FloatArray,
-    belief: FloatArray,
-    spare: FloatArray,
-) -> float:
-    """Forward filter of one sequence keeping only the current belief; returns log P."""
-    norm = _condition_into(startprob, frameprob[0], belief)
-    if norm == 0.0:
-        return -np.inf
-    log_prob = np.log(norm)
-    for t in range(1, frameprob.shape[0]):
-        norm = _step_into(belief, transmat, frameprob[t], spare)
-        if norm == 0.0:
-            return -np.inf
-        log_prob += np.log(norm)
-        belief, spare = spare, belief
-    return log_prob
-
-
-@_jit
-def log_likelihoods(
-    startprob: FloatArray, transmat: FloatArray, frameprob: FloatArray, offsets: IntArray
+    active: IntArray,
+    history: IntArray,
+    n_histories: int,
 ) -> FloatArray:
-    """Log-likelihood of each of many concatenated histories (forward filter only).
+    """Log-likelihood of many histories, run in lockstep: the forward pass only.
 
-    Parameters
-    ----------
-    startprob : array of shape (N,)
-    transmat : array of shape (N, N)
-    frameprob : array of shape (sum(lengths), N)
-    offsets : int array of shape (K + 1,)
-
-    Returns
-    -------
-    array of shape (K,)
-        ``-inf`` for an impossible history.
+    The forward pass of :func:`posteriors_lockstep`, so the same log-likelihoods bit for
+    bit, without its backward pass: what a held-out score needs. ``frameprob`` (R, N) in
+    the order of :func:`lockstep_layout`; returns ``log_probs`` (K,), ``-inf`` for an
+    impossible history.
     """
-    n_states = transmat.shape[0]
-    n_hist = offsets.shape[0] - 1
-    out = np.empty(n_hist)
-    belief = np.empty(n_states)
-    spare = np.empty(n_states)
-    for k in range(n_hist):
-        out[k] = _log_prob_into(
-            startprob, transmat, frameprob[offsets[k] : offsets[k + 1]], belief, spare
-        )
-    return out
+    n_rows, n_states = frameprob.shape
+    filtered = np.empty((n_rows, n_states))
+    scaling = np.empty(n_rows)
+    log_probs = np.zeros(n_histories)
+    blas = np.zeros((0, n_states, PANEL), dtype=np.float32)  # float64: BLAS products
+    _lockstep_forward(
+        startprob, transmat, frameprob, active, history, _lockstep_starts(active), filtered,
+        scaling, log_probs, UNDERFLOW_GUARD, blas,
+    )  # fmt: skip
+    return log_probs
 
 
 # --------------------------------------------------------------------------- Viterbi

@@ -373,6 +373,10 @@ def score(
 ) -> Score:
     """Log-likelihood of each history and their total.
 
+    All histories run in lockstep, forward only
+    (:func:`~introspect.hmm._kernels.log_likelihoods_lockstep`): the log-likelihoods
+    :func:`posteriors` gives, bit for bit, without its backward pass.
+
     Parameters
     ----------
     params : HMMParams
@@ -397,11 +401,16 @@ def score(
     InputError
         If the histories or weights are malformed.
     """
-    data = prepare(params, X, lengths, weights)
-    per_history = _kernels.log_likelihoods(
-        params.startprob, params.transmat, data.frameprob, data.offsets
-    )
+    symbols, offsets = check_histories(params.n_symbols, X, lengths)
+    n_histories = offsets.shape[0] - 1
+    rows, active, history = _kernels.lockstep_layout(offsets, 0, n_histories)
+    frameprob = frame_probabilities_in_order(params, symbols, weights, rows)
+    with one_blas_thread():  # the sums of posteriors', however BLAS would split them
+        per_history = _kernels.log_likelihoods_lockstep(
+            params.startprob, params.transmat, frameprob, active, history, n_histories
+        )
     if not allow_zero and not np.all(np.isfinite(per_history)):
+        data = prepare(params, X, lengths, weights)
         raise impossible_history_error(params, data, per_history, "score")
     return Score(float(np.sum(per_history)), _frozen(per_history))
 
