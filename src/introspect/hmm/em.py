@@ -892,7 +892,10 @@ def baum_welch_channels(
     n_channels = code_array.shape[1]
     n_items = params.n_symbols
     plan = plan_estep(offsets)
-    targets = _channel_targets(given_symbols[plan.rows], code_array[plan.rows], n_items, n_levels)
+    # the frames' inputs in the plan's order, gathered once: each iteration then reads
+    # them in sequence (gathered through plan.rows, every row's codes were a cache miss)
+    symbols_o, codes_o = given_symbols[plan.rows], code_array[plan.rows]
+    targets = _channel_targets(symbols_o, codes_o, n_items, n_levels)
     n_targets = n_items + n_channels * n_levels
     weight_rows = None
     if weights is not None:
@@ -904,6 +907,7 @@ def baum_welch_channels(
         if weight_rows is not None
         else (np.ones((1, n_states)), np.zeros(n_steps, dtype=np.int64))
     )
+    index_o, rows_o = index[plan.rows], np.arange(n_steps, dtype=np.int64)
     last = {"obs": np.zeros((n_states, n_targets))}
 
     if channel_prob is None:
@@ -935,7 +939,7 @@ def baum_welch_channels(
         item_table, level_table = _channel_tables(
             current.emissionprob, state["phi"], weight, item_weight
         )
-        tables = (item_table, given_symbols, level_table, code_array, table, index, plan.rows)
+        tables = (item_table, symbols_o, level_table, codes_o, table, index_o, rows_o)
         frames.make(
             lambda out: _kernels.product_frames_into(*tables, out),
             lambda out, log_scale: _kernels.product_frames_rescaled_into(*tables, out, log_scale),
