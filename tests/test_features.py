@@ -19,6 +19,7 @@ from introspect.features import (
     window_labels,
 )
 from introspect.labels import LabelSet
+from introspect.levels import level_codes, level_edges
 from introspect.trajectories import Trajectories, Trajectory
 
 LABELS = LabelSet(("a", "b"), start=("a",), end=("b",))
@@ -222,6 +223,53 @@ def test_shared_windows_compute_each_run_once_and_change_nothing(
     FeatureExtractor(spec).fit(train)
     assert len(calls) == 14  # the cache ended with the block (11 inside it)
     assert features._shared.get() is None
+
+
+def test_shared_windows_share_statistics_ladders_and_field_levels() -> None:
+    """Within the block, models fitted on the same runs share what they compute alike.
+
+    The same values as outside it (compared with a computation outside), read-only, and
+    made once: the second model gets the first one's very objects.
+    """
+    runs = make_runs([130, 125, 140, 60])
+    train, test = runs.subset([0, 1, 2]), runs.subset([2, 3])
+    spec = FeatureSpec(
+        (FeatureField("m", "mean", ("c0",)), FeatureField("s", "std", ("c1",))), window=4
+    )
+    plain = FeatureExtractor(spec).fit(train)
+    plain_train, plain_test = plain.transform(train), plain.transform(test)
+    plain_edges = level_edges(plain_train.zscores, 4)
+    plain_codes = level_codes(plain_train.zscores, plain_edges)
+    assert plain_train.zscores.shape[0] > 256  # codes of many rows (the monitor's few: not shared)
+    with shared_windows():
+        a, b = FeatureExtractor(spec).fit(train), FeatureExtractor(spec).fit(train)
+        assert a.mean_ is b.mean_
+        assert a.scale_ is b.scale_
+        np.testing.assert_array_equal(a.mean_, plain.mean_)
+        np.testing.assert_array_equal(a.scale_, plain.scale_)
+        ladders = a.transform(train)
+        assert b.transform(train) is ladders
+        _ladders_equal(ladders, plain_train)
+        _ladders_equal(b.transform(test), plain_test)
+        assert not ladders.vectors.flags.writeable
+        assert not ladders.zscores.flags.writeable
+        assert not a.mean_.flags.writeable
+        edges = level_edges(ladders.zscores, 4)
+        assert level_edges(ladders.zscores, 4) is edges
+        assert level_edges(ladders.zscores, 3).shape == (2, 2)  # other levels, other edges
+        np.testing.assert_array_equal(edges, plain_edges)
+        codes = level_codes(ladders.zscores, edges)
+        assert level_codes(ladders.zscores, edges.copy()) is codes  # equal edges
+        assert not codes.flags.writeable
+        np.testing.assert_array_equal(codes, plain_codes)
+        shifted = edges + 0.1
+        np.testing.assert_array_equal(
+            level_codes(ladders.zscores, shifted), level_codes(plain_train.zscores, shifted)
+        )
+        other = FeatureExtractor(spec).fit(test)  # other runs: other statistics
+        assert other.mean_ is not a.mean_
+        assert other.transform(train) is not ladders
+    assert FeatureExtractor(spec).fit(train).transform(train) is not ladders
 
 
 def test_spec_errors() -> None:

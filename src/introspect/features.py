@@ -18,10 +18,10 @@ import tomllib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from contextvars import ContextVar
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, is_dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -38,6 +38,7 @@ __all__ = [
     "FeatureSpec",
     "Ladders",
     "navigation_spec",
+    "shared_value",
     "shared_windows",
     "window_features",
     "window_labels",
@@ -335,28 +336,63 @@ def _label_indices(values: npt.NDArray[np.str_], label_set: LabelSet) -> IntArra
     return codes[inverse.reshape(-1)]
 
 
-_SharedKey = tuple[Any, ...]  # what is shared, the run's id(), then what it depends on
-_shared: ContextVar[dict[_SharedKey, tuple[Trajectory, Any]] | None] = ContextVar(
+_SharedKey = tuple[Any, ...]  # what is shared, its source's id(), then what it depends on
+_shared: ContextVar[dict[_SharedKey, tuple[object, Any]] | None] = ContextVar(
     "introspect_shared_windows", default=None
 )
+_T = TypeVar("_T")
 
 
 @contextmanager
 def shared_windows() -> Iterator[None]:
-    """Within the block, each run's unnormalised window features are computed once.
+    """Within the block, what the features of the same runs give is computed once.
 
     Every :class:`FeatureExtractor` that fits or transforms the same
     :class:`~introspect.trajectories.Trajectory` object under the same spec then reuses
-    them, and the label indices of its windows: an evaluation fits models of several
-    grid sizes on the same runs, and each model transforms its training runs twice and
-    the test runs three times. The cache holds the runs it has seen until the block
-    ends, so it is scoped, not global.
+    its unnormalised window features and the label indices of its windows; one that
+    fits the same :class:`~introspect.trajectories.Trajectories` object reuses the
+    z-score statistics, and one that transforms it with the same statistics reuses the
+    ladders, whose field levels (:mod:`introspect.levels`) are then shared too. An
+    evaluation fits models of seven grid sizes on the same runs, and each model
+    transforms its training runs twice and the test runs three times. Shared arrays are
+    read-only. The cache holds what it has seen until the block ends, so it is scoped,
+    not global; the runs must not change inside it.
     """
     token = _shared.set({})
     try:
         yield
     finally:
         _shared.reset(token)
+
+
+def shared_value(kind: str, source: object, key: tuple[Any, ...], make: Callable[[], _T]) -> _T:
+    """``make()``, made once per ``(kind, source, key)`` within :func:`shared_windows`.
+
+    ``source`` is the object the value is computed from, compared by identity; the
+    cache entry holds it, so its ``id`` stays unique while the block lasts. ``key``
+    holds the value's other (hashable) inputs. Outside the block, ``make()`` each time.
+    """
+    cache = _shared.get()
+    if cache is None:
+        return make()
+    full = (kind, id(source), *key)
+    if full not in cache:
+        value = make()
+        _read_only(value)
+        cache[full] = (source, value)
+    return cast(_T, cache[full][1])
+
+
+def _read_only(value: object) -> None:
+    """Make the arrays of a shared value read-only: itself, a tuple's, a dataclass's."""
+    if isinstance(value, np.ndarray):
+        value.flags.writeable = False
+    elif isinstance(value, tuple):
+        for item in value:
+            _read_only(item)
+    elif is_dataclass(value):
+        for field in fields(value):
+            _read_only(getattr(value, field.name))
 
 
 def _window_codes(
@@ -367,18 +403,13 @@ def _window_codes(
     Shared within :func:`shared_windows`, like the window features: the indices come
     from a string lookup that costs more than the windows' labels themselves.
     """
-    cache = _shared.get()
-    key = ("labels", id(run), label_set, window)
-    if cache is not None and key in cache:
-        return cast(tuple[IntArray, IntArray | None], cache[key][1])
-    labels = window_labels(_label_indices(run.labels, label_set), window, nomark)
-    truth = None if run.truth is None else _label_indices(run.truth[window - 1 :], label_set)
-    if cache is not None:  # read-only: every ladder concatenates copies of them
-        labels.flags.writeable = False
-        if truth is not None:
-            truth.flags.writeable = False
-        cache[key] = (run, (labels, truth))
-    return labels, truth
+
+    def make() -> tuple[IntArray, IntArray | None]:
+        labels = window_labels(_label_indices(run.labels, label_set), window, nomark)
+        truth = None if run.truth is None else _label_indices(run.truth[window - 1 :], label_set)
+        return labels, truth
+
+    return shared_value("labels", run, (label_set, window), make)
 
 
 def _check_finite_features(block: FloatArray, run_id: str, spec: FeatureSpec) -> None:
@@ -429,24 +460,29 @@ class FeatureExtractor:
                 f"the logs have {list(trajectories.columns)}"
             )
         index = [trajectories.column(c) for c in spec.raw_columns]
-        cache = _shared.get()
-        blocks = []
-        for run in trajectories:
-            key = ("windows", id(run), spec, tuple(index))
-            if cache is not None and key in cache:
-                blocks.append(cache[key][1])
-                continue
+
+        def make(run: Trajectory) -> FloatArray:
             with np.errstate(over="ignore", invalid="ignore"):
                 block = window_features(run.raw, index, spec)
             _check_finite_features(block, run.id, spec)
-            if cache is not None:  # the entry keeps the run alive, so its id stays unique
-                block.flags.writeable = False
-                cache[key] = (run, block)
-            blocks.append(block)
-        return blocks
+            return block
+
+        return [
+            shared_value("windows", run, (spec, tuple(index)), functools.partial(make, run))
+            for run in trajectories
+        ]
 
     def fit(self, trajectories: Trajectories) -> FeatureExtractor:
         """Fit the z-score statistics on the training windows."""
+        mean, scale = shared_value(
+            "statistics", trajectories, (self.spec_,), lambda: self._statistics(trajectories)
+        )
+        self.mean_: FloatArray = mean
+        self.scale_: FloatArray = scale
+        self.columns_ = self.spec_.raw_columns
+        return self
+
+    def _statistics(self, trajectories: Trajectories) -> tuple[FloatArray, FloatArray]:
         blocks = self._raw_windows(trajectories)
         features = np.concatenate(blocks) if blocks else np.empty((0, len(self.spec_.fields)))
         if features.shape[0] == 0:
@@ -454,18 +490,16 @@ class FeatureExtractor:
                 f"no run is at least {self.spec_.window} samples long, so there are no windows"
             )
         with np.errstate(over="ignore", invalid="ignore"):
-            self.mean_ = features.mean(axis=0)
+            mean = features.mean(axis=0)
             std = features.std(axis=0)
-        bad = np.flatnonzero(~(np.isfinite(self.mean_) & np.isfinite(std)))
+        bad = np.flatnonzero(~(np.isfinite(mean) & np.isfinite(std)))
         if bad.size:
             names = [self.spec_.fields[i].name for i in bad]
             raise InputError(
                 f"feature field(s) {names} have values too large to standardise (their "
                 "mean or spread overflows a double); rescale the raw columns they read"
             )
-        self.scale_ = np.where(std > 1e-12, std, 1.0)
-        self.columns_ = self.spec_.raw_columns
-        return self
+        return mean, np.where(std > 1e-12, std, 1.0)
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "mean_"):
@@ -486,6 +520,10 @@ class FeatureExtractor:
     def transform(self, trajectories: Trajectories) -> Ladders:
         """The ladders (sequence vectors) of ``trajectories``."""
         self._check_fitted()
+        key = (self.spec_, self.mean_.tobytes(), self.scale_.tobytes())
+        return shared_value("ladders", trajectories, key, lambda: self._ladders(trajectories))
+
+    def _ladders(self, trajectories: Trajectories) -> Ladders:
         spec = self.spec_
         blocks = self._raw_windows(trajectories)
         label_set = trajectories.label_set

@@ -25,6 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import ConfigError, InputError
+from .features import shared_value
 from .hmm._kernels import product_frames_into
 
 __all__ = ["FieldLevels", "level_codes", "level_edges", "wrap_codes"]
@@ -49,18 +50,31 @@ def level_edges(zscores: FloatArray, n_levels: int) -> FloatArray:
     if z.ndim != 2 or z.shape[0] == 0:
         raise InputError(f"level edges need a (windows, fields) array; got shape {z.shape}")
     share = np.linspace(0.0, 1.0, n_levels + 1)[1:-1]
-    return np.ascontiguousarray(np.quantile(z, share, axis=0).T)
+    edges: FloatArray = shared_value(
+        "level edges", zscores, (n_levels,), lambda: np.quantile(z, share, axis=0).T.copy()
+    )
+    return edges
 
 
 def level_codes(zscores: FloatArray, edges: FloatArray) -> IntArray:
-    """The level of every window in every field, shape (n_windows, n_fields), in [0, L)."""
+    """The level of every window in every field, shape (n_windows, n_fields), in [0, L).
+
+    Within :func:`~introspect.features.shared_windows`, the codes of the same z-score
+    array under equal edges are made once (read-only).
+    """
     z = np.asarray(zscores, dtype=np.float64)
     if z.shape[0] <= _FEW_ROWS:  # the monitor's few windows per update: one array operation
         few: IntArray = (z[:, :, None] >= edges[None, :, :]).sum(axis=2, dtype=np.int64)
         return few
-    codes = np.empty(z.shape, dtype=np.int64)
-    for f in range(edges.shape[0]):
-        codes[:, f] = np.searchsorted(edges[f], z[:, f], side="right")
+
+    def make() -> IntArray:
+        codes = np.empty(z.shape, dtype=np.int64)
+        for f in range(edges.shape[0]):
+            codes[:, f] = np.searchsorted(edges[f], z[:, f], side="right")
+        return codes
+
+    key = (edges.shape, edges.tobytes())
+    codes: IntArray = shared_value("level codes", zscores, key, make)
     return codes
 
 

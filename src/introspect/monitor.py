@@ -1258,7 +1258,7 @@ class FleetMonitor:
         extractor = self.model.features_
         vectors = extractor.normalise(features)
         z = (features - extractor.mean_) / extractor.scale_
-        unseen = (np.abs(z) > self._z_limit).any(axis=1)
+        unseen = np.asarray((np.abs(z) > self._z_limit).any(axis=1), dtype=np.bool_)
         return np.asarray(self.model.map_.classify(vectors), dtype=np.int64), unseen, z
 
     def _reset_rows(self, frames: FloatArray) -> tuple[FloatArray, FloatArray]:
