@@ -375,7 +375,9 @@ def score(
 
     All histories run in lockstep, forward only
     (:func:`~introspect.hmm._kernels.log_likelihoods_lockstep`): the log-likelihoods
-    :func:`posteriors` gives, bit for bit, without its backward pass.
+    :func:`posteriors` gives, bit for bit, without its backward pass. It holds two
+    (T, N) arrays, the frames and the filtered probabilities (``posteriors`` holds
+    three).
 
     Parameters
     ----------
