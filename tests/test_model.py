@@ -70,6 +70,7 @@ def test_window_states_are_the_explanations_states_and_log_likelihood(
     explained = default_model.explain(runs)
     decoded = default_model.window_states(runs)
     np.testing.assert_array_equal(decoded.states, np.concatenate([e.states for e in explained]))
+    assert decoded.states.dtype == np.int64
     np.testing.assert_array_equal(decoded.evidence, np.concatenate([e.evidence for e in explained]))
     # the same forward pass, summed in the same order: equal, not just close
     assert decoded.log_likelihood == sum(e.log_likelihood for e in explained)

@@ -824,7 +824,7 @@ class BehaviourModel:
         states = np.concatenate([path[1:-1] for path in d.paths])  # drop e_start, e_end
         # summed run by run, as the sum of the explanations' log-likelihoods would be
         total = sum(float(v) for v in per_run)
-        return WindowStates(d.evidence, states.astype(np.int64), total)
+        return WindowStates(d.evidence, states, total)
 
     def explain(self, trajectories: Trajectories) -> list[Explanation]:
         """Viterbi explanation of every run (runs shorter than the window are left out)."""

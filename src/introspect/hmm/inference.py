@@ -363,6 +363,34 @@ class Posteriors:
 # --------------------------------------------------------------------------- functions
 
 
+class _Lockstep(NamedTuple):
+    """Checked histories in the lockstep layout, with their frames in its row order."""
+
+    offsets: IntArray
+    rows: IntArray
+    frameprob: FloatArray
+    active: IntArray
+    history: IntArray
+    n_histories: int
+
+
+def _in_lockstep(
+    params: HMMParams,
+    X: npt.ArrayLike,
+    lengths: npt.ArrayLike | None,
+    weights: npt.ArrayLike | RowWeights | None,
+) -> _Lockstep:
+    """What :func:`score` and :func:`posteriors` hand the lockstep kernels.
+
+    Both build it here, so they run the same forward pass on the same rows.
+    """
+    symbols, offsets = check_histories(params.n_symbols, X, lengths)
+    n_histories = offsets.shape[0] - 1
+    rows, active, history = _kernels.lockstep_layout(offsets, 0, n_histories)
+    frameprob = frame_probabilities_in_order(params, symbols, weights, rows)
+    return _Lockstep(offsets, rows, frameprob, active, history, n_histories)
+
+
 def score(
     params: HMMParams,
     X: npt.ArrayLike,
@@ -403,14 +431,12 @@ def score(
     InputError
         If the histories or weights are malformed.
     """
-    symbols, offsets = check_histories(params.n_symbols, X, lengths)
-    n_histories = offsets.shape[0] - 1
-    rows, active, history = _kernels.lockstep_layout(offsets, 0, n_histories)
-    frameprob = frame_probabilities_in_order(params, symbols, weights, rows)
+    ls = _in_lockstep(params, X, lengths, weights)
     with one_blas_thread():  # the sums of posteriors', however BLAS would split them
         per_history = _kernels.log_likelihoods_lockstep(
-            params.startprob, params.transmat, frameprob, active, history, n_histories
-        )
+            params.startprob, params.transmat, ls.frameprob, ls.active, ls.history,
+            ls.n_histories,
+        )  # fmt: skip
     if not allow_zero and not np.all(np.isfinite(per_history)):
         data = prepare(params, X, lengths, weights)
         raise impossible_history_error(params, data, per_history, "score")
@@ -494,15 +520,14 @@ def posteriors(
     ModelError
         If a history has zero probability (unless ``allow_zero``).
     """
-    symbols, offsets = check_histories(params.n_symbols, X, lengths)
-    n_histories = offsets.shape[0] - 1
-    rows, active, history = _kernels.lockstep_layout(offsets, 0, n_histories)
-    frameprob = frame_probabilities_in_order(params, symbols, weights, rows)
+    ls = _in_lockstep(params, X, lengths, weights)
+    offsets, rows = ls.offsets, ls.rows
     with one_blas_thread():  # the same sums however BLAS would split them
         log_probs, filtered_rows, smoothed_rows = _kernels.posteriors_lockstep(
-            params.startprob, params.transmat, frameprob, active, history, n_histories
-        )
-    del frameprob  # at most three (T, N) arrays at a time, as one history at a time had
+            params.startprob, params.transmat, ls.frameprob, ls.active, ls.history,
+            ls.n_histories,
+        )  # fmt: skip
+    del ls  # at most three (T, N) arrays at a time, as one history at a time had
     given = np.empty_like(rows)  # the inverse of the layout's order
     given[rows] = np.arange(rows.shape[0])
     filtered = filtered_rows[given]
