@@ -162,6 +162,79 @@ def test_fleet_hazard_with_interleaved_robots_equals_batch(
         np.testing.assert_allclose(got[j][c - 1 :], batch[run.id], rtol=0, atol=1e-10)
 
 
+@pytest.fixture(scope="module")
+def per_label(model: BehaviourModel, train: Trajectories) -> tuple[FailureHazard, FailureHazard]:
+    """One hazard per failure label, each with its own horizon and spec."""
+    collision = FailureHazard(
+        horizon_s=5.0, lead_s=0.0, failure_labels=["collision"], spec=navigation_hazard_spec(),
+        C=0.03, random_state=0,
+    ).fit(model, train)  # fmt: skip
+    stuck = FailureHazard(
+        horizon_s=20.0, lead_s=0.0, failure_labels=["stuck"],
+        spec=navigation_hazard_spec(ring=True), C=0.03, random_state=0,
+    ).fit(model, train)  # fmt: skip
+    return collision, stuck
+
+
+def test_a_fleet_with_a_hazard_per_failure_label_reports_each_as_it_alone_would(
+    model: BehaviourModel,
+    per_label: tuple[FailureHazard, FailureHazard],
+    held_out: Trajectories,
+) -> None:
+    collision, stuck = per_label
+    reference = novelty_reference(model, held_out)
+    fleet = FleetMonitor(model, 3, reference=reference, hazard=[collision, stuck])
+    assert fleet.hazard_names == ("collision", "stuck")
+    # the ring columns only the stuck hazard reads come after the model's and the first's
+    assert fleet.columns == tuple(
+        dict.fromkeys(
+            (*model.features_.spec_.raw_columns, *collision.spec_.raw_columns,
+             *stuck.spec_.raw_columns)
+        )
+    )  # fmt: skip
+    assert any(c.startswith("ring_") for c in fleet.columns)
+    chosen = list(held_out)[:3]
+    batch = [h.predict(model, held_out.subset([r.id for r in chosen])) for h in per_label]
+    raws = [_raw(held_out, r, fleet.columns) for r in chosen]
+    c = model.features_.spec_.window
+    got: list[list[np.ndarray]] = [[] for _ in chosen]
+    for i in range(max(len(r) for r in chosen)):
+        robots = [j for j, r in enumerate(chosen) if i < len(r)]
+        beliefs = fleet.update(
+            np.array([raws[j][i] for j in robots]), [float(chosen[j].t[i]) for j in robots], robots
+        )
+        assert beliefs.hazards is not None
+        assert beliefs.hazard is not None
+        assert beliefs.hazards.shape == (len(robots), 2)
+        np.testing.assert_array_equal(beliefs.hazard, beliefs.hazards.max(axis=1))
+        for row, j in enumerate(robots):
+            got[j].append(beliefs.hazards[row])
+        one = fleet.belief(beliefs, 0)
+        assert one.hazards is not None
+        assert list(one.hazards) == ["collision", "stuck"]
+        assert one.hazard == max(one.hazards.values())
+        assert one.to_dict()["hazards"] == one.hazards
+    for j, run in enumerate(chosen):
+        values = np.array(got[j])[c - 1 :]
+        for k in range(len(fleet.hazard_names)):
+            np.testing.assert_allclose(values[:, k], batch[k][run.id], rtol=0, atol=1e-10)
+        # the two hazards differ, so each column is its own hazard's, not a copy
+        assert np.abs(values[:, 0] - values[:, 1]).max() > 1e-3
+
+
+def test_a_monitor_refuses_two_hazards_for_the_same_labels_or_a_non_hazard(
+    model: BehaviourModel, hazard: FailureHazard, per_label: tuple[FailureHazard, FailureHazard]
+) -> None:
+    collision, _ = per_label
+    assert Monitor(model, hazard=hazard).fleet.hazard_names == ("collision+stuck",)
+    with pytest.raises(ConfigError, match=r"same failure labels \(collision\)"):
+        Monitor(model, hazard=[collision, collision])
+    with pytest.raises(ConfigError, match="must be a FailureHazard"):
+        Monitor(model, hazard=[collision, "stuck"])  # type: ignore[list-item]
+    with pytest.raises(NotFittedError):
+        Monitor(model, hazard=[FailureHazard()])
+
+
 def test_feature_columns_hold_what_their_names_say(
     model: BehaviourModel, hazard: FailureHazard, held_out: Trajectories
 ) -> None:
@@ -189,6 +262,8 @@ def test_monitor_without_hazard_reports_none(model: BehaviourModel, held_out: Tr
     belief = [monitor.update(raw[i], float(run.t[i])) for i in range(12)][-1]
     assert belief.hazard is None
     assert belief.to_dict()["hazard"] is None
+    assert belief.hazards is None
+    assert belief.to_dict()["hazards"] is None
     assert monitor.columns == model.features_.spec_.raw_columns
 
 
@@ -512,6 +587,46 @@ def test_cli_monitor_prints_the_hazard(
     assert len(message) == 1
     assert message[0].startswith("error: ")
     assert "hazard.npz" in message[0]
+
+
+def test_cli_monitor_takes_a_hazard_per_failure_label_with_its_own_threshold(
+    model: BehaviourModel,
+    per_label: tuple[FailureHazard, FailureHazard],
+    held_out: Trajectories,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    save_model(model, tmp_path / "model")
+    for h in per_label:
+        save_hazard(h, tmp_path / h.failure_labels_[0])
+    run = held_out[0]
+    write_logs(held_out.subset([run.id]), tmp_path / "run.parquet")
+    batch = [h.predict(model, held_out)[run.id] for h in per_label]
+    base = [str(tmp_path / "model"), "--input", str(tmp_path / "run.parquet")]
+    base += ["--hazard", str(tmp_path / "collision"), "--hazard", str(tmp_path / "stuck")]
+    # the collision hazard's threshold above anything it reaches, the stuck one's below
+    high = float(batch[0].max()) + 1e-6
+    low = float(batch[1].min())
+    ui = _Ui()
+    args = _monitor_args(*base, "--hazard-threshold", str(high), "--hazard-threshold", str(low))
+    assert _cli_monitor.cmd(args, ui) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    c = model.features_.spec_.window
+    for k, name in enumerate(("collision", "stuck")):
+        printed = np.array([line["hazards"][name] for line in lines[c - 1 :]], dtype=np.float64)
+        np.testing.assert_allclose(printed, batch[k], atol=1e-10)
+    warnings_ = [x for x in ui.buffer.getvalue().splitlines() if "failure hazard" in x]
+    assert len(warnings_) == 1
+    assert "failure hazard (stuck)" in warnings_[0]
+
+    ui = _Ui()
+    three = _monitor_args(*base, *["--hazard-threshold", "0.5"] * 3)
+    assert _cli_monitor.cmd(three, ui) == 2
+    assert "one per --hazard (2); got 3" in ui.buffer.getvalue()
+    ui = _Ui()
+    same = _monitor_args(*base, "--hazard", str(tmp_path / "stuck"))
+    assert _cli_monitor.cmd(same, ui) == 2
+    assert "same failure labels (stuck)" in ui.buffer.getvalue()
 
 
 def test_cli_hazard_fits_what_the_api_fits(

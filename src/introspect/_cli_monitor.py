@@ -8,8 +8,9 @@ stdout (the :meth:`~introspect.monitor.Belief.to_dict` of the belief plus
 ``trajectory``), written with ``sys.stdout.write`` and flushed, never through rich.
 Alarms and failure warnings are also reported on stderr when they start; with
 ``--hazard DIR`` (a :class:`~introspect.hazard.FailureHazard` saved by
-:func:`~introspect.hazard.save_hazard`, fitted on the same model) each line also holds
-the hazard, and a hazard warning starts when it reaches ``--hazard-threshold``. A malformed
+:func:`~introspect.hazard.save_hazard`, fitted on the same model; repeat it for hazards
+that watch different failure labels) each line also holds the hazards, and a hazard
+warning starts when one reaches its ``--hazard-threshold``. A malformed
 line gets one error line on stderr (its number and what was wrong) and is skipped; the
 stream goes on. Interleaved trajectories are monitored separately.
 
@@ -30,9 +31,12 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Protocol, TextIO
+from typing import TYPE_CHECKING, Any, Protocol, TextIO
 
 from .errors import IntrospectError
+
+if TYPE_CHECKING:
+    from .hazard import FailureHazard
 
 __all__ = ["add_hazard_parser", "add_parser", "cmd", "cmd_hazard", "main"]
 
@@ -106,15 +110,19 @@ def add_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> N
     p.add_argument(
         "--hazard",
         type=Path,
+        action="append",
         default=None,
         help="a failure-hazard folder fitted on this model: each line gains 'hazard', "
-        "P(failure within its horizon)",
+        "P(failure within its horizon), and 'hazards', each by name; repeat it for "
+        "hazards that watch different failure labels (e.g. collision, stuck)",
     )
     p.add_argument(
         "--hazard-threshold",
         type=float,
-        default=0.5,
-        help="warn when the hazard reaches this (default 0.5)",
+        action="append",
+        default=None,
+        help="warn when a hazard reaches this (default 0.5); one for all hazards, or one "
+        "per --hazard, in the same order",
     )
     p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
     p.set_defaults(run=cmd)
@@ -238,18 +246,21 @@ class _Session:
     """One monitor per trajectory id; prints beliefs and the start of alarms."""
 
     def __init__(
-        self, make: Callable[[], Any], ui: _UiLike, hazard_threshold: float = math.inf
+        self,
+        make: Callable[[], Any],
+        ui: _UiLike,
+        hazard_thresholds: dict[str, float] | None = None,
     ) -> None:
         self._make = make
         self._ui = ui
-        self._hazard_threshold = hazard_threshold
+        self._hazard_thresholds = hazard_thresholds or {}
         self._monitors: dict[str | None, Any] = {}
-        self._alarmed: dict[str | None, tuple[bool, bool, bool]] = {}
+        self._alarmed: dict[str | None, tuple[bool, bool, frozenset[str]]] = {}
 
     def monitor(self, trajectory: str | None) -> Any:
         if trajectory not in self._monitors:
             self._monitors[trajectory] = self._make()
-            self._alarmed[trajectory] = (False, False, False)
+            self._alarmed[trajectory] = (False, False, frozenset())
         return self._monitors[trajectory]
 
     def emit(self, trajectory: str | None, belief: Any) -> None:
@@ -270,11 +281,15 @@ class _Session:
                 f"warning: {name}t={belief.t:g}: P(undesired state within the horizon) = "
                 f"{belief.undesired_probability:.2f} (now {belief.interpreted_label})",
             )
-        hazardous = belief.hazard is not None and belief.hazard >= self._hazard_threshold
-        if hazardous and not hazard_warning:
+        values = belief.hazards or {}
+        hazardous = frozenset(
+            h for h, theta in self._hazard_thresholds.items() if values.get(h, 0.0) >= theta
+        )
+        for h in sorted(hazardous - hazard_warning):
+            what = "failure hazard" if len(values) == 1 else f"failure hazard ({h})"
             _error(
                 self._ui,
-                f"warning: {name}t={belief.t:g}: failure hazard {belief.hazard:.2f} (now "
+                f"warning: {name}t={belief.t:g}: {what} {values[h]:.2f} (now "
                 f"{belief.interpreted_label})",
             )
         self._alarmed[trajectory] = (belief.alarm, belief.failure_warning, hazardous)
@@ -392,7 +407,7 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
 
     ``stdin`` replaces ``sys.stdin`` for ``--input -`` (tests).
     """
-    from .hazard import FailureHazard, load_hazard
+    from .hazard import load_hazard
     from .logs import load_logs
     from .modelfile import load_model
     from .monitor import Monitor, NoveltyReference, model_novelty_reference, novelty_reference
@@ -414,11 +429,10 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
         else:
             train = load_logs(args.reference, label_set=model.label_set_, rate_hz=args.rate)
             reference = novelty_reference(model, train, window)
-        hazard: FailureHazard | None = None
-        if args.hazard is not None:
-            hazard = load_hazard(args.hazard)
-        if not 0.0 <= args.hazard_threshold <= 1.0:
-            _error(ui, f"error: --hazard-threshold must be in [0, 1]; got {args.hazard_threshold}")
+        hazards: list[FailureHazard] = [load_hazard(folder) for folder in args.hazard or []]
+        thresholds = _hazard_thresholds(args.hazard_threshold, hazards)
+        if isinstance(thresholds, str):
+            _error(ui, f"error: {thresholds}")
             return EXIT_ERROR
 
         def make() -> Monitor:
@@ -430,11 +444,11 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
                 alarm_quantile=args.alarm_quantile,
                 failure_threshold=args.failure_threshold,
                 rate_hz=args.rate,
-                hazard=hazard,
+                hazard=hazards,
             )
 
         columns = make().columns
-        session = _Session(make, ui, args.hazard_threshold if hazard is not None else math.inf)
+        session = _Session(make, ui, thresholds)
         if args.input == "-":
             return _stream(session, columns, _lines(stdin or sys.stdin), ui)
         if is_bag(Path(args.input)):
@@ -445,6 +459,25 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
     except IntrospectError as err:
         _error(ui, f"error: {err}")
         return EXIT_ERROR
+
+
+def _hazard_thresholds(
+    given: list[float] | None, hazards: Sequence[FailureHazard]
+) -> dict[str, float] | str:
+    """Each hazard's warning threshold by name, from ``--hazard-threshold``; or what is wrong."""
+    from .monitor import hazard_name
+
+    values = given or [0.5]
+    if len(values) not in (1, len(hazards)) and hazards:
+        return (
+            f"give one --hazard-threshold, or one per --hazard ({len(hazards)}); got {len(values)}"
+        )
+    bad = [v for v in values if not 0.0 <= v <= 1.0]
+    if bad:
+        return f"--hazard-threshold must be in [0, 1]; got {bad[0]}"
+    if len(values) == 1:
+        values = values * len(hazards)
+    return {hazard_name(h): v for h, v in zip(hazards, values, strict=True)}
 
 
 class _PlainUi:

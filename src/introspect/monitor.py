@@ -67,6 +67,7 @@ __all__ = [
     "absorbing_transmat",
     "expected_occupancy",
     "expected_steps_to_absorption",
+    "hazard_name",
     "model_novelty_reference",
     "most_probable_paths",
     "novelty_reference",
@@ -561,6 +562,37 @@ def model_novelty_reference(
 # --------------------------------------------------------------------------- values
 
 
+def hazard_name(hazard: FailureHazard) -> str:
+    """A fitted hazard's name in a belief: the failure labels it watches, joined by ``+``."""
+    return "+".join(hazard.failure_labels_)
+
+
+def _hazards(
+    hazard: FailureHazard | Sequence[FailureHazard] | None,
+) -> tuple[tuple[FailureHazard, ...], tuple[str, ...]]:
+    """The monitor's hazards and their names; two may not watch the same failure labels."""
+    if hazard is None:
+        hazards: tuple[FailureHazard, ...] = ()
+    elif isinstance(hazard, Sequence):
+        hazards = tuple(hazard)
+    else:
+        hazards = (hazard,)
+    from .hazard import FailureHazard
+
+    for h in hazards:
+        if not isinstance(h, FailureHazard):
+            raise ConfigError(f"hazard must be a FailureHazard or a list of them; got {h!r}")
+        h._check_fitted()
+    names = tuple(hazard_name(h) for h in hazards)
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ConfigError(
+            f"two hazards watch the same failure labels ({', '.join(twice)}); a monitor's "
+            "hazards must watch different ones"
+        )
+    return hazards, names
+
+
 def _frozen(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
     a.flags.writeable = False
     return a
@@ -639,7 +671,10 @@ class Belief:
     hazard : float or None
         The failure hazard's probability of a failure within its horizon (seconds), if
         the monitor has a :class:`~introspect.hazard.FailureHazard`; 0 while warming up.
-        None without a hazard.
+        With several hazards, the largest of ``hazards``. None without a hazard.
+    hazards : dict of str to float, or None
+        Each hazard's probability, by its name (:func:`hazard_name`: the failure labels
+        it watches, e.g. ``{"collision": 0.1, "stuck": 0.7}``). None without a hazard.
     """
 
     t: float
@@ -669,6 +704,7 @@ class Belief:
     impossible: bool
     unseen: bool
     hazard: float | None = None
+    hazards: dict[str, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (``inf`` becomes ``None``)."""
@@ -705,6 +741,7 @@ class Belief:
             "impossible": self.impossible,
             "unseen": self.unseen,
             "hazard": None if self.hazard is None else float(self.hazard),
+            "hazards": None if self.hazards is None else dict(self.hazards),
         }
 
 
@@ -728,7 +765,9 @@ class FleetBeliefs:
     undesired_probability, expected_windows_left : arrays of shape (R,)
     log_likelihood_step, log_likelihood, recent_log_likelihood, novelty : arrays of shape (R,)
     hazard : array of shape (R,), or None
-        The failure hazard, if the monitor has one.
+        The failure hazard, if the monitor has one; with several, the largest.
+    hazards : array of shape (R, H), or None
+        Each of the monitor's ``H`` hazards, in the order of its ``hazard_names``.
 
     See :class:`Belief` for the meaning of each quantity.
     """
@@ -754,6 +793,7 @@ class FleetBeliefs:
     impossible: BoolArray
     unseen: BoolArray
     hazard: FloatArray | None = None
+    hazards: FloatArray | None = None
 
     def __len__(self) -> int:
         return int(self.robots.shape[0])
@@ -818,15 +858,23 @@ class FleetMonitor:
         in the reference (:attr:`NoveltyReference.z_max`, else :data:`DEFAULT_Z_MAX`).
     rate_hz : float
         Sampling rate, only to express ``expected_windows_left`` in seconds.
-    hazard : FailureHazard, optional
+    hazard : FailureHazard or sequence of FailureHazard, optional
         A failure hazard fitted on ``model`` (:mod:`introspect.hazard`); each update then
-        reports its probability of a failure within its horizon (``hazard``).
+        reports its probability of a failure within its horizon (``hazard``). Several
+        hazards watch different failure labels, each with its own horizon (e.g. one for
+        ``collision``, one for ``stuck``; docs/monitoring.md measured this better than
+        one hazard for both): each update reports each (``hazards``, by
+        :func:`hazard_name`) and the largest (``hazard``).
 
     Attributes
     ----------
     columns : tuple of str
         The raw columns a sample must give, in the order of an array sample: the model's
-        feature spec's ``raw_columns``, then those only the hazard reads.
+        feature spec's ``raw_columns``, then those only the hazards read.
+    hazards : tuple of FailureHazard
+        The hazards given (empty without one).
+    hazard_names : tuple of str
+        Their names (:func:`hazard_name`), in that order.
     state_names : tuple of str
     forecast_keys : tuple of str
         The label set's labels, then :data:`ENDED`.
@@ -861,7 +909,7 @@ class FleetMonitor:
         failure_threshold: float = 0.5,
         unseen_factor: float = 2.0,
         rate_hz: float = 5.0,
-        hazard: FailureHazard | None = None,
+        hazard: FailureHazard | Sequence[FailureHazard] | None = None,
     ) -> None:
         model._check_fitted()
         _check_monitor_settings(
@@ -877,15 +925,14 @@ class FleetMonitor:
         self.rate_hz = float(rate_hz)
         self.unseen_factor = float(unseen_factor)
         self.hazard = hazard
+        self.hazards, self.hazard_names = _hazards(hazard)
         a = self._set_up_filter(model)
-        self._set_up_columns(model, hazard)
+        self._set_up_columns(model, self.hazards)
         self._set_up_forecasts(model, a)
         self._set_up_undesired(model, a, undesired)
         self._set_up_paths(a)
         self._set_up_novelty(model, reference)
-        self._hazard = (
-            None if hazard is None else hazard.tracker(model, self.n_robots, self.columns)
-        )
+        self._trackers = [h.tracker(model, self.n_robots, self.columns) for h in self.hazards]
         self._set_up_buffers()
 
     def _set_up_filter(self, model: BehaviourModel) -> FloatArray:
@@ -918,13 +965,13 @@ class FleetMonitor:
         self.state_names = names
         return a
 
-    def _set_up_columns(self, model: BehaviourModel, hazard: FailureHazard | None) -> None:
-        """The raw columns a sample gives: the model's, then those only the hazard reads."""
+    def _set_up_columns(self, model: BehaviourModel, hazards: Sequence[FailureHazard]) -> None:
+        """The raw columns a sample gives: the model's, then those only the hazards read."""
         self._spec = model.features_.spec_
         self.window = self._spec.window
         model_columns = self._spec.raw_columns
         self._n_model_columns = len(model_columns)
-        extra = () if hazard is None else hazard.spec_.raw_columns
+        extra = [c for h in hazards for c in h.spec_.raw_columns]
         self.columns = tuple(dict.fromkeys((*model_columns, *extra)))
         self._col = {name: i for i, name in enumerate(self.columns)}
 
@@ -1069,8 +1116,8 @@ class FleetMonitor:
         self._log_likelihood[idx] = self._start_ll
         self._ring[idx] = 0.0
         self._windows[idx] = 0
-        if self._hazard is not None:
-            self._hazard.reset(idx)
+        for tracker in self._trackers:
+            tracker.reset(idx)
 
     def finish(self, robots: Sequence[int] | IntArray | None = None) -> FloatArray:
         """End the runs of ``robots``: fold in ``e_end``; return their log-likelihoods; reset.
@@ -1233,10 +1280,12 @@ class FleetMonitor:
             impossible[ready_mask] = bad
             unseen[ready_mask] = out
             step_ll[ready_mask] = log_norm
-        hazard = None
-        if self._hazard is not None:
-            hazard = self._hazard.update(idx, times, x, ready_mask, new, z, log_norm)
-        return self._report(idx, times, evidence, step_ll, impossible, unseen, hazard)
+        hazards = None
+        if self._trackers:
+            hazards = np.column_stack(
+                [h.update(idx, times, x, ready_mask, new, z, log_norm) for h in self._trackers]
+            )
+        return self._report(idx, times, evidence, step_ll, impossible, unseen, hazards)
 
     def _evidence(self, windows: FloatArray) -> tuple[IntArray, BoolArray, FloatArray]:
         """Evidence items of raw windows (k, R, c), whether each is unseen, and the z-scores.
@@ -1277,7 +1326,7 @@ class FleetMonitor:
         step_ll: FloatArray,
         impossible: BoolArray,
         unseen: BoolArray,
-        hazard: FloatArray | None = None,
+        hazards: FloatArray | None = None,
     ) -> FleetBeliefs:
         beliefs = self._beliefs[idx]
         windows = self._windows[idx]
@@ -1314,7 +1363,8 @@ class FleetMonitor:
             failure_warning=_frozen(undesired >= self.failure_threshold),
             impossible=_frozen(impossible),
             unseen=_frozen(unseen),
-            hazard=None if hazard is None else _frozen(hazard),
+            hazard=None if hazards is None else _frozen(hazards.max(axis=1)),
+            hazards=None if hazards is None else _frozen(hazards),
         )
 
     def belief(self, beliefs: FleetBeliefs, i: int) -> Belief:
@@ -1352,6 +1402,9 @@ class FleetMonitor:
             impossible=bool(beliefs.impossible[i]),
             unseen=bool(beliefs.unseen[i]),
             hazard=None if beliefs.hazard is None else float(beliefs.hazard[i]),
+            hazards=None
+            if beliefs.hazards is None
+            else dict(zip(self.hazard_names, beliefs.hazards[i].tolist(), strict=True)),
         )
 
 
@@ -1387,7 +1440,7 @@ class Monitor:
         failure_threshold: float = 0.5,
         unseen_factor: float = 2.0,
         rate_hz: float = 5.0,
-        hazard: FailureHazard | None = None,
+        hazard: FailureHazard | Sequence[FailureHazard] | None = None,
     ) -> None:
         self.fleet = FleetMonitor(
             model,
