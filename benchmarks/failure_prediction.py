@@ -35,7 +35,11 @@ the speed has stayed below v0 for T s; ``hazard`` fires when the learned failure
 (:class:`introspect.hazard.FailureHazard`, fitted on ``train`` with the navigation
 hazard spec) is at least θ, held for m samples: its horizon T, lead, regularisation C,
 θ and m are chosen on ``validation``, and its test values come from the live monitor
-(checked against the batch computation). ``hazard (monitor only)`` is the same
+(checked against the batch computation). ``hazard per failure label`` is two such hazards, one
+fitted on the ``collision`` marks (T ∈ {5, 8, 10} s) and one on the ``stuck`` marks
+(T ∈ {10, 20, 30} s), each C ∈ {0.01, 0.1} and lead 0, firing when either reaches its own
+threshold (held m samples; the pair, both thresholds and m chosen on ``validation``
+together; test values from one live monitor holding both). ``hazard (monitor only)`` is the same
 estimator without raw-signal fields (the chosen T, lead and C; θ and m chosen again);
 ``hazard (no commands)`` the navigation spec without the command fields
 (``navigation_hazard_spec(commands=False)``, the same way), ``hazard (with ring)`` (or
@@ -61,6 +65,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import math
 import platform
 import time
 import warnings
@@ -89,6 +94,10 @@ THETAS_S = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 0.7, 1.01)
 HAZARD_HORIZONS_S = (5.0, 8.0, 10.0)
 HAZARD_LEADS_S = (0.0, 2.0)
 HAZARD_CS = (0.01, 0.1, 1.0)
+LABEL_HORIZONS_S = {"collision": (5.0, 8.0, 10.0), "stuck": (10.0, 20.0, 30.0)}
+"""Horizons of the hazards per failure label: a blocked robot gives up after 40 s without
+progress, so ``stuck`` is foreseeable further ahead than a collision."""
+LABEL_CS = (0.01, 0.1)
 THETAS_H = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98)
 HOLDS = (1, 3)
 RING_SECTORS = 12
@@ -297,6 +306,54 @@ def hazard_online(model, hazard, reference, runs: list[Run]) -> list[np.ndarray]
     return out
 
 
+def hazard_online_many(model, hazards, reference, runs: list[Run]) -> list[np.ndarray]:  # type: ignore[no-untyped-def]
+    """Each hazard per sample of each run, (n, H), from one live monitor holding them all."""
+    fleet = FleetMonitor(model, len(runs), reference=reference, hazard=hazards)
+    index = [COLUMNS.index(c) for c in fleet.columns]
+    out = [np.zeros((len(r.t), len(hazards))) for r in runs]
+    for i in range(max(len(r.t) for r in runs)):
+        robots = [j for j, r in enumerate(runs) if i < len(r.t)]
+        samples = np.array([runs[j].raw[i, index] for j in robots])
+        beliefs = fleet.update(samples, [float(runs[j].t[i]) for j in robots], robots)
+        assert beliefs.hazards is not None
+        for row, j in enumerate(robots):
+            out[j][i] = beliefs.hazards[row]
+    return out
+
+
+def per_label_hazards(model, train, validation, val_runs, ring):  # type: ignore[no-untyped-def]
+    """A hazard per failure label, OR'd: horizons, C, thresholds and hold chosen jointly."""
+    c = model.features_.spec_.window
+    spec = navigation_hazard_spec(ring=ring, ring_sectors=RING_SECTORS)
+    fits: dict[str, list] = {}  # type: ignore[type-arg]
+    for label, horizons in LABEL_HORIZONS_S.items():
+        fits[label] = []
+        for horizon_s, cost in itertools.product(horizons, LABEL_CS):
+            hazard = FailureHazard(
+                horizon_s=horizon_s, lead_s=0.0, C=cost, failure_labels=[label], spec=spec,
+                random_state=1,
+            ).fit(model, train)  # fmt: skip
+            values = per_sample(hazard.predict(model, validation), val_runs, c)
+            fits[label].append((hazard, values))
+    best = None
+    for (hc, vc), (hs, vs) in itertools.product(fits["collision"], fits["stuck"]):
+        for theta_c, theta_s, m in itertools.product(THETAS_H, THETAS_H, HOLDS):
+            pairs = zip(vc, vs, strict=True)
+            alarms = [persist((a >= theta_c) | (b >= theta_s), m) for a, b in pairs]
+            s = score(val_runs, alarms)
+            key = (s.fa_per_10min < FA_LIMIT, s.detection, -s.fa_per_10min)
+            if best is None or key > best[0]:
+                best = (key, hc, hs, theta_c, theta_s, m, s)
+    assert best is not None
+    _, hc, hs, theta_c, theta_s, m, s = best
+    print(
+        f"  per label: collision T={hc.horizon_s:g} s C={hc.C:g} θ={theta_c}, stuck "
+        f"T={hs.horizon_s:g} s C={hs.C:g} θ={theta_s}, m={m}: validation "
+        f"{s.flagged}/{s.failures}, {s.fa_per_10min:.2f} FA/10 min"
+    )
+    return hc, hs, theta_c, theta_s, m
+
+
 def describe(name: str, params: str, s: Score) -> str:
     lead = f"{np.median(s.leads):5.1f}" if s.leads else "   - "
     return (
@@ -456,6 +513,26 @@ def main() -> None:
         live_v = per_sample(other.predict(model, test), test_runs, c)
         alarms_v = [persist(v >= theta_v, m_v) for v in live_v]
         return f"θ={theta_v} m={m_v}", score(test_runs, alarms_v), alarms_v
+
+    labelled_start = time.perf_counter()
+    hc, hs, theta_c, theta_s, m_l = per_label_hazards(model, train, validation, val_runs, ring)
+    n_pairs = math.prod(len(h) * len(LABEL_CS) for h in LABEL_HORIZONS_S.values())
+    live_l = hazard_online_many(model, [hc, hs], reference, test_runs)
+    batch_l = [per_sample(h.predict(model, test), test_runs, c) for h in (hc, hs)]
+    gap_l = max(
+        float(np.abs(v[:, k] - batch_l[k][j]).max()) for j, v in enumerate(live_l) for k in range(2)
+    )
+    print(
+        f"per-label hazards: {n_pairs} pairs and the test pass in "
+        f"{time.perf_counter() - labelled_start:.0f} s; live vs batch: max |difference| "
+        f"{gap_l:.1e}"
+    )
+    label = (
+        f"c: T={hc.horizon_s:g}s C={hc.C:g} θ={theta_c}; s: T={hs.horizon_s:g}s C={hs.C:g} "
+        f"θ={theta_s}; m={m_l}"
+    )
+    alarms = [persist((v[:, 0] >= theta_c) | (v[:, 1] >= theta_s), m_l) for v in live_l]
+    results["hazard per failure label"] = (label, score(test_runs, alarms), alarms)
 
     results["hazard (monitor only)"] = variant(HazardSpec())
     if ring:
