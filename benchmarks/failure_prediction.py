@@ -380,6 +380,11 @@ def main() -> None:
     parser.add_argument("--failure-window", type=float, default=1.0)
     parser.add_argument("--trees", action="store_true", help="add gradient-boosted trees")
     parser.add_argument(
+        "--second-test",
+        action="store_true",
+        help="also score the chosen hazards on a second test set (240 runs, seed 34)",
+    )
+    parser.add_argument(
         "--ring",
         choices=("on", "off"),
         default="off",
@@ -562,6 +567,22 @@ def main() -> None:
         (theta_t, m_t), _ = choose_threshold(val_runs, tree_values(validation, val_runs))
         alarms = [persist(v >= theta_t, m_t) for v in tree_values(test, test_runs)]
         results["hazard (trees)"] = (f"θ={theta_t} m={m_t}", score(test_runs, alarms), alarms)
+
+    if args.second_test:
+        runs2, set2 = make_set(34, 40 if args.quick else 240, config)
+        single = per_sample(hazard.predict(model, set2), runs2, c)
+        pair = [per_sample(h.predict(model, set2), runs2, c) for h in (hc, hs)]
+        rows2 = {
+            "hazard": [persist(v >= theta, m) for v in single],
+            "hazard per failure label": [
+                persist((a >= theta_c) | (b >= theta_s), m_l) for a, b in zip(*pair, strict=True)
+            ],
+        }
+        failed = sum(r.failed for r in runs2)
+        print(f"\nsecond test set (seed 34): {len(runs2)} runs, {failed} failures, batch values")
+        for name, alarms in rows2.items():
+            print(f"  {describe(name, '(as chosen above)', score(runs2, alarms))}")
+            print(f"  {'':<26} {by_cause(runs2, alarms)}")
 
     print(f"\nheld-out test set: flagged >= {LEAD:g} s ahead within the last {WARN:g} s")
     print(f"{'method':<26} {'parameters':<34} flagged  rate    lead     FA/10min  (fault-free)")
