@@ -9,7 +9,8 @@ With the failure hazard (:mod:`introspect.hazard`, fitted on the same runs with 
 navigation hazard spec) the same updates also carry its probability; the tables give the
 rate with and without it, and with the ring hazard (``navigation_hazard_spec(ring=True)``,
 which also reads a simulated 12-sector range ring; the runs are simulated with
-``ring_sectors=12``, which leaves the other columns unchanged).
+``ring_sectors=12``, which leaves the other columns unchanged), and with a hazard per
+failure label (two, on the ``collision`` and the ``stuck`` marks, in one monitor).
 
 Peers:
 
@@ -171,27 +172,36 @@ def main() -> None:
     ring_hazard = FailureHazard(spec=navigation_hazard_spec(ring=True), random_state=1)
     ring_hazard.fit(model, runs)
     print(f"hazard: {hazard.n_features_in_} features; ring hazard {ring_hazard.n_features_in_}")
+    pair = [
+        FailureHazard(failure_labels=[label], spec=navigation_hazard_spec(), random_state=1).fit(
+            model, runs
+        )
+        for label in ("collision", "stuck")
+    ]
     columns = FleetMonitor(model, 1, reference=reference).columns
     data = replay_arrays(runs, columns, 260)
     hazard_columns = FleetMonitor(model, 1, reference=reference, hazard=hazard).columns
     hazard_data = replay_arrays(runs, hazard_columns, 260)
     ring_columns = FleetMonitor(model, 1, reference=reference, hazard=ring_hazard).columns
     ring_data = replay_arrays(runs, ring_columns, 260)
+    pair_columns = FleetMonitor(model, 1, reference=reference, hazard=pair).columns
+    pair_data = replay_arrays(runs, pair_columns, 260)
 
     print("\nmany robots updated together (FleetMonitor.update)")
     print(
         f"{'robots':>8} {'ours (updates/s)':>18} {'with hazard':>12} {'ring hazard':>12} "
-        f"{'naive loop':>12} {'ratio':>7}"
+        f"{'two hazards':>12} {'naive loop':>12} {'ratio':>7}"
     )
     for n_robots, steps in ((100, 200), (1000, 100), (10000, 30)):
         ours = bench_fleet(model, reference, data, n_robots, steps)
         with_hazard = bench_fleet(model, reference, hazard_data, n_robots, steps, hazard)
         with_ring = bench_fleet(model, reference, ring_data, n_robots, steps, ring_hazard)
+        with_pair = bench_fleet(model, reference, pair_data, n_robots, steps, pair)
         naive_robots = min(n_robots, 200)
         naive = bench_naive(model, data, naive_robots, 10)
         print(
             f"{n_robots:>8} {ours:>18,.0f} {with_hazard:>12,.0f} {with_ring:>12,.0f} "
-            f"{naive:>12,.0f} "
+            f"{with_pair:>12,.0f} {naive:>12,.0f} "
             f"{ours / naive:>6.0f}x"
         )
 
@@ -200,6 +210,7 @@ def main() -> None:
         ("", columns, None),
         (" with the hazard", hazard_columns, hazard),
         (" with the ring hazard", ring_columns, ring_hazard),
+        (" with a hazard per failure label", pair_columns, pair),
     )
     for name, cols, h in singles:
         times, run = bench_single(model, reference, runs, cols, h)
