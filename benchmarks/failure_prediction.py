@@ -53,7 +53,9 @@ Options: ``--spec monitoring`` adds closing-speed fields to the feature spec (ne
 of the front and minimum ranges over the window, minimum front range);
 ``--failure-window S`` makes the simulated observer mark the last S seconds before a
 failure as the failure (default 1, the simulator's); ``--quick`` uses small sets;
-``--trees`` adds the gradient-boosted comparison; ``--ring on`` makes the chosen hazard
+``--trees`` adds the gradient-boosted comparison; ``--hazard-train N`` fits the hazards on
+the first N runs of seed 31 (the model still on its 120); ``--second-test`` also scores the
+chosen hazards on 240 runs of seed 34; ``--ring on`` makes the chosen hazard
 read the ring (``navigation_hazard_spec(ring=True)``; off by default: measured no better,
 docs/monitoring.md).
 
@@ -380,6 +382,14 @@ def main() -> None:
     parser.add_argument("--failure-window", type=float, default=1.0)
     parser.add_argument("--trees", action="store_true", help="add gradient-boosted trees")
     parser.add_argument(
+        "--hazard-train",
+        type=int,
+        default=None,
+        metavar="N",
+        help="fit the hazards on the first N runs of the training seed (N >= the model's "
+        "120; the model is still fitted on its 120): how much more failing runs help",
+    )
+    parser.add_argument(
         "--second-test",
         action="store_true",
         help="also score the chosen hazards on a second test set (240 runs, seed 34)",
@@ -437,6 +447,13 @@ def main() -> None:
         warnings.simplefilter("ignore")
         model = BehaviourModel(random_state=1, feature_spec=spec).fit(train)
     print(f"model: |Ψ| = {model.params_.n_states}, |ξ| = {model.map_.n_evidence}")
+    if args.hazard_train is not None and args.hazard_train < n_train:
+        parser.error(f"--hazard-train must be at least {n_train}")
+    hazard_train = train
+    if args.hazard_train is not None:
+        more_runs, hazard_train = make_set(31, args.hazard_train, config)
+        failed = sum(r.failed for r in more_runs)
+        print(f"hazards fitted on {len(more_runs)} runs of seed 31 ({failed} failures)")
     # the novelty reference from held-out runs: the training runs' likelihood is in-sample
     # and so optimistic (measured: 2.65 novelty alarms per 10 min of fault-free test
     # running with the training runs as reference, 0.38 with held-out ones)
@@ -482,7 +499,7 @@ def main() -> None:
             C=cost,
             spec=navigation_hazard_spec(ring=ring, ring_sectors=RING_SECTORS),
             random_state=1,
-        ).fit(model, train)
+        ).fit(model, hazard_train)
         values = per_sample(hazard.predict(model, validation), val_runs, c)
         (theta, m), s = choose_threshold(val_runs, values)
         key = (s.fa_per_10min < FA_LIMIT, s.detection, -s.fa_per_10min)
@@ -511,7 +528,7 @@ def main() -> None:
         """The chosen hazard's T, lead and C on another spec; θ and m chosen again."""
         other = FailureHazard(
             horizon_s=hazard.horizon_s, lead_s=hazard.lead_s, C=hazard.C, spec=spec, random_state=1
-        ).fit(model, train)
+        ).fit(model, hazard_train)
         (theta_v, m_v), _ = choose_threshold(
             val_runs, per_sample(other.predict(model, validation), val_runs, c)
         )
@@ -520,7 +537,9 @@ def main() -> None:
         return f"θ={theta_v} m={m_v}", score(test_runs, alarms_v), alarms_v
 
     labelled_start = time.perf_counter()
-    hc, hs, theta_c, theta_s, m_l = per_label_hazards(model, train, validation, val_runs, ring)
+    hc, hs, theta_c, theta_s, m_l = per_label_hazards(
+        model, hazard_train, validation, val_runs, ring
+    )
     n_pairs = math.prod(len(h) * len(LABEL_CS) for h in LABEL_HORIZONS_S.values())
     live_l = hazard_online_many(model, [hc, hs], reference, test_runs)
     batch_l = [per_sample(h.predict(model, test), test_runs, c) for h in (hc, hs)]
@@ -552,8 +571,8 @@ def main() -> None:
     if args.trees:
         from sklearn.ensemble import HistGradientBoostingClassifier
 
-        rows = hazard.features(model, train)
-        targets = hazard.targets(model, train)
+        rows = hazard.features(model, hazard_train)
+        targets = hazard.targets(model, hazard_train)
         x = np.concatenate([rows[k][targets[k][1]] for k in rows])
         y = np.concatenate([targets[k][0][targets[k][1]] for k in rows])
         trees = HistGradientBoostingClassifier(
