@@ -862,8 +862,8 @@ class FleetMonitor:
         A failure hazard fitted on ``model`` (:mod:`introspect.hazard`); each update then
         reports its probability of a failure within its horizon (``hazard``). Several
         hazards watch different failure labels, each with its own horizon (e.g. one for
-        ``collision``, one for ``stuck``; docs/monitoring.md measured this better than
-        one hazard for both): each update reports each (``hazards``, by
+        ``collision``, one for ``stuck``; docs/monitoring.md compares this with one
+        hazard for both): each update reports each (``hazards``, by
         :func:`hazard_name`) and the largest (``hazard``).
 
     Attributes
