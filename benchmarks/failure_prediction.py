@@ -54,7 +54,8 @@ of the front and minimum ranges over the window, minimum front range);
 ``--failure-window S`` makes the simulated observer mark the last S seconds before a
 failure as the failure (default 1, the simulator's); ``--quick`` uses small sets;
 ``--trees`` adds the gradient-boosted comparison; ``--hazard-train N`` fits the hazards on
-the first N runs of seed 31 (the model still on its 120); ``--second-test`` also scores the
+the first N runs of seed 31 (the model still on its own); ``--train-runs N`` fits the
+model and the hazards on the first N (default 120); ``--second-test`` also scores the
 chosen hazards on 240 runs of seed 34; ``--ring on`` makes the chosen hazard
 read the ring (``navigation_hazard_spec(ring=True)``; off by default: measured no better,
 docs/monitoring.md).
@@ -382,12 +383,19 @@ def main() -> None:
     parser.add_argument("--failure-window", type=float, default=1.0)
     parser.add_argument("--trees", action="store_true", help="add gradient-boosted trees")
     parser.add_argument(
+        "--train-runs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="fit the model and the hazards on the first N runs of seed 31 (default 120)",
+    )
+    parser.add_argument(
         "--hazard-train",
         type=int,
         default=None,
         metavar="N",
         help="fit the hazards on the first N runs of the training seed (N >= the model's "
-        "120; the model is still fitted on its 120): how much more failing runs help",
+        "training runs, which stay as they are): how much more failing runs help",
     )
     parser.add_argument(
         "--second-test",
@@ -403,6 +411,10 @@ def main() -> None:
     )
     args = parser.parse_args()
     n_train, n_val, n_test = (30, 20, 20) if args.quick else (120, 240, 120)
+    if args.train_runs is not None:
+        if args.train_runs < 10:
+            parser.error("--train-runs must be at least 10")
+        n_train = args.train_runs
     config = SimConfig(
         failure_rate=0.12,
         failure_window=args.failure_window,
