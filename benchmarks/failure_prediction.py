@@ -294,21 +294,6 @@ def choose_threshold(runs: list[Run], values: list[np.ndarray]):  # type: ignore
     return best, dict(cands)[best]
 
 
-def hazard_online(model, hazard, reference, runs: list[Run]) -> list[np.ndarray]:  # type: ignore[no-untyped-def]
-    """The hazard per sample of each run, from the live monitor (all runs as one fleet)."""
-    fleet = FleetMonitor(model, len(runs), reference=reference, hazard=hazard)
-    index = [COLUMNS.index(c) for c in fleet.columns]
-    out = [np.zeros(len(r.t)) for r in runs]
-    for i in range(max(len(r.t) for r in runs)):
-        robots = [j for j, r in enumerate(runs) if i < len(r.t)]
-        samples = np.array([runs[j].raw[i, index] for j in robots])
-        beliefs = fleet.update(samples, [float(runs[j].t[i]) for j in robots], robots)
-        assert beliefs.hazard is not None
-        for row, j in enumerate(robots):
-            out[j][i] = beliefs.hazard[row]
-    return out
-
-
 def hazard_online_many(model, hazards, reference, runs: list[Run]) -> list[np.ndarray]:  # type: ignore[no-untyped-def]
     """Each hazard per sample of each run, (n, H), from one live monitor holding them all."""
     fleet = FleetMonitor(model, len(runs), reference=reference, hazard=hazards)
@@ -322,6 +307,11 @@ def hazard_online_many(model, hazards, reference, runs: list[Run]) -> list[np.nd
         for row, j in enumerate(robots):
             out[j][i] = beliefs.hazards[row]
     return out
+
+
+def hazard_online(model, hazard, reference, runs: list[Run]) -> list[np.ndarray]:  # type: ignore[no-untyped-def]
+    """The hazard per sample of each run, from the live monitor (all runs as one fleet)."""
+    return [v[:, 0] for v in hazard_online_many(model, [hazard], reference, runs)]
 
 
 def per_label_hazards(model, train, validation, val_runs, ring):  # type: ignore[no-untyped-def]
