@@ -16,7 +16,7 @@ import pytest
 from rich.console import Console
 from sklearn.metrics import roc_auc_score
 
-from introspect import _cli_monitor
+from introspect import _cli_monitor, _hazard_kernels
 from introspect.errors import (
     ConfigError,
     ConvergenceWarning,
@@ -32,6 +32,7 @@ from introspect.hazard import (
     HazardSpec,
     LabelCount,
     StallTimer,
+    _FieldProgram,
     failure_targets,
     hinge_basis,
     label_entries,
@@ -794,6 +795,45 @@ def test_command_and_closing_aggregations_against_plain_loops() -> None:
         assert got[i] == pytest.approx(expected, abs=1e-12)
     one = HAZARD_AGGREGATIONS["closing_excess"][1](r[:, :1], travelled[:, :1])
     np.testing.assert_array_equal(one, 0.0)
+
+
+def test_the_field_kernel_equals_the_numpy_aggregations() -> None:
+    # every aggregation, every window from 1 to 12 samples, on windows where the steady and
+    # still tests go both ways (some rows constant to within the tolerances, some not)
+    assert set(_hazard_kernels.OPS) == set(HAZARD_AGGREGATIONS)
+    rng = np.random.default_rng(11)
+    n, k, depth = 30, 4, 12
+    windows = rng.normal(0.0, 1.0, size=(n, k, depth))
+    windows[::3, 3] = 0.1 + rng.normal(0.0, 2e-4, size=(len(range(0, n, 3)), depth))
+    # std 2e-3: steady for neither window test, still for the response test
+    windows[::2, 1] = 0.3 + rng.normal(0.0, 2e-3, size=(len(range(0, n, 2)), depth))
+    windows[1::4, 0] = rng.uniform(0.0, 0.01, size=(len(range(1, n, 4)), depth))  # near 0 range
+    windows[2::5, 0:2] = 0.5  # no motion: straightness 0
+    fields = []
+    choices = {
+        1: [(0,), (1,), (3,)],
+        2: [(0, 1), (2, 3)],
+        3: [(0, 1, 2)],
+        4: [(0, 1, 2, 3), (0, 2, 3, 1)],
+    }
+    for agg, (arity, _) in HAZARD_AGGREGATIONS.items():
+        for cols in choices[arity]:
+            columns = tuple(f"c{j}" for j in cols)
+            fields += [
+                HazardField(f"{agg}_{cols}_{w}", agg, columns, w) for w in range(1, depth + 1)
+            ]
+    program = _FieldProgram.of(fields, {f"c{j}": j for j in range(k)})
+    got = np.full((n, len(fields)), np.nan)
+    program.values(windows, got)
+    for j, f in enumerate(fields):
+        args = [windows[:, int(c[1]), depth - f.window :] for c in f.columns]
+        expected = f.function()(*args)
+        np.testing.assert_allclose(got[:, j], expected, rtol=1e-12, atol=1e-12, err_msg=f.name)
+    steady = [j for j, f in enumerate(fields) if f.agg == "steady_contact_rate" and f.window > 1]
+    unfollowed = [j for j, f in enumerate(fields) if f.agg == "unfollowed" and f.window > 1]
+    for cols in (steady, unfollowed):  # both branches of the tolerance were taken
+        assert np.any(got[:, cols] == 0.0)
+        assert np.any(got[:, cols] != 0.0)
 
 
 def test_closing_excess_sees_a_moving_obstacle_not_a_still_one() -> None:

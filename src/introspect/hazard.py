@@ -55,6 +55,7 @@ import numpy.typing as npt
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.special import expit
 
+from . import _hazard_kernels
 from ._io import atomic_path, read_npz
 from ._version import __version__
 from .codebook import wrap_histories
@@ -319,7 +320,9 @@ HAZARD_AGGREGATIONS: dict[str, tuple[int, HazardAggregation]] = {
 """Aggregation name → (number of raw columns, function) for hazard fields.
 
 Every function takes one array of shape ``(R, w)`` per column (``w`` samples of ``R``
-windows, oldest first) and returns ``(R,)``. The feature spec's
+windows, oldest first) and returns ``(R,)``. They define the fields; the monitor and the
+batch computation evaluate them with a compiled kernel that gives the same values (to
+rounding; :mod:`introspect._hazard_kernels`). The feature spec's
 :data:`~introspect.features.AGGREGATIONS` are all here, plus:
 
 ``slope``
@@ -346,6 +349,48 @@ windows, oldest first) and returns ``(R,)``. The feature spec's
     sample). The range to a still obstacle falls by at most the distance travelled, so a
     positive value held over the window is something moving at the robot.
 """
+
+
+@dataclass(frozen=True)
+class _FieldProgram:
+    """The non-ring fields of a spec as the compiled kernel's arrays.
+
+    ``ops[i]`` is field ``i``'s aggregation (its place in
+    :data:`~introspect._hazard_kernels.OPS`), ``rows[i]`` its columns as rows of the
+    stacked windows (padded to four with its first), ``lengths[i]`` its window and
+    ``positions[i]`` its place in the spec.
+    """
+
+    ops: IntArray
+    rows: IntArray
+    lengths: IntArray
+    positions: IntArray
+
+    @classmethod
+    def of(cls, fields: Sequence[HazardField], row_of: Mapping[str, int]) -> _FieldProgram:
+        """The program of ``fields``, whose columns are rows ``row_of`` of the windows."""
+        ks = [k for k, f in enumerate(fields) if f.agg not in RING_AGGREGATIONS]
+        rows = np.zeros((len(ks), 4), dtype=np.int64)
+        for i, k in enumerate(ks):
+            cols = [row_of[c] for c in fields[k].columns]
+            rows[i] = cols + cols[:1] * (4 - len(cols))
+        return cls(
+            np.array([_hazard_kernels.OPS.index(fields[k].agg) for k in ks], dtype=np.int64),
+            rows,
+            np.array([fields[k].window for k in ks], dtype=np.int64),
+            np.array(ks, dtype=np.int64),
+        )
+
+    def values(self, windows: FloatArray, out: FloatArray) -> None:
+        """Write the fields of ``windows`` (R, n_rows, W; oldest first) into ``out`` (R, F)."""
+        _hazard_kernels.field_values(
+            windows, self.ops, self.rows, self.lengths, _KERNEL_CONSTANTS, out, self.positions
+        )
+
+
+_KERNEL_CONSTANTS = np.array(
+    [RANGE_FLOOR, STEADY_TOLERANCE, RESPONSE_TOLERANCE, LOG_STD_FLOOR], dtype=np.float64
+)
 
 
 def stall_timer(
@@ -1316,14 +1361,16 @@ class FailureHazard:
         if not spec.fields:
             return out
         w = spec.window
-        windows = {}
-        for name in spec.raw_columns:
-            col = run.raw[:, where[name]]
-            padded = np.concatenate([np.full(w - 1, col[0]), col])
-            windows[name] = sliding_window_view(padded, w)[c - 1 :]  # (n - c + 1, w)
+        columns = spec.raw_columns
+        raw = run.raw[:, [where[name] for name in columns]]
+        padded = np.concatenate([np.repeat(raw[:1], w - 1, axis=0), raw])
+        windows = sliding_window_view(padded, w, axis=0)[c - 1 :]  # (n - c + 1, k, w)
+        row_of = {name: j for j, name in enumerate(columns)}
+        _FieldProgram.of(spec.fields, row_of).values(windows, out)
         for j, f in enumerate(spec.fields):
-            func = f.function()
-            out[:, j] = func(*(windows[col][:, w - f.window :] for col in f.columns))
+            if f.agg in RING_AGGREGATIONS:
+                func = f.function()
+                out[:, j] = func(*(windows[:, row_of[col], w - f.window :] for col in f.columns))
         return out
 
     def features(self, model: BehaviourModel, trajectories: Trajectories) -> dict[str, FloatArray]:
@@ -1562,20 +1609,16 @@ class HazardTracker:
         position = {c: i for i, c in enumerate(spec.raw_columns)}
         r = int(n_robots)
         self.n_robots = r
-        # per column, the samples its longest field needs (a stall-timer column needs none)
-        depth = {
-            c: max((f.window for f in spec.fields if c in f.columns), default=0)
-            for c in spec.raw_columns
-        }
-        self._buffered = [(position[c], d) for c, d in depth.items() if d > 0]
-        self._buffers = {position[c]: np.zeros((r, d)) for c, d in depth.items() if d > 0}
-        self._fields = [
-            (f.function(), [position[c] for c in f.columns], f.window) for f in spec.fields
-        ]
+        # the columns some field reads, each over the longest field window, in one array
+        read = [c for c in spec.raw_columns if any(c in f.columns for f in spec.fields)]
+        row_of = {c: j for j, c in enumerate(read)}
+        self._read = self._index[[position[c] for c in read]]
+        self._window = np.zeros((r, len(read), spec.window))
+        self._program = _FieldProgram.of(spec.fields, row_of)
         # ring fields over the same sectors share one buffer of per-step excesses, each
         # step's computed once, when its sample arrives (ring_excess of the last two)
-        self._ring_groups: list[tuple[list[int], FloatArray, float, int]] = []
-        self._ring_of: dict[int, tuple[int, str]] = {}  # field -> (group, aggregation)
+        self._ring_groups: list[tuple[IntArray, FloatArray, float, int]] = []
+        self._ring_of: dict[int, tuple[int, str, int]] = {}  # field -> (group, agg, window)
         keys: dict[tuple[tuple[str, ...], tuple[float, ...], float], int] = {}
         for k, f in enumerate(spec.fields):
             if f.agg not in RING_AGGREGATIONS:
@@ -1583,14 +1626,14 @@ class HazardTracker:
             key = (f.columns, f.bearings, f.jump)
             if key not in keys:
                 keys[key] = len(self._ring_groups)
-                cols_at = [position[c] for c in f.columns]
-                self._ring_groups.append((cols_at, np.asarray(f.bearings), float(f.jump), 1))
+                rows = np.array([row_of[c] for c in f.columns], dtype=np.int64)
+                self._ring_groups.append((rows, np.asarray(f.bearings), float(f.jump), 1))
             g = keys[key]
-            cols_at, bearings, jump, longest = self._ring_groups[g]
-            self._ring_groups[g] = (cols_at, bearings, jump, max(longest, f.window))
-            self._ring_of[k] = (g, f.agg)
+            rows, bearings, jump, longest = self._ring_groups[g]
+            self._ring_groups[g] = (rows, bearings, jump, max(longest, f.window))
+            self._ring_of[k] = (g, f.agg, f.window)
         self._excess = [
-            np.zeros((r, len(group[0]) - 3, group[3] - 1)) for group in self._ring_groups
+            np.zeros((r, group[0].shape[0] - 3, group[3] - 1)) for group in self._ring_groups
         ]
         self._stall = np.array([position[s.column] for s in spec.stall], dtype=np.int64)
         self._margin = np.array([s.margin for s in spec.stall], dtype=np.float64)
@@ -1661,32 +1704,30 @@ class HazardTracker:
         sel: Any = slice(None) if everyone else idx
         first = self._count[sel] == 0
         any_first = bool(first.any())
-        for j, _ in self._buffered:
-            buf = self._buffers[j]
-            value = samples[:, self._index[j]]
+        window = self._window
+        if window.shape[1]:
+            value = samples[:, self._read]
             if everyone:
-                buf[:, :-1] = buf[:, 1:]
-                buf[:, -1] = value
+                window[:, :, :-1] = window[:, :, 1:]
+                window[:, :, -1] = value
             else:
-                buf[idx, :-1] = buf[idx, 1:]
-                buf[idx, -1] = value
+                window[idx, :, :-1] = window[idx, :, 1:]
+                window[idx, :, -1] = value
             if any_first:  # a run's first sample fills its whole window
-                buf[idx[first]] = value[first, None]
-        for (cols_at, bearings, jump, depth), excess in zip(
+                window[idx[first]] = value[first][:, :, None]
+        for (rows, bearings, jump, depth), excess in zip(
             self._ring_groups, self._excess, strict=True
         ):
             if depth < 2:
                 continue
-            last = [self._buffers[c][sel][:, -2:] for c in cols_at]
-            newest = ring_excess(
-                last[0], last[1], last[2], np.stack(last[3:], axis=1), bearings, jump
-            )[:, :, 0]
+            last = window[sel][:, rows, -2:]
+            newest = ring_excess(last[:, 0], last[:, 1], last[:, 2], last[:, 3:], bearings, jump)
             if everyone:
                 excess[:, :, :-1] = excess[:, :, 1:]
-                excess[:, :, -1] = newest
+                excess[:, :, -1] = newest[:, :, 0]
             else:
                 excess[idx, :, :-1] = excess[idx, :, 1:]
-                excess[idx, :, -1] = newest
+                excess[idx, :, -1] = newest[:, :, 0]
             if any_first:  # the padded window of a run's first sample has no excess
                 excess[idx[first]] = 0.0
         if any_first:
@@ -1713,14 +1754,14 @@ class HazardTracker:
         self._last_label[rows_sel] = last
         since = t[:, None] - last
         step = np.maximum(step_ll, STEP_LOG_LIKELIHOOD_FLOOR)
-        window = self._ring.shape[1]
+        span = self._ring.shape[1]
         windows = self._windows[rows_sel]
         ring = self._ring[rows_sel]
-        ring[np.arange(windows.shape[0]), windows % window] = step
+        ring[np.arange(windows.shape[0]), windows % span] = step
         self._ring[rows_sel] = ring
         windows += 1
         self._windows[rows_sel] = windows
-        recent = ring.sum(axis=1) / np.minimum(windows, window)
+        recent = ring.sum(axis=1) / np.minimum(windows, span)
         timers = np.concatenate(
             [(t - self._t0[rows_sel])[:, None], t[:, None] - self._t_best[rows_sel], since], axis=1
         )
@@ -1737,23 +1778,15 @@ class HazardTracker:
             counts = counts + (run == self._count_hold[None, :])
             self._label_run[rows_sel] = run
             self._label_count[rows_sel] = counts
-        fields = np.empty((t.shape[0], len(self._fields)))
-        if self._fields:
-            blocks = {j: buf[rows_sel] for j, buf in self._buffers.items()}
-            excesses = [e[rows_sel] for e in self._excess]
-            rings = [
-                np.stack([blocks[c][:, blocks[c].shape[1] - depth :] for c in cols_at[3:]], axis=1)
-                for cols_at, _, _, depth in self._ring_groups
-            ]
-            for k, (func, cols, w) in enumerate(self._fields):
-                if k in self._ring_of:
-                    g, agg = self._ring_of[k]
-                    e, ranges = excesses[g], rings[g]
-                    fields[:, k] = _ring_value(
-                        agg, e[:, :, e.shape[2] - (w - 1) :], ranges[:, :, ranges.shape[2] - w :]
-                    )
-                    continue
-                fields[:, k] = func(*(blocks[c][:, blocks[c].shape[1] - w :] for c in cols))
+        fields = np.empty((t.shape[0], len(self.hazard.spec_.fields)))
+        if fields.shape[1]:
+            held = window[rows_sel]
+            self._program.values(held, fields)
+            depth = held.shape[2]
+            for k, (g, agg, w) in self._ring_of.items():
+                e = self._excess[g][rows_sel]
+                sectors = held[:, self._ring_groups[g][0][3:], depth - w :]
+                fields[:, k] = _ring_value(agg, e[:, :, e.shape[2] - (w - 1) :], sectors)
         phi = self.hazard._assemble(view, belief, z, step, recent, timers, counts, fields)
         out[ready] = self.hazard._decision(phi)
         return out
