@@ -18,7 +18,10 @@ Peers:
   normalise, classify, ``(belief @ A) * frame`` normalised, one robot at a time;
 * hmmlearn's ``CategoricalHMM.predict_proba`` on the growing prefix of one robot's
   wrapped history (its last row is the filtered belief), the HMM part only, over the
-  model's own frames (items and field levels; see ``bench_hmmlearn``).
+  model's own frames (items and field levels; see ``bench_hmmlearn``);
+* for the hazard's raw fields alone, each field's numpy definition
+  (``HazardField.function()``) against the compiled kernel the tracker uses, on 1 and
+  1,000 robots' windows, with the largest difference between their values.
 
 Run: ``python benchmarks/bench_monitor.py`` (one core: ``NUMBA_NUM_THREADS=1`` is set).
 """
@@ -32,6 +35,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
+import math
 import platform
 import time
 import warnings
@@ -40,7 +44,12 @@ import numpy as np
 
 from introspect.codebook import wrap_histories
 from introspect.features import window_features
-from introspect.hazard import FailureHazard, navigation_hazard_spec
+from introspect.hazard import (
+    RING_AGGREGATIONS,
+    FailureHazard,
+    _FieldProgram,
+    navigation_hazard_spec,
+)
 from introspect.model import BehaviourModel
 from introspect.monitor import FleetMonitor, Monitor, novelty_reference
 from introspect.simulate import SimConfig, simulate
@@ -113,6 +122,50 @@ def bench_single(model, reference, runs, columns, hazard=None):  # type: ignore[
         monitor.update(raw[i], float(run.t[i]))
         times[i] = time.perf_counter() - t0
     return times, run
+
+
+def bench_fields(hazard, runs, n_robots):  # type: ignore[no-untyped-def]
+    """The hazard's raw fields of n_robots windows: the compiled kernel against numpy.
+
+    The windows are the simulated runs' own (robot r's in run r mod 58, at a sample that
+    moves with r).
+    The peer evaluates each field's numpy definition (``HazardField.function()``, as the
+    tracker did before the kernel). Returns (kernel s, numpy s, largest difference).
+    """
+    spec = hazard.spec_
+    fields = [f for f in spec.fields if f.agg not in RING_AGGREGATIONS]
+    read = list(dict.fromkeys(c for f in fields for c in f.columns))
+    row_of = {c: j for j, c in enumerate(read)}
+    w = max(f.window for f in fields)
+    windows = np.empty((n_robots, len(read), w))
+    for r in range(n_robots):
+        run = runs[r % len(runs)]
+        end = w + (7 * r) % (len(run) - w + 1)
+        windows[r] = run.raw[end - w : end, [runs.column(c) for c in read]].T
+    program = _FieldProgram.of(fields, row_of)
+    ours = np.empty((n_robots, len(fields)))
+    peer = np.empty_like(ours)
+    functions = [(f.function(), [row_of[c] for c in f.columns], f.window) for f in fields]
+
+    def kernel() -> None:
+        program.values(windows, ours)
+
+    def numpy_fields() -> None:
+        for k, (func, rows, width) in enumerate(functions):
+            peer[:, k] = func(*(windows[:, j, w - width :] for j in rows))
+
+    times = []
+    for call in (kernel, numpy_fields):
+        call()
+        reps = max(1, 2000 // n_robots)
+        best = math.inf
+        for _ in range(5):
+            start = time.perf_counter()
+            for _ in range(reps):
+                call()
+            best = min(best, (time.perf_counter() - start) / reps)
+        times.append(best)
+    return times[0], times[1], float(np.abs(ours - peer).max())
 
 
 def bench_hmmlearn(model, runs, run):  # type: ignore[no-untyped-def]
@@ -232,6 +285,16 @@ def main() -> None:
         f"  hmmlearn predict_proba on the growing prefix: {per_update * 1e6:.0f} µs per update "
         f"(HMM only; ratio {per_update / live.mean():.1f}x); final beliefs differ by {agree:.1e}"
     )
+
+    n_fields = sum(f.agg not in RING_AGGREGATIONS for f in hazard.spec_.fields)
+    print(f"\nthe hazard's raw fields of a window per robot ({n_fields} fields, best of 5)")
+    print(f"{'robots':>8} {'kernel':>12} {'numpy':>12} {'ratio':>7} {'largest difference':>19}")
+    for n_robots in (1, 1000):
+        kernel, numpy_fields, diff = bench_fields(hazard, runs, n_robots)
+        print(
+            f"{n_robots:>8} {kernel * 1e6:>9.1f} µs {numpy_fields * 1e6:>9.1f} µs "
+            f"{numpy_fields / kernel:>6.1f}x {diff:>19.1e}"
+        )
 
 
 if __name__ == "__main__":

@@ -53,50 +53,92 @@ N_CONSTANTS = 4
 tolerance, log-std floor (:mod:`introspect.hazard`'s constants of the same names)."""
 
 
-@_jit_inline
-def _mean(x: FloatArray) -> float:
-    total = 0.0
-    for v in x:
-        total += v
-    return total / x.shape[0]
+# Each helper reads a column's window as a[r, j, s:] of the stacked windows a (R, rows, W),
+# by index: a slice per field and column would cost a reference count each.
 
 
 @_jit_inline
-def _std(x: FloatArray) -> float:
-    m = _mean(x)
+def _sum(a: FloatArray, r: int, j: int, s: int) -> float:
     total = 0.0
-    for v in x:
-        total += (v - m) * (v - m)
-    return math.sqrt(total / x.shape[0])
-
-
-@_jit_inline
-def _wrapped_sum(x: FloatArray) -> float:
-    total = 0.0
-    for i in range(1, x.shape[0]):
-        total += (x[i] - x[i - 1] + math.pi) % (2.0 * math.pi) - math.pi
+    for i in range(s, a.shape[2]):
+        total += a[r, j, i]
     return total
 
 
 @_jit_inline
-def _norms(a: FloatArray, b: FloatArray) -> FloatArray:
-    out = np.empty(a.shape[0])
-    for i in range(a.shape[0]):
-        out[i] = math.hypot(a[i], b[i])
-    return out
+def _mean(a: FloatArray, r: int, j: int, s: int) -> float:
+    return _sum(a, r, j, s) / (a.shape[2] - s)
 
 
 @_jit_inline
-def _path_length(a: FloatArray, b: FloatArray) -> float:
+def _std(a: FloatArray, r: int, j: int, s: int) -> float:
+    m = _mean(a, r, j, s)
     total = 0.0
-    for i in range(1, a.shape[0]):
-        total += math.hypot(a[i] - a[i - 1], b[i] - b[i - 1])
+    for i in range(s, a.shape[2]):
+        d = a[r, j, i] - m
+        total += d * d
+    return math.sqrt(total / (a.shape[2] - s))
+
+
+@_jit_inline
+def _low(a: FloatArray, r: int, j: int, s: int) -> float:
+    low = a[r, j, s]
+    for i in range(s + 1, a.shape[2]):
+        low = min(low, a[r, j, i])
+    return low
+
+
+@_jit_inline
+def _high(a: FloatArray, r: int, j: int, s: int) -> float:
+    high = a[r, j, s]
+    for i in range(s + 1, a.shape[2]):
+        high = max(high, a[r, j, i])
+    return high
+
+
+@_jit_inline
+def _wrapped_sum(a: FloatArray, r: int, j: int, s: int) -> float:
+    total = 0.0
+    for i in range(s + 1, a.shape[2]):
+        total += (a[r, j, i] - a[r, j, i - 1] + math.pi) % (2.0 * math.pi) - math.pi
     return total
 
 
 @_jit_inline
-def _slope(a: FloatArray) -> float:
-    w = a.shape[0]
+def _norm_mean(a: FloatArray, r: int, j: int, k: int, s: int) -> float:
+    total = 0.0
+    for i in range(s, a.shape[2]):
+        total += math.hypot(a[r, j, i], a[r, k, i])
+    return total / (a.shape[2] - s)
+
+
+@_jit_inline
+def _norm_std(a: FloatArray, r: int, j: int, k: int, s: int) -> float:
+    m = _norm_mean(a, r, j, k, s)
+    total = 0.0
+    for i in range(s, a.shape[2]):
+        d = math.hypot(a[r, j, i], a[r, k, i]) - m
+        total += d * d
+    return math.sqrt(total / (a.shape[2] - s))
+
+
+@_jit_inline
+def _displacement(a: FloatArray, r: int, j: int, k: int, s: int) -> float:
+    e = a.shape[2] - 1
+    return math.hypot(a[r, j, e] - a[r, j, s], a[r, k, e] - a[r, k, s])
+
+
+@_jit_inline
+def _path_length(a: FloatArray, r: int, j: int, k: int, s: int) -> float:
+    total = 0.0
+    for i in range(s + 1, a.shape[2]):
+        total += math.hypot(a[r, j, i] - a[r, j, i - 1], a[r, k, i] - a[r, k, i - 1])
+    return total
+
+
+@_jit_inline
+def _slope(a: FloatArray, r: int, j: int, s: int) -> float:
+    w = a.shape[2] - s
     if w < 2:
         return 0.0
     centre = (w - 1) / 2.0
@@ -104,84 +146,86 @@ def _slope(a: FloatArray) -> float:
     den = 0.0
     for i in range(w):
         x = i - centre
-        num += a[i] * x
+        num += a[r, j, s + i] * x
         den += x * x
     return num / den
 
 
 @_jit_inline
-def _contact(r: FloatArray, vx: FloatArray, vy: FloatArray, floor: float) -> float:
-    w = r.shape[0]
-    return math.hypot(vx[w - 1], vy[w - 1]) / max(r[w - 1], floor)
+def _contact(a: FloatArray, r: int, j: int, k: int, m: int, floor: float) -> float:
+    e = a.shape[2] - 1
+    return math.hypot(a[r, k, e], a[r, m, e]) / max(a[r, j, e], floor)
 
 
 @_jit_inline
-def _value(
-    op: int, x: FloatArray, y: FloatArray, u: FloatArray, v: FloatArray, k: FloatArray
-) -> float:
-    """Op ``op`` of :data:`OPS` on the window's columns ``x, y, u, v`` (unused ones ignored)."""
-    w = x.shape[0]
+def _value(op: int, a: FloatArray, r: int, rows: IntArray, f: int, s: int, k: FloatArray) -> float:
+    """Op ``op`` of :data:`OPS` on window ``r`` of ``a``, columns ``rows[f]``, from ``s`` on."""
+    e = a.shape[2] - 1
+    x, y, u, v = rows[f, 0], rows[f, 1], rows[f, 2], rows[f, 3]
     if op == 0:
-        return _mean(x)
+        return _mean(a, r, x, s)
     if op == 1:
-        return _std(x)
+        return _std(a, r, x, s)
     if op == 2:
-        return x.min()
+        return _low(a, r, x, s)
     if op == 3:
-        return x.max()
+        return _high(a, r, x, s)
     if op == 4:
-        return x.max() - x.min()
+        return _high(a, r, x, s) - _low(a, r, x, s)
     if op == 5:
-        return x[0]
+        return a[r, x, s]
     if op == 6:
-        return x[w - 1]
+        return a[r, x, e]
     if op == 7:
-        total = 0.0
-        for a in x:
-            total += a
-        return total
+        return _sum(a, r, x, s)
     if op == 8:
-        return _mean(np.abs(x))
+        total = 0.0
+        for i in range(s, e + 1):
+            total += abs(a[r, x, i])
+        return total / (e + 1 - s)
     if op == 9:
-        return x[w - 1] - x[0]
+        return a[r, x, e] - a[r, x, s]
     if op == 10:
-        return x[0] - x[w - 1]
+        return a[r, x, s] - a[r, x, e]
     if op == 11:
-        return _wrapped_sum(x)
+        return _wrapped_sum(a, r, x, s)
     if op == 12:
-        return abs(_wrapped_sum(x))
+        return abs(_wrapped_sum(a, r, x, s))
     if op == 13:
-        return _mean(_norms(x, y))
+        return _norm_mean(a, r, x, y, s)
     if op == 14:
-        return _std(_norms(x, y))
+        return _norm_std(a, r, x, y, s)
     if op == 15:
-        return math.hypot(x[w - 1] - x[0], y[w - 1] - y[0])
+        return _displacement(a, r, x, y, s)
     if op == 16:
-        return _path_length(x, y)
+        return _path_length(a, r, x, y, s)
     if op == 17:
-        path = _path_length(x, y)
-        if path > 1e-12:
-            return math.hypot(x[w - 1] - x[0], y[w - 1] - y[0]) / path
-        return 0.0
+        path = _path_length(a, r, x, y, s)
+        return _displacement(a, r, x, y, s) / path if path > 1e-12 else 0.0
     if op == 18:
-        return _slope(x)
+        return _slope(a, r, x, s)
     if op == 19:
-        return math.log10(_std(x) + k[3])
+        return math.log10(_std(a, r, x, s) + k[3])
     if op == 20:
-        return _contact(x, y, u, k[0])
+        return _contact(a, r, x, y, u, k[0])
     if op == 21:
-        return _contact(x, y, u, k[0]) if _std(v) <= k[1] else 0.0
+        return _contact(a, r, x, y, u, k[0]) if _std(a, r, v, s) <= k[1] else 0.0
     if op == 22:
-        return _mean(np.abs(x - y)) if _std(y) <= k[2] else 0.0
+        if _std(a, r, y, s) > k[2]:
+            return 0.0
+        total = 0.0
+        for i in range(s, e + 1):
+            total += abs(a[r, x, i] - a[r, y, i])
+        return total / (e + 1 - s)
     if op == 23:
         low = math.inf
-        for i in range(w):
-            low = min(low, math.hypot(y[i], u[i]) - x[i])
+        for i in range(s, e + 1):
+            low = min(low, math.hypot(a[r, y, i], a[r, u, i]) - a[r, x, i])
         return low
     # op == 24, closing_excess
-    low = math.inf if w > 1 else 0.0
-    for i in range(1, w):
-        low = min(low, x[i - 1] - x[i] - y[i])
+    low = math.inf if e > s else 0.0
+    for i in range(s + 1, e + 1):
+        low = min(low, a[r, x, i - 1] - a[r, x, i] - a[r, y, i])
     return low
 
 
@@ -214,13 +258,4 @@ def field_values(
     last = windows.shape[2]
     for r in range(windows.shape[0]):
         for f in range(ops.shape[0]):
-            cut = last - lengths[f]
-            window = windows[r]
-            out[r, positions[f]] = _value(
-                ops[f],
-                window[rows[f, 0], cut:],
-                window[rows[f, 1], cut:],
-                window[rows[f, 2], cut:],
-                window[rows[f, 3], cut:],
-                constants,
-            )
+            out[r, positions[f]] = _value(ops[f], windows, r, rows, f, last - lengths[f], constants)
