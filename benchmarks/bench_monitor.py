@@ -109,19 +109,27 @@ def bench_naive(model, data, n_robots, n_steps):  # type: ignore[no-untyped-def]
     return n_robots * n_steps / (time.perf_counter() - start)
 
 
+PASSES = 3
+"""Single-robot replays per configuration; the pass with the lowest median is reported (the
+shared machine's pace changes between passes)."""
+
+
 def bench_single(model, reference, runs, columns, hazard=None):  # type: ignore[no-untyped-def]
     monitor = Monitor(model, reference=reference, hazard=hazard)
     run = max(runs, key=len)
     raw = run.raw[:, [runs.column(col) for col in columns]]
     for i in range(20):
         monitor.update(raw[i], float(run.t[i]))
-    monitor.reset()
-    times = np.empty(len(run))
-    for i in range(len(run)):
-        t0 = time.perf_counter()
-        monitor.update(raw[i], float(run.t[i]))
-        times[i] = time.perf_counter() - t0
-    return times, run
+    passes = []
+    for _ in range(PASSES):
+        monitor.reset()
+        times = np.empty(len(run))
+        for i in range(len(run)):
+            t0 = time.perf_counter()
+            monitor.update(raw[i], float(run.t[i]))
+            times[i] = time.perf_counter() - t0
+        passes.append(times)
+    return min(passes, key=np.median), run
 
 
 def bench_fields(hazard, runs, n_robots):  # type: ignore[no-untyped-def]
@@ -268,7 +276,10 @@ def main() -> None:
     for name, cols, h in singles:
         times, run = bench_single(model, reference, runs, cols, h)
         live = times[warm - 1 :]
-        print(f"\none robot{name} (Monitor.update, a Belief per sample), run of {len(run)} samples")
+        print(
+            f"\none robot{name} (Monitor.update, a Belief per sample), run of {len(run)} "
+            f"samples, the fastest of {PASSES} passes"
+        )
         print(
             f"  mean {live.mean() * 1e6:.0f} µs, median {np.median(live) * 1e6:.0f} µs, "
             f"p99 {np.quantile(live, 0.99) * 1e6:.0f} µs per update"
