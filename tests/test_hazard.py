@@ -33,6 +33,7 @@ from introspect.hazard import (
     LabelCount,
     StallTimer,
     _FieldProgram,
+    _model_view,
     failure_targets,
     hinge_basis,
     label_entries,
@@ -254,6 +255,42 @@ def test_feature_columns_hold_what_their_names_say(
     beliefs = [names.index(f"belief[{label}]") for label in hazard.label_names_]
     total = rows[:, beliefs].sum(axis=1) + rows[:, names.index("belief[s_end]")]
     np.testing.assert_allclose(total, 1.0, atol=1e-9)
+
+
+def test_the_feature_assembly_equals_a_numpy_reference(
+    model: BehaviourModel, hazard: FailureHazard
+) -> None:
+    # random inputs, written out block by block as feature_names_ lists them
+    view = _model_view(model, hazard.failure_labels_, hazard.horizons_)
+    rng = np.random.default_rng(3)
+    n, spec = 40, hazard.spec_
+    belief = rng.dirichlet(np.ones(model.params_.n_states), size=n)
+    z = rng.normal(0.0, 8.0, size=(n, len(hazard.model_fields_)))
+    step, recent = rng.normal(-5.0, 3.0, size=(2, n))
+    timers = rng.uniform(0.0, 200.0, size=(n, 1 + len(spec.stall) + len(hazard.label_names_)))
+    counts = rng.integers(0, 5, size=(n, len(spec.counts))).astype(float)
+    fields = rng.normal(size=(n, len(spec.fields)))
+    got = hazard._assemble(view, belief, z, step, recent, timers, counts, fields)
+
+    projected = belief @ view.beliefs
+    g = view.n_groups
+    groups = projected[:, :g]
+    blocks = [groups, np.log(np.clip(projected[:, g:], 0.0, 1.0) + 1e-6)]
+    blocks += [np.clip(z, -hazard.z_clip, hazard.z_clip), step[:, None], recent[:, None]]
+    capped = np.minimum(timers, hazard.timer_cap)
+    blocks.append(hinge_basis(capped, hazard.timer_knots_))
+    blocks.append(np.maximum(capped[:, :1] - np.asarray(spec.deadlines), 0.0))
+    for j, c in enumerate(spec.counts):
+        reached = [counts[:, j] >= k for k in c.at_least]
+        blocks += [counts[:, j : j + 1], np.column_stack(reached)]
+        labels = [hazard.label_names_.index(d) for d in c.during]
+        blocks += [(r * groups[:, d])[:, None] for r in reached for d in labels]
+    blocks.append(fields)
+    expected = np.column_stack(blocks)
+    assert expected.shape == (n, len(hazard.feature_names_))
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+    assert np.any(capped == hazard.timer_cap)  # the caps were reached
+    assert np.any(np.abs(z) > hazard.z_clip)
 
 
 def test_monitor_without_hazard_reports_none(model: BehaviourModel, held_out: Trajectories) -> None:

@@ -259,3 +259,93 @@ def field_values(
     for r in range(windows.shape[0]):
         for f in range(ops.shape[0]):
             out[r, positions[f]] = _value(ops[f], windows, r, rows, f, last - lengths[f], constants)
+
+
+@_jit
+def assemble_into(
+    out: FloatArray,
+    belief: FloatArray,
+    projection: FloatArray,
+    n_groups: int,
+    z: FloatArray,
+    z_clip: float,
+    step_ll: FloatArray,
+    recent_ll: FloatArray,
+    timers: FloatArray,
+    timer_cap: float,
+    knots: FloatArray,
+    deadlines: FloatArray,
+    counts: FloatArray,
+    levels: FloatArray,
+    level_ends: IntArray,
+    during: IntArray,
+    during_ends: IntArray,
+    fields: FloatArray,
+) -> None:
+    """The hazard's feature rows, in ``FailureHazard.feature_names_`` order, into ``out``.
+
+    Parameters
+    ----------
+    out : array of shape (R, n_features)
+    belief : array of shape (R, N)
+        The filtered beliefs.
+    projection : array of shape (N, n_belief)
+        Belief → the label groups (the first ``n_groups`` columns, kept as they are), then
+        the forecasts of the failure labels (clipped to [0, 1], plus 1e-6, logarithm).
+    z : array of shape (R, n_z)
+        The windows' z-scores, clipped at ``±z_clip``.
+    step_ll, recent_ll : arrays of shape (R,)
+    timers : array of shape (R, n_timers)
+        Each capped at ``timer_cap``, then hinged at ``knots``; the first (the elapsed
+        time) is also hinged at ``deadlines``.
+    counts : array of shape (R, n_counts)
+        Count ``j`` is followed by ``count >= k`` for ``k`` in ``levels[level_ends[j-1]:
+        level_ends[j]]``, then each of those times the label-group belief of each column
+        in ``during[during_ends[j-1]:during_ends[j]]`` (level-major).
+    fields : array of shape (R, n_fields)
+        Copied last.
+    """
+    n_beliefs = projection.shape[1]
+    for r in range(belief.shape[0]):
+        for j in range(n_beliefs):
+            total = 0.0
+            for s in range(belief.shape[1]):
+                total += belief[r, s] * projection[s, j]
+            if j < n_groups:
+                out[r, j] = total
+            else:
+                out[r, j] = math.log(min(max(total, 0.0), 1.0) + 1e-6)
+        c = n_beliefs
+        for j in range(z.shape[1]):
+            out[r, c] = min(max(z[r, j], -z_clip), z_clip)
+            c += 1
+        out[r, c] = step_ll[r]
+        out[r, c + 1] = recent_ll[r]
+        c += 2
+        for j in range(timers.shape[1]):
+            x = min(timers[r, j], timer_cap)
+            out[r, c] = x
+            for k in range(knots.shape[0]):
+                out[r, c + 1 + k] = max(x - knots[k], 0.0)
+            c += 1 + knots.shape[0]
+        elapsed = min(timers[r, 0], timer_cap)
+        for k in range(deadlines.shape[0]):
+            out[r, c] = max(elapsed - deadlines[k], 0.0)
+            c += 1
+        level_start = 0
+        during_start = 0
+        for j in range(counts.shape[1]):
+            out[r, c] = counts[r, j]
+            c += 1
+            for k in range(level_start, level_ends[j]):
+                out[r, c] = 1.0 if counts[r, j] >= levels[k] else 0.0
+                c += 1
+            for k in range(level_start, level_ends[j]):
+                reached = 1.0 if counts[r, j] >= levels[k] else 0.0
+                for d in range(during_start, during_ends[j]):
+                    out[r, c] = reached * out[r, during[d]]
+                    c += 1
+            level_start = level_ends[j]
+            during_start = during_ends[j]
+        for j in range(fields.shape[1]):
+            out[r, c + j] = fields[r, j]

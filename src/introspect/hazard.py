@@ -1264,38 +1264,30 @@ class FailureHazard:
         holds the label counts of the spec.
         """
         out = np.empty((belief.shape[0], self.n_features_in_))
-        g, nb = view.n_groups, view.beliefs.shape[1]
-        projected = belief @ view.beliefs
-        out[:, :g] = projected[:, :g]
-        np.clip(projected[:, g:], 0.0, 1.0, out=out[:, g:nb])
-        out[:, g:nb] += 1e-6
-        np.log(out[:, g:nb], out=out[:, g:nb])
-        a = nb + z.shape[1]
-        np.clip(z, -self.z_clip, self.z_clip, out=out[:, nb:a])
-        out[:, a] = step_ll
-        out[:, a + 1] = recent_ll
-        knots = self._knots
-        b = a + 2 + timers.shape[1] * (1 + knots.shape[0])
-        basis = out[:, a + 2 : b].reshape(timers.shape[0], timers.shape[1], 1 + knots.shape[0])
-        np.minimum(timers, self.timer_cap, out=basis[:, :, 0])
-        np.maximum(basis[:, :, :1] - knots, 0.0, out=basis[:, :, 1:])  # hinge_basis, in place
-        deadlines = self._deadlines
-        c = b + deadlines.shape[0]
-        np.maximum(basis[:, 0, :1] - deadlines, 0.0, out=out[:, b:c])
-        for j, levels in enumerate(self._count_levels):
-            out[:, c] = counts[:, j]
-            c += 1
-            if levels.shape[0]:
-                reached = counts[:, j : j + 1] >= levels
-                out[:, c : c + levels.shape[0]] = reached
-                c += levels.shape[0]
-                during = self._count_during[j]
-                if during.shape[0]:
-                    n = levels.shape[0] * during.shape[0]
-                    product = reached[:, :, None] * out[:, during][:, None, :]
-                    out[:, c : c + n] = product.reshape(out.shape[0], n)
-                    c += n
-        out[:, c:] = fields
+
+        def rows(x: npt.ArrayLike) -> FloatArray:
+            return np.ascontiguousarray(x, dtype=np.float64)
+
+        _hazard_kernels.assemble_into(
+            out,
+            rows(belief),
+            view.beliefs,
+            view.n_groups,
+            rows(z),
+            float(self.z_clip),
+            rows(step_ll),
+            rows(recent_ll),
+            rows(timers),
+            float(self.timer_cap),
+            self._knots,
+            self._deadlines,
+            rows(counts),
+            self._count_levels,
+            self._level_ends,
+            self._count_during,
+            self._during_ends,
+            rows(fields),
+        )
         return out
 
     def _decision(self, features: FloatArray) -> FloatArray:
@@ -1306,12 +1298,15 @@ class FailureHazard:
         """The arrays :meth:`_assemble` needs from the settings and the spec."""
         self._knots = np.asarray(self.timer_knots_, dtype=np.float64)
         self._deadlines = np.asarray(self.spec_.deadlines, dtype=np.float64)
-        self._count_levels = [np.asarray(c.at_least, dtype=np.float64) for c in self.spec_.counts]
-        # the columns of the belief summed by label (the first block of the features)
-        self._count_during = [
-            np.array([self.label_names_.index(d) for d in c.during], dtype=np.int64)
-            for c in self.spec_.counts
-        ]
+        counts = self.spec_.counts
+        # each count's levels, and the columns of the belief summed by label (the first
+        # block of the features) its indicators multiply, all counts' end to end
+        self._count_levels = np.array([k for c in counts for k in c.at_least], dtype=np.float64)
+        self._level_ends = np.cumsum([len(c.at_least) for c in counts], dtype=np.int64)
+        self._count_during = np.array(
+            [self.label_names_.index(d) for c in counts for d in c.during], dtype=np.int64
+        )
+        self._during_ends = np.cumsum([len(c.during) for c in counts], dtype=np.int64)
 
     def _fold(self) -> None:
         self._prepare()
