@@ -264,9 +264,7 @@ def field_values(
 @_jit
 def assemble_into(
     out: FloatArray,
-    belief: FloatArray,
-    projection: FloatArray,
-    n_groups: int,
+    first: int,
     z: FloatArray,
     z_clip: float,
     step_ll: FloatArray,
@@ -282,16 +280,16 @@ def assemble_into(
     during_ends: IntArray,
     fields: FloatArray,
 ) -> None:
-    """The hazard's feature rows, in ``FailureHazard.feature_names_`` order, into ``out``.
+    """The hazard's feature rows from column ``first`` on, in ``feature_names_`` order.
+
+    The columns before ``first`` (the belief by label group, then the forecasts' logarithms,
+    which numpy's vectorised logarithm computes faster) must be filled already: the count
+    products read the groups.
 
     Parameters
     ----------
     out : array of shape (R, n_features)
-    belief : array of shape (R, N)
-        The filtered beliefs.
-    projection : array of shape (N, n_belief)
-        Belief → the label groups (the first ``n_groups`` columns, kept as they are), then
-        the forecasts of the failure labels (clipped to [0, 1], plus 1e-6, logarithm).
+    first : int
     z : array of shape (R, n_z)
         The windows' z-scores, clipped at ``±z_clip``.
     step_ll, recent_ll : arrays of shape (R,)
@@ -305,17 +303,8 @@ def assemble_into(
     fields : array of shape (R, n_fields)
         Copied last.
     """
-    n_beliefs = projection.shape[1]
-    for r in range(belief.shape[0]):
-        for j in range(n_beliefs):
-            total = 0.0
-            for s in range(belief.shape[1]):
-                total += belief[r, s] * projection[s, j]
-            if j < n_groups:
-                out[r, j] = total
-            else:
-                out[r, j] = math.log(min(max(total, 0.0), 1.0) + 1e-6)
-        c = n_beliefs
+    for r in range(z.shape[0]):
+        c = first
         for j in range(z.shape[1]):
             out[r, c] = min(max(z[r, j], -z_clip), z_clip)
             c += 1

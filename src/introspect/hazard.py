@@ -1268,11 +1268,15 @@ class FailureHazard:
         def rows(x: npt.ArrayLike) -> FloatArray:
             return np.ascontiguousarray(x, dtype=np.float64)
 
+        g, nb = view.n_groups, view.beliefs.shape[1]
+        projected = belief @ view.beliefs
+        out[:, :g] = projected[:, :g]
+        np.clip(projected[:, g:], 0.0, 1.0, out=out[:, g:nb])
+        out[:, g:nb] += 1e-6
+        np.log(out[:, g:nb], out=out[:, g:nb])
         _hazard_kernels.assemble_into(
             out,
-            rows(belief),
-            view.beliefs,
-            view.n_groups,
+            nb,
             rows(z),
             float(self.z_clip),
             rows(step_ll),
