@@ -34,6 +34,7 @@ from introspect.hazard import (
     StallTimer,
     _FieldProgram,
     _model_view,
+    _ring_groups,
     failure_targets,
     hinge_basis,
     label_entries,
@@ -871,6 +872,51 @@ def test_the_field_kernel_equals_the_numpy_aggregations() -> None:
     for cols in (steady, unfollowed):  # both branches of the tolerance were taken
         assert np.any(got[:, cols] == 0.0)
         assert np.any(got[:, cols] != 0.0)
+
+
+def test_the_ring_kernel_equals_the_numpy_ring_aggregations() -> None:
+    # every ring aggregation over windows of 1 to 10 samples, on random walks of the pose
+    # and ranges, with a jump low enough that some steps are jumps
+    rng = np.random.default_rng(12)
+    n, n_sectors, depth = 25, 6, 10
+    windows = np.empty((n, 3 + n_sectors, depth))
+    windows[:, 0:2] = np.cumsum(rng.normal(0.0, 0.05, size=(n, 2, depth)), axis=2)
+    windows[:, 2] = np.cumsum(rng.normal(0.0, 0.4, size=(n, depth)), axis=1)
+    windows[:, 3:] = rng.uniform(0.02, 3.0, size=(n, n_sectors, depth))
+    bearings = tuple(np.linspace(-3.0, 3.0, n_sectors))
+    columns = ("x", "y", "theta", *(f"s{k}" for k in range(n_sectors)))
+    fields = [
+        HazardField(f"{agg}_{w}", agg, columns, w, bearings, 0.5)
+        for agg in RING_AGGREGATIONS
+        for w in range(1, depth + 1)
+    ]
+    assert set(_hazard_kernels.RING_OPS) == set(RING_AGGREGATIONS)
+    (group,) = _ring_groups(fields, {c: j for j, c in enumerate(columns)})
+    excess = ring_excess(
+        windows[:, 0], windows[:, 1], windows[:, 2], windows[:, 3:], np.array(bearings), 0.5
+    )
+    assert np.any(excess == 0.0)  # some jumps
+    got = np.full((n, len(fields)), np.nan)
+    group.values(excess, windows, got)
+    for j, f in enumerate(fields):
+        expected = f.function()(*(windows[:, i, depth - f.window :] for i in range(len(columns))))
+        np.testing.assert_allclose(got[:, j], expected, rtol=1e-12, atol=1e-12, err_msg=f.name)
+
+
+def test_batch_fields_equal_each_fields_definition_on_its_own_window(
+    ring_hazard: FailureHazard, held_out: Trajectories
+) -> None:
+    # the batch path shares one excess per step and one kernel call; each field's numpy
+    # definition on its own padded window of each sample is the reference
+    run = held_out[0]
+    spec, c = ring_hazard.spec_, 10
+    where = {name: held_out.column(name) for name in spec.raw_columns}
+    got = ring_hazard._batch_fields(run, where, c)
+    for j, f in enumerate(spec.fields):
+        cols = [run.raw[:, where[name]] for name in f.columns]
+        padded = [np.concatenate([np.full(f.window - 1, col[0]), col]) for col in cols]
+        wins = [np.lib.stride_tricks.sliding_window_view(p, f.window)[c - 1 :] for p in padded]
+        np.testing.assert_allclose(got[:, j], f.function()(*wins), atol=1e-12, err_msg=f.name)
 
 
 def test_closing_excess_sees_a_moving_obstacle_not_a_still_one() -> None:

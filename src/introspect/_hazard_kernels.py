@@ -338,3 +338,95 @@ def assemble_into(
             during_start = during_ends[j]
         for j in range(fields.shape[1]):
             out[r, c + j] = fields[r, j]
+
+
+RING_OPS: tuple[str, ...] = (
+    "ring_nearest",
+    "ring_closing",
+    "ring_closing_median",
+    "ring_closing_any",
+    "ring_contact",
+)
+"""The ring aggregations :func:`ring_values` computes; a field's op code is its place here."""
+
+
+@_jit_inline
+def _median(e: FloatArray, r: int, k: int, s: int, scratch: FloatArray) -> float:
+    """The median of ``e[r, k, s:]``, as numpy's (the mean of the middle two when even)."""
+    n = e.shape[2] - s
+    for i in range(n):  # insertion sort: a few values
+        v = e[r, k, s + i]
+        j = i
+        while j > 0 and scratch[j - 1] > v:
+            scratch[j] = scratch[j - 1]
+            j -= 1
+        scratch[j] = v
+    if n % 2:
+        return float(scratch[n // 2])
+    return float((scratch[n // 2 - 1] + scratch[n // 2]) / 2.0)
+
+
+@_jit
+def ring_values(
+    excess: FloatArray,
+    windows: FloatArray,
+    sectors: IntArray,
+    ops: IntArray,
+    lengths: IntArray,
+    floor: float,
+    out: FloatArray,
+    positions: IntArray,
+) -> None:
+    """``out[r, positions[f]]`` = ring field ``f`` of window ``r``.
+
+    Parameters
+    ----------
+    excess : array of shape (R, n_sectors, E)
+        Each sector's excess (``introspect.hazard.ring_excess``) over the window's last
+        ``E`` steps, oldest first; ``E`` is at least every field's window minus one.
+    windows : array of shape (R, n_rows, W)
+        The stacked raw windows; ``sectors`` are the rows of the sectors' ranges.
+    ops : int array of shape (F,)
+        Each field's place in :data:`RING_OPS`.
+    lengths : int array of shape (F,)
+        Each field's window (samples; it reads ``lengths[f] - 1`` steps of excess).
+    floor : float
+        The range floor of ``ring_contact``.
+    out : array of shape (R, n_out)
+    positions : int array of shape (F,)
+    """
+    n_sectors = sectors.shape[0]
+    steps = excess.shape[2]
+    last = windows.shape[2] - 1
+    scratch = np.empty(max(steps, 1))
+    for r in range(excess.shape[0]):
+        for f in range(ops.shape[0]):
+            op = ops[f]
+            s = steps - (lengths[f] - 1)
+            if op == 0:
+                value = math.inf
+                for k in range(n_sectors):
+                    value = min(value, windows[r, sectors[k], last])
+            elif s == steps:  # a window of one sample has no step
+                value = 0.0
+            elif op == 3:
+                value = math.inf
+                for i in range(s, steps):
+                    high = -math.inf
+                    for k in range(n_sectors):
+                        high = max(high, excess[r, k, i])
+                    value = min(value, high)
+            else:
+                value = -math.inf
+                for k in range(n_sectors):
+                    if op == 1:
+                        low = math.inf
+                        for i in range(s, steps):
+                            low = min(low, excess[r, k, i])
+                        value = max(value, low)
+                    elif op == 2:
+                        value = max(value, _median(excess, r, k, s, scratch))
+                    else:
+                        held = max(_median(excess, r, k, s, scratch), 0.0)
+                        value = max(value, held / max(windows[r, sectors[k], last], floor))
+            out[r, positions[f]] = value

@@ -388,6 +388,52 @@ class _FieldProgram:
         )
 
 
+@dataclass(frozen=True, eq=False)
+class _RingGroup:
+    """The ring fields over one set of sectors (the same columns, bearings and jump).
+
+    They share one per-step excess (:func:`ring_excess`); ``rows`` are the columns (x, y,
+    heading, then the sectors) as rows of the stacked windows, ``depth`` the longest of
+    the fields' windows, and ``ops``, ``lengths`` and ``positions`` the fields' places in
+    :data:`~introspect._hazard_kernels.RING_OPS`, windows and places in the spec.
+    """
+
+    rows: IntArray
+    bearings: FloatArray
+    jump: float
+    depth: int
+    ops: IntArray
+    lengths: IntArray
+    positions: IntArray
+
+    def values(self, excess: FloatArray, windows: FloatArray, out: FloatArray) -> None:
+        """Write the fields into ``out`` (R, F) from the last ``depth - 1`` steps' excess
+        (R, n_sectors, depth - 1) and the stacked windows (R, n_rows, W)."""
+        _hazard_kernels.ring_values(
+            excess, windows, self.rows[3:], self.ops, self.lengths, RANGE_FLOOR, out, self.positions
+        )
+
+
+def _ring_groups(fields: Sequence[HazardField], row_of: Mapping[str, int]) -> list[_RingGroup]:
+    """The ring fields of ``fields`` by sectors (first-use order)."""
+    members: dict[tuple[tuple[str, ...], tuple[float, ...], float], list[int]] = {}
+    for k, f in enumerate(fields):
+        if f.agg in RING_AGGREGATIONS:
+            members.setdefault((f.columns, f.bearings, f.jump), []).append(k)
+    return [
+        _RingGroup(
+            np.array([row_of[c] for c in columns], dtype=np.int64),
+            np.asarray(bearings, dtype=np.float64),
+            float(jump),
+            max(fields[k].window for k in ks),
+            np.array([_hazard_kernels.RING_OPS.index(fields[k].agg) for k in ks], dtype=np.int64),
+            np.array([fields[k].window for k in ks], dtype=np.int64),
+            np.array(ks, dtype=np.int64),
+        )
+        for (columns, bearings, jump), ks in members.items()
+    ]
+
+
 _KERNEL_CONSTANTS = np.array(
     [RANGE_FLOOR, STEADY_TOLERANCE, RESPONSE_TOLERANCE, LOG_STD_FLOOR], dtype=np.float64
 )
@@ -1366,10 +1412,19 @@ class FailureHazard:
         windows = sliding_window_view(padded, w, axis=0)[c - 1 :]  # (n - c + 1, k, w)
         row_of = {name: j for j, name in enumerate(columns)}
         _FieldProgram.of(spec.fields, row_of).values(windows, out)
-        for j, f in enumerate(spec.fields):
-            if f.agg in RING_AGGREGATIONS:
-                func = f.function()
-                out[:, j] = func(*(windows[:, row_of[col], w - f.window :] for col in f.columns))
+        for group in _ring_groups(spec.fields, row_of):
+            steps = group.depth - 1
+            if steps == 0:  # window-one fields read no step
+                group.values(np.zeros((out.shape[0], group.rows.shape[0] - 3, 0)), windows, out)
+                continue
+            series = padded[:, group.rows].T[None]  # (1, x y heading sectors, n + w - 1)
+            excess = ring_excess(
+                series[:, 0], series[:, 1], series[:, 2], series[:, 3:], group.bearings, group.jump
+            )[0]
+            # the window ending at sample i (i + w - 1 padded) holds the steps ending there
+            first = w - 1 + (c - 1) - steps
+            held = sliding_window_view(excess, steps, axis=1)[:, first : first + out.shape[0]]
+            group.values(held.transpose(1, 0, 2), windows, out)
         return out
 
     def features(self, model: BehaviourModel, trajectories: Trajectories) -> dict[str, FloatArray]:
@@ -1616,24 +1671,8 @@ class HazardTracker:
         self._program = _FieldProgram.of(spec.fields, row_of)
         # ring fields over the same sectors share one buffer of per-step excesses, each
         # step's computed once, when its sample arrives (ring_excess of the last two)
-        self._ring_groups: list[tuple[IntArray, FloatArray, float, int]] = []
-        self._ring_of: dict[int, tuple[int, str, int]] = {}  # field -> (group, agg, window)
-        keys: dict[tuple[tuple[str, ...], tuple[float, ...], float], int] = {}
-        for k, f in enumerate(spec.fields):
-            if f.agg not in RING_AGGREGATIONS:
-                continue
-            key = (f.columns, f.bearings, f.jump)
-            if key not in keys:
-                keys[key] = len(self._ring_groups)
-                rows = np.array([row_of[c] for c in f.columns], dtype=np.int64)
-                self._ring_groups.append((rows, np.asarray(f.bearings), float(f.jump), 1))
-            g = keys[key]
-            rows, bearings, jump, longest = self._ring_groups[g]
-            self._ring_groups[g] = (rows, bearings, jump, max(longest, f.window))
-            self._ring_of[k] = (g, f.agg, f.window)
-        self._excess = [
-            np.zeros((r, group[0].shape[0] - 3, group[3] - 1)) for group in self._ring_groups
-        ]
+        self._ring_groups = _ring_groups(spec.fields, row_of)
+        self._excess = [np.zeros((r, g.rows.shape[0] - 3, g.depth - 1)) for g in self._ring_groups]
         self._stall = np.array([position[s.column] for s in spec.stall], dtype=np.int64)
         self._margin = np.array([s.margin for s in spec.stall], dtype=np.float64)
         names = hazard.label_names_
@@ -1714,13 +1753,13 @@ class HazardTracker:
                 window[idx, :, -1] = value
             if any_first:  # a run's first sample fills its whole window
                 window[idx[first]] = value[first][:, :, None]
-        for (rows, bearings, jump, depth), excess in zip(
-            self._ring_groups, self._excess, strict=True
-        ):
-            if depth < 2:
+        for group, excess in zip(self._ring_groups, self._excess, strict=True):
+            if group.depth < 2:
                 continue
-            last = window[sel][:, rows, -2:]
-            newest = ring_excess(last[:, 0], last[:, 1], last[:, 2], last[:, 3:], bearings, jump)
+            last = window[sel][:, group.rows, -2:]
+            newest = ring_excess(
+                last[:, 0], last[:, 1], last[:, 2], last[:, 3:], group.bearings, group.jump
+            )
             if everyone:
                 excess[:, :, :-1] = excess[:, :, 1:]
                 excess[:, :, -1] = newest[:, :, 0]
@@ -1781,11 +1820,8 @@ class HazardTracker:
         if fields.shape[1]:
             held = window[rows_sel]
             self._program.values(held, fields)
-            depth = held.shape[2]
-            for k, (g, agg, w) in self._ring_of.items():
-                e = self._excess[g][rows_sel]
-                sectors = held[:, self._ring_groups[g][0][3:], depth - w :]
-                fields[:, k] = _ring_value(agg, e[:, :, e.shape[2] - (w - 1) :], sectors)
+            for group, excess in zip(self._ring_groups, self._excess, strict=True):
+                group.values(excess[rows_sel], held, fields)
         phi = self.hazard._assemble(view, belief, z, step, recent, timers, counts, fields)
         out[ready] = self.hazard._decision(phi)
         return out
