@@ -1,10 +1,17 @@
-"""Compiled kernel of the hazard's raw-signal fields: every field of every window in one call.
+"""Compiled kernels of the failure hazard: its raw-signal fields and its feature rows.
 
 Pure numba code on arrays, no validation. :data:`introspect.hazard.HAZARD_AGGREGATIONS`
-defines each aggregation with numpy; this kernel computes the same values (to rounding:
-its sums run in sample order) without numpy's per-call overhead, which is what a single
-robot's update pays for 27 small fields. The live tracker and the batch computation both
-use it, so the live hazard equals the batch one.
+and :data:`~introspect.hazard.RING_AGGREGATIONS` define each field with numpy; these
+kernels compute the same values (to rounding: their sums run in sample order) without
+numpy's per-call overhead, which is what a single robot's update pays for 27 small
+fields, 7 ring fields and a 125-column feature row:
+
+* :func:`field_values`: every non-ring field of every window in one call;
+* :func:`ring_values`: the ring aggregations from each sector's per-step excess;
+* :func:`assemble_into`: the feature rows from the z-scores on.
+
+The live tracker and the batch computation both use them, so the live hazard equals the
+batch one.
 """
 
 from __future__ import annotations

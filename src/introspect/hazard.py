@@ -27,7 +27,9 @@ truth.
 What lives here:
 
 * pure kernels (no validation): :data:`HAZARD_AGGREGATIONS`, :func:`stall_timer`,
-  :func:`label_timers`, :func:`hinge_basis`, :func:`failure_targets`;
+  :func:`label_timers`, :func:`hinge_basis`, :func:`failure_targets` (the fields and the
+  feature rows are computed by the compiled kernels of :mod:`introspect._hazard_kernels`,
+  which the numpy aggregations define and test);
 * the values :class:`HazardField`, :class:`StallTimer`, :class:`HazardSpec` and the
   navigation task's :func:`navigation_hazard_spec`;
 * the estimator :class:`FailureHazard` (``fit(model, runs)``; batch
@@ -351,7 +353,7 @@ rounding; :mod:`introspect._hazard_kernels`). The feature spec's
 """
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _FieldProgram:
     """The non-ring fields of a spec as the compiled kernel's arrays.
 
