@@ -1411,7 +1411,8 @@ class FailureHazard:
         columns = spec.raw_columns
         raw = run.raw[:, [where[name] for name in columns]]
         padded = np.concatenate([np.repeat(raw[:1], w - 1, axis=0), raw])
-        windows = sliding_window_view(padded, w, axis=0)[c - 1 :]  # (n - c + 1, k, w)
+        # (n - c + 1, k, w), contiguous as the live tracker's: the kernels compile once
+        windows = np.ascontiguousarray(sliding_window_view(padded, w, axis=0)[c - 1 :])
         row_of = {name: j for j, name in enumerate(columns)}
         _FieldProgram.of(spec.fields, row_of).values(windows, out)
         for group in _ring_groups(spec.fields, row_of):
@@ -1426,7 +1427,7 @@ class FailureHazard:
             # the window ending at sample i (i + w - 1 padded) holds the steps ending there
             first = w - 1 + (c - 1) - steps
             held = sliding_window_view(excess, steps, axis=1)[:, first : first + out.shape[0]]
-            group.values(held.transpose(1, 0, 2), windows, out)
+            group.values(np.ascontiguousarray(held.transpose(1, 0, 2)), windows, out)
         return out
 
     def features(self, model: BehaviourModel, trajectories: Trajectories) -> dict[str, FloatArray]:
