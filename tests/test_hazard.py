@@ -95,6 +95,20 @@ def ring_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
     return FailureHazard(spec=spec, C=0.03, random_state=0).fit(model, train)
 
 
+@pytest.fixture(scope="module")
+def nearest_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
+    # ring fields of one sample only: the ring's excess has no step to hold
+    nearest = HazardField(
+        "ring_nearest",
+        "ring_nearest",
+        ("x", "y", "theta", *(f"ring_{k}" for k in range(12))),
+        1,
+        tuple(np.linspace(0.0, 2.0 * math.pi, 12, endpoint=False)),
+    )
+    spec = HazardSpec(fields=(nearest,))
+    return FailureHazard(spec=spec, C=0.03, random_state=0).fit(model, train)
+
+
 def _raw(runs: Trajectories, run: Trajectory, columns: tuple[str, ...]) -> np.ndarray:
     return run.raw[:, [runs.column(c) for c in columns]]
 
@@ -114,7 +128,7 @@ def _without_columns(runs: Trajectories, prefix: str) -> Trajectories:
 # ------------------------------------------------------------------ live == batch
 
 
-@pytest.mark.parametrize("which", ["hazard", "ring_hazard"])
+@pytest.mark.parametrize("which", ["hazard", "ring_hazard", "nearest_hazard"])
 def test_live_hazard_equals_the_batch_computation(
     model: BehaviourModel, which: str, held_out: Trajectories, request: pytest.FixtureRequest
 ) -> None:
