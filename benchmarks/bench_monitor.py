@@ -11,6 +11,8 @@ rate with and without it, and with the ring hazard (``navigation_hazard_spec(rin
 which also reads a simulated 12-sector range ring; the runs are simulated with
 ``ring_sectors=12``, which leaves the other columns unchanged), and with a hazard per
 failure label (two, on the ``collision`` and the ``stuck`` marks, in one monitor).
+The four fleets of a size take turns of ``BLOCK`` steps, and each rate is from the
+median step, so the shared machine's changes of pace fall on all four alike.
 
 Peers:
 
@@ -66,17 +68,31 @@ def replay_arrays(runs, columns, n_steps):  # type: ignore[no-untyped-def]
     return out
 
 
-def bench_fleet(model, reference, data, n_robots, n_steps, hazard=None):  # type: ignore[no-untyped-def]
-    fleet = FleetMonitor(model, n_robots, reference=reference, hazard=hazard)
-    rows = np.arange(n_robots) % data.shape[0]
-    warm = fleet.window + 5
-    for s in range(warm):  # fill the windows (numba loads its cache here)
-        fleet.update(data[rows, s], 0.2 * s)
-    start = time.perf_counter()
-    for s in range(warm, warm + n_steps):
-        fleet.update(data[rows, s], 0.2 * s)
-    elapsed = time.perf_counter() - start
-    return n_robots * n_steps / elapsed
+BLOCK = 10
+"""Steps each fleet takes in turn when several are timed together."""
+
+
+def bench_fleets(model, reference, configurations, n_robots, n_steps):  # type: ignore[no-untyped-def]
+    """Updates per second of each (data, hazard) configuration, timed in turns.
+
+    The fleets take ``BLOCK`` steps each in turn, so a change in the shared machine's pace
+    falls on all of them alike; the rate is ``n_robots`` over the median step time.
+    """
+    fleets = []
+    for data, hazard in configurations:
+        fleet = FleetMonitor(model, n_robots, reference=reference, hazard=hazard)
+        rows = np.arange(n_robots) % data.shape[0]
+        for s in range(fleet.window + 5):  # fill the windows (numba loads its cache here)
+            fleet.update(data[rows, s], 0.2 * s)
+        fleets.append((fleet, data, rows, []))
+    start = fleets[0][0].window + 5
+    for block in range(start, start + n_steps, BLOCK):
+        for fleet, data, rows, times in fleets:
+            for s in range(block, min(block + BLOCK, start + n_steps)):
+                t0 = time.perf_counter()
+                fleet.update(data[rows, s], 0.2 * s)
+                times.append(time.perf_counter() - t0)
+    return [n_robots / float(np.median(times)) for *_, times in fleets]
 
 
 def bench_naive(model, data, n_robots, n_steps):  # type: ignore[no-untyped-def]
@@ -109,27 +125,31 @@ def bench_naive(model, data, n_robots, n_steps):  # type: ignore[no-untyped-def]
     return n_robots * n_steps / (time.perf_counter() - start)
 
 
-PASSES = 3
-"""Single-robot replays per configuration; the pass with the lowest median is reported (the
-shared machine's pace changes between passes)."""
+PASSES = 5
+"""Single-robot replays per configuration, the configurations in turns; each reports its
+pass with the lowest median (the shared machine's pace changes between passes)."""
 
 
-def bench_single(model, reference, runs, columns, hazard=None):  # type: ignore[no-untyped-def]
-    monitor = Monitor(model, reference=reference, hazard=hazard)
+def bench_singles(model, reference, runs, configurations):  # type: ignore[no-untyped-def]
+    """Per-update times of one robot for each (columns, hazard), and the run replayed."""
     run = max(runs, key=len)
-    raw = run.raw[:, [runs.column(col) for col in columns]]
-    for i in range(20):
-        monitor.update(raw[i], float(run.t[i]))
-    passes = []
-    for _ in range(PASSES):
-        monitor.reset()
-        times = np.empty(len(run))
-        for i in range(len(run)):
-            t0 = time.perf_counter()
+    monitors = []
+    for columns, hazard in configurations:
+        monitor = Monitor(model, reference=reference, hazard=hazard)
+        raw = run.raw[:, [runs.column(col) for col in columns]]
+        for i in range(20):
             monitor.update(raw[i], float(run.t[i]))
-            times[i] = time.perf_counter() - t0
-        passes.append(times)
-    return min(passes, key=np.median), run
+        monitors.append((monitor, raw, []))
+    for _ in range(PASSES):
+        for monitor, raw, passes in monitors:
+            monitor.reset()
+            times = np.empty(len(run))
+            for i in range(len(run)):
+                t0 = time.perf_counter()
+                monitor.update(raw[i], float(run.t[i]))
+                times[i] = time.perf_counter() - t0
+            passes.append(times)
+    return [min(passes, key=np.median) for *_, passes in monitors], run
 
 
 def bench_fields(hazard, runs, n_robots):  # type: ignore[no-untyped-def]
@@ -248,16 +268,21 @@ def main() -> None:
     pair_columns = FleetMonitor(model, 1, reference=reference, hazard=pair).columns
     pair_data = replay_arrays(runs, pair_columns, 260)
 
-    print("\nmany robots updated together (FleetMonitor.update)")
+    print(f"\nmany robots updated together (FleetMonitor.update; in turns of {BLOCK} steps)")
     print(
         f"{'robots':>8} {'ours (updates/s)':>18} {'with hazard':>12} {'ring hazard':>12} "
         f"{'two hazards':>12} {'naive loop':>12} {'ratio':>7}"
     )
     for n_robots, steps in ((100, 200), (1000, 100), (10000, 30)):
-        ours = bench_fleet(model, reference, data, n_robots, steps)
-        with_hazard = bench_fleet(model, reference, hazard_data, n_robots, steps, hazard)
-        with_ring = bench_fleet(model, reference, ring_data, n_robots, steps, ring_hazard)
-        with_pair = bench_fleet(model, reference, pair_data, n_robots, steps, pair)
+        configurations = [
+            (data, None),
+            (hazard_data, hazard),
+            (ring_data, ring_hazard),
+            (pair_data, pair),
+        ]
+        ours, with_hazard, with_ring, with_pair = bench_fleets(
+            model, reference, configurations, n_robots, steps
+        )
         naive_robots = min(n_robots, 200)
         naive = bench_naive(model, data, naive_robots, 10)
         print(
@@ -273,19 +298,18 @@ def main() -> None:
         (" with the ring hazard", ring_columns, ring_hazard),
         (" with a hazard per failure label", pair_columns, pair),
     )
-    for name, cols, h in singles:
-        times, run = bench_single(model, reference, runs, cols, h)
+    all_times, run = bench_singles(model, reference, runs, [(c, h) for _, c, h in singles])
+    for (name, _, _), times in zip(singles, all_times, strict=True):
         live = times[warm - 1 :]
         print(
             f"\none robot{name} (Monitor.update, a Belief per sample), run of {len(run)} "
-            f"samples, the fastest of {PASSES} passes"
+            f"samples, the fastest of {PASSES} passes in turns"
         )
         print(
             f"  mean {live.mean() * 1e6:.0f} µs, median {np.median(live) * 1e6:.0f} µs, "
             f"p99 {np.quantile(live, 0.99) * 1e6:.0f} µs per update"
         )
-    times, run = bench_single(model, reference, runs, columns)
-    live = times[warm - 1 :]
+    live = all_times[0][warm - 1 :]
     per_update, last = bench_hmmlearn(model, runs, run)
     monitor = Monitor(model, reference=reference)
     raw = run.raw[:, [runs.column(col) for col in columns]]
@@ -293,8 +317,9 @@ def main() -> None:
         belief = monitor.update(raw[i], float(run.t[i]))
     agree = float(np.abs(np.asarray(belief.probabilities) - last).max())
     print(
-        f"  hmmlearn predict_proba on the growing prefix: {per_update * 1e6:.0f} µs per update "
-        f"(HMM only; ratio {per_update / live.mean():.1f}x); final beliefs differ by {agree:.1e}"
+        f"\nhmmlearn predict_proba on the growing prefix: {per_update * 1e6:.0f} µs per update "
+        f"(HMM only; {per_update / live.mean():.1f}x one robot without a hazard); final "
+        f"beliefs differ by {agree:.1e}"
     )
 
     n_fields = sum(f.agg not in RING_AGGREGATIONS for f in hazard.spec_.fields)
