@@ -88,19 +88,13 @@ def _std(a: FloatArray, r: int, j: int, s: int) -> float:
 
 
 @_jit_inline
-def _low(a: FloatArray, r: int, j: int, s: int) -> float:
-    low = a[r, j, s]
+def _bounds(a: FloatArray, r: int, j: int, s: int) -> tuple[float, float]:
+    """The smallest and the largest of the window, in one pass."""
+    low = high = a[r, j, s]
     for i in range(s + 1, a.shape[2]):
         low = min(low, a[r, j, i])
-    return low
-
-
-@_jit_inline
-def _high(a: FloatArray, r: int, j: int, s: int) -> float:
-    high = a[r, j, s]
-    for i in range(s + 1, a.shape[2]):
         high = max(high, a[r, j, i])
-    return high
+    return low, high
 
 
 @_jit_inline
@@ -173,12 +167,9 @@ def _value(op: int, a: FloatArray, r: int, rows: IntArray, f: int, s: int, k: Fl
         return _mean(a, r, x, s)
     if op == 1:
         return _std(a, r, x, s)
-    if op == 2:
-        return _low(a, r, x, s)
-    if op == 3:
-        return _high(a, r, x, s)
-    if op == 4:
-        return _high(a, r, x, s) - _low(a, r, x, s)
+    if 2 <= op <= 4:  # min, max, range
+        low, high = _bounds(a, r, x, s)
+        return low if op == 2 else high if op == 3 else high - low
     if op == 5:
         return a[r, x, s]
     if op == 6:
