@@ -558,3 +558,37 @@ def test_ring_settings_are_checked() -> None:
         SimConfig(ring_sectors=7, ring_beams=360)
     with pytest.raises(ConfigError, match="ring_sectors must be a whole number"):
         SimConfig(ring_sectors=-1)
+
+
+def test_the_true_people_are_where_the_ring_sees_them_and_the_pusher_reaches_the_robot() -> None:
+    from introspect.simulate import FaultConfig, SimConfig, generate_run
+    from introspect.simulate.runner import ring_columns
+
+    config = SimConfig(
+        failure_rate=0.12, faults=FaultConfig(rate=1.0, kinds=("pusher",)), ring_sectors=12
+    )
+    people_radius, robot_radius = config.world.people_radius, config.robot.radius
+    collisions = 0
+    for index in range(4):
+        run = generate_run(index, 31, config)
+        people, path, raw = run.people, run.path, run.trajectory.raw
+        assert people.shape == (raw.shape[0], len(run.world.lanes) + 1, 2)
+        fault_person = people[:, -1]
+        present = np.flatnonzero(np.isfinite(fault_person[:, 0]))
+        assert present.size
+        assert np.all(np.diff(present) == 1)  # there from its spawn on
+        first = present[0]
+        # spawned person_distance ahead, at most one control step before the sample
+        gap = float(np.hypot(*(fault_person[first] - path[first, :2])))
+        assert abs(gap - config.faults.person_distance) < 0.2
+        # no person within 3 m stands nearer than the ring's nearest return (noise aside)
+        ring = raw[:, [config.columns.index(c) for c in ring_columns(12)]].min(axis=1)
+        surface = np.hypot(*(people - path[:, None, :2]).transpose(2, 0, 1)) - people_radius
+        near = np.isfinite(surface) & (surface < 3.0)
+        assert near.sum() > 5
+        assert np.all(np.broadcast_to(ring[:, None], surface.shape)[near] <= surface[near] + 0.1)
+        if run.outcome == "collision":
+            collisions += 1
+            last = float(np.hypot(*(fault_person[-1] - path[-1, :2])))
+            assert last < people_radius + robot_radius + 0.05
+    assert collisions >= 2

@@ -233,6 +233,11 @@ class SimRun:
         ``"none"``; a fault whose onset came after the run's end is ``"none"`` too.
     fault_onset : float
         When the fault began, seconds (``inf`` without a fault).
+    people : array of shape (n, n_people, 2)
+        True position (x, y) of every person at each sample, world frame: the lane
+        walkers in the world's lane order, then the hurried walker, then the fault's
+        person; ``nan`` where that person is not there yet. What a perfect people tracker
+        would report; the logs never carry it.
     """
 
     trajectory: Trajectory
@@ -242,6 +247,7 @@ class SimRun:
     memory: FloatArray
     fault: str = "none"
     fault_onset: float = math.inf
+    people: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 2)))
 
 
 def _streams(seed_seq: np.random.SeedSequence) -> list[np.random.Generator]:
@@ -292,6 +298,31 @@ def _odometry_row(
         float(np.hypot(*rel)),
         _wrap(math.atan2(rel[1], rel[0]) - float(odo_pose[2])),
     ]
+
+
+def _copy(position: FloatArray | None) -> FloatArray | None:
+    return None if position is None else position.copy()
+
+
+def _people_array(
+    seen: list[tuple[FloatArray, FloatArray | None, FloatArray | None]],
+) -> FloatArray:
+    """Per sample: lane walkers, hurried walker, fault person, (n, n_people, 2), NaN-padded.
+
+    The hurried walker and the fault's person get a column only in runs where they
+    appear at some sample.
+    """
+    walker = any(w is not None for _, w, _ in seen)
+    fault_person = any(p is not None for _, _, p in seen)
+    n_lane = seen[0][0].shape[0] if seen else 0
+    out = np.full((len(seen), n_lane + walker + fault_person, 2), np.nan)
+    for i, (lanes, w, p) in enumerate(seen):
+        out[i, :n_lane] = lanes
+        if w is not None:
+            out[i, n_lane] = w
+        if p is not None:
+            out[i, -1] = p
+    return out
 
 
 def _truth(modes: list[str], outcome: str, config: SimConfig) -> StrArray:
@@ -345,6 +376,7 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     modes: list[str] = []
     path: list[FloatArray] = []
     scans: list[FloatArray] = []
+    seen: list[tuple[FloatArray, FloatArray | None, FloatArray | None]] = []
     outcome: str | None = None
     last_odo = np.zeros(2)
     step = 0
@@ -386,6 +418,7 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
             modes.append(mode)
             path.append(pose.copy())
             scans.append(scan)
+            seen.append((crowd.positions.copy(), _copy(crowd.walker), _copy(person)))
             if ring_rng is not None:
                 ring_scan = measure_scan(
                     ring_rng, rcfg, pose, ring_beam_angles, obstacles, world.segments
@@ -442,6 +475,7 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
         memory=np.array(controller.dead_ends, dtype=np.float64).reshape(-1, 3),
         fault=fault if onset <= float(t_axis[-1]) else "none",
         fault_onset=onset if onset <= float(t_axis[-1]) else math.inf,
+        people=_people_array(seen),
     )
 
 
