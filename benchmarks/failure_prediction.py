@@ -117,6 +117,8 @@ class Run:
     outcome: str
     fault: str
     onset: float
+    path: np.ndarray
+    people: np.ndarray
 
     @property
     def failed(self) -> bool:
@@ -127,14 +129,16 @@ class Run:
         return float(self.t[-1])
 
 
+def _recorded(r: SimRun) -> tuple:  # type: ignore[type-arg]
+    traj = r.trajectory
+    return traj.id, traj.t, traj.raw, r.outcome, r.fault, r.fault_onset, r.path, r.people
+
+
 def make_set(seed: int, n: int, config: SimConfig) -> tuple[list[Run], Trajectories]:
     results: list[SimRun] = Parallel(n_jobs=2)(
         delayed(generate_run)(i, seed, config) for i in range(n)
     )
-    runs = [
-        Run(r.trajectory.id, r.trajectory.t, r.trajectory.raw, r.outcome, r.fault, r.fault_onset)
-        for r in results
-    ]
+    runs = [Run(*_recorded(r)) for r in results]
     from introspect.labels import NAVIGATION_LABELS
 
     trajectories = Trajectories(
@@ -347,6 +351,93 @@ def per_label_hazards(model, train, validation, val_runs, ring):  # type: ignore
     return hc, hs, theta_c, theta_s, m
 
 
+ORACLE_GRID = {
+    "miss": (0.2, 0.3, 0.45, 0.6, 0.8),
+    "within": (2.0, 3.0, 5.0, 8.0),
+    "gap": (1.5, 2.0, 3.0, 5.0),
+    "lag": (1, 5),
+    "hold": (1, 3, 5, 10),
+}
+"""The people oracle's grid: predicted miss distance (m), seconds to the closest approach,
+gap (m) between the bodies, samples the velocity is taken over, and the hold."""
+CONTACT = 0.55
+"""Robot radius plus a person's radius (SimConfig's defaults), metres."""
+
+
+def approach(run: Run, lag: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per sample and person, from the true positions: miss distance, time to it, gap.
+
+    The relative velocity is the change of the person's position relative to the robot
+    over the last ``lag`` samples (causal); the closest approach assumes it stays. A
+    person not yet there, or there for fewer than ``lag`` samples, is at infinity.
+    """
+    n = len(run.t)
+    rel = run.people - run.path[:, None, :2]
+    past = np.concatenate([np.repeat(rel[:1] * np.nan, lag, axis=0), rel[:-lag]])[:n]
+    velocity = (rel - past) * (RATE / lag)
+    speed2 = (velocity**2).sum(axis=2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        to_closest = -(rel * velocity).sum(axis=2) / speed2
+        closest = rel + velocity * np.clip(to_closest, 0.0, None)[..., None]
+    miss = np.hypot(closest[..., 0], closest[..., 1])
+    gap = np.hypot(rel[..., 0], rel[..., 1]) - CONTACT
+    bad = ~np.isfinite(miss) | ~np.isfinite(to_closest)
+    return np.where(bad, np.inf, miss), np.where(bad, -np.inf, to_closest), gap
+
+
+def oracle_alarms(tracks, params) -> list[np.ndarray]:  # type: ignore[no-untyped-def]
+    """The people oracle: someone on a collision course, near and soon, held m samples."""
+    miss_max, within, gap_max, lag, hold = params
+    out = []
+    for track in tracks[lag]:
+        miss, to_closest, gap = track
+        course = (miss < miss_max) & (to_closest > 0) & (to_closest < within) & (gap < gap_max)
+        out.append(persist(course.any(axis=1), hold))
+    return out
+
+
+def onset_alarms(runs: list[Run]) -> list[np.ndarray]:
+    """The fault oracle: an alarm at every sample from the injected fault's onset on."""
+    return [r.t >= r.onset for r in runs]
+
+
+def people_oracle(val_runs, test_sets, base_val, base_tests):  # type: ignore[no-untyped-def]
+    """The oracle alone, and OR'd with another method's alarms, chosen on validation."""
+    grid = list(itertools.product(*ORACLE_GRID.values()))
+
+    def tracks_of(runs):  # type: ignore[no-untyped-def]
+        return {lag: [approach(r, lag) for r in runs] for lag in ORACLE_GRID["lag"]}
+
+    val_tracks = tracks_of(val_runs)
+    val_alarms = {params: oracle_alarms(val_tracks, params) for params in grid}
+    alone = choose([(p, score(val_runs, a)) for p, a in val_alarms.items()])
+    joint = choose(
+        [
+            (p, score(val_runs, [x | y for x, y in zip(a, base_val, strict=True)]))
+            for p, a in val_alarms.items()
+        ]
+    )
+    rows = []
+    for (name, runs), base in zip(test_sets, base_tests, strict=True):
+        tracks = tracks_of(runs)
+        a = oracle_alarms(tracks, alone)
+        j = [x | y for x, y in zip(oracle_alarms(tracks, joint), base, strict=True)]
+        rows.append((name, runs, a, j))
+    for tag, params, alarms in (("alone", alone, val_alarms[alone]), ("joint", joint, None)):
+        s = score(
+            val_runs,
+            alarms
+            if alarms is not None
+            else [x | y for x, y in zip(val_alarms[joint], base_val, strict=True)],
+        )
+        print(
+            f"  people oracle ({tag}): miss<{params[0]} m, closest in <{params[1]:g} s, "
+            f"gap<{params[2]:g} m, lag {params[3]}, m={params[4]}: validation "
+            f"{s.flagged}/{s.failures}, {s.fa_per_10min:.2f} FA/10 min"
+        )
+    return alone, joint, rows
+
+
 def describe(name: str, params: str, s: Score) -> str:
     lead = f"{np.median(s.leads):5.1f}" if s.leads else "   - "
     return (
@@ -398,6 +489,13 @@ def main() -> None:
         default="off",
         help="whether the chosen hazard reads the range ring (default off: measured no "
         "better, docs/monitoring.md)",
+    )
+    parser.add_argument(
+        "--oracle",
+        action="store_true",
+        help="also score a people oracle that reads every person's true position (what "
+        "no sensor here logs), alone and OR'd with the hazards per failure label: how "
+        "far perfect people tracking would go",
     )
     args = parser.parse_args()
     n_train, n_val, n_test = (30, 20, 20) if args.quick else (120, 240, 120)
@@ -589,6 +687,8 @@ def main() -> None:
         alarms = [persist(v >= theta_t, m_t) for v in tree_values(test, test_runs)]
         results["hazard (trees)"] = (f"θ={theta_t} m={m_t}", score(test_runs, alarms), alarms)
 
+    runs2: list[Run] = []
+    pair_alarms2: list[np.ndarray] = []
     if args.second_test:
         runs2, set2 = make_set(34, 40 if args.quick else 240, config)
         single = per_sample(hazard.predict(model, set2), runs2, c)
@@ -599,11 +699,38 @@ def main() -> None:
                 persist((a >= theta_c) | (b >= theta_s), m_l) for a, b in zip(*pair, strict=True)
             ],
         }
+        pair_alarms2 = rows2["hazard per failure label"]
         failed = sum(r.failed for r in runs2)
         print(f"\nsecond test set (seed 34): {len(runs2)} runs, {failed} failures, batch values")
         for name, alarms in rows2.items():
             print(f"  {describe(name, '(as chosen above)', score(runs2, alarms))}")
             print(f"  {'':<26} {by_cause(runs2, alarms)}")
+
+    if args.oracle:
+        pair_val = [
+            persist((a >= theta_c) | (b >= theta_s), m_l)
+            for a, b in zip(
+                *(per_sample(h.predict(model, validation), val_runs, c) for h in (hc, hs)),
+                strict=True,
+            )
+        ]
+        sets = [("test", test_runs)] + ([("second test set", runs2)] if runs2 else [])
+        bases = [results["hazard per failure label"][2]] + ([pair_alarms2] if runs2 else [])
+        _, _, oracle_rows = people_oracle(val_runs, sets, pair_val, bases)
+        for name, runs, alone_alarms, joint_alarms in oracle_rows:
+            rows = {
+                "people oracle": ("(chosen on validation)", alone_alarms),
+                "per label + people": ("(chosen on validation)", joint_alarms),
+                "fault-onset oracle": ("(from the onset on)", onset_alarms(runs)),
+            }
+            if name == "test":
+                for key, (params, alarms) in rows.items():
+                    results[key] = (params, score(runs, alarms), alarms)
+                continue
+            print(f"\noracles on the {name}")
+            for key, (params, alarms) in rows.items():
+                print(f"  {describe(key, params, score(runs, alarms))}")
+                print(f"  {'':<26} {by_cause(runs, alarms)}")
 
     print(f"\nheld-out test set: flagged >= {LEAD:g} s ahead within the last {WARN:g} s")
     print(f"{'method':<26} {'parameters':<34} flagged  rate    lead     FA/10min  (fault-free)")
