@@ -193,11 +193,26 @@ def per_label(model: BehaviourModel, train: Trajectories) -> tuple[FailureHazard
     return collision, stuck
 
 
+@pytest.fixture(scope="module")
+def per_label_one_spec(
+    model: BehaviourModel, train: Trajectories, per_label: tuple[FailureHazard, FailureHazard]
+) -> tuple[FailureHazard, FailureHazard]:
+    """One hazard per failure label with the same spec: the second follows the first."""
+    stuck = FailureHazard(
+        horizon_s=20.0, lead_s=0.0, failure_labels=["stuck"], spec=navigation_hazard_spec(),
+        C=0.03, random_state=0,
+    ).fit(model, train)  # fmt: skip
+    return per_label[0], stuck
+
+
+@pytest.mark.parametrize("pair", ["per_label", "per_label_one_spec"])
 def test_a_fleet_with_a_hazard_per_failure_label_reports_each_as_it_alone_would(
     model: BehaviourModel,
-    per_label: tuple[FailureHazard, FailureHazard],
+    pair: str,
     held_out: Trajectories,
+    request: pytest.FixtureRequest,
 ) -> None:
+    per_label: tuple[FailureHazard, FailureHazard] = request.getfixturevalue(pair)
     collision, stuck = per_label
     reference = novelty_reference(model, held_out)
     fleet = FleetMonitor(model, 3, reference=reference, hazard=[collision, stuck])
@@ -209,7 +224,11 @@ def test_a_fleet_with_a_hazard_per_failure_label_reports_each_as_it_alone_would(
              *stuck.spec_.raw_columns)
         )
     )  # fmt: skip
-    assert any(c.startswith("ring_") for c in fleet.columns)
+    assert any(c.startswith("ring_") for c in fleet.columns) == (pair == "per_label")
+    # a second hazard of the same spec reads the first's state instead of keeping its own
+    lead, second = fleet._trackers
+    assert lead.lead is None
+    assert second.lead is (lead if pair == "per_label_one_spec" else None)
     chosen = list(held_out)[:3]
     batch = [h.predict(model, held_out.subset([r.id for r in chosen])) for h in per_label]
     raws = [_raw(held_out, r, fleet.columns) for r in chosen]
@@ -237,6 +256,40 @@ def test_a_fleet_with_a_hazard_per_failure_label_reports_each_as_it_alone_would(
             np.testing.assert_allclose(values[:, k], batch[k][run.id], rtol=0, atol=1e-10)
         # the two hazards differ, so each column is its own hazard's, not a copy
         assert np.abs(values[:, 0] - values[:, 1]).max() > 1e-3
+
+
+def test_a_tracker_follows_only_a_lead_of_its_state_and_only_in_step(
+    model: BehaviourModel,
+    per_label: tuple[FailureHazard, FailureHazard],
+    per_label_one_spec: tuple[FailureHazard, FailureHazard],
+    held_out: Trajectories,
+) -> None:
+    collision, ring_stuck = per_label
+    _, stuck = per_label_one_spec
+    fleet = FleetMonitor(model, 1, hazard=[collision, ring_stuck])
+    columns = fleet.columns
+    lead = collision.tracker(model, 1, columns)
+    with pytest.raises(ConfigError, match="only follow a lead tracker of the same spec"):
+        ring_stuck.tracker(model, 1, columns).follow(lead)
+    with pytest.raises(ConfigError, match="same spec"):
+        stuck.tracker(model, 2, columns).follow(lead)  # another fleet size
+    follower = stuck.tracker(model, 1, columns)
+    follower.follow(lead)
+    with pytest.raises(ConfigError, match="same spec"):
+        stuck.tracker(model, 1, columns).follow(follower)  # a follower leads no one
+    run = next(iter(held_out))
+    sample = _raw(held_out, run, columns)[:1]
+    idx, t = np.array([0]), np.array([0.0])
+    n_states = model.params_.n_states
+    args = (np.array([False]), np.zeros((0, n_states)), np.zeros((0, 0)), np.zeros(0))
+    with pytest.raises(ConfigError, match="once after each update of its lead; the lead has had 0"):
+        follower.update(idx, t, sample, *args)
+    lead.update(idx, t, sample, *args)
+    follower.update(idx, t, sample, *args)
+    lead.update(idx, t, sample, *args)
+    lead.update(idx, t, sample, *args)
+    with pytest.raises(ConfigError, match="the lead has had 2"):
+        follower.update(idx, t, sample, *args)
 
 
 def test_a_monitor_refuses_two_hazards_for_the_same_labels_or_a_non_hazard(

@@ -50,7 +50,7 @@ import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -1622,6 +1622,16 @@ class FailureHazard:
         return HazardTracker(self, model, n_robots, columns)
 
 
+class _TrackedWindow(NamedTuple):
+    """What a tracker's state gives the feature rows of the robots whose window is ready."""
+
+    step: FloatArray  # (n_ready,) step log-likelihoods, floored
+    recent: FloatArray  # (n_ready,) their recent mean
+    timers: FloatArray  # (n_ready, n_timers): elapsed, stall timers, since each label
+    counts: FloatArray  # (n_ready, n_counts)
+    fields: FloatArray  # (n_ready, n_fields)
+
+
 class HazardTracker:
     """The hazard's online state for a fleet of robots: O(1) work per robot and update.
 
@@ -1698,6 +1708,10 @@ class HazardTracker:
         self._ring = np.zeros((r, int(hazard.recent_window)))
         self._windows = np.zeros(r, dtype=np.int64)
         self._all = np.arange(r, dtype=np.int64)
+        self._lead: HazardTracker | None = None  # see follow()
+        self._updates = 0
+        self._seen = 0
+        self._last: _TrackedWindow | None = None
 
     def reset(self, idx: IntArray) -> None:
         """Start new runs for the robots ``idx``."""
@@ -1707,6 +1721,52 @@ class HazardTracker:
         self._best[idx] = np.inf
         self._ring[idx] = 0.0
         self._windows[idx] = 0
+
+    @property
+    def lead(self) -> HazardTracker | None:
+        """The tracker whose state this one reads (:meth:`follow`), or ``None``."""
+        return self._lead
+
+    def shares_state_with(self, other: HazardTracker) -> bool:
+        """Whether ``other`` keeps the very state this tracker keeps (see :meth:`follow`).
+
+        Two hazards of one monitor keep the same per-robot state when they read the same
+        spec from the same columns with the same recent-likelihood span: then the raw
+        windows, fields, timers and counts are the same, and only the feature rows' use
+        of the forecasts and the fitted coefficients differ.
+        """
+        mine, theirs = self.hazard, other.hazard
+        return (
+            mine.spec_ == theirs.spec_
+            and mine.recent_window == theirs.recent_window
+            and mine.label_names_ == theirs.label_names_
+            and np.array_equal(self._index, other._index)
+            and self.n_robots == other.n_robots
+        )
+
+    def follow(self, lead: HazardTracker) -> None:
+        """Read ``lead``'s state instead of keeping a copy of it.
+
+        Each update of this tracker then takes the fields, timers and counts ``lead``
+        computed in its own update of the same step, which must come first; this
+        tracker's buffers are dropped. It saves the second hazard's state work in a
+        monitor holding two hazards of one spec (e.g. one per failure label).
+
+        Raises
+        ------
+        ConfigError
+            If ``lead`` keeps a different state (:meth:`shares_state_with`) or follows
+            another tracker itself.
+        """
+        if lead is self or lead.lead is not None or not self.shares_state_with(lead):
+            raise ConfigError(
+                "a hazard tracker can only follow a lead tracker of the same spec, columns, "
+                "recent window, label set and fleet size"
+            )
+        self._lead = lead
+        self._seen = lead._updates
+        self._window = np.zeros((0, 0, 0))
+        self._excess = []
 
     def update(
         self,
@@ -1739,7 +1799,55 @@ class HazardTracker:
         -------
         array of shape (n,)
             The hazard; 0 for robots without a window yet.
+
+        Raises
+        ------
+        ConfigError
+            If this tracker follows a lead (:meth:`follow`) that has not been updated
+            exactly once since this tracker's last update.
         """
+        if self._lead is None:
+            window = self._advance(idx, times, samples, ready, belief, step_ll)
+        else:
+            lead = self._lead
+            if lead._updates != self._seen + 1:
+                raise ConfigError(
+                    "a following hazard tracker must be updated once after each update of "
+                    f"its lead; the lead has had {lead._updates - self._seen} since"
+                )
+            self._seen = lead._updates
+            window = lead._last
+        out = np.zeros(idx.shape[0])
+        if window is None:
+            return out
+        step, recent, timers, counts, fields = window
+        phi = self.hazard._assemble(self._view, belief, z, step, recent, timers, counts, fields)
+        out[ready] = self.hazard._decision(phi)
+        return out
+
+    def _advance(
+        self,
+        idx: IntArray,
+        times: FloatArray,
+        samples: FloatArray,
+        ready: BoolArray,
+        belief: FloatArray,
+        step_ll: FloatArray,
+    ) -> _TrackedWindow | None:
+        """Fold the samples into the state; the ready robots' quantities (or ``None``)."""
+        self._updates += 1
+        self._last = self._fold(idx, times, samples, ready, belief, step_ll)
+        return self._last
+
+    def _fold(
+        self,
+        idx: IntArray,
+        times: FloatArray,
+        samples: FloatArray,
+        ready: BoolArray,
+        belief: FloatArray,
+        step_ll: FloatArray,
+    ) -> _TrackedWindow | None:
         n = idx.shape[0]
         everyone = n == self.n_robots and np.array_equal(idx, self._all)
         sel: Any = slice(None) if everyone else idx
@@ -1782,9 +1890,8 @@ class HazardTracker:
             self._best[sel] = np.where(better, values, best)
             self._t_best[sel] = np.where(better, times[:, None], self._t_best[sel])
         self._count[sel] += 1
-        out = np.zeros(n)
         if not ready.any():
-            return out
+            return None
         all_ready = everyone and bool(ready.all())
         rows_sel: Any = slice(None) if all_ready else idx[ready]
         t = times if all_ready else times[ready]
@@ -1825,9 +1932,7 @@ class HazardTracker:
             self._program.values(held, fields)
             for group, excess in zip(self._ring_groups, self._excess, strict=True):
                 group.values(excess[rows_sel], held, fields)
-        phi = self.hazard._assemble(view, belief, z, step, recent, timers, counts, fields)
-        out[ready] = self.hazard._decision(phi)
-        return out
+        return _TrackedWindow(step, recent, timers, counts, fields)
 
 
 # --------------------------------------------------------------------------- persistence

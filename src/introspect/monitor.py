@@ -50,7 +50,7 @@ from .model import BehaviourModel
 from .trajectories import Trajectories
 
 if TYPE_CHECKING:
-    from .hazard import FailureHazard
+    from .hazard import FailureHazard, HazardTracker
     from .levels import FieldLevels
 
 __all__ = [
@@ -828,6 +828,23 @@ def _check_monitor_settings(
         raise ConfigError(f"rate_hz must be positive; got {rate_hz}")
 
 
+def _trackers(
+    model: BehaviourModel, hazards: Sequence[FailureHazard], n_robots: int, columns: Sequence[str]
+) -> list[HazardTracker]:
+    """One tracker per hazard; a hazard whose state an earlier one keeps follows it.
+
+    Trackers update in list order, so each lead updates before its followers.
+    """
+    trackers: list[HazardTracker] = []
+    for hazard in hazards:
+        tracker = hazard.tracker(model, n_robots, columns)
+        lead = next((t for t in trackers if t.lead is None and tracker.shares_state_with(t)), None)
+        if lead is not None:
+            tracker.follow(lead)
+        trackers.append(tracker)
+    return trackers
+
+
 class FleetMonitor:
     """Monitor ``n_robots`` runs at once with one fitted behaviour model.
 
@@ -932,7 +949,7 @@ class FleetMonitor:
         self._set_up_undesired(model, a, undesired)
         self._set_up_paths(a)
         self._set_up_novelty(model, reference)
-        self._trackers = [h.tracker(model, self.n_robots, self.columns) for h in self.hazards]
+        self._trackers = _trackers(model, self.hazards, self.n_robots, self.columns)
         self._set_up_buffers()
 
     def _set_up_filter(self, model: BehaviourModel) -> FloatArray:
