@@ -4,6 +4,7 @@ and that it ranks the windows before a failure above normal running."""
 from __future__ import annotations
 
 import argparse
+import copy
 import io
 import json
 import math
@@ -150,19 +151,22 @@ def test_live_hazard_equals_the_batch_computation(
         assert values.max() < 1.0
 
 
-@pytest.mark.parametrize("which", ["hazard", "ring_hazard"])
+@pytest.mark.parametrize("which", ["hazard", "ring_hazard", "per_label_one_spec"])
 def test_fleet_hazard_with_interleaved_robots_equals_batch(
     model: BehaviourModel, which: str, held_out: Trajectories, request: pytest.FixtureRequest
 ) -> None:
-    hazard = request.getfixturevalue(which)
-    batch = hazard.predict(model, held_out)
+    value = request.getfixturevalue(which)
+    hazards = list(value) if isinstance(value, tuple) else [value]
+    batch = [h.predict(model, held_out) for h in hazards]
     chosen = list(held_out)[:4]
     fleet = FleetMonitor(
-        model, len(chosen), reference=novelty_reference(model, held_out), hazard=hazard
+        model, len(chosen), reference=novelty_reference(model, held_out), hazard=hazards
     )
+    # two hazards of one spec: the second follows the first, through robot subsets too
+    assert (fleet._trackers[-1].lead is not None) == (len(hazards) == 2)
     raws = [_raw(held_out, r, fleet.columns) for r in chosen]
     c = model.features_.spec_.window
-    got: list[list[float]] = [[] for _ in chosen]
+    got: list[list[np.ndarray]] = [[] for _ in chosen]
     step = [0] * len(chosen)
     rng = np.random.default_rng(3)
     while any(step[j] < len(chosen[j]) for j in range(len(chosen))):
@@ -171,12 +175,14 @@ def test_fleet_hazard_with_interleaved_robots_equals_batch(
         samples = np.array([raws[j][step[j]] for j in robots])
         times = [float(chosen[j].t[step[j]]) for j in robots]
         beliefs = fleet.update(samples, times, robots)
-        assert beliefs.hazard is not None
+        assert beliefs.hazards is not None
         for row, j in enumerate(robots):
-            got[j].append(float(beliefs.hazard[row]))
+            got[j].append(beliefs.hazards[row].copy())
             step[j] += 1
     for j, run in enumerate(chosen):
-        np.testing.assert_allclose(got[j][c - 1 :], batch[run.id], rtol=0, atol=1e-10)
+        values = np.array(got[j])[c - 1 :]
+        for k in range(len(hazards)):
+            np.testing.assert_allclose(values[:, k], batch[k][run.id], rtol=0, atol=1e-10)
 
 
 @pytest.fixture(scope="module")
@@ -269,13 +275,13 @@ def test_a_tracker_follows_only_a_lead_of_its_state_and_only_in_step(
     fleet = FleetMonitor(model, 1, hazard=[collision, ring_stuck])
     columns = fleet.columns
     lead = collision.tracker(model, 1, columns)
-    with pytest.raises(ConfigError, match="only follow a lead tracker of the same spec"):
+    with pytest.raises(ConfigError, match="only follow a lead tracker of the same model, spec"):
         ring_stuck.tracker(model, 1, columns).follow(lead)
-    with pytest.raises(ConfigError, match="same spec"):
+    with pytest.raises(ConfigError, match="same model, spec"):
         stuck.tracker(model, 2, columns).follow(lead)  # another fleet size
     follower = stuck.tracker(model, 1, columns)
     follower.follow(lead)
-    with pytest.raises(ConfigError, match="same spec"):
+    with pytest.raises(ConfigError, match="same model, spec"):
         stuck.tracker(model, 1, columns).follow(follower)  # a follower leads no one
     run = next(iter(held_out))
     sample = _raw(held_out, run, columns)[:1]
@@ -290,6 +296,28 @@ def test_a_tracker_follows_only_a_lead_of_its_state_and_only_in_step(
     lead.update(idx, t, sample, *args)
     with pytest.raises(ConfigError, match="the lead has had 2"):
         follower.update(idx, t, sample, *args)
+    # the same robots as the lead, or an error rather than another robot's state
+    pair = collision.tracker(model, 2, columns)
+    second = stuck.tracker(model, 2, columns)
+    second.follow(pair)
+    two = np.vstack([sample, sample])
+    pair.update(np.array([0, 1]), np.zeros(2), two, np.array([False, False]), *args[1:])
+    with pytest.raises(ConfigError, match="same robots as its lead"):
+        second.update(np.array([1]), t, sample, *args)
+    # an update of the lead that fails counts for nothing: the follower stays in step
+    third = stuck.tracker(model, 1, columns)
+    fresh = collision.tracker(model, 1, columns)
+    third.follow(fresh)
+    with pytest.raises(IndexError):
+        fresh.update(idx, t, sample[:, :1], *args)  # too few columns
+    fresh.update(idx, t, sample, *args)
+    third.update(idx, t, sample, *args)
+    # another model's hazard keeps another state
+    other = copy.deepcopy(stuck)
+    other.model_digest_ = "0" * 64
+    assert follower.shares_state_with(lead)
+    follower.hazard = other
+    assert not follower.shares_state_with(lead)
 
 
 def test_a_monitor_refuses_two_hazards_for_the_same_labels_or_a_non_hazard(
@@ -644,8 +672,14 @@ class _Ui:
         self.out_buffer = io.StringIO()
         self.out = Console(file=self.out_buffer)
 
+    verbose = False
+
     def info(self, message: str) -> None:
         self.out.print(message)
+
+    def detail(self, message: str) -> None:
+        if self.verbose:
+            self.out.print(message)
 
 
 def _monitor_args(*argv: str) -> argparse.Namespace:
@@ -1280,3 +1314,106 @@ def test_cli_hazard_reads_the_ring_with_spec_navigation_ring(
     assert len(message) == 1
     assert "ring_0" in message[0]
     assert "--spec navigation" in message[0]
+
+
+def test_calibrate_picks_the_best_threshold_within_the_budget(
+    model: BehaviourModel, hazard: FailureHazard, held_out: Trajectories, tmp_path: Path
+) -> None:
+    fitted = copy.deepcopy(hazard)
+    assert fitted.alarm_threshold_ is None
+    choice = fitted.calibrate(model, held_out, max_false_alarms=3.0)
+    assert fitted.alarm_threshold_ == choice.threshold
+    assert fitted.alarm_max_false_alarms_ == 3.0
+    # every candidate's score from the runs' own marks and the hazard, written out here
+    values = hazard.predict(model, held_out)
+    c = model.features_.spec_.window
+    failing = {"collision", "stuck"}
+    for theta, s in choice.table:
+        flagged = failures = false_alarms = 0
+        normal = 0.0
+        for run in held_out:
+            v = np.concatenate([np.zeros(c - 1), values[run.id]])
+            marked = np.flatnonzero(np.isin(run.labels, sorted(failing)))
+            t_f = float(run.t[marked[0]]) if marked.size else None
+            alarm = v >= theta
+            times = run.t[alarm]
+            starts = [x for k, x in enumerate(times) if k == 0 or x - times[k - 1] > 2.0]
+            ends = [x for k, x in enumerate(times) if k == len(times) - 1 or times[k + 1] - x > 2.0]
+            if t_f is None:
+                normal += float(run.t[-1] - run.t[0]) + 1.0 / 5.0
+                false_alarms += len(starts)
+                continue
+            failures += 1
+            flagged += bool(np.any(alarm & (run.t >= t_f - 10.0) & (run.t <= t_f - 2.0)))
+            false_alarms += sum(e < t_f - 10.0 for e in ends)
+            normal += max(0.0, t_f - 10.0 - float(run.t[0]))
+        assert (s.flagged, s.failures, s.false_alarms) == (flagged, failures, false_alarms)
+        assert s.normal_minutes == pytest.approx(normal / 60.0)
+    ok = [(s.flagged, -s.false_alarms, theta) for theta, s in choice.table
+          if s.false_alarms_per_10min < 3.0]  # fmt: skip
+    assert choice.within_budget == bool(ok)
+    if ok:
+        assert choice.threshold == max(ok)[2]
+    # saved with the hazard, and read back; a threshold outside [0, 1] is refused
+    save_hazard(fitted, tmp_path / "h")
+    loaded = load_hazard(tmp_path / "h")
+    assert loaded.alarm_threshold_ == choice.threshold
+    assert loaded.alarm_max_false_alarms_ == 3.0
+    assert load_hazard(_saved(hazard, tmp_path / "plain")).alarm_threshold_ is None
+    meta = json.loads((tmp_path / "h" / "hazard.json").read_text())
+    meta["alarm_threshold"] = 1.5
+    (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
+    with pytest.raises(ModelFileError, match=r"alarm_threshold must be a number in \[0, 1\]"):
+        load_hazard(tmp_path / "h")
+
+
+def _saved(hazard: FailureHazard, folder: Path) -> Path:
+    save_hazard(hazard, folder)
+    return folder
+
+
+def test_cli_hazard_calibrates_and_the_monitor_warns_at_the_calibrated_threshold(
+    model: BehaviourModel,
+    hazard: FailureHazard,
+    train: Trajectories,
+    held_out: Trajectories,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    save_model(model, tmp_path / "model")
+    write_logs(train, tmp_path / "train.parquet")
+    write_logs(held_out, tmp_path / "held_out.parquet")
+    parser = argparse.ArgumentParser()
+    _cli_monitor.add_hazard_parser(parser.add_subparsers(), [])
+    argv = ["hazard", str(tmp_path / "model"), "--train", str(tmp_path / "train.parquet")]
+    argv += ["--out", str(tmp_path / "h"), "--C", "0.03", "--seed", "0"]
+    argv += ["--calibrate", str(tmp_path / "held_out.parquet"), "--max-false-alarms", "3"]
+    ui = _Ui()
+    assert _cli_monitor.cmd_hazard(parser.parse_args(argv), ui) == 0
+    expected = copy.deepcopy(hazard).calibrate(model, held_out, max_false_alarms=3.0)
+    loaded = load_hazard(tmp_path / "h")
+    assert loaded.alarm_threshold_ == expected.threshold
+    said = ui.out_buffer.getvalue() + ui.buffer.getvalue()
+    assert f"hazard >= {expected.threshold:g}" in said
+    # the monitor warns at the saved threshold unless --hazard-threshold says otherwise
+    run = held_out[0]
+    write_logs(held_out.subset([run.id]), tmp_path / "run.parquet")
+    batch = hazard.predict(model, held_out)[run.id]
+    base = [str(tmp_path / "model"), "--input", str(tmp_path / "run.parquet")]
+    base += ["--hazard", str(tmp_path / "h")]
+    for threshold, warns in ((float(batch.max()) + 1e-6, False), (float(batch.min()), True)):
+        loaded.alarm_threshold_ = threshold
+        save_hazard(loaded, tmp_path / "h")
+        ui = _Ui()
+        assert _cli_monitor.cmd(_monitor_args(*base), ui) == 0
+        capsys.readouterr()
+        assert ("failure hazard" in ui.buffer.getvalue()) == warns
+        ui = _Ui()
+        override = "0.0" if not warns else "1.0"
+        assert _cli_monitor.cmd(_monitor_args(*base, "--hazard-threshold", override), ui) == 0
+        capsys.readouterr()
+        assert ("failure hazard" in ui.buffer.getvalue()) == (not warns)
+    bad = parser.parse_args([*argv[:-2], "--max-false-alarms", "0"])
+    ui = _Ui()
+    assert _cli_monitor.cmd_hazard(bad, ui) == 2
+    assert "max_false_alarms must be a positive number" in ui.buffer.getvalue()

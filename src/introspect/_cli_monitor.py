@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any, Protocol, TextIO
 from .errors import IntrospectError
 
 if TYPE_CHECKING:
+    from .alarms import AlarmChoice
     from .hazard import FailureHazard
 
 __all__ = ["add_hazard_parser", "add_parser", "cmd", "cmd_hazard", "main"]
@@ -52,6 +53,11 @@ class _UiLike(Protocol):
     def err(self) -> _Console: ...
 
     def info(self, message: str) -> None: ...
+
+    def detail(self, message: str) -> None: ...
+
+    @property
+    def verbose(self) -> bool: ...
 
 
 def add_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
@@ -170,6 +176,20 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         default=None,
         help="comma-separated failure labels (default: the label set's undesired labels)",
     )
+    p.add_argument(
+        "--calibrate",
+        type=Path,
+        default=None,
+        help="held-out labelled logs on which to choose the warning threshold that flags "
+        "the most marked failures 2-10 s ahead within --max-false-alarms; it is saved with "
+        "the hazard and 'introspect monitor' warns at it",
+    )
+    p.add_argument(
+        "--max-false-alarms",
+        type=float,
+        default=1.0,
+        help="the false-alarm budget of --calibrate, per 10 minutes of normal running (default 1)",
+    )
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
     p.set_defaults(run=cmd_hazard)
@@ -221,6 +241,10 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
             C=args.C,
             random_state=args.seed,
         ).fit(model, runs)
+        if args.calibrate is not None:
+            held_out = load_logs(args.calibrate, label_set=model.label_set_, rate_hz=args.rate)
+            choice = hazard.calibrate(model, held_out, max_false_alarms=args.max_false_alarms)
+            _report_calibration(ui, choice, args.max_false_alarms, str(args.calibrate))
         save_hazard(hazard, args.out)
     except IntrospectError as err:
         _error(ui, f"error: {err}")
@@ -231,6 +255,32 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
         f"{hazard.horizon_s:g} s before a marked failure ({', '.join(hazard.failure_labels_)})"
     )
     return 0
+
+
+def _report_calibration(ui: _UiLike, choice: AlarmChoice, budget: float, source: str) -> None:
+    """The chosen threshold and the trade-off around it (verbose: every candidate)."""
+    s = choice.score
+    lead = f", median lead {s.median_lead:.1f} s" if s.leads else ""
+    if choice.within_budget:
+        ui.info(
+            f"calibrated on {source}: warn at hazard >= {choice.threshold:g}, which flagged "
+            f"{s.flagged} of {s.failures} marked failures 2-10 s ahead{lead}, at "
+            f"{s.false_alarms_per_10min:.2f} false alarms per 10 min "
+            f"({s.false_alarms} in {s.normal_minutes:.0f} min of normal running)"
+        )
+    else:
+        _error(
+            ui,
+            f"warning: no threshold stays under {budget:g} false alarms per 10 min on "
+            f"{source}; the fewest is {s.false_alarms_per_10min:.2f}, at hazard >= "
+            f"{choice.threshold:g} ({s.flagged} of {s.failures} flagged), which is saved",
+        )
+    shown = choice.table if ui.verbose else choice.table[4::5]
+    for theta, row in shown:
+        ui.detail(
+            f"  hazard >= {theta:<5g} flagged {row.flagged}/{row.failures}, "
+            f"{row.false_alarms_per_10min:.2f} false alarms per 10 min"
+        )
 
 
 def _write(record: dict[str, Any]) -> None:
@@ -467,7 +517,12 @@ def _hazard_thresholds(
     """Each hazard's warning threshold by name, from ``--hazard-threshold``; or what is wrong."""
     from .monitor import hazard_name
 
-    values = given or [0.5]
+    if not given:
+        return {
+            hazard_name(h): 0.5 if h.alarm_threshold_ is None else h.alarm_threshold_
+            for h in hazards
+        }
+    values = given
     if len(values) not in (1, len(hazards)) and hazards:
         return (
             f"give one --hazard-threshold, or one per --hazard ({len(hazards)}); got {len(values)}"
@@ -490,6 +545,13 @@ class _PlainUi:
         self.verbose = False
         self.out = Console(highlight=False, soft_wrap=True)
         self.err = Console(stderr=True, highlight=False, soft_wrap=True)
+
+    def info(self, message: str) -> None:
+        self.err.print(message, markup=False, highlight=False)
+
+    def detail(self, message: str) -> None:
+        if self.verbose:
+            self.info(message)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

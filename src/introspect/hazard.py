@@ -60,6 +60,7 @@ from scipy.special import expit
 from . import _hazard_kernels
 from ._io import atomic_path, read_npz
 from ._version import __version__
+from .alarms import AlarmChoice, choose_threshold
 from .codebook import wrap_histories
 from .errors import ConfigError, ConvergenceWarning, InputError, ModelFileError, NotFittedError
 from .features import AGGREGATIONS, FeatureSpec, check_aggregation, window_features
@@ -1136,6 +1137,11 @@ class FailureHazard:
     n_features_in_ : int
     n_windows_, n_positive_ : int
         Training windows used, and how many of them were positive.
+    alarm_threshold_ : float or None
+        The warning threshold :meth:`calibrate` chose on held-out runs for a false-alarm
+        budget (``None`` until then); ``introspect monitor`` warns at it by default.
+    alarm_max_false_alarms_ : float or None
+        The budget it was chosen for, false alarms per 10 minutes.
 
     Notes
     -----
@@ -1609,8 +1615,41 @@ class FailureHazard:
         self.model_digest_ = model_digest(model)
         self.n_windows_ = int(y.shape[0])
         self.n_positive_ = n_pos
+        self.alarm_threshold_: float | None = None
+        self.alarm_max_false_alarms_: float | None = None
         self._fold()
         return self
+
+    def calibrate(
+        self, model: BehaviourModel, trajectories: Trajectories, max_false_alarms: float = 1.0
+    ) -> AlarmChoice:
+        """Choose the warning threshold on held-out labelled runs for a false-alarm budget.
+
+        The threshold flags the most marked failures 2–10 s ahead while raising fewer
+        than ``max_false_alarms`` false alarms per 10 minutes of normal running there
+        (:func:`~introspect.alarms.choose_threshold`, the failure benchmark's protocol,
+        docs/monitoring.md), the hazard being 0 while the monitor warms up, as live. It
+        becomes :attr:`alarm_threshold_`. Runs the hazard was fitted on would make the
+        choice optimistic: give others.
+
+        Returns
+        -------
+        AlarmChoice
+            The choice and every candidate's score; if no candidate stays under the
+            budget, the one with the fewest false alarms, ``within_budget`` False.
+        """
+        values = self.predict(model, trajectories)
+        c = model.features_.spec_.window
+        padded = {
+            run.id: np.concatenate([np.zeros(min(c - 1, len(run))), values.get(run.id, [])])
+            for run in trajectories
+        }
+        choice = choose_threshold(
+            padded, trajectories, self.failure_labels_, max_false_alarms=max_false_alarms
+        )
+        self.alarm_threshold_ = choice.threshold
+        self.alarm_max_false_alarms_ = float(max_false_alarms)
+        return choice
 
     # ------------------------------------------------------------------ online
 
@@ -1712,9 +1751,12 @@ class HazardTracker:
         self._updates = 0
         self._seen = 0
         self._last: _TrackedWindow | None = None
+        self._last_rows: tuple[IntArray, BoolArray] = (self._all[:0], np.zeros(0, dtype=bool))
 
     def reset(self, idx: IntArray) -> None:
-        """Start new runs for the robots ``idx``."""
+        """Start new runs for the robots ``idx`` (a follower's state is its lead's)."""
+        if self._lead is not None:
+            return
         self._count[idx] = 0
         self._label_run[idx] = 0
         self._label_count[idx] = 0.0
@@ -1730,14 +1772,16 @@ class HazardTracker:
     def shares_state_with(self, other: HazardTracker) -> bool:
         """Whether ``other`` keeps the very state this tracker keeps (see :meth:`follow`).
 
-        Two hazards of one monitor keep the same per-robot state when they read the same
-        spec from the same columns with the same recent-likelihood span: then the raw
-        windows, fields, timers and counts are the same, and only the feature rows' use
-        of the forecasts and the fitted coefficients differ.
+        Two hazards of one monitor keep the same per-robot state when they were fitted on
+        the same model and read the same spec from the same columns with the same
+        recent-likelihood span: then the raw windows, fields, timers and counts are the
+        same, and only the feature rows' use of the forecasts and the fitted coefficients
+        differ.
         """
         mine, theirs = self.hazard, other.hazard
         return (
-            mine.spec_ == theirs.spec_
+            mine.model_digest_ == theirs.model_digest_
+            and mine.spec_ == theirs.spec_
             and mine.recent_window == theirs.recent_window
             and mine.label_names_ == theirs.label_names_
             and np.array_equal(self._index, other._index)
@@ -1748,9 +1792,10 @@ class HazardTracker:
         """Read ``lead``'s state instead of keeping a copy of it.
 
         Each update of this tracker then takes the fields, timers and counts ``lead``
-        computed in its own update of the same step, which must come first; this
-        tracker's buffers are dropped. It saves the second hazard's state work in a
-        monitor holding two hazards of one spec (e.g. one per failure label).
+        computed in its own update of the same step, with the same robots, which must
+        come first; this tracker's raw-window buffers are dropped and its own state is no
+        longer kept. It saves the second hazard's state work in a monitor holding two
+        hazards of one spec (e.g. one per failure label).
 
         Raises
         ------
@@ -1760,8 +1805,8 @@ class HazardTracker:
         """
         if lead is self or lead.lead is not None or not self.shares_state_with(lead):
             raise ConfigError(
-                "a hazard tracker can only follow a lead tracker of the same spec, columns, "
-                "recent window, label set and fleet size"
+                "a hazard tracker can only follow a lead tracker of the same model, spec, "
+                "columns, recent window, label set and fleet size"
             )
         self._lead = lead
         self._seen = lead._updates
@@ -1815,6 +1860,11 @@ class HazardTracker:
                     "a following hazard tracker must be updated once after each update of "
                     f"its lead; the lead has had {lead._updates - self._seen} since"
                 )
+            lead_idx, lead_ready = lead._last_rows
+            if not (np.array_equal(idx, lead_idx) and np.array_equal(ready, lead_ready)):
+                raise ConfigError(
+                    "a following hazard tracker must be updated with the same robots as its lead"
+                )
             self._seen = lead._updates
             window = lead._last
         out = np.zeros(idx.shape[0])
@@ -1834,10 +1884,15 @@ class HazardTracker:
         belief: FloatArray,
         step_ll: FloatArray,
     ) -> _TrackedWindow | None:
-        """Fold the samples into the state; the ready robots' quantities (or ``None``)."""
+        """Fold the samples into the state; the ready robots' quantities (or ``None``).
+
+        The update counts, and its result is what followers read, only once it is done.
+        """
+        self._last = None
+        window = self._fold(idx, times, samples, ready, belief, step_ll)
+        self._last, self._last_rows = window, (idx, ready)
         self._updates += 1
-        self._last = self._fold(idx, times, samples, ready, belief, step_ll)
-        return self._last
+        return window
 
     def _fold(
         self,
@@ -1986,6 +2041,8 @@ def save_hazard(hazard: FailureHazard, folder: str | Path) -> Path:
         "n_windows": hazard.n_windows_,
         "n_positive": hazard.n_positive_,
         "npz_sha256": hashlib.sha256(data).hexdigest(),
+        "alarm_threshold": getattr(hazard, "alarm_threshold_", None),
+        "alarm_max_false_alarms": getattr(hazard, "alarm_max_false_alarms_", None),
     }
     with atomic_path(folder / NPZ_NAME) as tmp:
         tmp.write_bytes(data)
@@ -2106,5 +2163,27 @@ def _build_hazard(meta: Mapping[str, Any], arrays: Mapping[str, npt.NDArray[Any]
     hazard.n_features_in_ = n
     hazard.n_windows_ = int(meta["n_windows"])
     hazard.n_positive_ = int(meta["n_positive"])
+    hazard.alarm_threshold_ = _optional_unit(meta.get("alarm_threshold"), "alarm_threshold")
+    budget = meta.get("alarm_max_false_alarms")
+    if budget is not None and not (_is_number(budget) and budget > 0):
+        raise ModelFileError(
+            f"{JSON_NAME}: alarm_max_false_alarms must be a positive number or null; got {budget!r}"
+        )
+    hazard.alarm_max_false_alarms_ = None if budget is None else float(budget)
     hazard._fold()
     return hazard
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _optional_unit(value: Any, what: str) -> float | None:
+    """``None``, or a number in [0, 1] read from the hazard file."""
+    if value is None:
+        return None
+    if not (_is_number(value) and 0.0 <= value <= 1.0):
+        raise ModelFileError(
+            f"{JSON_NAME}: {what} must be a number in [0, 1] or null; got {value!r}"
+        )
+    return float(value)

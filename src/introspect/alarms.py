@@ -1,0 +1,290 @@
+"""Scoring warnings against marked failures, and choosing a warning threshold.
+
+A warning is useful when it comes early enough to act on and rarely when nothing is
+wrong. This module scores per-sample alarms the way docs/monitoring.md's failure
+benchmark does, from the runs' own failure marks, and picks a score's threshold on
+held-out runs for a false-alarm budget:
+
+* a run *fails* at its first sample marked with a failure label (``t_f``);
+* alarms less than ``merge_s`` apart form one *episode*;
+* a failure is *flagged* when an alarm fires at some ``t`` with
+  ``t_f - warn_s <= t <= t_f - lead_s``; its lead time is ``t_f`` minus the start of that
+  alarm's episode;
+* an episode that ends before ``t_f - warn_s`` (or any episode of a run without a
+  failure) is a *false alarm*; *normal running* is all time outside the ``warn_s``
+  before each failure and after it.
+
+Pure functions and frozen values; nothing here knows the task or prints.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from .errors import ConfigError, InputError
+from .trajectories import Trajectories
+
+__all__ = [
+    "AlarmChoice",
+    "AlarmScore",
+    "alarm_episodes",
+    "choose_threshold",
+    "failure_times",
+    "score_alarms",
+]
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+WARN_S = 10.0
+"""Seconds before a failure within which a warning counts (docs/monitoring.md)."""
+LEAD_S = 2.0
+"""Seconds before a failure by which a warning must have come."""
+MERGE_S = 2.0
+"""Alarms closer than this many seconds form one episode."""
+
+
+@dataclass(frozen=True)
+class AlarmScore:
+    """How a set of alarms did on a set of runs.
+
+    Attributes
+    ----------
+    flagged : int
+        Failures with an alarm ``lead_s`` to ``warn_s`` before them.
+    failures : int
+    leads : tuple of float
+        Each flagged failure's lead time, seconds.
+    false_alarms : int
+        Alarm episodes outside the ``warn_s`` before a failure.
+    normal_minutes : float
+        Minutes of normal running, over which the false alarms are counted.
+    """
+
+    flagged: int
+    failures: int
+    leads: tuple[float, ...]
+    false_alarms: int
+    normal_minutes: float
+
+    @property
+    def detection(self) -> float:
+        """Share of the failures flagged (0 without failures)."""
+        return self.flagged / self.failures if self.failures else 0.0
+
+    @property
+    def false_alarms_per_10min(self) -> float:
+        """False-alarm episodes per 10 minutes of normal running."""
+        return 10.0 * self.false_alarms / self.normal_minutes if self.normal_minutes else 0.0
+
+    @property
+    def median_lead(self) -> float:
+        """Median lead time of the flagged failures, seconds (``nan`` if none)."""
+        return float(np.median(self.leads)) if self.leads else float("nan")
+
+
+@dataclass(frozen=True)
+class AlarmChoice:
+    """A threshold chosen for a false-alarm budget, and what every candidate scored.
+
+    Attributes
+    ----------
+    threshold : float
+        Alarm when the score is at or above it.
+    score : AlarmScore
+        The chosen threshold's score on the runs it was chosen on.
+    within_budget : bool
+        Whether any candidate stayed under the budget; if none did, ``threshold`` is the
+        candidate with the fewest false alarms.
+    table : tuple of (float, AlarmScore)
+        Every candidate threshold with its score, in increasing order.
+    """
+
+    threshold: float
+    score: AlarmScore
+    within_budget: bool
+    table: tuple[tuple[float, AlarmScore], ...]
+
+
+def alarm_episodes(
+    alarm: npt.ArrayLike, t: npt.ArrayLike, merge_s: float = MERGE_S
+) -> list[tuple[float, float]]:
+    """The alarm episodes ``(start, end)`` in seconds: alarms ``<= merge_s`` apart join."""
+    times = np.asarray(t, dtype=np.float64)[np.asarray(alarm, dtype=bool)]
+    out: list[list[float]] = []
+    for x in times:
+        if out and x - out[-1][1] <= merge_s:
+            out[-1][1] = float(x)
+        else:
+            out.append([float(x), float(x)])
+    return [(a, b) for a, b in out]
+
+
+def score_alarms(
+    alarms: Sequence[npt.ArrayLike],
+    times: Sequence[npt.ArrayLike],
+    fail_at: Sequence[float | None],
+    *,
+    warn_s: float = WARN_S,
+    lead_s: float = LEAD_S,
+    merge_s: float = MERGE_S,
+) -> AlarmScore:
+    """Score per-sample alarms of several runs against their failure times.
+
+    Parameters
+    ----------
+    alarms : sequence of bool arrays
+        One per run, one value per sample.
+    times : sequence of float arrays
+        The samples' times, seconds, increasing.
+    fail_at : sequence of float or None
+        Each run's failure time (:func:`failure_times`), ``None`` for a run that does not
+        fail.
+    warn_s, lead_s, merge_s : float
+        The protocol's windows (module docstring).
+
+    Returns
+    -------
+    AlarmScore
+    """
+    _check_windows(warn_s, lead_s, merge_s)
+    if not len(alarms) == len(times) == len(fail_at):
+        raise InputError(
+            f"alarms, times and failure times must be one per run; got {len(alarms)}, "
+            f"{len(times)} and {len(fail_at)}"
+        )
+    flagged = failures = false_alarms = 0
+    leads: list[float] = []
+    normal = 0.0
+    for alarm, t, t_f in zip(alarms, times, fail_at, strict=True):
+        a, ts = np.asarray(alarm, dtype=bool), np.asarray(t, dtype=np.float64)
+        if a.shape != ts.shape or a.ndim != 1:
+            raise InputError(f"a run's alarms {a.shape} and times {ts.shape} differ in shape")
+        if ts.size == 0:
+            continue
+        episodes = alarm_episodes(a, ts, merge_s)
+        if t_f is None:
+            normal += _duration(ts)
+            false_alarms += len(episodes)
+            continue
+        failures += 1
+        lo, hi = t_f - warn_s, t_f - lead_s
+        normal += max(0.0, lo - float(ts[0]))
+        early = ts[a & (ts >= lo) & (ts <= hi)]
+        if early.size:
+            flagged += 1
+            first = float(early[0])
+            start = next(s for s, e in episodes if s <= first <= e)
+            leads.append(t_f - start)
+        false_alarms += sum(1 for _, e in episodes if e < lo)
+    return AlarmScore(flagged, failures, tuple(leads), false_alarms, normal / 60.0)
+
+
+def failure_times(runs: Trajectories, failure_labels: Sequence[str]) -> dict[str, float | None]:
+    """Each run's failure time: its first sample marked with a failure label, or ``None``.
+
+    Raises
+    ------
+    ConfigError
+        If a failure label is not in the runs' label set.
+    """
+    names = runs.label_set.names
+    unknown = [label for label in failure_labels if label not in names]
+    if unknown or not failure_labels:
+        raise ConfigError(
+            f"failure labels must be some of the label set's {list(names)}; got "
+            f"{list(failure_labels)}"
+        )
+    out: dict[str, float | None] = {}
+    for run in runs:
+        marked = np.flatnonzero(np.isin(run.labels, list(failure_labels)))
+        out[run.id] = float(run.t[marked[0]]) if marked.size else None
+    return out
+
+
+def choose_threshold(
+    values: Mapping[str, npt.ArrayLike],
+    runs: Trajectories,
+    failure_labels: Sequence[str],
+    *,
+    max_false_alarms: float = 1.0,
+    thresholds: Sequence[float] | None = None,
+    warn_s: float = WARN_S,
+    lead_s: float = LEAD_S,
+    merge_s: float = MERGE_S,
+) -> AlarmChoice:
+    """The threshold that flags the most failures under ``max_false_alarms`` per 10 min.
+
+    Parameters
+    ----------
+    values : mapping run id -> array
+        A score per sample of each run of ``runs`` (e.g. a hazard, padded to the run's
+        samples); an alarm fires where it is at or above the threshold.
+    runs : Trajectories
+        Held-out labelled runs; their failure marks give the failure times.
+    failure_labels : sequence of str
+    max_false_alarms : float
+        The budget, false alarms per 10 minutes of normal running (strictly under it).
+    thresholds : sequence of float, optional
+        The candidates; default 0.02, 0.04, ..., 0.98 and 0.99.
+    warn_s, lead_s, merge_s : float
+        The protocol's windows (module docstring).
+
+    Returns
+    -------
+    AlarmChoice
+        Ties in detection go to fewer false alarms, then to the higher threshold.
+    """
+    if not (np.isfinite(max_false_alarms) and max_false_alarms > 0):
+        raise ConfigError(f"max_false_alarms must be a positive number; got {max_false_alarms}")
+    candidates = sorted(
+        {*np.round(np.arange(0.02, 0.99, 0.02), 2).tolist(), 0.99}
+        if thresholds is None
+        else {float(x) for x in thresholds}
+    )
+    if not candidates:
+        raise ConfigError("choose_threshold needs at least one candidate threshold")
+    missing = [run.id for run in runs if run.id not in values]
+    if missing:
+        raise InputError(f"no values for the runs {missing[:5]}")
+    fail_at = failure_times(runs, failure_labels)
+    ids = [run.id for run in runs]
+    series = [np.asarray(values[i], dtype=np.float64) for i in ids]
+    times = [run.t for run in runs]
+    table = tuple(
+        (
+            theta,
+            score_alarms(
+                [v >= theta for v in series],
+                times,
+                [fail_at[i] for i in ids],
+                warn_s=warn_s,
+                lead_s=lead_s,
+                merge_s=merge_s,
+            ),
+        )
+        for theta in candidates
+    )
+    ok = [(theta, s) for theta, s in table if s.false_alarms_per_10min < max_false_alarms]
+    if ok:
+        theta, s = max(ok, key=lambda c: (c[1].flagged, -c[1].false_alarms, c[0]))
+        return AlarmChoice(theta, s, True, table)
+    theta, s = min(table, key=lambda c: (c[1].false_alarms_per_10min, -c[1].flagged, -c[0]))
+    return AlarmChoice(theta, s, False, table)
+
+
+def _duration(t: FloatArray) -> float:
+    """A run's length in seconds: its span plus one sampling interval."""
+    step = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    return float(t[-1] - t[0]) + step
+
+
+def _check_windows(warn_s: float, lead_s: float, merge_s: float) -> None:
+    if not (0.0 <= lead_s < warn_s and np.isfinite(warn_s)):
+        raise ConfigError(f"need 0 <= lead_s < warn_s; got lead_s={lead_s}, warn_s={warn_s}")
+    if not (np.isfinite(merge_s) and merge_s >= 0):
+        raise ConfigError(f"merge_s must be a number >= 0; got {merge_s}")

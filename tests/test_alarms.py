@@ -1,0 +1,125 @@
+"""Scoring warnings against marked failures (introspect.alarms), on hand-worked cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from introspect.alarms import (
+    alarm_episodes,
+    choose_threshold,
+    failure_times,
+    score_alarms,
+)
+from introspect.errors import ConfigError, InputError
+from introspect.labels import NAVIGATION_LABELS, NOMARK
+from introspect.trajectories import Trajectories, Trajectory
+
+
+def _flags(n: int, at: list[int]) -> np.ndarray:
+    out = np.zeros(n, dtype=bool)
+    out[at] = True
+    return out
+
+
+def test_episodes_join_alarms_at_most_merge_apart() -> None:
+    t = np.arange(12, dtype=np.float64)
+    alarm = _flags(12, [1, 2, 4, 7, 10, 11])
+    assert alarm_episodes(alarm, t, 2.0) == [(1.0, 4.0), (7.0, 7.0), (10.0, 11.0)]
+    assert alarm_episodes(alarm, t, 0.5) == [(1.0, 1.0), (2.0, 2.0), (4.0, 4.0), (7.0, 7.0),
+                                             (10.0, 10.0), (11.0, 11.0)]  # fmt: skip
+    assert alarm_episodes(np.zeros(12, dtype=bool), t) == []
+
+
+def test_a_hand_worked_score() -> None:
+    # run a fails at 20 s: a false alarm at 3 s, then an episode from 9 s into the window
+    t_a = np.arange(21, dtype=np.float64)
+    a = _flags(21, [3, 9, 10, 11])
+    # run b never fails, 10 s long: alarms at 2 and 4 s (one episode) and at 7 s
+    t_b = np.arange(10, dtype=np.float64)
+    b = _flags(10, [2, 4, 7])
+    # run c fails at 5 s: its only alarm is 1 s before, too late, and is no false alarm
+    t_c = np.arange(6, dtype=np.float64)
+    c = _flags(6, [4])
+    s = score_alarms([a, b, c], [t_a, t_b, t_c], [20.0, None, 5.0])
+    assert (s.flagged, s.failures) == (1, 2)
+    assert s.leads == (11.0,)  # from the start of the episode, 9 s
+    assert s.false_alarms == 3
+    # normal running: a's first 10 s, all of b's 10 s, none of c's
+    assert s.normal_minutes == pytest.approx(20.0 / 60.0)
+    assert s.false_alarms_per_10min == pytest.approx(90.0)
+    assert s.detection == 0.5
+    assert s.median_lead == 11.0
+    # a warning window of 15 s reaches back to 5 s: a's alarm at 3 s is still false
+    wide = score_alarms([a, b, c], [t_a, t_b, t_c], [20.0, None, 5.0], warn_s=15.0)
+    assert (wide.flagged, wide.false_alarms) == (1, 3)
+    # a lead of 0 s lets c's late alarm count
+    late = score_alarms([a, b, c], [t_a, t_b, t_c], [20.0, None, 5.0], lead_s=0.0)
+    assert late.flagged == 2
+
+
+def test_score_refuses_mismatched_runs_and_windows() -> None:
+    t = np.arange(5, dtype=np.float64)
+    with pytest.raises(InputError, match="one per run"):
+        score_alarms([t > 1], [t, t], [None])
+    with pytest.raises(InputError, match="differ in shape"):
+        score_alarms([np.zeros(4, dtype=bool)], [t], [None])
+    with pytest.raises(ConfigError, match="lead_s < warn_s"):
+        score_alarms([t > 1], [t], [None], lead_s=10.0, warn_s=5.0)
+
+
+def _runs(labelled: dict[str, tuple[int, dict[int, str]]]) -> Trajectories:
+    """Runs of ``n`` samples at 1 Hz, unmarked except ``{sample: label}``."""
+    out = []
+    for run_id, (n, marks) in labelled.items():
+        labels = np.full(n, NOMARK, dtype="<U18")
+        for i, label in marks.items():
+            labels[i] = label
+        out.append(Trajectory(run_id, np.arange(n, dtype=np.float64), np.zeros((n, 1)), labels))
+    return Trajectories(tuple(out), ("x",), NAVIGATION_LABELS, 1.0)
+
+
+def test_failure_times_are_the_first_failure_marks() -> None:
+    runs = _runs(
+        {
+            "a": (30, {5: "progress", 20: "collision", 21: "collision"}),
+            "b": (30, {3: "progress"}),
+            "c": (30, {12: "stuck", 25: "collision"}),
+        }
+    )
+    assert failure_times(runs, ["collision", "stuck"]) == {"a": 20.0, "b": None, "c": 12.0}
+    assert failure_times(runs, ["collision"]) == {"a": 20.0, "b": None, "c": 25.0}
+    with pytest.raises(ConfigError, match="fall"):
+        failure_times(runs, ["fall"])
+
+
+def test_the_threshold_flags_most_within_the_budget() -> None:
+    # f1 fails at 30 s, f2 at 40 s; n never fails. Normal running: 20 + 30 + 60 s.
+    runs = _runs({"f1": (31, {30: "collision"}), "f2": (41, {40: "collision"}), "n": (60, {})})
+    values = {k: np.zeros(len(r)) for k, r in zip(("f1", "f2", "n"), runs, strict=True)}
+    values["f1"][22:26] = 0.9  # in f1's window
+    values["f2"][33] = 0.6  # in f2's window
+    values["n"][5] = 0.7  # false alarms of n at two levels
+    values["n"][40] = 0.5
+    # a budget below one false alarm: only the thresholds above 0.7 are within it
+    strict = choose_threshold(values, runs, ["collision"], max_false_alarms=1.0)
+    assert strict.within_budget
+    assert strict.threshold == 0.9  # the highest of those that flag f1
+    assert (strict.score.flagged, strict.score.false_alarms) == (1, 0)
+    # one false alarm in 110 s is 5.45 per 10 min: a budget of 6 takes f2 too, at 0.6
+    loose = choose_threshold(values, runs, ["collision"], max_false_alarms=6.0)
+    assert loose.threshold == 0.6
+    assert (loose.score.flagged, loose.score.false_alarms) == (2, 1)
+    # the table holds every candidate, in order
+    assert [theta for theta, _ in loose.table] == sorted(theta for theta, _ in loose.table)
+    assert len(loose.table) == 50
+    # over the budget everywhere: the fewest false alarms, said so
+    values["n"][50] = 1.0
+    over = choose_threshold(values, runs, ["collision"], max_false_alarms=1.0)
+    assert not over.within_budget
+    assert over.score.false_alarms == 1
+    assert over.threshold == 0.9  # of the candidates with one false alarm, the most flagged
+    with pytest.raises(ConfigError, match="positive"):
+        choose_threshold(values, runs, ["collision"], max_false_alarms=0.0)
+    with pytest.raises(InputError, match="no values"):
+        choose_threshold({"f1": values["f1"]}, runs, ["collision"])
