@@ -72,6 +72,7 @@ import math
 import platform
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import date
 
@@ -129,16 +130,16 @@ class Run:
         return float(self.t[-1])
 
 
-def _recorded(r: SimRun) -> tuple:  # type: ignore[type-arg]
+def _recorded(r: SimRun) -> Run:
     traj = r.trajectory
-    return traj.id, traj.t, traj.raw, r.outcome, r.fault, r.fault_onset, r.path, r.people
+    return Run(traj.id, traj.t, traj.raw, r.outcome, r.fault, r.fault_onset, r.path, r.people)
 
 
 def make_set(seed: int, n: int, config: SimConfig) -> tuple[list[Run], Trajectories]:
     results: list[SimRun] = Parallel(n_jobs=2)(
         delayed(generate_run)(i, seed, config) for i in range(n)
     )
-    runs = [Run(*_recorded(r)) for r in results]
+    runs = [_recorded(r) for r in results]
     from introspect.labels import NAVIGATION_LABELS
 
     trajectories = Trajectories(
@@ -351,33 +352,29 @@ def per_label_hazards(model, train, validation, val_runs, ring):  # type: ignore
     return hc, hs, theta_c, theta_s, m
 
 
-ORACLE_GRID = {
-    "miss": (0.2, 0.3, 0.45, 0.6, 0.8),
-    "within": (2.0, 3.0, 5.0, 8.0),
-    "gap": (1.5, 2.0, 3.0, 5.0),
-    "lag": (1, 5),
-    "hold": (1, 3, 5, 10),
-}
-"""The people oracle's grid: predicted miss distance (m), seconds to the closest approach,
-gap (m) between the bodies, samples the velocity is taken over, and the hold."""
 CONTACT = 0.55
 """Robot radius plus a person's radius (SimConfig's defaults), metres."""
+WALKING = 0.3
+"""Speed (m/s) above which a person counts as walking, for the pursuit rule."""
 
 
-def approach(run: Run, lag: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _lagged(x: np.ndarray, lag: int) -> np.ndarray:
+    """``x`` (n, ...) as it was ``lag`` samples earlier; NaN before the first sample."""
+    return np.concatenate([np.full_like(x[:lag], np.nan), x[:-lag]])[: len(x)]
+
+
+def approach(run: Run, lag: int) -> tuple[np.ndarray, ...]:
     """Per sample and person, from the true positions: miss distance, time to it, gap.
 
     The relative velocity is the change of the person's position relative to the robot
-    over the last ``lag`` samples (causal); the closest approach assumes it stays. A
-    person not yet there, or there for fewer than ``lag`` samples, is at infinity.
+    over the last ``lag`` samples (causal); the closest approach assumes it stays. The
+    miss distance is centre to centre (contact is at CONTACT), the gap between the
+    bodies. A person not yet there, or there for fewer than ``lag`` samples, never fires.
     """
-    n = len(run.t)
     rel = run.people - run.path[:, None, :2]
-    past = np.concatenate([np.repeat(rel[:1] * np.nan, lag, axis=0), rel[:-lag]])[:n]
-    velocity = (rel - past) * (RATE / lag)
-    speed2 = (velocity**2).sum(axis=2)
+    velocity = (rel - _lagged(rel, lag)) * (RATE / lag)
     with np.errstate(invalid="ignore", divide="ignore"):
-        to_closest = -(rel * velocity).sum(axis=2) / speed2
+        to_closest = -(rel * velocity).sum(axis=2) / (velocity**2).sum(axis=2)
         closest = rel + velocity * np.clip(to_closest, 0.0, None)[..., None]
     miss = np.hypot(closest[..., 0], closest[..., 1])
     gap = np.hypot(rel[..., 0], rel[..., 1]) - CONTACT
@@ -385,15 +382,71 @@ def approach(run: Run, lag: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.where(bad, np.inf, miss), np.where(bad, -np.inf, to_closest), gap
 
 
-def oracle_alarms(tracks, params) -> list[np.ndarray]:  # type: ignore[no-untyped-def]
-    """The people oracle: someone on a collision course, near and soon, held m samples."""
-    miss_max, within, gap_max, lag, hold = params
-    out = []
-    for track in tracks[lag]:
-        miss, to_closest, gap = track
-        course = (miss < miss_max) & (to_closest > 0) & (to_closest < within) & (gap < gap_max)
-        out.append(persist(course.any(axis=1), hold))
-    return out
+def pursuit(run: Run, lag: int) -> tuple[np.ndarray, ...]:
+    """Per sample and person: how squarely the person walks at the robot, and the gap.
+
+    The cosine of the angle between the person's own velocity (world frame, over the last
+    ``lag`` samples) and the line from the person to the robot's centre, -1 unless the
+    person walks faster than WALKING; and the gap between the bodies.
+    """
+    velocity = (run.people - _lagged(run.people, lag)) * (RATE / lag)
+    to_robot = run.path[:, None, :2] - run.people
+    speed = np.hypot(velocity[..., 0], velocity[..., 1])
+    dist = np.hypot(to_robot[..., 0], to_robot[..., 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cosine = (velocity * to_robot).sum(axis=2) / (speed * dist)
+    walking = np.isfinite(cosine) & (speed > WALKING)
+    return np.where(walking, cosine, -1.0), dist - CONTACT
+
+
+@dataclass(frozen=True)
+class OracleRule:
+    """A rule on the people's true tracks: its grid (lag and hold last), tracks and test."""
+
+    name: str
+    grid: dict[str, tuple[float, ...]]
+    tracks: Callable[[Run, int], tuple[np.ndarray, ...]]
+    fires: Callable[[tuple[np.ndarray, ...], tuple[float, ...]], np.ndarray]
+
+    def alarms(self, tracks, params) -> list[np.ndarray]:  # type: ignore[no-untyped-def]
+        """Per sample of each run: someone fires, held the last ``hold`` samples."""
+        *rest, lag, hold = params
+        return [persist(self.fires(t, tuple(rest)).any(axis=1), int(hold)) for t in tracks[lag]]
+
+    def tracks_of(self, runs: list[Run]):  # type: ignore[no-untyped-def]
+        return {lag: [self.tracks(r, int(lag)) for r in runs] for lag in self.grid["lag"]}
+
+    def describe(self, params: tuple[float, ...]) -> str:
+        return ", ".join(f"{k} {v:g}" for k, v in zip(self.grid, params, strict=True))
+
+
+COLLISION_COURSE = OracleRule(
+    "collision course",
+    {
+        "miss <": (0.2, 0.3, 0.45, 0.6, 0.8),
+        "closest in s <": (2.0, 3.0, 5.0, 8.0),
+        "gap <": (1.5, 2.0, 3.0, 5.0),
+        "lag": (1, 5),
+        "hold": (1, 3, 5, 10),
+    },
+    approach,
+    lambda t, p: (t[0] < p[0]) & (t[1] > 0) & (t[1] < p[1]) & (t[2] < p[2]),
+)
+"""Someone whose predicted closest approach is near (centre to centre, m), soon (s) and
+who is within a gap (m) of the robot."""
+PURSUIT = OracleRule(
+    "pursuit",
+    {
+        "cosine >": (0.99, 0.995, 0.999),
+        "gap <": (3.0, 4.0, 5.5),
+        "lag": (1, 5),
+        "hold": (3, 5, 10),
+    },
+    pursuit,
+    lambda t, p: (t[0] > p[0]) & (t[1] < p[1]),
+)
+"""Someone walking squarely at the robot's centre (the cosine of the angle), within a gap
+(m): how the simulator's pusher walks, and a lane walker only by chance."""
 
 
 def onset_alarms(runs: list[Run]) -> list[np.ndarray]:
@@ -401,41 +454,29 @@ def onset_alarms(runs: list[Run]) -> list[np.ndarray]:
     return [r.t >= r.onset for r in runs]
 
 
-def people_oracle(val_runs, test_sets, base_val, base_tests):  # type: ignore[no-untyped-def]
-    """The oracle alone, and OR'd with another method's alarms, chosen on validation."""
-    grid = list(itertools.product(*ORACLE_GRID.values()))
-
-    def tracks_of(runs):  # type: ignore[no-untyped-def]
-        return {lag: [approach(r, lag) for r in runs] for lag in ORACLE_GRID["lag"]}
-
-    val_tracks = tracks_of(val_runs)
-    val_alarms = {params: oracle_alarms(val_tracks, params) for params in grid}
+def people_oracle(rule: OracleRule, val_runs, test_sets, base_val, base_tests):  # type: ignore[no-untyped-def]
+    """The rule alone, and OR'd with another method's alarms, each chosen on validation."""
+    grid = list(itertools.product(*rule.grid.values()))
+    val_tracks = rule.tracks_of(val_runs)
+    val_alarms = {params: rule.alarms(val_tracks, params) for params in grid}
+    joint_val = {
+        p: [x | y for x, y in zip(a, base_val, strict=True)] for p, a in val_alarms.items()
+    }
     alone = choose([(p, score(val_runs, a)) for p, a in val_alarms.items()])
-    joint = choose(
-        [
-            (p, score(val_runs, [x | y for x, y in zip(a, base_val, strict=True)]))
-            for p, a in val_alarms.items()
-        ]
-    )
-    rows = []
-    for (name, runs), base in zip(test_sets, base_tests, strict=True):
-        tracks = tracks_of(runs)
-        a = oracle_alarms(tracks, alone)
-        j = [x | y for x, y in zip(oracle_alarms(tracks, joint), base, strict=True)]
-        rows.append((name, runs, a, j))
-    for tag, params, alarms in (("alone", alone, val_alarms[alone]), ("joint", joint, None)):
-        s = score(
-            val_runs,
-            alarms
-            if alarms is not None
-            else [x | y for x, y in zip(val_alarms[joint], base_val, strict=True)],
-        )
+    joint = choose([(p, score(val_runs, a)) for p, a in joint_val.items()])
+    for tag, params, alarms in (("alone", alone, val_alarms), ("joint", joint, joint_val)):
+        s = score(val_runs, alarms[params])
         print(
-            f"  people oracle ({tag}): miss<{params[0]} m, closest in <{params[1]:g} s, "
-            f"gap<{params[2]:g} m, lag {params[3]}, m={params[4]}: validation "
+            f"  {rule.name} oracle ({tag}): {rule.describe(params)}: validation "
             f"{s.flagged}/{s.failures}, {s.fa_per_10min:.2f} FA/10 min"
         )
-    return alone, joint, rows
+    rows = []
+    for (name, runs), base in zip(test_sets, base_tests, strict=True):
+        tracks = rule.tracks_of(runs)
+        a = rule.alarms(tracks, alone)
+        j = [x | y for x, y in zip(rule.alarms(tracks, joint), base, strict=True)]
+        rows.append((name, runs, a, j))
+    return rows
 
 
 def describe(name: str, params: str, s: Score) -> str:
@@ -716,19 +757,22 @@ def main() -> None:
         ]
         sets = [("test", test_runs)] + ([("second test set", runs2)] if runs2 else [])
         bases = [results["hazard per failure label"][2]] + ([pair_alarms2] if runs2 else [])
-        _, _, oracle_rows = people_oracle(val_runs, sets, pair_val, bases)
-        for name, runs, alone_alarms, joint_alarms in oracle_rows:
-            rows = {
-                "people oracle": ("(chosen on validation)", alone_alarms),
-                "per label + people": ("(chosen on validation)", joint_alarms),
-                "fault-onset oracle": ("(from the onset on)", onset_alarms(runs)),
-            }
+        per_set: dict[str, dict[str, tuple[str, list[np.ndarray]]]] = {}
+        for name, runs in sets:
+            per_set[name] = {"fault-onset oracle": ("(from the onset on)", onset_alarms(runs))}
+        for rule in (COLLISION_COURSE, PURSUIT):
+            for name, _, alone_alarms, joint_alarms in people_oracle(
+                rule, val_runs, sets, pair_val, bases
+            ):
+                per_set[name][f"{rule.name} oracle"] = ("(chosen on validation)", alone_alarms)
+                per_set[name][f"per label + {rule.name}"] = ("(chosen on validation)", joint_alarms)
+        for name, runs in sets:
             if name == "test":
-                for key, (params, alarms) in rows.items():
+                for key, (params, alarms) in per_set[name].items():
                     results[key] = (params, score(runs, alarms), alarms)
                 continue
             print(f"\noracles on the {name}")
-            for key, (params, alarms) in rows.items():
+            for key, (params, alarms) in per_set[name].items():
                 print(f"  {describe(key, params, score(runs, alarms))}")
                 print(f"  {'':<26} {by_cause(runs, alarms)}")
 
