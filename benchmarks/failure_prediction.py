@@ -79,6 +79,7 @@ from datetime import date
 import numpy as np
 from joblib import Parallel, delayed
 
+from introspect.alarms import score_alarms
 from introspect.features import FeatureField, FeatureSpec, navigation_spec
 from introspect.hazard import FailureHazard, HazardSpec, navigation_hazard_spec
 from introspect.model import BehaviourModel
@@ -172,20 +173,6 @@ def monitor_scores(model: BehaviourModel, reference, runs: list[Run], undesired:
     return out, novelty
 
 
-def episodes(alarm: np.ndarray, t: np.ndarray) -> list[tuple[float, float]]:
-    """Alarm episodes (start, end) in seconds; alarms closer than MERGE seconds join."""
-    times = t[alarm]
-    if times.size == 0:
-        return []
-    out = [[float(times[0]), float(times[0])]]
-    for x in times[1:]:
-        if x - out[-1][1] <= MERGE:
-            out[-1][1] = float(x)
-        else:
-            out.append([float(x), float(x)])
-    return [(a, b) for a, b in out]
-
-
 @dataclass
 class Score:
     flagged: int
@@ -210,30 +197,23 @@ class Score:
 
 
 def score(runs: list[Run], alarms: list[np.ndarray]) -> Score:
-    flagged = failures = fa = fa_clean = 0
-    leads: list[float] = []
-    normal = clean = 0.0
-    for run, alarm in zip(runs, alarms, strict=True):
-        duration = float(run.t[-1] - run.t[0]) + 1.0 / RATE
-        eps = episodes(alarm, run.t)
-        if run.failed:
-            failures += 1
-            lo, hi = run.t_fail - WARN, run.t_fail - LEAD
-            normal += max(0.0, lo - float(run.t[0]))
-            early = run.t[alarm & (run.t >= lo) & (run.t <= hi)]
-            if early.size:
-                flagged += 1
-                first = float(early[0])
-                start = next(a for a, b in eps if a <= first <= b)
-                leads.append(run.t_fail - start)
-            fa += sum(1 for a, b in eps if b < run.t_fail - WARN)
-        else:
-            normal += duration
-            fa += len(eps)
-            if run.fault == "none":
-                clean += duration
-                fa_clean += len(eps)
-    return Score(flagged, failures, leads, fa, normal / 60.0, fa_clean, clean / 60.0)
+    """The protocol's counts (introspect.alarms), and the false alarms of fault-free runs."""
+    windows = {"warn_s": WARN, "lead_s": LEAD, "merge_s": MERGE}
+    times = [r.t for r in runs]
+    s = score_alarms(alarms, times, [r.t_fail if r.failed else None for r in runs], **windows)
+    clean = [i for i, r in enumerate(runs) if not r.failed and r.fault == "none"]
+    c = score_alarms(
+        [alarms[i] for i in clean], [times[i] for i in clean], [None] * len(clean), **windows
+    )
+    return Score(
+        s.flagged,
+        s.failures,
+        list(s.leads),
+        s.false_alarms,
+        s.normal_minutes,
+        c.false_alarms,
+        c.normal_minutes,
+    )
 
 
 def baseline_alarms(runs: list[Run], r0: float, v0: float, hold: float) -> list[np.ndarray]:

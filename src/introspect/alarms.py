@@ -6,7 +6,7 @@ benchmark does, from the runs' own failure marks, and picks a score's threshold 
 held-out runs for a false-alarm budget:
 
 * a run *fails* at its first sample marked with a failure label (``t_f``);
-* alarms less than ``merge_s`` apart form one *episode*;
+* alarms at most ``merge_s`` apart form one *episode*;
 * a failure is *flagged* when an alarm fires at some ``t`` with
   ``t_f - warn_s <= t <= t_f - lead_s``; its lead time is ``t_f`` minus the start of that
   alarm's episode;
