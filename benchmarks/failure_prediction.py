@@ -58,7 +58,10 @@ the first N runs of seed 31 (the model still on its own); ``--train-runs N`` fit
 model and the hazards on the first N (default 120); ``--second-test`` also scores the
 chosen hazards on 240 runs of seed 34; ``--ring on`` makes the chosen hazard
 read the ring (``navigation_hazard_spec(ring=True)``; off by default: measured no better,
-docs/monitoring.md).
+docs/monitoring.md); ``--oracle`` adds oracles that read the simulator's truth: a
+collision-course rule and a pursuit rule on every person's true position
+(``SimRun.people``), each alone and OR'd with the hazards per failure label, and an alarm
+from each fault's onset on (docs/monitoring.md, "Bounds").
 
 Run: ``python benchmarks/failure_prediction.py``; it prints the tables that
 docs/monitoring.md quotes.
@@ -514,9 +517,10 @@ def main() -> None:
     parser.add_argument(
         "--oracle",
         action="store_true",
-        help="also score a people oracle that reads every person's true position (what "
-        "no sensor here logs), alone and OR'd with the hazards per failure label: how "
-        "far perfect people tracking would go",
+        help="also score oracles on the simulator's truth: two rules on every person's "
+        "true position (what no sensor here logs; a collision course, and walking "
+        "squarely at the robot), alone and OR'd with the hazards per failure label, and "
+        "an alarm from each fault's onset on",
     )
     args = parser.parse_args()
     n_train, n_val, n_test = (30, 20, 20) if args.quick else (120, 240, 120)
