@@ -104,11 +104,12 @@ def test_the_threshold_flags_most_within_the_budget() -> None:
     # a budget below one false alarm: only the thresholds above 0.7 are within it
     strict = choose_threshold(values, runs, ["collision"], max_false_alarms=1.0)
     assert strict.within_budget
-    assert strict.threshold == 0.9  # the highest of those that flag f1
+    # 0.72 ... 0.90 all flag f1 without a false alarm: the middle of them, not the edge
+    assert strict.threshold == 0.8
     assert (strict.score.flagged, strict.score.false_alarms) == (1, 0)
     # one false alarm in 110 s is 5.45 per 10 min: a budget of 6 takes f2 too, at 0.6
     loose = choose_threshold(values, runs, ["collision"], max_false_alarms=6.0)
-    assert loose.threshold == 0.6
+    assert loose.threshold == 0.56  # the middle of 0.52 ... 0.60
     assert (loose.score.flagged, loose.score.false_alarms) == (2, 1)
     # the table holds every candidate, in order
     assert [theta for theta, _ in loose.table] == sorted(theta for theta, _ in loose.table)
@@ -118,8 +119,28 @@ def test_the_threshold_flags_most_within_the_budget() -> None:
     over = choose_threshold(values, runs, ["collision"], max_false_alarms=1.0)
     assert not over.within_budget
     assert over.score.false_alarms == 1
-    assert over.threshold == 0.9  # of the candidates with one false alarm, the most flagged
+    assert over.threshold == 0.8  # of those with one false alarm and f1 flagged, the middle
     with pytest.raises(ConfigError, match="positive"):
         choose_threshold(values, runs, ["collision"], max_false_alarms=0.0)
     with pytest.raises(InputError, match="no values"):
         choose_threshold({"f1": values["f1"]}, runs, ["collision"])
+    values["n"][7] = np.nan
+    with pytest.raises(InputError, match="run n: the values must be one finite number"):
+        choose_threshold(values, runs, ["collision"])
+    values["n"][7] = 0.0
+    with pytest.raises(InputError, match="none of the 3 runs is marked"):
+        choose_threshold(values, runs, ["stuck"])
+
+
+def test_false_alarms_with_no_normal_running_are_infinitely_many() -> None:
+    # a failure 5 s into the run leaves no normal running before its window
+    t = np.arange(6, dtype=np.float64)
+    s = score_alarms([t == 0.0], [t], [5.0], warn_s=10.0)
+    assert (s.false_alarms, s.normal_minutes) == (0, 0.0)
+    assert s.false_alarms_per_10min == 0.0
+    single = np.array([0.0])
+    alone = score_alarms([np.array([True])], [single], [None])
+    assert alone.false_alarms == 1
+    assert alone.false_alarms_per_10min == float("inf")
+    with pytest.raises(InputError, match="run 0: its times must increase"):
+        score_alarms([np.zeros(3, dtype=bool)], [np.array([0.0, 2.0, 1.0])], [None])

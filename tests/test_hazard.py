@@ -1353,7 +1353,9 @@ def test_calibrate_picks_the_best_threshold_within_the_budget(
           if s.false_alarms_per_10min < 3.0]  # fmt: skip
     assert choice.within_budget == bool(ok)
     if ok:
-        assert choice.threshold == max(ok)[2]
+        best = max(x[:2] for x in ok)
+        tied = sorted(theta for *key, theta in ok if tuple(key) == best)
+        assert choice.threshold == tied[(len(tied) - 1) // 2]
     # saved with the hazard, and read back; a threshold outside [0, 1] is refused
     save_hazard(fitted, tmp_path / "h")
     loaded = load_hazard(tmp_path / "h")
@@ -1365,6 +1367,12 @@ def test_calibrate_picks_the_best_threshold_within_the_budget(
     (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
     with pytest.raises(ModelFileError, match=r"alarm_threshold must be a number in \[0, 1\]"):
         load_hazard(tmp_path / "h")
+    meta["alarm_threshold"] = 0.5
+    for budget in (10**400, True, "1", -1.0):
+        meta["alarm_max_false_alarms"] = budget
+        (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
+        with pytest.raises(ModelFileError, match="alarm_max_false_alarms must be a positive"):
+            load_hazard(tmp_path / "h")
 
 
 def _saved(hazard: FailureHazard, folder: Path) -> Path:
@@ -1416,4 +1424,17 @@ def test_cli_hazard_calibrates_and_the_monitor_warns_at_the_calibrated_threshold
     bad = parser.parse_args([*argv[:-2], "--max-false-alarms", "0"])
     ui = _Ui()
     assert _cli_monitor.cmd_hazard(bad, ui) == 2
-    assert "max_false_alarms must be a positive number" in ui.buffer.getvalue()
+    assert ui.buffer.getvalue().strip() == (
+        "error: --max-false-alarms must be a positive number; got 0"
+    )
+    # held-out logs without a marked failure: one error line, and no hazard written
+    unmarked = [r for r in held_out if not np.isin(r.labels, ["collision", "stuck"]).any()]
+    write_logs(held_out.subset([r.id for r in unmarked]), tmp_path / "fine.parquet")
+    ui = _Ui()
+    none = [*argv[:2], *argv[2:4], "--out", str(tmp_path / "h3"), *argv[6:10]]
+    none += ["--calibrate", str(tmp_path / "fine.parquet")]
+    assert _cli_monitor.cmd_hazard(parser.parse_args(none), ui) == 2
+    message = ui.buffer.getvalue().strip().splitlines()
+    assert len(message) == 1
+    assert "is marked with a failure label" in message[0]
+    assert not (tmp_path / "h3").exists()

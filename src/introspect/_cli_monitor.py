@@ -201,6 +201,10 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
     from .logs import load_logs
     from .modelfile import load_model
 
+    budget = args.max_false_alarms
+    if args.calibrate is not None and not (math.isfinite(budget) and budget > 0):
+        _error(ui, f"error: --max-false-alarms must be a positive number; got {budget:g}")
+        return EXIT_ERROR
     try:
         model = load_model(args.model)
         runs = load_logs(args.train, label_set=model.label_set_, rate_hz=args.rate)
@@ -258,7 +262,7 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
 
 
 def _report_calibration(ui: _UiLike, choice: AlarmChoice, budget: float, source: str) -> None:
-    """The chosen threshold and the trade-off around it (verbose: every candidate)."""
+    """The chosen threshold and every fifth candidate's score (verbose: every one)."""
     s = choice.score
     lead = f", median lead {s.median_lead:.1f} s" if s.leads else ""
     if choice.within_budget:
@@ -275,9 +279,9 @@ def _report_calibration(ui: _UiLike, choice: AlarmChoice, budget: float, source:
             f"{source}; the fewest is {s.false_alarms_per_10min:.2f}, at hazard >= "
             f"{choice.threshold:g} ({s.flagged} of {s.failures} flagged), which is saved",
         )
-    shown = choice.table if ui.verbose else choice.table[4::5]
-    for theta, row in shown:
-        ui.detail(
+    say = ui.detail if ui.verbose else ui.info
+    for theta, row in choice.table if ui.verbose else choice.table[4::5]:
+        say(
             f"  hazard >= {theta:<5g} flagged {row.flagged}/{row.failures}, "
             f"{row.false_alarms_per_10min:.2f} false alarms per 10 min"
         )

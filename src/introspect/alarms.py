@@ -9,10 +9,11 @@ held-out runs for a false-alarm budget:
 * alarms at most ``merge_s`` apart form one *episode*;
 * a failure is *flagged* when an alarm fires at some ``t`` with
   ``t_f - warn_s <= t <= t_f - lead_s``; its lead time is ``t_f`` minus the start of that
-  alarm's episode;
+  alarm's episode, so an episode that began earlier and lasted into the window is the
+  warning, with its whole lead, not a false alarm;
 * an episode that ends before ``t_f - warn_s`` (or any episode of a run without a
   failure) is a *false alarm*; *normal running* is all time outside the ``warn_s``
-  before each failure and after it.
+  before each failure and after it. Only a run's first failure counts.
 
 Pure functions and frozen values; nothing here knows the task or prints.
 """
@@ -78,8 +79,11 @@ class AlarmScore:
 
     @property
     def false_alarms_per_10min(self) -> float:
-        """False-alarm episodes per 10 minutes of normal running."""
-        return 10.0 * self.false_alarms / self.normal_minutes if self.normal_minutes else 0.0
+        """False-alarm episodes per 10 minutes of normal running (``inf`` if there is none
+        to count them over)."""
+        if self.normal_minutes > 0:
+            return 10.0 * self.false_alarms / self.normal_minutes
+        return float("inf") if self.false_alarms else 0.0
 
     @property
     def median_lead(self) -> float:
@@ -160,10 +164,12 @@ def score_alarms(
     flagged = failures = false_alarms = 0
     leads: list[float] = []
     normal = 0.0
-    for alarm, t, t_f in zip(alarms, times, fail_at, strict=True):
+    for k, (alarm, t, t_f) in enumerate(zip(alarms, times, fail_at, strict=True)):
         a, ts = np.asarray(alarm, dtype=bool), np.asarray(t, dtype=np.float64)
         if a.shape != ts.shape or a.ndim != 1:
-            raise InputError(f"a run's alarms {a.shape} and times {ts.shape} differ in shape")
+            raise InputError(f"run {k}: its alarms {a.shape} and times {ts.shape} differ in shape")
+        if not np.all(np.diff(ts) > 0):
+            raise InputError(f"run {k}: its times must increase")
         if ts.size == 0:
             continue
         episodes = alarm_episodes(a, ts, merge_s)
@@ -237,7 +243,14 @@ def choose_threshold(
     Returns
     -------
     AlarmChoice
-        Ties in detection go to fewer false alarms, then to the higher threshold.
+        Ties in detection go to fewer false alarms; among thresholds still tied, the
+        middle one (the lower of two), away from the edge where detection drops.
+
+    Raises
+    ------
+    InputError
+        If no run is marked with a failure label, a run has no values, or its values
+        are not one finite number per sample.
     """
     if not (np.isfinite(max_false_alarms) and max_false_alarms > 0):
         raise ConfigError(f"max_false_alarms must be a positive number; got {max_false_alarms}")
@@ -252,8 +265,19 @@ def choose_threshold(
     if missing:
         raise InputError(f"no values for the runs {missing[:5]}")
     fail_at = failure_times(runs, failure_labels)
+    if all(t is None for t in fail_at.values()):
+        raise InputError(
+            f"none of the {len(runs)} runs is marked with a failure label "
+            f"({', '.join(failure_labels)}); calibrate on runs that mark some failures"
+        )
     ids = [run.id for run in runs]
     series = [np.asarray(values[i], dtype=np.float64) for i in ids]
+    for run, v in zip(runs, series, strict=True):
+        if v.shape != (len(run),) or not np.all(np.isfinite(v)):
+            raise InputError(
+                f"run {run.id}: the values must be one finite number per sample "
+                f"({len(run)}); got shape {v.shape}"
+            )
     times = [run.t for run in runs]
     table = tuple(
         (
@@ -271,9 +295,13 @@ def choose_threshold(
     )
     ok = [(theta, s) for theta, s in table if s.false_alarms_per_10min < max_false_alarms]
     if ok:
-        theta, s = max(ok, key=lambda c: (c[1].flagged, -c[1].false_alarms, c[0]))
+        best = max((s.flagged, -s.false_alarms) for _, s in ok)
+        tied = [(theta, s) for theta, s in ok if (s.flagged, -s.false_alarms) == best]
+        theta, s = tied[(len(tied) - 1) // 2]
         return AlarmChoice(theta, s, True, table)
-    theta, s = min(table, key=lambda c: (c[1].false_alarms_per_10min, -c[1].flagged, -c[0]))
+    fewest = min((s.false_alarms_per_10min, -s.flagged) for _, s in table)
+    tied = [(t, s) for t, s in table if (s.false_alarms_per_10min, -s.flagged) == fewest]
+    theta, s = tied[(len(tied) - 1) // 2]
     return AlarmChoice(theta, s, False, table)
 
 

@@ -2175,7 +2175,13 @@ def _build_hazard(meta: Mapping[str, Any], arrays: Mapping[str, npt.NDArray[Any]
 
 
 def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    """A finite JSON number (not a boolean; an integer too large for a float is not)."""
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
 
 
 def _optional_unit(value: Any, what: str) -> float | None:
