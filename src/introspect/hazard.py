@@ -1849,7 +1849,8 @@ class HazardTracker:
         ------
         ConfigError
             If this tracker follows a lead (:meth:`follow`) that has not been updated
-            exactly once since this tracker's last update.
+            exactly once since this tracker's last update, or was updated with other
+            robots.
         """
         if self._lead is None:
             window = self._advance(idx, times, samples, ready, belief, step_ll)
