@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from introspect.alarms import (
+    JOINT_THRESHOLDS,
     alarm_episodes,
     choose_threshold,
+    choose_thresholds,
     failure_times,
     score_alarms,
 )
@@ -144,3 +146,27 @@ def test_false_alarms_with_no_normal_running_are_infinitely_many() -> None:
     assert alone.false_alarms_per_10min == float("inf")
     with pytest.raises(InputError, match="run 0: its times must increase"):
         score_alarms([np.zeros(3, dtype=bool)], [np.array([0.0, 2.0, 1.0])], [None])
+
+
+def test_thresholds_chosen_together_flag_what_each_alone_cannot_within_the_budget() -> None:
+    runs = _runs({"f1": (31, {30: "collision"}), "f2": (41, {40: "stuck"}), "n": (60, {})})
+    a = {k: np.zeros(len(r)) for k, r in zip(("f1", "f2", "n"), runs, strict=True)}
+    b = {k: np.zeros(len(r)) for k, r in zip(("f1", "f2", "n"), runs, strict=True)}
+    a["f1"][22:26] = 0.9  # a warns of f1, and falsely in n at 0.7
+    a["n"][5] = 0.7
+    b["f2"][33] = 0.6  # b warns of f2 and never falsely
+    labels = ["collision", "stuck"]
+    joint = choose_thresholds([a, b], runs, labels, max_false_alarms=1.0)
+    assert joint.within_budget
+    assert (joint.score.flagged, joint.score.false_alarms) == (2, 0)
+    # the ties: a at 0.8 or 0.9, b at 0.05 ... 0.6 (18 pairs); the middle one
+    assert joint.thresholds == (0.8, 0.6)
+    # one score alone: the same choice as choose_threshold over the same candidates
+    one = choose_thresholds([a], runs, labels, max_false_alarms=1.0)
+    alone = choose_threshold(a, runs, labels, max_false_alarms=1.0, thresholds=JOINT_THRESHOLDS)
+    assert one.thresholds == (alone.threshold,)
+    assert one.score == alone.score
+    with pytest.raises(ConfigError, match="at least one score"):
+        choose_thresholds([], runs, labels)
+    with pytest.raises(InputError, match="none of the 3 runs is marked"):
+        choose_thresholds([a, b], runs, ["progress"])

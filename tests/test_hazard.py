@@ -18,6 +18,7 @@ from rich.console import Console
 from sklearn.metrics import roc_auc_score
 
 from introspect import _cli_monitor, _hazard_kernels
+from introspect.alarms import score_alarms
 from introspect.errors import (
     ConfigError,
     ConvergenceWarning,
@@ -36,6 +37,7 @@ from introspect.hazard import (
     _FieldProgram,
     _model_view,
     _ring_groups,
+    calibrate_hazards,
     failure_targets,
     hinge_basis,
     label_entries,
@@ -1438,3 +1440,52 @@ def test_cli_hazard_calibrates_and_the_monitor_warns_at_the_calibrated_threshold
     assert len(message) == 1
     assert "is marked with a failure label" in message[0]
     assert not (tmp_path / "h3").exists()
+
+
+def test_hazards_calibrated_together_and_by_the_command_line(
+    model: BehaviourModel,
+    per_label_one_spec: tuple[FailureHazard, FailureHazard],
+    held_out: Trajectories,
+    tmp_path: Path,
+) -> None:
+    pair = [copy.deepcopy(h) for h in per_label_one_spec]
+    choice = calibrate_hazards(pair, model, held_out, max_false_alarms=3.0)
+    assert tuple(h.alarm_threshold_ for h in pair) == choice.thresholds
+    # the OR'd alarms' score, from each hazard's batch values padded by hand
+    c = model.features_.spec_.window
+    values = [h.predict(model, held_out) for h in pair]
+    alarms, times, fail_at = [], [], []
+    for run in held_out:
+        v = [np.concatenate([np.zeros(c - 1), x[run.id]]) for x in values]
+        alarms.append((v[0] >= choice.thresholds[0]) | (v[1] >= choice.thresholds[1]))
+        times.append(run.t)
+        marked = np.flatnonzero(np.isin(run.labels, ["collision", "stuck"]))
+        fail_at.append(float(run.t[marked[0]]) if marked.size else None)
+    assert score_alarms(alarms, times, fail_at) == choice.score
+    assert choice.within_budget == (choice.score.false_alarms_per_10min < 3.0)
+    # the command line: both folders get their threshold
+    save_model(model, tmp_path / "model")
+    write_logs(held_out, tmp_path / "held_out.parquet")
+    for h in per_label_one_spec:
+        save_hazard(h, tmp_path / h.failure_labels_[0])
+    parser = argparse.ArgumentParser()
+    _cli_monitor.add_calibrate_parser(parser.add_subparsers(), [])
+    argv = ["calibrate", str(tmp_path / "model"), "--logs", str(tmp_path / "held_out.parquet")]
+    argv += ["--hazard", str(tmp_path / "collision"), "--hazard", str(tmp_path / "stuck")]
+    ui = _Ui()
+    run = _cli_monitor.cmd_calibrate
+    assert run(parser.parse_args([*argv, "--max-false-alarms", "3"]), ui) == 0
+    saved = [load_hazard(tmp_path / name).alarm_threshold_ for name in ("collision", "stuck")]
+    assert tuple(saved) == choice.thresholds
+    if choice.within_budget:
+        assert "calibrated on" in ui.out_buffer.getvalue()
+        assert ui.buffer.getvalue() == ""
+    else:
+        assert ui.buffer.getvalue().startswith("warning: no combination stays under 3")
+    ui = _Ui()
+    assert run(parser.parse_args([*argv, "--max-false-alarms", "-1"]), ui) == 2
+    assert ui.buffer.getvalue().startswith("error: --max-false-alarms must be a positive")
+    ui = _Ui()
+    four = [*argv, *["--hazard", str(tmp_path / "stuck")] * 2]
+    assert _cli_monitor.cmd_calibrate(parser.parse_args(four), ui) == 2
+    assert "at most 3 --hazard; got 4" in ui.buffer.getvalue()

@@ -195,6 +195,96 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
     p.set_defaults(run=cmd_hazard)
 
 
+def add_calibrate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
+    """Add ``calibrate`` (the warning thresholds of hazards monitored together)."""
+    p = subparsers.add_parser(
+        "calibrate",
+        parents=list(parents),
+        help="choose the warning thresholds of hazards that one monitor holds, together",
+        description=(
+            "Choose one warning threshold per hazard, together, on held-out labelled logs: "
+            "the monitor warns when any hazard reaches its own, and the combination that "
+            "flags the most marked failures 2-10 s ahead within --max-false-alarms is "
+            "saved into each hazard folder, where 'introspect monitor' reads it."
+        ),
+        epilog=(
+            "example: introspect calibrate out/model --hazard h-collision --hazard h-stuck "
+            "--logs held-out.parquet"
+        ),
+    )
+    p.add_argument("model", type=Path, help="a model folder written by 'introspect learn'")
+    p.add_argument(
+        "--hazard",
+        type=Path,
+        action="append",
+        required=True,
+        help="a hazard folder fitted on this model; repeat it for each hazard the monitor "
+        "will hold (up to 3)",
+    )
+    p.add_argument(
+        "--logs",
+        type=Path,
+        required=True,
+        help="held-out labelled logs (.parquet, .csv or a folder) with the failures marked",
+    )
+    p.add_argument(
+        "--max-false-alarms",
+        type=float,
+        default=1.0,
+        help="the budget, false alarms per 10 minutes of normal running (default 1)",
+    )
+    p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
+    p.set_defaults(run=cmd_calibrate)
+
+
+MAX_CALIBRATED = 3
+"""Hazards ``introspect calibrate`` chooses together (14 ** k combinations for k)."""
+
+
+def cmd_calibrate(args: argparse.Namespace, ui: _UiLike) -> int:
+    """Run ``introspect calibrate``; returns the exit code (2 for bad input)."""
+    from .hazard import calibrate_hazards, load_hazard, save_hazard
+    from .logs import load_logs
+    from .modelfile import load_model
+    from .monitor import hazard_name
+
+    budget = args.max_false_alarms
+    if not (math.isfinite(budget) and budget > 0):
+        _error(ui, f"error: --max-false-alarms must be a positive number; got {budget:g}")
+        return EXIT_ERROR
+    if len(args.hazard) > MAX_CALIBRATED:
+        _error(ui, f"error: give at most {MAX_CALIBRATED} --hazard; got {len(args.hazard)}")
+        return EXIT_ERROR
+    try:
+        model = load_model(args.model)
+        hazards = [load_hazard(folder) for folder in args.hazard]
+        runs = load_logs(args.logs, label_set=model.label_set_, rate_hz=args.rate)
+        choice = calibrate_hazards(hazards, model, runs, max_false_alarms=budget)
+        for hazard, folder in zip(hazards, args.hazard, strict=True):
+            save_hazard(hazard, folder)
+    except IntrospectError as err:
+        _error(ui, f"error: {err}")
+        return EXIT_ERROR
+    s = choice.score
+    chosen = ", ".join(
+        f"{hazard_name(h)} >= {t:g}" for h, t in zip(hazards, choice.thresholds, strict=True)
+    )
+    summary = (
+        f"{s.flagged} of {s.failures} marked failures flagged 2-10 s ahead, at "
+        f"{s.false_alarms_per_10min:.2f} false alarms per 10 min ({s.false_alarms} in "
+        f"{s.normal_minutes:.0f} min of normal running)"
+    )
+    if choice.within_budget:
+        ui.info(f"calibrated on {args.logs}: warn at {chosen}: {summary}; saved")
+    else:
+        _error(
+            ui,
+            f"warning: no combination stays under {budget:g} false alarms per 10 min on "
+            f"{args.logs}; the fewest: {chosen}: {summary}; saved",
+        )
+    return 0
+
+
 def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
     """Run ``introspect hazard``; returns the exit code (2 for a bad model, logs or settings)."""
     from .hazard import FailureHazard, HazardSpec, navigation_hazard_spec, save_hazard

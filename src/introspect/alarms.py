@@ -20,8 +20,10 @@ Pure functions and frozen values; nothing here knows the task or prints.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -30,10 +32,13 @@ from .errors import ConfigError, InputError
 from .trajectories import Trajectories
 
 __all__ = [
+    "JOINT_THRESHOLDS",
     "AlarmChoice",
     "AlarmScore",
+    "JointChoice",
     "alarm_episodes",
     "choose_threshold",
+    "choose_thresholds",
     "failure_times",
     "score_alarms",
 ]
@@ -46,7 +51,11 @@ WARN_S = 10.0
 LEAD_S = 2.0
 """Seconds before a failure by which a warning must have come."""
 MERGE_S = 2.0
-"""Alarms closer than this many seconds form one episode."""
+"""Alarms at most this many seconds apart form one episode."""
+JOINT_THRESHOLDS: tuple[float, ...] = (
+    0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98,
+)  # fmt: skip
+"""Each score's candidates in :func:`choose_thresholds` (the failure benchmark's)."""
 
 
 @dataclass(frozen=True)
@@ -112,6 +121,26 @@ class AlarmChoice:
     score: AlarmScore
     within_budget: bool
     table: tuple[tuple[float, AlarmScore], ...]
+
+
+@dataclass(frozen=True)
+class JointChoice:
+    """One threshold per score, chosen together: an alarm when any score reaches its own.
+
+    Attributes
+    ----------
+    thresholds : tuple of float
+        One per score, in the order given.
+    score : AlarmScore
+        The OR'd alarms' score on the runs they were chosen on.
+    within_budget : bool
+        Whether any combination stayed under the budget; if none did, ``thresholds`` is
+        the combination with the fewest false alarms.
+    """
+
+    thresholds: tuple[float, ...]
+    score: AlarmScore
+    within_budget: bool
 
 
 def alarm_episodes(
@@ -261,23 +290,9 @@ def choose_threshold(
     )
     if not candidates:
         raise ConfigError("choose_threshold needs at least one candidate threshold")
-    missing = [run.id for run in runs if run.id not in values]
-    if missing:
-        raise InputError(f"no values for the runs {missing[:5]}")
-    fail_at = failure_times(runs, failure_labels)
-    if all(t is None for t in fail_at.values()):
-        raise InputError(
-            f"none of the {len(runs)} runs is marked with a failure label "
-            f"({', '.join(failure_labels)}); calibrate on runs that mark some failures"
-        )
+    fail_at = _failure_times_of(runs, failure_labels)
     ids = [run.id for run in runs]
-    series = [np.asarray(values[i], dtype=np.float64) for i in ids]
-    for run, v in zip(runs, series, strict=True):
-        if v.shape != (len(run),) or not np.all(np.isfinite(v)):
-            raise InputError(
-                f"run {run.id}: the values must be one finite number per sample "
-                f"({len(run)}); got shape {v.shape}"
-            )
+    series = _series(values, runs)
     times = [run.t for run in runs]
     table = tuple(
         (
@@ -293,16 +308,106 @@ def choose_threshold(
         )
         for theta in candidates
     )
-    ok = [(theta, s) for theta, s in table if s.false_alarms_per_10min < max_false_alarms]
+    theta, s, within = _pick(table, max_false_alarms)
+    return AlarmChoice(theta, s, within, table)
+
+
+def choose_thresholds(
+    values: Sequence[Mapping[str, npt.ArrayLike]],
+    runs: Trajectories,
+    failure_labels: Sequence[str],
+    *,
+    max_false_alarms: float = 1.0,
+    thresholds: Sequence[float] = JOINT_THRESHOLDS,
+    warn_s: float = WARN_S,
+    lead_s: float = LEAD_S,
+    merge_s: float = MERGE_S,
+) -> JointChoice:
+    """One threshold per score, chosen together for a false-alarm budget.
+
+    The alarm fires when any score reaches its own threshold. Every combination of the
+    candidates is scored as :func:`choose_threshold` scores one (len(thresholds) ** k
+    combinations for k scores), and the one that flags the most failures under the
+    budget is chosen. Ties go to fewer false alarms, then to the middle of the tied
+    combinations in lexicographic order.
+
+    Parameters
+    ----------
+    values : sequence of mappings run id -> array
+        One mapping per score (e.g. per hazard), each a value per sample of every run.
+    runs, failure_labels, max_false_alarms, warn_s, lead_s, merge_s
+        As :func:`choose_threshold`; ``failure_labels`` are all the scores' labels
+        together.
+    thresholds : sequence of float
+        Each score's candidates (default :data:`JOINT_THRESHOLDS`).
+
+    Returns
+    -------
+    JointChoice
+    """
+    if not (np.isfinite(max_false_alarms) and max_false_alarms > 0):
+        raise ConfigError(f"max_false_alarms must be a positive number; got {max_false_alarms}")
+    candidates = sorted({float(x) for x in thresholds})
+    if not values or not candidates:
+        raise ConfigError("choose_thresholds needs at least one score and one candidate")
+    fail_at = _failure_times_of(runs, failure_labels)
+    failing = [fail_at[run.id] for run in runs]
+    times = [run.t for run in runs]
+    above = [
+        {theta: [v >= theta for v in _series(one, runs)] for theta in candidates} for one in values
+    ]
+    scored = []
+    for combination in itertools.product(candidates, repeat=len(values)):
+        alarms = [
+            np.logical_or.reduce([above[k][theta][r] for k, theta in enumerate(combination)])
+            for r in range(len(runs))
+        ]
+        s = score_alarms(alarms, times, failing, warn_s=warn_s, lead_s=lead_s, merge_s=merge_s)
+        scored.append((combination, s))
+    combination, s, within = _pick(scored, max_false_alarms)
+    return JointChoice(combination, s, within)
+
+
+def _pick(scored: Sequence[tuple[Any, AlarmScore]], budget: float) -> tuple[Any, AlarmScore, bool]:
+    """The candidate that flags the most under the budget, or failing that the fewest
+    false alarms; among candidates still tied, the middle one of their given order."""
+    ok = [(c, s) for c, s in scored if s.false_alarms_per_10min < budget]
     if ok:
         best = max((s.flagged, -s.false_alarms) for _, s in ok)
-        tied = [(theta, s) for theta, s in ok if (s.flagged, -s.false_alarms) == best]
-        theta, s = tied[(len(tied) - 1) // 2]
-        return AlarmChoice(theta, s, True, table)
-    fewest = min((s.false_alarms_per_10min, -s.flagged) for _, s in table)
-    tied = [(t, s) for t, s in table if (s.false_alarms_per_10min, -s.flagged) == fewest]
-    theta, s = tied[(len(tied) - 1) // 2]
-    return AlarmChoice(theta, s, False, table)
+        tied = [(c, s) for c, s in ok if (s.flagged, -s.false_alarms) == best]
+    else:
+        fewest = min((s.false_alarms_per_10min, -s.flagged) for _, s in scored)
+        tied = [(c, s) for c, s in scored if (s.false_alarms_per_10min, -s.flagged) == fewest]
+    candidate, s = tied[(len(tied) - 1) // 2]
+    return candidate, s, bool(ok)
+
+
+def _failure_times_of(runs: Trajectories, failure_labels: Sequence[str]) -> dict[str, float | None]:
+    """:func:`failure_times`, refusing runs of which none is marked with a failure label."""
+    fail_at = failure_times(runs, failure_labels)
+    if all(t is None for t in fail_at.values()):
+        raise InputError(
+            f"none of the {len(runs)} runs is marked with a failure label "
+            f"({', '.join(failure_labels)}); calibrate on runs that mark some failures"
+        )
+    return fail_at
+
+
+def _series(values: Mapping[str, npt.ArrayLike], runs: Trajectories) -> list[FloatArray]:
+    """Each run's values, checked: one finite number per sample."""
+    missing = [run.id for run in runs if run.id not in values]
+    if missing:
+        raise InputError(f"no values for the runs {missing[:5]}")
+    out = []
+    for run in runs:
+        v = np.asarray(values[run.id], dtype=np.float64)
+        if v.shape != (len(run),) or not np.all(np.isfinite(v)):
+            raise InputError(
+                f"run {run.id}: the values must be one finite number per sample "
+                f"({len(run)}); got shape {v.shape}"
+            )
+        out.append(v)
+    return out
 
 
 def _duration(t: FloatArray) -> float:

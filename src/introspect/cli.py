@@ -452,13 +452,14 @@ def _parser() -> argparse.ArgumentParser:
     _add_evaluate_parser(sub, [common])
     _add_import_parser(sub, [common])
 
-    from ._cli_monitor import add_hazard_parser
+    from ._cli_monitor import add_calibrate_parser, add_hazard_parser
     from ._cli_monitor import add_parser as add_monitor_parser
     from ._cli_report import add_parser as add_report_parser
 
     add_report_parser(sub, [common])
     add_monitor_parser(sub, [common])
     add_hazard_parser(sub, [common])
+    add_calibrate_parser(sub, [common])
     _add_demo_parser(sub, [common])
     return parser
 

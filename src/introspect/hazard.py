@@ -60,7 +60,7 @@ from scipy.special import expit
 from . import _hazard_kernels
 from ._io import atomic_path, read_npz
 from ._version import __version__
-from .alarms import AlarmChoice, choose_threshold
+from .alarms import AlarmChoice, JointChoice, choose_threshold, choose_thresholds
 from .codebook import wrap_histories
 from .errors import ConfigError, ConvergenceWarning, InputError, ModelFileError, NotFittedError
 from .features import AGGREGATIONS, FeatureSpec, check_aggregation, window_features
@@ -79,6 +79,7 @@ __all__ = [
     "HazardTracker",
     "LabelCount",
     "StallTimer",
+    "calibrate_hazards",
     "failure_targets",
     "hinge_basis",
     "label_entries",
@@ -1638,18 +1639,26 @@ class FailureHazard:
             The choice and every candidate's score; if no candidate stays under the
             budget, the one with the fewest false alarms, ``within_budget`` False.
         """
-        values = self.predict(model, trajectories)
-        c = model.features_.spec_.window
-        padded = {
-            run.id: np.concatenate([np.zeros(min(c - 1, len(run))), values.get(run.id, [])])
-            for run in trajectories
-        }
         choice = choose_threshold(
-            padded, trajectories, self.failure_labels_, max_false_alarms=max_false_alarms
+            self._per_sample(model, trajectories),
+            trajectories,
+            self.failure_labels_,
+            max_false_alarms=max_false_alarms,
         )
         self.alarm_threshold_ = choice.threshold
         self.alarm_max_false_alarms_ = float(max_false_alarms)
         return choice
+
+    def _per_sample(
+        self, model: BehaviourModel, trajectories: Trajectories
+    ) -> dict[str, FloatArray]:
+        """The hazard at every sample of each run, 0 while the monitor warms up (as live)."""
+        values = self.predict(model, trajectories)
+        c = model.features_.spec_.window
+        return {
+            run.id: np.concatenate([np.zeros(min(c - 1, len(run))), values.get(run.id, [])])
+            for run in trajectories
+        }
 
     # ------------------------------------------------------------------ online
 
@@ -1659,6 +1668,41 @@ class FailureHazard:
         """The online state for ``n_robots`` robots whose samples hold ``columns`` in order."""
         self._check_model(model)
         return HazardTracker(self, model, n_robots, columns)
+
+
+def calibrate_hazards(
+    hazards: Sequence[FailureHazard],
+    model: BehaviourModel,
+    trajectories: Trajectories,
+    max_false_alarms: float = 1.0,
+) -> JointChoice:
+    """Choose the warning thresholds of hazards that one monitor holds, together.
+
+    The monitor warns when any hazard reaches its own threshold, so the budget is for
+    their alarms OR'd (:func:`~introspect.alarms.choose_thresholds` over the benchmark's
+    14 candidates each; a run fails at its first mark of any hazard's failure labels).
+    Each hazard's :attr:`~FailureHazard.alarm_threshold_` becomes its share of the choice.
+
+    Raises
+    ------
+    ConfigError
+        If no hazard is given, or one is not fitted on ``model``.
+    """
+    if not hazards:
+        raise ConfigError("calibrate_hazards needs at least one hazard")
+    for hazard in hazards:
+        hazard._check_model(model)
+    labels = tuple(dict.fromkeys(label for h in hazards for label in h.failure_labels_))
+    choice = choose_thresholds(
+        [h._per_sample(model, trajectories) for h in hazards],
+        trajectories,
+        labels,
+        max_false_alarms=max_false_alarms,
+    )
+    for hazard, threshold in zip(hazards, choice.thresholds, strict=True):
+        hazard.alarm_threshold_ = threshold
+        hazard.alarm_max_false_alarms_ = float(max_false_alarms)
+    return choice
 
 
 class _TrackedWindow(NamedTuple):
