@@ -70,6 +70,7 @@ docs/monitoring.md quotes.
 from __future__ import annotations
 
 import argparse
+import copy
 import itertools
 import math
 import platform
@@ -84,7 +85,12 @@ from joblib import Parallel, delayed
 
 from introspect.alarms import score_alarms
 from introspect.features import FeatureField, FeatureSpec, navigation_spec
-from introspect.hazard import FailureHazard, HazardSpec, navigation_hazard_spec
+from introspect.hazard import (
+    FailureHazard,
+    HazardSpec,
+    calibrate_hazards,
+    navigation_hazard_spec,
+)
 from introspect.model import BehaviourModel
 from introspect.monitor import FleetMonitor, novelty_reference
 from introspect.simulate import FaultConfig, SimConfig, SimRun, generate_run
@@ -683,6 +689,19 @@ def main() -> None:
     alarms = [persist((v[:, 0] >= theta_c) | (v[:, 1] >= theta_s), m_l) for v in live_l]
     results["hazard per failure label"] = (label, score(test_runs, alarms), alarms)
 
+    # the same pair calibrated as a user would (introspect calibrate): thresholds chosen
+    # together on validation by the library, no hold, failures from the observer's marks
+    copies = [copy.deepcopy(h) for h in (hc, hs)]
+    joint = calibrate_hazards(copies, model, validation, max_false_alarms=FA_LIMIT)
+    print(
+        f"  calibrate_hazards on validation: collision >= {joint.thresholds[0]:g}, stuck >= "
+        f"{joint.thresholds[1]:g}: {joint.score.flagged}/{joint.score.failures} marked, "
+        f"{joint.score.false_alarms_per_10min:.2f} FA/10 min"
+    )
+    alarms = [(v[:, 0] >= joint.thresholds[0]) | (v[:, 1] >= joint.thresholds[1]) for v in live_l]
+    label = f"c: θ={joint.thresholds[0]:g}; s: θ={joint.thresholds[1]:g}; m=1"
+    results["per label, calibrated"] = (label, score(test_runs, alarms), alarms)
+
     results["hazard (monitor only)"] = variant(HazardSpec())
     if ring:
         results["hazard (no ring)"] = variant(navigation_hazard_spec())
@@ -722,6 +741,10 @@ def main() -> None:
             "hazard": [persist(v >= theta, m) for v in single],
             "hazard per failure label": [
                 persist((a >= theta_c) | (b >= theta_s), m_l) for a, b in zip(*pair, strict=True)
+            ],
+            "per label, calibrated": [
+                (a >= joint.thresholds[0]) | (b >= joint.thresholds[1])
+                for a, b in zip(*pair, strict=True)
             ],
         }
         pair_alarms2 = rows2["hazard per failure label"]
