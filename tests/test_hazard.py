@@ -1489,3 +1489,7 @@ def test_hazards_calibrated_together_and_by_the_command_line(
     four = [*argv, *["--hazard", str(tmp_path / "stuck")] * 2]
     assert _cli_monitor.cmd_calibrate(parser.parse_args(four), ui) == 2
     assert "at most 3 --hazard; got 4" in ui.buffer.getvalue()
+    ui = _Ui()
+    twice = [*argv, "--hazard", str(tmp_path / "stuck")]
+    assert run(parser.parse_args(twice), ui) == 2
+    assert "two hazards watch the same failure labels (stuck)" in ui.buffer.getvalue()

@@ -39,7 +39,15 @@ if TYPE_CHECKING:
     from .alarms import AlarmChoice
     from .hazard import FailureHazard
 
-__all__ = ["add_hazard_parser", "add_parser", "cmd", "cmd_hazard", "main"]
+__all__ = [
+    "add_calibrate_parser",
+    "add_hazard_parser",
+    "add_parser",
+    "cmd",
+    "cmd_calibrate",
+    "cmd_hazard",
+    "main",
+]
 
 EXIT_ERROR = 2
 

@@ -1686,12 +1686,20 @@ def calibrate_hazards(
     Raises
     ------
     ConfigError
-        If no hazard is given, or one is not fitted on ``model``.
+        If no hazard is given, one is not fitted on ``model``, or two watch the same
+        failure labels.
     """
     if not hazards:
         raise ConfigError("calibrate_hazards needs at least one hazard")
     for hazard in hazards:
         hazard._check_model(model)
+    names = [tuple(h.failure_labels_) for h in hazards]
+    repeated = sorted({"+".join(n) for n in names if names.count(n) > 1})
+    if repeated:
+        raise ConfigError(
+            f"two hazards watch the same failure labels ({', '.join(repeated)}); a monitor "
+            "holds one hazard per set of labels"
+        )
     labels = tuple(dict.fromkeys(label for h in hazards for label in h.failure_labels_))
     choice = choose_thresholds(
         [h._per_sample(model, trajectories) for h in hazards],
