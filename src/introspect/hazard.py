@@ -1905,7 +1905,11 @@ class HazardTracker:
             robots.
         """
         if self._lead is None:
-            window = self._advance(idx, times, samples, ready, belief, step_ll)
+            # the update counts, and followers read its result, only once it is done
+            self._last = None
+            window = self._fold(idx, times, samples, ready, belief, step_ll)
+            self._last, self._last_rows = window, (idx, ready)
+            self._updates += 1
         else:
             lead = self._lead
             if lead._updates != self._seen + 1:
@@ -1928,25 +1932,6 @@ class HazardTracker:
         out[ready] = self.hazard._decision(phi)
         return out
 
-    def _advance(
-        self,
-        idx: IntArray,
-        times: FloatArray,
-        samples: FloatArray,
-        ready: BoolArray,
-        belief: FloatArray,
-        step_ll: FloatArray,
-    ) -> _TrackedWindow | None:
-        """Fold the samples into the state; the ready robots' quantities (or ``None``).
-
-        The update counts, and its result is what followers read, only once it is done.
-        """
-        self._last = None
-        window = self._fold(idx, times, samples, ready, belief, step_ll)
-        self._last, self._last_rows = window, (idx, ready)
-        self._updates += 1
-        return window
-
     def _fold(
         self,
         idx: IntArray,
@@ -1956,6 +1941,7 @@ class HazardTracker:
         belief: FloatArray,
         step_ll: FloatArray,
     ) -> _TrackedWindow | None:
+        """Fold the samples into the state; the ready robots' quantities (or ``None``)."""
         n = idx.shape[0]
         everyone = n == self.n_robots and np.array_equal(idx, self._all)
         sel: Any = slice(None) if everyone else idx
