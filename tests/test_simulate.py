@@ -592,3 +592,20 @@ def test_the_true_people_are_where_the_ring_sees_them_and_the_pusher_reaches_the
             last = float(np.hypot(*(fault_person[-1] - path[-1, :2])))
             assert last < people_radius + robot_radius + 0.05
     assert collisions >= 2
+
+
+def test_the_people_array_puts_the_hurried_walker_before_the_fault_person() -> None:
+    from introspect.simulate.runner import _people_array
+
+    lanes = np.array([[0.0, 1.0], [2.0, 3.0]])
+    walker, person = np.array([5.0, 5.0]), np.array([7.0, 8.0])
+    seen = [(lanes, None, None), (lanes + 1, walker, None), (lanes + 2, walker + 1, person)]
+    out = _people_array(seen)
+    assert out.shape == (3, 4, 2)
+    np.testing.assert_array_equal(out[:, :2], [lanes, lanes + 1, lanes + 2])
+    np.testing.assert_array_equal(out[1:, 2], [walker, walker + 1])
+    np.testing.assert_array_equal(out[2, 3], person)
+    assert np.isnan(out[0, 2:]).all()
+    assert np.isnan(out[1, 3]).all()
+    # no walker and no fault person: lane walkers only
+    assert _people_array([(lanes, None, None)]).shape == (1, 2, 2)
