@@ -93,7 +93,7 @@ from introspect.hazard import (
 )
 from introspect.model import BehaviourModel
 from introspect.monitor import FleetMonitor, novelty_reference
-from introspect.simulate import FaultConfig, SimConfig, SimRun, generate_run
+from introspect.simulate import FAULT_KINDS, FaultConfig, SimConfig, SimRun, generate_run
 from introspect.simulate.runner import COMMAND_COLUMNS, RAW_COLUMNS, ring_columns
 from introspect.trajectories import Trajectories
 
@@ -476,9 +476,19 @@ def describe(name: str, params: str, s: Score) -> str:
     )
 
 
+FAULT_SETS: dict[str, tuple[str, ...]] = {
+    "sessions": ("laser", "runaway", "pusher", "blocker"),
+    "issue": ("laser", "slip", "blocker"),
+    "all": FAULT_KINDS,
+}
+"""The fault kinds a run's fault is drawn from, by ``--faults``: ``sessions``, the four
+measured since session 9 (the default, so the numbers stay comparable); ``issue``, the
+three the issue names (laser dropout, wheel slip, a person blocking the way); ``all``."""
+
+
 def by_cause(runs: list[Run], alarms: list[np.ndarray]) -> dict[str, str]:
     out = {}
-    for cause in ("laser", "runaway", "pusher", "blocker", "none"):
+    for cause in (*FAULT_KINDS, "none"):
         pick = [i for i, r in enumerate(runs) if r.failed and r.fault == cause]
         if not pick:
             continue
@@ -521,6 +531,13 @@ def main() -> None:
         "better, docs/monitoring.md)",
     )
     parser.add_argument(
+        "--faults",
+        choices=tuple(FAULT_SETS),
+        default="sessions",
+        help="the fault kinds drawn from: sessions (laser, runaway, pusher, blocker; the "
+        "default), issue (laser, slip, blocker: the issue's three), all",
+    )
+    parser.add_argument(
         "--oracle",
         action="store_true",
         help="also score oracles on the simulator's truth: two rules on every person's "
@@ -537,7 +554,7 @@ def main() -> None:
     config = SimConfig(
         failure_rate=0.12,
         failure_window=args.failure_window,
-        faults=FaultConfig(rate=0.5),
+        faults=FaultConfig(rate=0.5, kinds=FAULT_SETS[args.faults]),
         log_commands=True,
         ring_sectors=RING_SECTORS,
     )
@@ -551,7 +568,10 @@ def main() -> None:
             FeatureField("front_min", "min", ("laser_front",)),
         )
         spec = FeatureSpec(base.fields + extra, base.window)
-    print(f"feature spec {args.spec}, failure window {args.failure_window:g} s")
+    print(
+        f"feature spec {args.spec}, failure window {args.failure_window:g} s, "
+        f"faults {args.faults} {list(config.faults.kinds)}"
+    )
     start = time.perf_counter()
     print(f"date {date.today()}, {platform.machine()}, python {platform.python_version()}")
     train_runs, train = make_set(31, n_train, config)
@@ -560,14 +580,11 @@ def main() -> None:
     for name, rs in (("train", train_runs), ("validation", val_runs), ("test", test_runs)):
         failed = [r for r in rs if r.failed]
         minutes = sum(float(r.t[-1]) for r in rs) / 60
-        kinds = {
-            c: sum(r.fault == c for r in failed)
-            for c in ("laser", "runaway", "pusher", "blocker", "none")
-        }
+        kinds = {c: sum(r.fault == c for r in failed) for c in (*config.faults.kinds, "none")}
         print(f"{name}: {len(rs)} runs, {minutes:.0f} min, {len(failed)} failures by cause {kinds}")
     lags = {
         c: np.median([r.t_fail - r.onset for r in test_runs if r.failed and r.fault == c])
-        for c in ("laser", "runaway", "pusher", "blocker")
+        for c in config.faults.kinds
         if any(r.failed and r.fault == c for r in test_runs)
     }
     print(

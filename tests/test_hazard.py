@@ -64,10 +64,10 @@ N_TRAIN = 18
 @pytest.fixture(scope="module")
 def runs() -> Trajectories:
     # with the velocity commands, which the navigation hazard spec compares with the motion,
-    # and a 12-sector range ring (the ring spec reads it; the others ignore it)
-    config = SimConfig(
-        failure_rate=0.12, faults=FaultConfig(rate=0.5), log_commands=True, ring_sectors=12
-    )
+    # and a 12-sector range ring (the ring spec reads it; the others ignore it); the four
+    # fault kinds before wheel slip, whose runs here hold both collisions and stuck robots
+    faults = FaultConfig(rate=0.5, kinds=("laser", "runaway", "pusher", "blocker"))
+    config = SimConfig(failure_rate=0.12, faults=faults, log_commands=True, ring_sectors=12)
     return simulate(n_runs=26, seed=7, config=config, n_jobs=2)
 
 

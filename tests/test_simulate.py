@@ -428,6 +428,58 @@ def test_the_base_follows_the_logged_commands_unless_the_drive_runs_away() -> No
     assert checked >= 2
 
 
+def test_slide_moves_the_base_towards_its_wheels_no_faster_than_friction_allows() -> None:
+    from introspect.simulate import FaultConfig
+    from introspect.simulate.faults import slide
+
+    config = FaultConfig(slip_accel=0.05)
+    base = np.array([0.4, 0.0, 0.0])
+    wheels = np.array([0.0, 0.3, 0.7])
+    after = slide(base, wheels, config, 0.1)
+    # 0.005 m/s along the straight line to the wheels' velocity; the turn rate is theirs
+    step = after[:2] - base[:2]
+    assert np.hypot(*step) == pytest.approx(0.005)
+    np.testing.assert_allclose(step / np.hypot(*step), np.array([-0.8, 0.6]))
+    assert after[2] == 0.7
+    # a base this close to its wheels reaches them
+    near = wheels + np.array([0.002, -0.001, 0.3])
+    np.testing.assert_array_equal(slide(near, wheels, config, 0.1), wheels)
+
+
+def test_a_slip_leaves_the_odometry_counting_the_wheels_while_the_base_slides() -> None:
+    from introspect.simulate import FaultConfig
+
+    fcfg = FaultConfig(rate=1.0, kinds=("slip",), onset=(8.0, 12.0))
+    config = SimConfig(log_commands=True, faults=fcfg)
+    cols = config.columns
+    ix, iy, iv = cols.index("vx"), cols.index("vy"), cols.index("cmd_v")
+    outcomes = set()
+    for i in range(6):
+        run = generate_run(i, seed=2, config=config)
+        plain = generate_run(i, seed=2, config=SimConfig(log_commands=True))
+        assert run.fault == "slip"
+        outcomes.add(run.outcome)
+        n = int(run.fault_onset * 5.0)
+        np.testing.assert_array_equal(run.trajectory.raw[:n], plain.trajectory.raw[:n])
+        # the true base: its speed changes by at most slip_accel per second after the onset
+        # (mean velocities over the sample intervals; the last one holds the stop at the end)
+        true_v = np.diff(run.path[:, :2], axis=0) * 5.0
+        dv = np.hypot(*np.diff(true_v, axis=0).T)[:-1]
+        after = run.trajectory.t[:-3] > run.fault_onset + 0.2
+        assert after.sum() > 10
+        assert np.all(dv[after] <= fcfg.slip_accel * 0.2 + 1e-9)
+        # the odometry follows the commands within the base's own limit (0.3 m/s²) ...
+        raw = run.trajectory.raw
+        odo_speed = np.hypot(raw[:, ix], raw[:, iy])
+        late = run.trajectory.t > run.fault_onset + 2.0
+        assert np.median(np.abs(odo_speed[1:] - raw[:-1, iv])[late[1:]]) < 0.05
+        # ... while the base does not: somewhere the two disagree by 0.1 m/s or more
+        gap = np.abs(odo_speed[1:] - np.hypot(*true_v.T))
+        assert np.max(gap[late[1:]]) > 0.1
+    # friction-limited, a base that cannot brake in time hits something
+    assert "collision" in outcomes
+
+
 def test_a_fault_person_appears_only_in_the_open_and_in_sight() -> None:
     from introspect.simulate.faults import in_the_open
 

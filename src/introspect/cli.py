@@ -480,7 +480,8 @@ def _add_simulate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentPar
         "--faults",
         type=float,
         default=None,
-        help="share of runs with an injected fault (laser, runaway, pusher, blocker; default 0)",
+        help="share of runs with an injected fault (laser, runaway, pusher, blocker, slip; "
+        "default 0)",
     )
     p.add_argument(
         "--commands",

@@ -23,6 +23,13 @@ The kinds, each starting at an onset drawn per run:
     a person appears ahead and keeps standing between the robot and its goal,
     ``blocker_gap`` metres from the robot's centre: the navigator hesitates, searches and
     finally gives up (``stuck``).
+``slip``
+    the wheels lose their grip (a wet or dusty floor): they still turn as commanded,
+    and the odometry, which counts their turns, reports the commanded motion, but the
+    base's own velocity follows theirs only as friction allows, at most ``slip_accel``
+    m/s² (``max_accel`` is 0.3). The robot slides on when the navigator brakes or turns
+    away from something, and creeps when it starts (``collision``, or ``success``). The
+    laser sees the true motion, so the scan and the odometry disagree from the onset.
 
 A fault's person appears only where it stands clear of the furniture and walls and
 the robot has a free line of sight to it (the spawn waits for such a moment), and it
@@ -50,12 +57,13 @@ __all__ = [
     "in_the_open",
     "move_person",
     "runaway_velocity",
+    "slide",
     "spawn_person",
 ]
 
 FloatArray = npt.NDArray[np.float64]
 
-FAULT_KINDS: tuple[str, ...] = ("laser", "runaway", "pusher", "blocker")
+FAULT_KINDS: tuple[str, ...] = ("laser", "runaway", "pusher", "blocker", "slip")
 """The injectable faults."""
 
 
@@ -86,6 +94,8 @@ class FaultConfig:
         Top speed (m/s) of the ``blocker``.
     blocker_gap : float
         Distance (m) from the robot's centre at which the ``blocker`` stands.
+    slip_accel : float
+        The base's translational acceleration limit (m/s²) once its wheels ``slip``.
     """
 
     rate: float = 0.0
@@ -98,6 +108,7 @@ class FaultConfig:
     pusher_speed: float = 0.7
     blocker_speed: float = 0.8
     blocker_gap: float = 0.95
+    slip_accel: float = 0.03
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.rate <= 1.0:
@@ -122,6 +133,7 @@ class FaultConfig:
             "person_distance",
             "pusher_speed",
             "blocker_speed",
+            "slip_accel",
         ):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"faults.{name} must be positive; got {getattr(self, name)}")
@@ -215,3 +227,18 @@ def runaway_velocity(heading: float, config: FaultConfig) -> FloatArray:
     """The world-frame velocity ``(vx, vy, omega)`` a ``runaway`` drive heads for."""
     v = config.runaway_speed
     return np.array([v * math.cos(heading), v * math.sin(heading), 0.0])
+
+
+def slide(base: FloatArray, wheels: FloatArray, config: FaultConfig, dt: float) -> FloatArray:
+    """One step of a base whose wheels ``slip``: its velocity after ``dt``.
+
+    ``base`` and ``wheels`` are world-frame ``(vx, vy, omega)``: the base's own velocity
+    and the one its wheels turn at. The translation moves towards the wheels' by at most
+    ``slip_accel * dt``; the turn rate is the wheels'.
+    """
+    dv = wheels[:2] - base[:2]
+    step = float(np.hypot(*dv))
+    limit = config.slip_accel * dt
+    if step > limit:
+        dv = dv * (limit / step)
+    return np.array([base[0] + dv[0], base[1] + dv[1], wheels[2]])

@@ -34,6 +34,7 @@ from .faults import (
     in_the_open,
     move_person,
     runaway_velocity,
+    slide,
     spawn_person,
 )
 from .observer import ObserverConfig, observe
@@ -365,6 +366,7 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
 
     pose = np.array([world.start[0], world.start[1], h0])
     vel = np.zeros(3)  # world-frame (vx, vy, omega)
+    wheels = vel  # the velocity the wheels turn at: the base's, unless they slip
     odo_pose = np.zeros(3)
     odo_vel = np.zeros(3)
     crumbs: list[FloatArray] = [pose[:2].copy()]
@@ -432,11 +434,16 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
             if runaway is None:
                 runaway = runaway_velocity(float(pose[2]), fcfg)
             wanted = runaway
-        vel = limit_command(rcfg, vel, wanted, dt)
+        if fault == "slip" and t >= onset:
+            wheels = limit_command(rcfg, wheels, wanted, dt)
+            vel = slide(vel, wheels, fcfg, dt)
+        else:
+            vel = wheels = limit_command(rcfg, vel, wanted, dt)
         if outcome is not None:
-            vel = np.zeros(3)
+            vel = wheels = np.zeros(3)
         new_pose = pose + vel * dt
-        new_odo = odometry.update(pose, new_pose).copy()
+        # the odometry counts the wheels' turns, which only a slip tells from the base's
+        new_odo = odometry.update(pose, pose + wheels * dt).copy()
         odo_vel = (new_odo - odo_pose) / dt
         odo_pose = new_odo
         pose = new_pose
