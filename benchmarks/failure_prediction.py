@@ -58,7 +58,10 @@ the first N runs of seed 31 (the model still on its own); ``--train-runs N`` fit
 model and the hazards on the first N (default 120); ``--second-test`` also scores the
 chosen hazards on 240 runs of seed 34; ``--ring on`` makes the chosen hazard
 read the ring (``navigation_hazard_spec(ring=True)``; off by default: measured no better,
-docs/monitoring.md); ``--oracle`` adds oracles that read the simulator's truth: a
+docs/monitoring.md); ``--ground on`` makes the hazards read the ground-speed sensor
+(``navigation_hazard_spec(ground=True)``, and adds ``hazard (no ground speed)``);
+``--faults sessions|issue|all`` picks the fault kinds drawn from (:data:`FAULT_SETS`);
+``--oracle`` adds oracles that read the simulator's truth: a
 collision-course rule and a pursuit rule on every person's true position
 (``SimRun.people``), each alone and OR'd with the hazards per failure label, and an alarm
 from each fault's onset on (docs/monitoring.md, "Bounds").
@@ -94,7 +97,12 @@ from introspect.hazard import (
 from introspect.model import BehaviourModel
 from introspect.monitor import FleetMonitor, novelty_reference
 from introspect.simulate import FAULT_KINDS, FaultConfig, SimConfig, SimRun, generate_run
-from introspect.simulate.runner import COMMAND_COLUMNS, RAW_COLUMNS, ring_columns
+from introspect.simulate.runner import (
+    COMMAND_COLUMNS,
+    GROUND_COLUMNS,
+    RAW_COLUMNS,
+    ring_columns,
+)
 from introspect.trajectories import Trajectories
 
 WARN = 10.0
@@ -115,9 +123,10 @@ LABEL_CS = (0.01, 0.1)
 THETAS_H = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98)
 HOLDS = (1, 3)
 RING_SECTORS = 12
-COLUMNS = (*RAW_COLUMNS, *COMMAND_COLUMNS, *ring_columns(RING_SECTORS))
-"""The logged columns: the 16 raw variables, the velocity commands (log_commands) and the
-range ring's 12 sectors (ring_sectors=12; the same runs otherwise, bit for bit)."""
+COLUMNS = (*RAW_COLUMNS, *COMMAND_COLUMNS, *ring_columns(RING_SECTORS), *GROUND_COLUMNS)
+"""The logged columns: the 16 raw variables, the velocity commands (log_commands), the
+range ring's 12 sectors (ring_sectors=12) and the ground speed (log_ground_speed; the same
+runs otherwise, bit for bit)."""
 
 
 @dataclass
@@ -308,10 +317,9 @@ def hazard_online(model, hazard, reference, runs: list[Run]) -> list[np.ndarray]
     return [v[:, 0] for v in hazard_online_many(model, [hazard], reference, runs)]
 
 
-def per_label_hazards(model, train, validation, val_runs, ring):  # type: ignore[no-untyped-def]
+def per_label_hazards(model, train, validation, val_runs, spec):  # type: ignore[no-untyped-def]
     """A hazard per failure label, OR'd: horizons, C, thresholds and hold chosen jointly."""
     c = model.features_.spec_.window
-    spec = navigation_hazard_spec(ring=ring, ring_sectors=RING_SECTORS)
     fits: dict[str, list] = {}  # type: ignore[type-arg]
     for label, horizons in LABEL_HORIZONS_S.items():
         fits[label] = []
@@ -531,6 +539,13 @@ def main() -> None:
         "better, docs/monitoring.md)",
     )
     parser.add_argument(
+        "--ground",
+        choices=("on", "off"),
+        default="off",
+        help="whether the hazards read the ground-speed sensor (navigation_hazard_spec("
+        "ground=True): its gap to the odometry's speed, which a wheel slip opens)",
+    )
+    parser.add_argument(
         "--faults",
         choices=tuple(FAULT_SETS),
         default="sessions",
@@ -557,8 +572,10 @@ def main() -> None:
         faults=FaultConfig(rate=0.5, kinds=FAULT_SETS[args.faults]),
         log_commands=True,
         ring_sectors=RING_SECTORS,
+        log_ground_speed=True,
     )
-    ring = args.ring == "on"
+    ring, ground = args.ring == "on", args.ground == "on"
+    chosen_spec = navigation_hazard_spec(ring=ring, ring_sectors=RING_SECTORS, ground=ground)
     spec = None
     if args.spec == "monitoring":
         base = navigation_spec()
@@ -645,7 +662,7 @@ def main() -> None:
             horizon_s=horizon_s,
             lead_s=lead_s,
             C=cost,
-            spec=navigation_hazard_spec(ring=ring, ring_sectors=RING_SECTORS),
+            spec=chosen_spec,
             random_state=1,
         ).fit(model, hazard_train)
         values = per_sample(hazard.predict(model, validation), val_runs, c)
@@ -686,7 +703,7 @@ def main() -> None:
 
     labelled_start = time.perf_counter()
     hc, hs, theta_c, theta_s, m_l = per_label_hazards(
-        model, hazard_train, validation, val_runs, ring
+        model, hazard_train, validation, val_runs, chosen_spec
     )
     n_pairs = math.prod(len(h) * len(LABEL_CS) for h in LABEL_HORIZONS_S.values())
     live_l = hazard_online_many(model, [hc, hs], reference, test_runs)
@@ -726,8 +743,12 @@ def main() -> None:
         results["hazard (with ring)"] = variant(navigation_hazard_spec(ring=True))
     results["hazard (no ring, no stuck)"] = variant(navigation_hazard_spec(stuck=False))
     results["hazard (no commands)"] = variant(
-        navigation_hazard_spec(commands=False, ring=ring, ring_sectors=RING_SECTORS)
+        navigation_hazard_spec(commands=False, ring=ring, ring_sectors=RING_SECTORS, ground=ground)
     )
+    if ground:
+        results["hazard (no ground speed)"] = variant(
+            navigation_hazard_spec(ring=ring, ring_sectors=RING_SECTORS)
+        )
 
     if args.trees:
         from sklearn.ensemble import HistGradientBoostingClassifier

@@ -937,6 +937,12 @@ def test_command_and_closing_aggregations_against_plain_loops() -> None:
     one = HAZARD_AGGREGATIONS["closing_excess"][1](r[:, :1], travelled[:, :1])
     np.testing.assert_array_equal(one, 0.0)
 
+    speed = rng.uniform(0.0, 0.4, size=(n, w))
+    got = HAZARD_AGGREGATIONS["speed_gap"][1](speed, vx, vy)
+    for i in range(n):
+        gaps = [abs(math.hypot(vx[i, k], vy[i, k]) - speed[i, k]) for k in range(w)]
+        assert got[i] == pytest.approx(sum(gaps) / w, abs=1e-12)
+
 
 def test_the_field_kernel_equals_the_numpy_aggregations() -> None:
     # every aggregation, every window from 1 to 12 samples, on windows where the steady and

@@ -480,6 +480,36 @@ def test_a_slip_leaves_the_odometry_counting_the_wheels_while_the_base_slides() 
     assert "collision" in outcomes
 
 
+def test_the_ground_speed_sensor_reads_the_base_and_leaves_the_other_columns_alone() -> None:
+    from introspect.simulate import GROUND_COLUMNS, FaultConfig
+    from introspect.simulate.runner import GROUND_SPEED_NOISE
+
+    fcfg = FaultConfig(rate=1.0, kinds=("slip",), onset=(8.0, 12.0))
+    plain = SimConfig(log_commands=True, faults=fcfg)
+    config = SimConfig(log_commands=True, faults=fcfg, log_ground_speed=True)
+    assert config.columns == (*plain.columns, *GROUND_COLUMNS)
+    ig = config.columns.index("ground_speed")
+    ix, iy = config.columns.index("vx"), config.columns.index("vy")
+    parted = 0
+    for i in range(3):
+        run, without = generate_run(i, seed=2, config=config), generate_run(i, seed=2, config=plain)
+        raw = run.trajectory.raw
+        np.testing.assert_array_equal(raw[:, :ig], without.trajectory.raw)
+        np.testing.assert_array_equal(run.path, without.path)
+        assert np.all(raw[:, ig] >= 0.0)
+        # the base's own speed over the step before each sample (2 steps of 0.1 s a sample)
+        true_v = np.hypot(*np.diff(run.path[:, :2], axis=0).T) * 5.0
+        moving = true_v > 0.1
+        error = (raw[1:, ig] - true_v)[moving]
+        assert abs(np.mean(error)) < 0.01
+        assert np.std(error) < 2 * GROUND_SPEED_NOISE
+        # after the slip the odometry parts from it
+        odo = np.hypot(raw[:, ix], raw[:, iy])
+        late = run.trajectory.t > run.fault_onset + 2.0
+        parted += bool(np.max(np.abs(odo - raw[:, ig])[late]) > 0.15)
+    assert parted >= 2
+
+
 def test_a_fault_person_appears_only_in_the_open_and_in_sight() -> None:
     from introspect.simulate.faults import in_the_open
 

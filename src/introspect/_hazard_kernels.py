@@ -52,6 +52,7 @@ OPS: tuple[str, ...] = (
     "unfollowed",
     "overspeed",
     "closing_excess",
+    "speed_gap",
 )
 """The aggregations the kernel computes; a field's op code is its place here."""
 
@@ -220,11 +221,16 @@ def _value(op: int, a: FloatArray, r: int, rows: IntArray, f: int, s: int, k: Fl
         for i in range(s, e + 1):
             low = min(low, math.hypot(a[r, y, i], a[r, u, i]) - a[r, x, i])
         return low
-    # op == 24, closing_excess
-    low = math.inf if e > s else 0.0
-    for i in range(s + 1, e + 1):
-        low = min(low, a[r, x, i - 1] - a[r, x, i] - a[r, y, i])
-    return low
+    if op == 24:  # closing_excess
+        low = math.inf if e > s else 0.0
+        for i in range(s + 1, e + 1):
+            low = min(low, a[r, x, i - 1] - a[r, x, i] - a[r, y, i])
+        return low
+    # op == 25, speed_gap
+    total = 0.0
+    for i in range(s, e + 1):
+        total += abs(math.hypot(a[r, y, i], a[r, u, i]) - a[r, x, i])
+    return total / (e + 1 - s)
 
 
 @_jit

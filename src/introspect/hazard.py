@@ -163,6 +163,10 @@ def _overspeed(command: FloatArray, vx: FloatArray, vy: FloatArray) -> FloatArra
     return np.asarray((np.hypot(vx, vy) - command).min(axis=-1), dtype=np.float64)
 
 
+def _speed_gap(speed: FloatArray, vx: FloatArray, vy: FloatArray) -> FloatArray:
+    return np.asarray(np.abs(np.hypot(vx, vy) - speed).mean(axis=-1), dtype=np.float64)
+
+
 def _closing_excess(r: FloatArray, travelled: FloatArray) -> FloatArray:
     if r.shape[-1] < 2:
         return np.zeros(r.shape[0])
@@ -320,6 +324,7 @@ HAZARD_AGGREGATIONS: dict[str, tuple[int, HazardAggregation]] = {
     "unfollowed": (2, _unfollowed),
     "overspeed": (3, _overspeed),
     "closing_excess": (2, _closing_excess),
+    "speed_gap": (3, _speed_gap),
 }
 """Aggregation name → (number of raw columns, function) for hazard fields.
 
@@ -352,6 +357,10 @@ rounding; :mod:`introspect._hazard_kernels`). The feature spec's
     travelled in that step (units of the range per sample; 0 for a window of one
     sample). The range to a still obstacle falls by at most the distance travelled, so a
     positive value held over the window is something moving at the robot.
+``speed_gap`` (speed, vx, vy)
+    the mean ``|hypot(vx, vy) - speed|`` over the window: two measurements of the same
+    speed that part, e.g. the wheel odometry's against a ground-speed sensor's when the
+    wheels slip.
 """
 
 
@@ -875,7 +884,11 @@ minimum switching to another obstacle."""
 
 
 def navigation_hazard_spec(
-    commands: bool = True, ring: bool = False, ring_sectors: int = 12, stuck: bool = True
+    commands: bool = True,
+    ring: bool = False,
+    ring_sectors: int = 12,
+    stuck: bool = True,
+    ground: bool = False,
 ) -> HazardSpec:
     """Raw-signal fields of the navigation task for the hazard (docs/monitoring.md).
 
@@ -909,6 +922,10 @@ def navigation_hazard_spec(
         second and a third, alone and times the belief in ``hesitation``: the navigator
         gives up at its fourth dead end, which it finds hesitating) and hinge the elapsed
         time at 100 s and 110 s (it gives up at 120 s).
+    ground : bool
+        Also compare the odometry's speed with a ground-speed sensor's, ``ground_speed``
+        (an optical-flow sensor looking at the floor; the optional column of
+        docs/input-format.md): their mean gap over 1 s and 2 s, which a wheel slip opens.
     """
     f = HazardField
     fields = [
@@ -959,6 +976,11 @@ def navigation_hazard_spec(
             ring_field_("ring_closing_any_5", "ring_closing_any", 5),
             ring_field_("ring_contact_5", "ring_contact", 5),
             ring_field_("ring_contact_10", "ring_contact", 10),
+        ]
+    if ground:
+        fields += [
+            f("ground_gap_5", "speed_gap", ("ground_speed", "vx", "vy"), 5),
+            f("ground_gap_10", "speed_gap", ("ground_speed", "vx", "vy"), 10),
         ]
     counts: tuple[LabelCount, ...] = ()
     deadlines: tuple[float, ...] = ()

@@ -28,6 +28,7 @@ from .robot import RobotConfig
 from .runner import (
     BEHAVIOURS,
     COMMAND_COLUMNS,
+    GROUND_COLUMNS,
     RAW_COLUMNS,
     SimConfig,
     SimRun,
@@ -43,6 +44,7 @@ __all__ = [
     "BEHAVIOURS",
     "COMMAND_COLUMNS",
     "FAULT_KINDS",
+    "GROUND_COLUMNS",
     "MODES",
     "RAW_COLUMNS",
     "ControllerConfig",

@@ -52,6 +52,7 @@ from .world import Crowd, World, WorldConfig, clearance, generate_world
 __all__ = [
     "BEHAVIOURS",
     "COMMAND_COLUMNS",
+    "GROUND_COLUMNS",
     "RAW_COLUMNS",
     "SimConfig",
     "SimRun",
@@ -75,6 +76,15 @@ COMMAND_COLUMNS: tuple[str, ...] = ("cmd_v", "cmd_omega")
 command, as ROS ``/cmd_vel`` linear x and y), ``cmd_omega`` its commanded turn rate (rad/s),
 both as decided at the sample's control step; 0 once the run has ended.
 """
+
+GROUND_COLUMNS: tuple[str, ...] = ("ground_speed",)
+"""The ground-speed sensor's column, logged last with ``SimConfig(log_ground_speed=True)``:
+the base's speed over the floor (m/s) during the step before the sample, as an optical-flow
+sensor looking at the floor measures it. The odometry's ``vx``, ``vy`` count the wheels'
+turns instead, so the two part when the wheels slip."""
+
+GROUND_SPEED_NOISE = 0.02
+"""Standard deviation (m/s) of the ground-speed sensor's noise."""
 
 
 def ring_columns(n_sectors: int) -> tuple[str, ...]:
@@ -145,6 +155,12 @@ class SimConfig:
         change; the navigator does not read it, and a laser fault does not touch it.
     ring_beams : int
         Beams of the ring, evenly over 360°; a multiple of ``ring_sectors``.
+    log_ground_speed : bool
+        Also log :data:`GROUND_COLUMNS`, last: the base's speed over the floor as a
+        downward-looking optical-flow sensor measures it (the true speed plus Gaussian
+        noise of :data:`GROUND_SPEED_NOISE` m/s, floored at 0), which a wheel slip does
+        not fool as it fools the odometry. Its noise comes from a random stream of its own,
+        so the other columns do not change. Default off.
     """
 
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -161,6 +177,7 @@ class SimConfig:
     log_commands: bool = False
     ring_sectors: int = 0
     ring_beams: int = 360
+    log_ground_speed: bool = False
 
     def __post_init__(self) -> None:
         for name in ("ring_sectors", "ring_beams"):
@@ -198,7 +215,8 @@ class SimConfig:
     def columns(self) -> tuple[str, ...]:
         """The raw columns of the runs this configuration makes."""
         commands = COMMAND_COLUMNS if self.log_commands else ()
-        return (*RAW_COLUMNS, *commands, *ring_columns(self.ring_sectors))
+        ground = GROUND_COLUMNS if self.log_ground_speed else ()
+        return (*RAW_COLUMNS, *commands, *ring_columns(self.ring_sectors), *ground)
 
     @property
     def steps_per_sample(self) -> int:
@@ -263,6 +281,12 @@ def _fault_stream(seed_seq: np.random.SeedSequence) -> np.random.Generator:
     """A fifth stream, for injected faults only, so the other four never change."""
     keys = tuple(seed_seq.spawn_key)
     return np.random.default_rng(np.random.SeedSequence(seed_seq.entropy, spawn_key=(*keys, 4)))
+
+
+def _ground_stream(seed_seq: np.random.SeedSequence) -> np.random.Generator:
+    """A seventh stream, for the ground-speed sensor's noise only."""
+    keys = seed_seq.spawn_key
+    return np.random.default_rng(np.random.SeedSequence(seed_seq.entropy, spawn_key=(*keys, 6)))
 
 
 def _ring_stream(seed_seq: np.random.SeedSequence) -> np.random.Generator:
@@ -355,6 +379,8 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     ring_rng = _ring_stream(seed_seq) if n_ring else None
     ring_beam_angles = ring_angles(config.ring_beams) if n_ring else np.zeros(0)
     rings: list[FloatArray] = []
+    ground_rng = _ground_stream(seed_seq) if config.log_ground_speed else None
+    ground: list[float] = []
     odometry = Odometry(robot_rng, rcfg)
     controller = Controller(ccfg, rcfg.radius, rcfg.max_speed, rcfg.max_range, robot_rng)
 
@@ -428,6 +454,9 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
                 rings.append(
                     ring_sector_minima(ring_scan, ring_beam_angles, n_ring, rcfg.max_range)
                 )
+            if ground_rng is not None:
+                measured = math.hypot(vel[0], vel[1]) + ground_rng.normal(0.0, GROUND_SPEED_NOISE)
+                ground.append(max(0.0, measured))
             if outcome is not None:
                 break
         if fault == "runaway" and t >= onset:
@@ -470,6 +499,8 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
         raw = np.column_stack([raw, np.array(commands, dtype=np.float64)])
     if n_ring:
         raw = np.column_stack([raw, np.array(rings, dtype=np.float64)])
+    if ground_rng is not None:
+        raw = np.column_stack([raw, np.array(ground, dtype=np.float64)])
     truth = _truth(modes, outcome, config)
     labels = observe(truth, observer_rng, config.observer, config.rate_hz)
     t_axis = np.arange(raw.shape[0]) / config.rate_hz
