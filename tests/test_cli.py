@@ -60,6 +60,19 @@ def test_simulate_can_inject_faults_and_log_commands(tmp_path: Path) -> None:
     assert failures(faulty) > failures(plain)
 
 
+def test_simulate_can_log_the_ground_speed(tmp_path: Path) -> None:
+    out = tmp_path / "ground.parquet"
+    assert main(["simulate", "--runs", "2", "--seed", "4", "--jobs", "1", "-q", "--ground-speed",
+                 "--out", str(out)]) == 0  # fmt: skip
+    logs = load_logs(out)
+    assert logs.columns[-1] == "ground_speed"
+    table = logs.to_frame()
+    assert (table["ground_speed"] >= 0).all()
+    # the sensor reads the base's motion: about the odometry's speed in a run without a slip
+    gap = (table["ground_speed"] - np.hypot(table["vx"], table["vy"])).abs()
+    assert gap.median() < 0.05
+
+
 def test_simulate_can_log_a_range_ring(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "ring.parquet"
     assert main(["simulate", "--runs", "2", "--seed", "4", "--jobs", "1", "-q", "--ring", "12",

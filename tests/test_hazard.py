@@ -64,10 +64,17 @@ N_TRAIN = 18
 @pytest.fixture(scope="module")
 def runs() -> Trajectories:
     # with the velocity commands, which the navigation hazard spec compares with the motion,
-    # and a 12-sector range ring (the ring spec reads it; the others ignore it); the four
-    # fault kinds before wheel slip, whose runs here hold both collisions and stuck robots
+    # a 12-sector range ring and the ground speed (the ring and ground specs read them; the
+    # others ignore them); the four fault kinds before wheel slip, whose runs here hold both
+    # collisions and stuck robots
     faults = FaultConfig(rate=0.5, kinds=("laser", "runaway", "pusher", "blocker"))
-    config = SimConfig(failure_rate=0.12, faults=faults, log_commands=True, ring_sectors=12)
+    config = SimConfig(
+        failure_rate=0.12,
+        faults=faults,
+        log_commands=True,
+        ring_sectors=12,
+        log_ground_speed=True,
+    )
     return simulate(n_runs=26, seed=7, config=config, n_jobs=2)
 
 
@@ -90,6 +97,12 @@ def model(train: Trajectories) -> BehaviourModel:
 def hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
     # a small training set: stronger regularisation than the default generalises better
     return FailureHazard(spec=navigation_hazard_spec(), C=0.03, random_state=0).fit(model, train)
+
+
+@pytest.fixture(scope="module")
+def ground_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
+    spec = navigation_hazard_spec(ground=True)
+    return FailureHazard(spec=spec, C=0.03, random_state=0).fit(model, train)
 
 
 @pytest.fixture(scope="module")
@@ -131,7 +144,7 @@ def _without_columns(runs: Trajectories, prefix: str) -> Trajectories:
 # ------------------------------------------------------------------ live == batch
 
 
-@pytest.mark.parametrize("which", ["hazard", "ring_hazard", "nearest_hazard"])
+@pytest.mark.parametrize("which", ["hazard", "ring_hazard", "nearest_hazard", "ground_hazard"])
 def test_live_hazard_equals_the_batch_computation(
     model: BehaviourModel, which: str, held_out: Trajectories, request: pytest.FixtureRequest
 ) -> None:
@@ -1322,6 +1335,33 @@ def test_cli_hazard_reads_the_ring_with_spec_navigation_ring(
     assert len(message) == 1
     assert "ring_0" in message[0]
     assert "--spec navigation" in message[0]
+
+
+def test_cli_hazard_reads_the_ground_speed_with_spec_navigation_ground(
+    model: BehaviourModel, ground_hazard: FailureHazard, train: Trajectories, tmp_path: Path
+) -> None:
+    save_model(model, tmp_path / "model")
+    write_logs(train, tmp_path / "train.parquet")
+    parser = argparse.ArgumentParser()
+    _cli_monitor.add_hazard_parser(parser.add_subparsers(), [])
+    argv = ["hazard", str(tmp_path / "model"), "--C", "0.03", "--seed", "0"]
+    argv += ["--spec", "navigation-ground"]
+    args = [*argv, "--train", str(tmp_path / "train.parquet"), "--out", str(tmp_path / "h")]
+    assert _cli_monitor.cmd_hazard(parser.parse_args(args), _Ui()) == 0
+    loaded = load_hazard(tmp_path / "h")
+    assert loaded.spec_ == navigation_hazard_spec(ground=True)
+    assert "ground_speed" in loaded.spec_.raw_columns
+    np.testing.assert_array_equal(loaded.coef_, ground_hazard.coef_)
+    # logs without the sensor: one error line that says what to do
+    write_logs(_without_columns(train, "ground_"), tmp_path / "plain.parquet")
+    ui = _Ui()
+    args = [*argv, "--train", str(tmp_path / "plain.parquet"), "--out", str(tmp_path / "h2")]
+    assert _cli_monitor.cmd_hazard(parser.parse_args(args), ui) == 2
+    message = ui.buffer.getvalue().strip().splitlines()
+    assert len(message) == 1
+    assert "ground_speed" in message[0]
+    assert "--spec navigation" in message[0]
+    assert not (tmp_path / "h2").exists()
 
 
 def test_calibrate_picks_the_best_threshold_within_the_budget(

@@ -173,11 +173,18 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
     p.add_argument("--C", type=float, default=0.1, help="inverse regularisation (default 0.1)")
     p.add_argument(
         "--spec",
-        choices=("navigation", "navigation-ring", "navigation-no-commands", "none"),
+        choices=(
+            "navigation",
+            "navigation-ring",
+            "navigation-ground",
+            "navigation-no-commands",
+            "none",
+        ),
         default="navigation",
         help="raw-signal fields: the navigation task's (with the velocity-command columns "
         "cmd_v, cmd_omega), the same with an all-round range ring (columns ring_0, ring_1, "
-        "...), the same without commands, or none (the monitor's own quantities)",
+        "...), the same with a ground-speed sensor (column ground_speed), the same without "
+        "commands, or none (the monitor's own quantities)",
     )
     p.add_argument(
         "--failure-labels",
@@ -306,7 +313,7 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
     try:
         model = load_model(args.model)
         runs = load_logs(args.train, label_set=model.label_set_, rate_hz=args.rate)
-        if args.spec in ("navigation", "navigation-ring"):
+        if args.spec in ("navigation", "navigation-ring", "navigation-ground"):
             missing = [c for c in ("cmd_v", "cmd_omega") if c not in runs.columns]
             if missing:
                 _error(
@@ -327,8 +334,17 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
                 "SimConfig(ring_sectors=12)), or pass --spec navigation",
             )
             return EXIT_ERROR
+        if args.spec == "navigation-ground" and "ground_speed" not in runs.columns:
+            _error(
+                ui,
+                "error: --spec navigation-ground compares the odometry's speed with a "
+                "ground-speed sensor's, but the logs have no column ground_speed; log it (the "
+                "simulator logs it with --ground-speed), or pass --spec navigation",
+            )
+            return EXIT_ERROR
         spec = {
             "navigation": navigation_hazard_spec(),
+            "navigation-ground": navigation_hazard_spec(ground=True),
             "navigation-ring": navigation_hazard_spec(ring=True, ring_sectors=max(sectors, 1)),
             "navigation-no-commands": navigation_hazard_spec(commands=False),
         }.get(args.spec, HazardSpec())

@@ -123,6 +123,8 @@ def _simulate(args: argparse.Namespace, ui: _Ui) -> Any:
         config = dataclasses.replace(config, log_commands=True)
     if getattr(args, "ring", None) is not None:
         config = dataclasses.replace(config, ring_sectors=args.ring)
+    if getattr(args, "ground_speed", False):
+        config = dataclasses.replace(config, log_ground_speed=True)
     with ui.progress() as progress:
         runs = simulate(
             n_runs=args.runs,
@@ -495,6 +497,12 @@ def _add_simulate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentPar
         metavar="N",
         help="also log an all-round range ring of N sectors, ring_0..ring_{N-1} (the "
         "navigation-ring hazard spec reads it; 12 is a good choice)",
+    )
+    p.add_argument(
+        "--ground-speed",
+        action="store_true",
+        help="also log ground_speed, the base's speed over the floor from an optical-flow "
+        "sensor (the navigation-ground hazard spec compares it with the odometry)",
     )
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--out", type=Path, required=True, help="output .parquet or .csv")
