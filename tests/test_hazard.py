@@ -956,6 +956,20 @@ def test_command_and_closing_aggregations_against_plain_loops() -> None:
         gaps = [abs(math.hypot(vx[i, k], vy[i, k]) - speed[i, k]) for k in range(w)]
         assert got[i] == pytest.approx(sum(gaps) / w, abs=1e-12)
 
+    # a sensor that reads more than the odometry at every sample in half the windows
+    sliding = np.hypot(vx, vy) + rng.uniform(0.01, 0.3, size=(n, w))
+    sliding[::2] = speed[::2]
+    r[::3, -1] = 0.01  # below the range floor
+    got = HAZARD_AGGREGATIONS["excess_contact"][1](r, sliding, vx, vy)
+    for i in range(n):
+        rates = [
+            max(sliding[i, k] - math.hypot(vx[i, k], vy[i, k]), 0.0) / max(r[i, k], 0.05)
+            for k in range(w)
+        ]
+        assert got[i] == pytest.approx(min(rates), abs=1e-12)
+    assert np.any(got > 0.0)
+    assert np.any(got == 0.0)
+
 
 def test_the_field_kernel_equals_the_numpy_aggregations() -> None:
     # every aggregation, every window from 1 to 12 samples, on windows where the steady and

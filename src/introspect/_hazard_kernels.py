@@ -53,6 +53,7 @@ OPS: tuple[str, ...] = (
     "overspeed",
     "closing_excess",
     "speed_gap",
+    "excess_contact",
 )
 """The aggregations the kernel computes; a field's op code is its place here."""
 
@@ -226,11 +227,17 @@ def _value(op: int, a: FloatArray, r: int, rows: IntArray, f: int, s: int, k: Fl
         for i in range(s + 1, e + 1):
             low = min(low, a[r, x, i - 1] - a[r, x, i] - a[r, y, i])
         return low
-    # op == 25, speed_gap
-    total = 0.0
+    if op == 25:  # speed_gap
+        total = 0.0
+        for i in range(s, e + 1):
+            total += abs(math.hypot(a[r, y, i], a[r, u, i]) - a[r, x, i])
+        return total / (e + 1 - s)
+    # op == 26, excess_contact
+    low = math.inf
     for i in range(s, e + 1):
-        total += abs(math.hypot(a[r, y, i], a[r, u, i]) - a[r, x, i])
-    return total / (e + 1 - s)
+        beyond = max(a[r, y, i] - math.hypot(a[r, u, i], a[r, v, i]), 0.0)
+        low = min(low, beyond / max(a[r, x, i], k[0]))
+    return low
 
 
 @_jit

@@ -167,6 +167,11 @@ def _speed_gap(speed: FloatArray, vx: FloatArray, vy: FloatArray) -> FloatArray:
     return np.asarray(np.abs(np.hypot(vx, vy) - speed).mean(axis=-1), dtype=np.float64)
 
 
+def _excess_contact(r: FloatArray, speed: FloatArray, vx: FloatArray, vy: FloatArray) -> FloatArray:
+    beyond = np.maximum(speed - np.hypot(vx, vy), 0.0) / np.maximum(r, RANGE_FLOOR)
+    return np.asarray(beyond.min(axis=-1), dtype=np.float64)
+
+
 def _closing_excess(r: FloatArray, travelled: FloatArray) -> FloatArray:
     if r.shape[-1] < 2:
         return np.zeros(r.shape[0])
@@ -325,6 +330,7 @@ HAZARD_AGGREGATIONS: dict[str, tuple[int, HazardAggregation]] = {
     "overspeed": (3, _overspeed),
     "closing_excess": (2, _closing_excess),
     "speed_gap": (3, _speed_gap),
+    "excess_contact": (4, _excess_contact),
 }
 """Aggregation name → (number of raw columns, function) for hazard fields.
 
@@ -361,6 +367,11 @@ rounding; :mod:`introspect._hazard_kernels`). The feature spec's
     the mean ``|hypot(vx, vy) - speed|`` over the window: two measurements of the same
     speed that part, e.g. the wheel odometry's against a ground-speed sensor's when the
     wheels slip.
+``excess_contact`` (range, speed, vx, vy)
+    the smallest, over the window, ``max(speed - hypot(vx, vy), 0)`` over the range
+    (floored at :data:`RANGE_FLOOR`): the inverse time to contact at the speed one sensor
+    sees beyond another, held; a base that slides on towards something while its wheels
+    say it has slowed down.
 """
 
 
@@ -925,7 +936,10 @@ def navigation_hazard_spec(
     ground : bool
         Also compare the odometry's speed with a ground-speed sensor's, ``ground_speed``
         (an optical-flow sensor looking at the floor; the optional column of
-        docs/input-format.md): their mean gap over 1 s and 2 s, which a wheel slip opens.
+        docs/input-format.md): their mean gap over 1 s and 2 s, which a wheel slip opens,
+        and the inverse time to contact at the ground speed beyond the odometry's, ahead
+        (held 0.6 s and 1 s) and at the nearest range (1 s): a base sliding on into
+        something.
     """
     f = HazardField
     fields = [
@@ -981,6 +995,9 @@ def navigation_hazard_spec(
         fields += [
             f("ground_gap_5", "speed_gap", ("ground_speed", "vx", "vy"), 5),
             f("ground_gap_10", "speed_gap", ("ground_speed", "vx", "vy"), 10),
+            f("slide_front_3", "excess_contact", ("laser_front", "ground_speed", "vx", "vy"), 3),
+            f("slide_front_5", "excess_contact", ("laser_front", "ground_speed", "vx", "vy"), 5),
+            f("slide_min_5", "excess_contact", ("laser_min", "ground_speed", "vx", "vy"), 5),
         ]
     counts: tuple[LabelCount, ...] = ()
     deadlines: tuple[float, ...] = ()
