@@ -269,30 +269,20 @@ class SimRun:
     people: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 2)))
 
 
+def _stream(seed_seq: np.random.SeedSequence, k: int) -> np.random.Generator:
+    """The run's ``k``-th random stream: a child of ``seed_seq`` that no other stream shares."""
+    keys = tuple(seed_seq.spawn_key)
+    return np.random.default_rng(np.random.SeedSequence(seed_seq.entropy, spawn_key=(*keys, k)))
+
+
 def _streams(seed_seq: np.random.SeedSequence) -> list[np.random.Generator]:
-    keys = tuple(seed_seq.spawn_key)
-    return [
-        np.random.default_rng(np.random.SeedSequence(seed_seq.entropy, spawn_key=(*keys, k)))
-        for k in range(4)
-    ]
+    """The four streams of every run: hazard, world, robot, observer."""
+    return [_stream(seed_seq, k) for k in range(4)]
 
 
-def _fault_stream(seed_seq: np.random.SeedSequence) -> np.random.Generator:
-    """A fifth stream, for injected faults only, so the other four never change."""
-    keys = tuple(seed_seq.spawn_key)
-    return np.random.default_rng(np.random.SeedSequence(seed_seq.entropy, spawn_key=(*keys, 4)))
-
-
-def _ground_stream(seed_seq: np.random.SeedSequence) -> np.random.Generator:
-    """A seventh stream, for the ground-speed sensor's noise only."""
-    keys = seed_seq.spawn_key
-    return np.random.default_rng(np.random.SeedSequence(seed_seq.entropy, spawn_key=(*keys, 6)))
-
-
-def _ring_stream(seed_seq: np.random.SeedSequence) -> np.random.Generator:
-    """A sixth stream, for the range ring's noise only."""
-    keys = tuple(seed_seq.spawn_key)
-    return np.random.default_rng(np.random.SeedSequence(seed_seq.entropy, spawn_key=(*keys, 5)))
+FAULT_STREAM, RING_STREAM, GROUND_STREAM = 4, 5, 6
+"""The optional parts' own streams (injected faults, the range ring's noise, the ground
+speed's noise), so that switching one on changes none of the others' numbers."""
 
 
 def _wrap(a: float) -> float:
@@ -368,7 +358,7 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
         hazard = "walker" if hazard_rng.random() < config.collision_share else "barrier"
     world = generate_world(world_rng, config.world, hazard=hazard, robot_radius=rcfg.radius)
     fcfg = config.faults
-    fault_rng = _fault_stream(seed_seq)
+    fault_rng = _stream(seed_seq, FAULT_STREAM)
     fault, onset = _draw_fault(fault_rng, fcfg)
     person: FloatArray | None = None  # the fault's person (pusher, blocker), world frame
     runaway: FloatArray | None = None  # the velocity a runaway drive heads for
@@ -376,10 +366,10 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     crowd = Crowd(world, config.world.people_radius, config.world.walker_speed)
     angles = beam_angles(rcfg)
     n_ring = config.ring_sectors
-    ring_rng = _ring_stream(seed_seq) if n_ring else None
+    ring_rng = _stream(seed_seq, RING_STREAM) if n_ring else None
     ring_beam_angles = ring_angles(config.ring_beams) if n_ring else np.zeros(0)
     rings: list[FloatArray] = []
-    ground_rng = _ground_stream(seed_seq) if config.log_ground_speed else None
+    ground_rng = _stream(seed_seq, GROUND_STREAM) if config.log_ground_speed else None
     ground: list[float] = []
     odometry = Odometry(robot_rng, rcfg)
     controller = Controller(ccfg, rcfg.radius, rcfg.max_speed, rcfg.max_range, robot_rng)
