@@ -1324,56 +1324,43 @@ def test_the_behaviour_model_does_not_read_the_ring(
     assert "ring_6" in ring_hazard.spec_.raw_columns
 
 
-def test_cli_hazard_reads_the_ring_with_spec_navigation_ring(
-    model: BehaviourModel, ring_hazard: FailureHazard, train: Trajectories, tmp_path: Path
+@pytest.mark.parametrize(
+    ("which", "option", "prefix", "named"),
+    [
+        ("ring_hazard", "navigation-ring", "ring_", "ring_0"),
+        ("ground_hazard", "navigation-ground", "ground_", "ground_speed"),
+    ],
+)
+def test_cli_hazard_reads_the_optional_sensor_its_spec_names(
+    model: BehaviourModel,
+    train: Trajectories,
+    tmp_path: Path,
+    request: pytest.FixtureRequest,
+    which: str,
+    option: str,
+    prefix: str,
+    named: str,
 ) -> None:
+    fitted = request.getfixturevalue(which)
     save_model(model, tmp_path / "model")
     write_logs(train, tmp_path / "train.parquet")
     parser = argparse.ArgumentParser()
     _cli_monitor.add_hazard_parser(parser.add_subparsers(), [])
-    argv = ["hazard", str(tmp_path / "model"), "--C", "0.03", "--seed", "0"]
-    argv += ["--spec", "navigation-ring"]
-    ui = _Ui()
-    args = [*argv, "--train", str(tmp_path / "train.parquet"), "--out", str(tmp_path / "h")]
-    assert _cli_monitor.cmd_hazard(parser.parse_args(args), ui) == 0
-    loaded = load_hazard(tmp_path / "h")
-    assert loaded.spec_ == navigation_hazard_spec(ring=True, ring_sectors=12)
-    np.testing.assert_array_equal(loaded.coef_, ring_hazard.coef_)
-    # logs without a ring: one error line that says what to do
-    plain = _without_columns(train, "ring_")
-    write_logs(plain, tmp_path / "plain.parquet")
-    ui = _Ui()
-    args = [*argv, "--train", str(tmp_path / "plain.parquet"), "--out", str(tmp_path / "h2")]
-    assert _cli_monitor.cmd_hazard(parser.parse_args(args), ui) == 2
-    message = ui.buffer.getvalue().strip().splitlines()
-    assert len(message) == 1
-    assert "ring_0" in message[0]
-    assert "--spec navigation" in message[0]
-
-
-def test_cli_hazard_reads_the_ground_speed_with_spec_navigation_ground(
-    model: BehaviourModel, ground_hazard: FailureHazard, train: Trajectories, tmp_path: Path
-) -> None:
-    save_model(model, tmp_path / "model")
-    write_logs(train, tmp_path / "train.parquet")
-    parser = argparse.ArgumentParser()
-    _cli_monitor.add_hazard_parser(parser.add_subparsers(), [])
-    argv = ["hazard", str(tmp_path / "model"), "--C", "0.03", "--seed", "0"]
-    argv += ["--spec", "navigation-ground"]
+    argv = ["hazard", str(tmp_path / "model"), "--C", "0.03", "--seed", "0", "--spec", option]
     args = [*argv, "--train", str(tmp_path / "train.parquet"), "--out", str(tmp_path / "h")]
     assert _cli_monitor.cmd_hazard(parser.parse_args(args), _Ui()) == 0
     loaded = load_hazard(tmp_path / "h")
-    assert loaded.spec_ == navigation_hazard_spec(ground=True)
-    assert "ground_speed" in loaded.spec_.raw_columns
-    np.testing.assert_array_equal(loaded.coef_, ground_hazard.coef_)
-    # logs without the sensor: one error line that says what to do
-    write_logs(_without_columns(train, "ground_"), tmp_path / "plain.parquet")
+    assert loaded.spec_ == fitted.spec_
+    assert named in loaded.spec_.raw_columns
+    np.testing.assert_array_equal(loaded.coef_, fitted.coef_)
+    # logs without the sensor: one error line that says what to do, and nothing written
+    write_logs(_without_columns(train, prefix), tmp_path / "plain.parquet")
     ui = _Ui()
     args = [*argv, "--train", str(tmp_path / "plain.parquet"), "--out", str(tmp_path / "h2")]
     assert _cli_monitor.cmd_hazard(parser.parse_args(args), ui) == 2
     message = ui.buffer.getvalue().strip().splitlines()
     assert len(message) == 1
-    assert "ground_speed" in message[0]
+    assert named in message[0]
     assert "--spec navigation" in message[0]
     assert not (tmp_path / "h2").exists()
 
