@@ -11,6 +11,7 @@ from introspect.alarms import (
     choose_threshold,
     choose_thresholds,
     failure_times,
+    hold_alarms,
     score_alarms,
 )
 from introspect.errors import ConfigError, InputError
@@ -170,3 +171,78 @@ def test_thresholds_chosen_together_flag_what_each_alone_cannot_within_the_budge
         choose_thresholds([], runs, labels)
     with pytest.raises(InputError, match="none of the 3 runs is marked"):
         choose_thresholds([a, b], runs, ["progress"])
+
+
+def test_a_held_alarm_is_on_while_one_fired_within_the_hold() -> None:
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.1, 0.5, size=200))
+    alarm = rng.random(200) < 0.08
+    for hold in (0.0, 0.3, 1.0, 4.0):
+        # the definition, sample by sample: some alarm in [t_i - hold, t_i]
+        brute = np.array(
+            [bool(np.any(alarm & (t <= t_i) & (t >= t_i - hold - 1e-9))) for t_i in t]
+        )
+        np.testing.assert_array_equal(hold_alarms(alarm, t, hold), brute)
+    # a hold of a whole number of 0.2 s steps ends on a sample, whatever the rounding
+    steps = np.arange(60) * 0.2
+    one = _flags(60, [10])
+    assert np.flatnonzero(hold_alarms(one, steps, 1.0)).tolist() == list(range(10, 16))
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="hold must be a number of seconds >= 0"):
+            hold_alarms(one, steps, bad)
+
+
+def _early_warning_runs() -> tuple[Trajectories, dict[str, np.ndarray]]:
+    """f fails at 30 s and its score warns at 17-18 s, before its 10 s window; n is
+    normal running with a score that flickers at 40 s and 43 s, 3 s apart."""
+    runs = _runs({"f": (31, {30: "collision"}), "n": (80, {})})
+    values = {"f": np.zeros(31), "n": np.zeros(80)}
+    values["f"][17:19] = 0.9
+    values["n"][[40, 43]] = 0.6
+    return runs, values
+
+
+def test_a_hold_chosen_with_the_threshold_carries_an_early_warning_into_the_window() -> None:
+    runs, values = _early_warning_runs()
+    # no hold: f's warning ends 12 s before the failure, a false alarm, so the best
+    # within the budget is never to warn
+    none = choose_threshold(values, runs, ["collision"])
+    assert none.hold_s == 0.0
+    assert (none.score.flagged, none.score.false_alarms) == (0, 0)
+    table = dict(none.table)
+    assert (table[0.8].flagged, table[0.8].false_alarms) == (0, 1)
+    # n's flicker is two false alarms (more than the 2 s that merge apart)
+    assert table[0.6].false_alarms == 3
+    # held 5 s, f's warning lasts to 23 s, into the window, with its lead of 13 s
+    held = choose_threshold(values, runs, ["collision"], holds_s=(0, 5))
+    assert held.hold_s == 5.0
+    assert held.threshold > 0.6
+    assert (held.score.flagged, held.score.false_alarms, held.score.leads) == (1, 0, (13.0,))
+    times = [run.t for run in runs]
+    by_hand = score_alarms(
+        [hold_alarms(values[r.id] >= held.threshold, r.t, 5.0) for r in runs], times, [30.0, None]
+    )
+    assert held.score == by_hand
+    # the table is the chosen hold's; held, n's flicker is one warning
+    assert held.table == choose_threshold(values, runs, ["collision"], holds_s=(5,)).table
+    assert dict(held.table)[0.6].false_alarms == 1
+    # 5 s and 10 s flag as much with as few false alarms: the shorter
+    tied = choose_threshold(values, runs, ["collision"], holds_s=(10, 0, 5))
+    assert tied.hold_s == 5.0
+    with pytest.raises(ConfigError, match="at least one candidate hold"):
+        choose_threshold(values, runs, ["collision"], holds_s=())
+    with pytest.raises(ConfigError, match="hold must be a number of seconds >= 0"):
+        choose_threshold(values, runs, ["collision"], holds_s=(0, -2))
+
+
+def test_thresholds_chosen_together_with_a_hold() -> None:
+    runs, values = _early_warning_runs()
+    other = {"f": np.zeros(31), "n": np.zeros(80)}
+    joint = choose_thresholds([values, other], runs, ["collision"], holds_s=(0, 5, 10))
+    assert joint.hold_s == 5.0
+    assert joint.score.flagged == 1
+    # each hold alone, then the best of them by the same order, is the joint choice
+    each = [choose_thresholds([values, other], runs, ["collision"], holds_s=(h,)) for h in (0, 5)]
+    assert each[0].score.flagged == 0
+    assert (joint.thresholds, joint.score) == (each[1].thresholds, each[1].score)
+    assert choose_thresholds([values, other], runs, ["collision"]).hold_s == 0.0

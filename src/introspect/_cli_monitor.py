@@ -10,7 +10,9 @@ Alarms and failure warnings are also reported on stderr when they start; with
 ``--hazard DIR`` (a :class:`~introspect.hazard.FailureHazard` saved by
 :func:`~introspect.hazard.save_hazard`, fitted on the same model; repeat it for hazards
 that watch different failure labels) each line also holds the hazards, and a hazard
-warning starts when one reaches its ``--hazard-threshold``. A malformed
+warning starts when one reaches its ``--hazard-threshold`` and stays on for
+``--hazard-hold`` seconds after it last did, so a new one is reported only after
+that. A malformed
 line gets one error line on stderr (its number and what was wrong) and is skipped; the
 stream goes on. Interleaved trajectories are monitored separately.
 
@@ -138,6 +140,15 @@ def add_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> N
         help="warn when a hazard reaches this (default 0.5); one for all hazards, or one "
         "per --hazard, in the same order",
     )
+    p.add_argument(
+        "--hazard-hold",
+        type=float,
+        default=None,
+        metavar="S",
+        help="keep a hazard's warning on for S seconds after the hazard last reached its "
+        "threshold, so that a hazard flickering round it warns once (default: the hold "
+        "calibrated with the threshold, else 0)",
+    )
     p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
     p.set_defaults(run=cmd)
 
@@ -205,6 +216,16 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         default=1.0,
         help="the false-alarm budget of --calibrate, per 10 minutes of normal running (default 1)",
     )
+    p.add_argument(
+        "--hold",
+        type=float,
+        action="append",
+        default=None,
+        metavar="S",
+        help="a candidate hold for --calibrate, seconds the warning stays on after the "
+        "hazard last reached its threshold, chosen with it; repeat it for several (e.g. "
+        "--hold 0 --hold 5 --hold 10; default 0, no hold)",
+    )
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
     p.set_defaults(run=cmd_hazard)
@@ -248,6 +269,16 @@ def add_calibrate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentPar
         default=1.0,
         help="the budget, false alarms per 10 minutes of normal running (default 1)",
     )
+    p.add_argument(
+        "--hold",
+        type=float,
+        action="append",
+        default=None,
+        metavar="S",
+        help="a candidate hold, seconds a warning stays on after its hazard last reached "
+        "its threshold, chosen with the thresholds; repeat it for several (e.g. --hold 0 "
+        "--hold 5 --hold 10; default 0, no hold)",
+    )
     p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
     p.set_defaults(run=cmd_calibrate)
 
@@ -270,11 +301,15 @@ def cmd_calibrate(args: argparse.Namespace, ui: _UiLike) -> int:
     if len(args.hazard) > MAX_CALIBRATED:
         _error(ui, f"error: give at most {MAX_CALIBRATED} --hazard; got {len(args.hazard)}")
         return EXIT_ERROR
+    holds = _holds(args.hold)
+    if isinstance(holds, str):
+        _error(ui, f"error: {holds}")
+        return EXIT_ERROR
     try:
         model = load_model(args.model)
         hazards = [load_hazard(folder) for folder in args.hazard]
         runs = load_logs(args.logs, label_set=model.label_set_, rate_hz=args.rate)
-        choice = calibrate_hazards(hazards, model, runs, max_false_alarms=budget)
+        choice = calibrate_hazards(hazards, model, runs, max_false_alarms=budget, holds_s=holds)
         for hazard, folder in zip(hazards, args.hazard, strict=True):
             save_hazard(hazard, folder)
     except IntrospectError as err:
@@ -284,6 +319,8 @@ def cmd_calibrate(args: argparse.Namespace, ui: _UiLike) -> int:
     chosen = ", ".join(
         f"{hazard_name(h)} >= {t:g}" for h, t in zip(hazards, choice.thresholds, strict=True)
     )
+    if len(holds) > 1 or choice.hold_s:
+        chosen += f", held {choice.hold_s:g} s"
     summary = (
         f"{s.flagged} of {s.failures} marked failures flagged 2-10 s ahead, at "
         f"{s.false_alarms_per_10min:.2f} false alarms per 10 min ({s.false_alarms} in "
@@ -309,6 +346,10 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
     budget = args.max_false_alarms
     if args.calibrate is not None and not (math.isfinite(budget) and budget > 0):
         _error(ui, f"error: --max-false-alarms must be a positive number; got {budget:g}")
+        return EXIT_ERROR
+    holds = _holds(args.hold)
+    if isinstance(holds, str):
+        _error(ui, f"error: {holds}")
         return EXIT_ERROR
     try:
         model = load_model(args.model)
@@ -361,7 +402,9 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
         ).fit(model, runs)
         if args.calibrate is not None:
             held_out = load_logs(args.calibrate, label_set=model.label_set_, rate_hz=args.rate)
-            choice = hazard.calibrate(model, held_out, max_false_alarms=args.max_false_alarms)
+            choice = hazard.calibrate(
+                model, held_out, max_false_alarms=args.max_false_alarms, holds_s=holds
+            )
             _report_calibration(ui, choice, args.max_false_alarms, str(args.calibrate))
         save_hazard(hazard, args.out)
     except IntrospectError as err:
@@ -379,9 +422,10 @@ def _report_calibration(ui: _UiLike, choice: AlarmChoice, budget: float, source:
     """The chosen threshold and every fifth candidate's score (verbose: every one)."""
     s = choice.score
     lead = f", median lead {s.median_lead:.1f} s" if s.leads else ""
+    held = f" held {choice.hold_s:g} s" if choice.hold_s else ""
     if choice.within_budget:
         ui.info(
-            f"calibrated on {source}: warn at hazard >= {choice.threshold:g}, which flagged "
+            f"calibrated on {source}: warn at hazard >= {choice.threshold:g}{held}, which flagged "
             f"{s.flagged} of {s.failures} marked failures 2-10 s ahead{lead}, at "
             f"{s.false_alarms_per_10min:.2f} false alarms per 10 min "
             f"({s.false_alarms} in {s.normal_minutes:.0f} min of normal running)"
@@ -391,7 +435,7 @@ def _report_calibration(ui: _UiLike, choice: AlarmChoice, budget: float, source:
             ui,
             f"warning: no threshold stays under {budget:g} false alarms per 10 min on "
             f"{source}; the fewest is {s.false_alarms_per_10min:.2f}, at hazard >= "
-            f"{choice.threshold:g} ({s.flagged} of {s.failures} flagged), which is saved",
+            f"{choice.threshold:g}{held} ({s.flagged} of {s.failures} flagged), which is saved",
         )
     say = ui.detail if ui.verbose else ui.info
     for theta, row in choice.table if ui.verbose else choice.table[4::5]:
@@ -418,18 +462,37 @@ class _Session:
         make: Callable[[], Any],
         ui: _UiLike,
         hazard_thresholds: dict[str, float] | None = None,
+        hazard_holds: dict[str, float] | None = None,
     ) -> None:
         self._make = make
         self._ui = ui
         self._hazard_thresholds = hazard_thresholds or {}
+        self._hazard_holds = hazard_holds or {}
         self._monitors: dict[str | None, Any] = {}
         self._alarmed: dict[str | None, tuple[bool, bool, frozenset[str]]] = {}
+        self._last_hazardous: dict[str | None, dict[str, float]] = {}
 
     def monitor(self, trajectory: str | None) -> Any:
         if trajectory not in self._monitors:
             self._monitors[trajectory] = self._make()
             self._alarmed[trajectory] = (False, False, frozenset())
+            self._last_hazardous[trajectory] = {}
         return self._monitors[trajectory]
+
+    def _hazard_warnings(self, trajectory: str | None, belief: Any) -> frozenset[str]:
+        """The hazards whose warning is on: at their threshold now, or within their hold."""
+        from .alarms import HOLD_TOLERANCE_S
+
+        values = belief.hazards or {}
+        last = self._last_hazardous[trajectory]
+        for h, theta in self._hazard_thresholds.items():
+            if values.get(h, 0.0) >= theta:
+                last[h] = belief.t
+        return frozenset(
+            h
+            for h, t in last.items()
+            if belief.t - t <= self._hazard_holds.get(h, 0.0) + HOLD_TOLERANCE_S
+        )
 
     def emit(self, trajectory: str | None, belief: Any) -> None:
         record = {"trajectory": trajectory, **belief.to_dict()}
@@ -450,9 +513,7 @@ class _Session:
                 f"{belief.undesired_probability:.2f} (now {belief.interpreted_label})",
             )
         values = belief.hazards or {}
-        hazardous = frozenset(
-            h for h, theta in self._hazard_thresholds.items() if values.get(h, 0.0) >= theta
-        )
+        hazardous = self._hazard_warnings(trajectory, belief)
         for h in sorted(hazardous - hazard_warning):
             what = "failure hazard" if len(values) == 1 else f"failure hazard ({h})"
             _error(
@@ -602,6 +663,10 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
         if isinstance(thresholds, str):
             _error(ui, f"error: {thresholds}")
             return EXIT_ERROR
+        holds = _hazard_holds(args.hazard_hold, hazards)
+        if isinstance(holds, str):
+            _error(ui, f"error: {holds}")
+            return EXIT_ERROR
 
         def make() -> Monitor:
             return Monitor(
@@ -616,7 +681,7 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
             )
 
         columns = make().columns
-        session = _Session(make, ui, thresholds)
+        session = _Session(make, ui, thresholds, holds)
         if args.input == "-":
             return _stream(session, columns, _lines(stdin or sys.stdin), ui)
         if is_bag(Path(args.input)):
@@ -627,6 +692,26 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
     except IntrospectError as err:
         _error(ui, f"error: {err}")
         return EXIT_ERROR
+
+
+def _holds(given: list[float] | None) -> list[float] | str:
+    """The candidate holds of ``--hold`` (default none), or what is wrong."""
+    holds = given if given else [0.0]
+    bad = [h for h in holds if not (math.isfinite(h) and h >= 0)]
+    if bad:
+        return f"--hold must be a number of seconds >= 0; got {bad[0]:g}"
+    return holds
+
+
+def _hazard_holds(given: float | None, hazards: Sequence[FailureHazard]) -> dict[str, float] | str:
+    """Each hazard's warning hold by name: ``--hazard-hold``, else the calibrated one, else 0."""
+    from .monitor import hazard_name
+
+    if given is not None and not (math.isfinite(given) and given >= 0):
+        return f"--hazard-hold must be a number of seconds >= 0; got {given:g}"
+    return {
+        hazard_name(h): given if given is not None else (h.alarm_hold_s_ or 0.0) for h in hazards
+    }
 
 
 def _hazard_thresholds(

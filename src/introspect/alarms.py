@@ -15,6 +15,11 @@ held-out runs for a false-alarm budget:
   failure) is a *false alarm*; *normal running* is all time outside the ``warn_s``
   before each failure and after it. Only a run's first failure counts.
 
+A warning may also be *held*: kept on for ``hold_s`` seconds after the score last
+reached its threshold (:func:`hold_alarms`), so that a score flickering around its
+threshold gives one warning rather than several. The choices below can choose the hold
+with the threshold.
+
 Pure functions and frozen values; nothing here knows the task or prints.
 """
 
@@ -40,6 +45,7 @@ __all__ = [
     "choose_threshold",
     "choose_thresholds",
     "failure_times",
+    "hold_alarms",
     "score_alarms",
 ]
 
@@ -52,6 +58,9 @@ LEAD_S = 2.0
 """Seconds before a failure by which a warning must have come."""
 MERGE_S = 2.0
 """Alarms at most this many seconds apart form one episode."""
+HOLD_TOLERANCE_S = 1e-9
+"""Slack on a hold's end, so that a hold of a whole number of sampling steps ends on a
+sample despite the times' rounding."""
 JOINT_THRESHOLDS: tuple[float, ...] = (
     0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98,
 )  # fmt: skip
@@ -114,13 +123,16 @@ class AlarmChoice:
         Whether any candidate stayed under the budget; if none did, ``threshold`` is the
         candidate with the fewest false alarms.
     table : tuple of (float, AlarmScore)
-        Every candidate threshold with its score, in increasing order.
+        Every candidate threshold with its score at the chosen hold, in increasing order.
+    hold_s : float
+        The chosen hold, seconds (:func:`hold_alarms`; 0 for none).
     """
 
     threshold: float
     score: AlarmScore
     within_budget: bool
     table: tuple[tuple[float, AlarmScore], ...]
+    hold_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -136,11 +148,14 @@ class JointChoice:
     within_budget : bool
         Whether any combination stayed under the budget; if none did, ``thresholds`` is
         the combination with the fewest false alarms.
+    hold_s : float
+        The chosen hold of the OR'd warning, seconds (:func:`hold_alarms`; 0 for none).
     """
 
     thresholds: tuple[float, ...]
     score: AlarmScore
     within_budget: bool
+    hold_s: float = 0.0
 
 
 def alarm_episodes(
@@ -155,6 +170,21 @@ def alarm_episodes(
         else:
             out.append([float(x), float(x)])
     return [(a, b) for a, b in out]
+
+
+def hold_alarms(alarm: npt.ArrayLike, t: npt.ArrayLike, hold_s: float) -> BoolArray:
+    """The alarms kept on for ``hold_s`` seconds after each: on at ``t`` when one fired
+    in ``[t - hold_s, t]``.
+
+    A monitor's warning held this way stays on through the moments its score dips
+    below the threshold, and ends ``hold_s`` after the score last reached it.
+    """
+    a, ts = np.asarray(alarm, dtype=bool), np.asarray(t, dtype=np.float64)
+    _check_hold(hold_s)
+    if hold_s == 0.0:
+        return a.copy()
+    last = np.maximum.accumulate(np.where(a, ts, -np.inf))
+    return np.asarray(ts - last <= hold_s + HOLD_TOLERANCE_S, dtype=np.bool_)
 
 
 def score_alarms(
@@ -248,6 +278,7 @@ def choose_threshold(
     *,
     max_false_alarms: float = 1.0,
     thresholds: Sequence[float] | None = None,
+    holds_s: Sequence[float] = (0.0,),
     warn_s: float = WARN_S,
     lead_s: float = LEAD_S,
     merge_s: float = MERGE_S,
@@ -266,6 +297,8 @@ def choose_threshold(
         The budget, false alarms per 10 minutes of normal running (strictly under it).
     thresholds : sequence of float, optional
         The candidates; default 0.02, 0.04, ..., 0.98 and 0.99.
+    holds_s : sequence of float
+        The candidate holds, seconds (:func:`hold_alarms`); default none.
     warn_s, lead_s, merge_s : float
         The protocol's windows (module docstring).
 
@@ -273,7 +306,8 @@ def choose_threshold(
     -------
     AlarmChoice
         Ties in detection go to fewer false alarms; among thresholds still tied, the
-        middle one (the lower of two), away from the edge where detection drops.
+        middle one (the lower of two), away from the edge where detection drops; among
+        holds still tied, the shortest.
 
     Raises
     ------
@@ -290,26 +324,33 @@ def choose_threshold(
     )
     if not candidates:
         raise ConfigError("choose_threshold needs at least one candidate threshold")
+    holds = _holds(holds_s)
     fail_at = _failure_times_of(runs, failure_labels)
-    ids = [run.id for run in runs]
+    failing = [fail_at[run.id] for run in runs]
     series = _series(values, runs)
     times = [run.t for run in runs]
-    table = tuple(
-        (
-            theta,
-            score_alarms(
-                [v >= theta for v in series],
-                times,
-                [fail_at[i] for i in ids],
-                warn_s=warn_s,
-                lead_s=lead_s,
-                merge_s=merge_s,
-            ),
+    best: AlarmChoice | None = None
+    for hold in holds:
+        table = tuple(
+            (
+                theta,
+                score_alarms(
+                    [hold_alarms(v >= theta, t, hold) for v, t in zip(series, times, strict=True)],
+                    times,
+                    failing,
+                    warn_s=warn_s,
+                    lead_s=lead_s,
+                    merge_s=merge_s,
+                ),
+            )
+            for theta in candidates
         )
-        for theta in candidates
-    )
-    theta, s, within = _pick(table, max_false_alarms)
-    return AlarmChoice(theta, s, within, table)
+        theta, s, within = _pick(table, max_false_alarms)
+        choice = AlarmChoice(theta, s, within, table, hold)
+        if best is None or _better(choice, best, max_false_alarms):
+            best = choice
+    assert best is not None
+    return best
 
 
 def choose_thresholds(
@@ -319,6 +360,7 @@ def choose_thresholds(
     *,
     max_false_alarms: float = 1.0,
     thresholds: Sequence[float] = JOINT_THRESHOLDS,
+    holds_s: Sequence[float] = (0.0,),
     warn_s: float = WARN_S,
     lead_s: float = LEAD_S,
     merge_s: float = MERGE_S,
@@ -340,6 +382,9 @@ def choose_thresholds(
         together.
     thresholds : sequence of float
         Each score's candidates (default :data:`JOINT_THRESHOLDS`).
+    holds_s : sequence of float
+        The candidate holds of the OR'd warning, seconds (:func:`hold_alarms`); default
+        none. Among holds tied in flagged failures and false alarms, the shortest.
 
     Returns
     -------
@@ -350,22 +395,33 @@ def choose_thresholds(
     candidates = sorted({float(x) for x in thresholds})
     if not values or not candidates:
         raise ConfigError("choose_thresholds needs at least one score and one candidate")
+    holds = _holds(holds_s)
     fail_at = _failure_times_of(runs, failure_labels)
     failing = [fail_at[run.id] for run in runs]
     times = [run.t for run in runs]
     above = [
         {theta: [v >= theta for v in _series(one, runs)] for theta in candidates} for one in values
     ]
-    scored = []
-    for combination in itertools.product(candidates, repeat=len(values)):
-        alarms = [
-            np.logical_or.reduce([above[k][theta][r] for k, theta in enumerate(combination)])
-            for r in range(len(runs))
-        ]
-        s = score_alarms(alarms, times, failing, warn_s=warn_s, lead_s=lead_s, merge_s=merge_s)
-        scored.append((combination, s))
-    combination, s, within = _pick(scored, max_false_alarms)
-    return JointChoice(combination, s, within)
+    best: JointChoice | None = None
+    for hold in holds:
+        scored = []
+        for combination in itertools.product(candidates, repeat=len(values)):
+            alarms = [
+                hold_alarms(
+                    np.logical_or.reduce([above[k][th][r] for k, th in enumerate(combination)]),
+                    times[r],
+                    hold,
+                )
+                for r in range(len(runs))
+            ]
+            s = score_alarms(alarms, times, failing, warn_s=warn_s, lead_s=lead_s, merge_s=merge_s)
+            scored.append((combination, s))
+        combination, s, within = _pick(scored, max_false_alarms)
+        choice = JointChoice(combination, s, within, hold)
+        if best is None or _better(choice, best, max_false_alarms):
+            best = choice
+    assert best is not None
+    return best
 
 
 def _pick(scored: Sequence[tuple[Any, AlarmScore]], budget: float) -> tuple[Any, AlarmScore, bool]:
@@ -380,6 +436,34 @@ def _pick(scored: Sequence[tuple[Any, AlarmScore]], budget: float) -> tuple[Any,
         tied = [(c, s) for c, s in scored if (s.false_alarms_per_10min, -s.flagged) == fewest]
     candidate, s = tied[(len(tied) - 1) // 2]
     return candidate, s, bool(ok)
+
+
+def _better(a: AlarmChoice | JointChoice, b: AlarmChoice | JointChoice, budget: float) -> bool:
+    """Whether choice ``a`` (at a longer hold) beats ``b``: under the budget when ``b`` is
+    not, more flagged, or as many with fewer false alarms (:func:`_pick`'s order)."""
+    if a.within_budget != b.within_budget:
+        return a.within_budget
+    if not a.within_budget:
+        return (a.score.false_alarms_per_10min, -a.score.flagged) < (
+            b.score.false_alarms_per_10min,
+            -b.score.flagged,
+        )
+    return (a.score.flagged, -a.score.false_alarms) > (b.score.flagged, -b.score.false_alarms)
+
+
+def _holds(holds_s: Sequence[float]) -> list[float]:
+    """The candidate holds, checked, shortest first."""
+    holds = sorted({float(h) for h in holds_s})
+    if not holds:
+        raise ConfigError("give at least one candidate hold (0 for none)")
+    for h in holds:
+        _check_hold(h)
+    return holds
+
+
+def _check_hold(hold_s: float) -> None:
+    if not (np.isfinite(hold_s) and hold_s >= 0):
+        raise ConfigError(f"a warning's hold must be a number of seconds >= 0; got {hold_s}")
 
 
 def _failure_times_of(runs: Trajectories, failure_labels: Sequence[str]) -> dict[str, float | None]:

@@ -1182,6 +1182,9 @@ class FailureHazard:
         budget (``None`` until then); ``introspect monitor`` warns at it by default.
     alarm_max_false_alarms_ : float or None
         The budget it was chosen for, false alarms per 10 minutes.
+    alarm_hold_s_ : float or None
+        The hold chosen with the threshold, seconds the warning stays on after the hazard
+        last reached it (:func:`~introspect.alarms.hold_alarms`; ``None`` until then).
 
     Notes
     -----
@@ -1657,11 +1660,16 @@ class FailureHazard:
         self.n_positive_ = n_pos
         self.alarm_threshold_: float | None = None
         self.alarm_max_false_alarms_: float | None = None
+        self.alarm_hold_s_: float | None = None
         self._fold()
         return self
 
     def calibrate(
-        self, model: BehaviourModel, trajectories: Trajectories, max_false_alarms: float = 1.0
+        self,
+        model: BehaviourModel,
+        trajectories: Trajectories,
+        max_false_alarms: float = 1.0,
+        holds_s: Sequence[float] = (0.0,),
     ) -> AlarmChoice:
         """Choose the warning threshold on held-out labelled runs for a false-alarm budget.
 
@@ -1669,8 +1677,10 @@ class FailureHazard:
         than ``max_false_alarms`` false alarms per 10 minutes of normal running there
         (:func:`~introspect.alarms.choose_threshold`, the failure benchmark's protocol,
         docs/monitoring.md), the hazard being 0 while the monitor warms up, as live. It
-        becomes :attr:`alarm_threshold_`. Runs the hazard was fitted on would make the
-        choice optimistic: give others.
+        becomes :attr:`alarm_threshold_`, and the hold chosen with it among ``holds_s``
+        (seconds the warning stays on after the hazard last reached the threshold;
+        :func:`~introspect.alarms.hold_alarms`) :attr:`alarm_hold_s_`. Runs the hazard
+        was fitted on would make the choice optimistic: give others.
 
         Returns
         -------
@@ -1683,9 +1693,11 @@ class FailureHazard:
             trajectories,
             self.failure_labels_,
             max_false_alarms=max_false_alarms,
+            holds_s=holds_s,
         )
         self.alarm_threshold_ = choice.threshold
         self.alarm_max_false_alarms_ = float(max_false_alarms)
+        self.alarm_hold_s_ = choice.hold_s
         return choice
 
     def _per_sample(
@@ -1714,13 +1726,16 @@ def calibrate_hazards(
     model: BehaviourModel,
     trajectories: Trajectories,
     max_false_alarms: float = 1.0,
+    holds_s: Sequence[float] = (0.0,),
 ) -> JointChoice:
     """Choose the warning thresholds of hazards that one monitor holds, together.
 
     The monitor warns when any hazard reaches its own threshold, so the budget is for
     their alarms OR'd (:func:`~introspect.alarms.choose_thresholds` over the benchmark's
     14 candidates each; a run fails at its first mark of any hazard's failure labels).
-    Each hazard's :attr:`~FailureHazard.alarm_threshold_` becomes its share of the choice.
+    Each hazard's :attr:`~FailureHazard.alarm_threshold_` becomes its share of the choice,
+    and its :attr:`~FailureHazard.alarm_hold_s_` the warning's hold chosen among
+    ``holds_s`` with them.
 
     Raises
     ------
@@ -1745,10 +1760,12 @@ def calibrate_hazards(
         trajectories,
         labels,
         max_false_alarms=max_false_alarms,
+        holds_s=holds_s,
     )
     for hazard, threshold in zip(hazards, choice.thresholds, strict=True):
         hazard.alarm_threshold_ = threshold
         hazard.alarm_max_false_alarms_ = float(max_false_alarms)
+        hazard.alarm_hold_s_ = choice.hold_s
     return choice
 
 
@@ -2121,6 +2138,7 @@ def save_hazard(hazard: FailureHazard, folder: str | Path) -> Path:
         "npz_sha256": hashlib.sha256(data).hexdigest(),
         "alarm_threshold": getattr(hazard, "alarm_threshold_", None),
         "alarm_max_false_alarms": getattr(hazard, "alarm_max_false_alarms_", None),
+        "alarm_hold_s": getattr(hazard, "alarm_hold_s_", None),
     }
     with atomic_path(folder / NPZ_NAME) as tmp:
         tmp.write_bytes(data)
@@ -2248,6 +2266,12 @@ def _build_hazard(meta: Mapping[str, Any], arrays: Mapping[str, npt.NDArray[Any]
             f"{JSON_NAME}: alarm_max_false_alarms must be a positive number or null; got {budget!r}"
         )
     hazard.alarm_max_false_alarms_ = None if budget is None else float(budget)
+    hold = meta.get("alarm_hold_s")
+    if hold is not None and not (_is_number(hold) and hold >= 0):
+        raise ModelFileError(
+            f"{JSON_NAME}: alarm_hold_s must be a number of seconds >= 0 or null; got {hold!r}"
+        )
+    hazard.alarm_hold_s_ = None if hold is None else float(hold)
     hazard._fold()
     return hazard
 
