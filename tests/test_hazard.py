@@ -1540,3 +1540,171 @@ def test_hazards_calibrated_together_and_by_the_command_line(
     twice = [*argv, "--hazard", str(tmp_path / "stuck")]
     assert run(parser.parse_args(twice), ui) == 2
     assert "two hazards watch the same failure labels (stuck)" in ui.buffer.getvalue()
+
+
+def _best_of_holds(choices: list[Any]) -> Any:
+    """The choice :func:`~introspect.alarms.choose_threshold` should make among holds:
+    under the budget, then most flagged, then fewest false alarms, then the shortest."""
+    within = [c for c in choices if c.within_budget]
+    if within:
+        return min(within, key=lambda c: (-c.score.flagged, c.score.false_alarms, c.hold_s))
+    return min(choices, key=lambda c: (c.score.false_alarms_per_10min, -c.score.flagged, c.hold_s))
+
+
+def test_calibrate_chooses_a_hold_with_the_threshold_and_saves_it(
+    model: BehaviourModel,
+    hazard: FailureHazard,
+    per_label_one_spec: tuple[FailureHazard, FailureHazard],
+    held_out: Trajectories,
+    tmp_path: Path,
+) -> None:
+    holds = (0.0, 5.0, 10.0)
+    fitted = copy.deepcopy(hazard)
+    assert fitted.alarm_hold_s_ is None
+    choice = fitted.calibrate(model, held_out, max_false_alarms=3.0, holds_s=holds)
+    each = [copy.deepcopy(hazard).calibrate(model, held_out, 3.0, holds_s=(h,)) for h in holds]
+    # each hold's score, from the batch values padded and held by hand
+    from introspect.alarms import hold_alarms
+
+    c = model.features_.spec_.window
+    values = hazard.predict(model, held_out)
+    fail_at = []
+    for run in held_out:
+        marked = np.flatnonzero(np.isin(run.labels, ["collision", "stuck"]))
+        fail_at.append(float(run.t[marked[0]]) if marked.size else None)
+    for h, one in zip(holds, each, strict=True):
+        assert one.hold_s == h
+        alarms = [
+            hold_alarms(np.concatenate([np.zeros(c - 1), values[r.id]]) >= one.threshold, r.t, h)
+            for r in held_out
+        ]
+        assert score_alarms(alarms, [r.t for r in held_out], fail_at) == one.score
+    expected = _best_of_holds(each)
+    assert (choice.hold_s, choice.threshold, choice.score) == (
+        expected.hold_s,
+        expected.threshold,
+        expected.score,
+    )
+    assert fitted.alarm_hold_s_ == choice.hold_s
+    assert copy.deepcopy(hazard).calibrate(model, held_out, 3.0).hold_s == 0.0
+    # the pair, calibrated together: one hold for the monitor's warning, in both
+    pair = [copy.deepcopy(h) for h in per_label_one_spec]
+    joint = calibrate_hazards(pair, model, held_out, max_false_alarms=3.0, holds_s=holds)
+    alone = [
+        calibrate_hazards(
+            [copy.deepcopy(h) for h in per_label_one_spec], model, held_out, 3.0, (h,)
+        )
+        for h in holds
+    ]
+    assert (joint.hold_s, joint.thresholds) == (
+        _best_of_holds(alone).hold_s,
+        _best_of_holds(alone).thresholds,
+    )
+    assert [h.alarm_hold_s_ for h in pair] == [joint.hold_s] * 2
+    # saved and read back; a hold that is not a number of seconds >= 0 is refused
+    save_hazard(fitted, tmp_path / "h")
+    assert load_hazard(tmp_path / "h").alarm_hold_s_ == choice.hold_s
+    assert load_hazard(_saved(hazard, tmp_path / "plain")).alarm_hold_s_ is None
+    meta = json.loads((tmp_path / "h" / "hazard.json").read_text())
+    for hold in (-1.0, "5", True, 10**400):
+        meta["alarm_hold_s"] = hold
+        (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
+        with pytest.raises(ModelFileError, match="alarm_hold_s must be a number of seconds"):
+            load_hazard(tmp_path / "h")
+
+
+def _rising_edges(on: np.ndarray) -> int:
+    return int(np.sum(on[1:] & ~on[:-1]) + bool(on.size and on[0]))
+
+
+def test_cli_monitor_holds_a_hazard_warning_and_warns_again_only_after_the_hold(
+    model: BehaviourModel,
+    hazard: FailureHazard,
+    held_out: Trajectories,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from introspect.alarms import hold_alarms
+
+    c = model.features_.spec_.window
+    batch = hazard.predict(model, held_out)
+    hold = 5.0
+    # a run and a threshold at which the hazard crosses up several times, some of them
+    # within 5 s of the last time it was at the threshold
+    found = None
+    for run in held_out:
+        v = np.concatenate([np.zeros(c - 1), batch[run.id]])
+        for theta in np.quantile(v, [0.5, 0.7, 0.8, 0.9, 0.95]):
+            raw, held = v >= theta, hold_alarms(v >= theta, run.t, hold)
+            if _rising_edges(held) < _rising_edges(raw):
+                found = (run, float(theta), _rising_edges(raw), _rising_edges(held))
+                break
+        if found:
+            break
+    assert found is not None
+    run, theta, n_raw, n_held = found
+    save_model(model, tmp_path / "model")
+    write_logs(held_out.subset([run.id]), tmp_path / "run.parquet")
+    fitted = copy.deepcopy(hazard)
+    fitted.alarm_threshold_, fitted.alarm_hold_s_ = theta, hold
+    save_hazard(fitted, tmp_path / "h")
+    base = [str(tmp_path / "model"), "--input", str(tmp_path / "run.parquet")]
+    base += ["--hazard", str(tmp_path / "h")]
+    # the calibrated hold by default, --hazard-hold otherwise
+    for extra, expected in (([], n_held), (["--hazard-hold", "0"], n_raw)):
+        ui = _Ui()
+        assert _cli_monitor.cmd(_monitor_args(*base, *extra), ui) == 0
+        capsys.readouterr()
+        assert ui.buffer.getvalue().count("failure hazard") == expected
+    ui = _Ui()
+    assert _cli_monitor.cmd(_monitor_args(*base, "--hazard-hold", "-1"), ui) == 2
+    assert ui.buffer.getvalue().strip() == (
+        "error: --hazard-hold must be a number of seconds >= 0; got -1"
+    )
+
+
+def test_cli_hazard_and_calibrate_choose_a_hold(
+    model: BehaviourModel,
+    hazard: FailureHazard,
+    per_label_one_spec: tuple[FailureHazard, FailureHazard],
+    train: Trajectories,
+    held_out: Trajectories,
+    tmp_path: Path,
+) -> None:
+    save_model(model, tmp_path / "model")
+    write_logs(train, tmp_path / "train.parquet")
+    write_logs(held_out, tmp_path / "held_out.parquet")
+    parser = argparse.ArgumentParser()
+    subparsers = parser.add_subparsers()
+    _cli_monitor.add_hazard_parser(subparsers, [])
+    _cli_monitor.add_calibrate_parser(subparsers, [])
+    argv = ["hazard", str(tmp_path / "model"), "--train", str(tmp_path / "train.parquet")]
+    argv += ["--C", "0.03", "--seed", "0", "--calibrate", str(tmp_path / "held_out.parquet")]
+    argv += ["--max-false-alarms", "3", "--hold", "0", "--hold", "5"]
+    ui = _Ui()
+    assert (
+        _cli_monitor.cmd_hazard(parser.parse_args([*argv, "--out", str(tmp_path / "h")]), ui) == 0
+    )
+    expected = copy.deepcopy(hazard).calibrate(model, held_out, 3.0, holds_s=(0.0, 5.0))
+    assert load_hazard(tmp_path / "h").alarm_hold_s_ == expected.hold_s
+    ui = _Ui()
+    bad = [*argv, "--hold", "-2", "--out", str(tmp_path / "h2")]
+    assert _cli_monitor.cmd_hazard(parser.parse_args(bad), ui) == 2
+    assert ui.buffer.getvalue().strip() == "error: --hold must be a number of seconds >= 0; got -2"
+    assert not (tmp_path / "h2").exists()
+    # introspect calibrate: the hold chosen with both thresholds, saved in both folders
+    for h in per_label_one_spec:
+        save_hazard(h, tmp_path / h.failure_labels_[0])
+    cal = ["calibrate", str(tmp_path / "model"), "--logs", str(tmp_path / "held_out.parquet")]
+    cal += ["--hazard", str(tmp_path / "collision"), "--hazard", str(tmp_path / "stuck")]
+    cal += ["--max-false-alarms", "3", "--hold", "0", "--hold", "5", "--hold", "10"]
+    ui = _Ui()
+    assert _cli_monitor.cmd_calibrate(parser.parse_args(cal), ui) == 0
+    pair = [copy.deepcopy(h) for h in per_label_one_spec]
+    joint = calibrate_hazards(pair, model, held_out, 3.0, holds_s=(0.0, 5.0, 10.0))
+    for name in ("collision", "stuck"):
+        assert load_hazard(tmp_path / name).alarm_hold_s_ == joint.hold_s
+    assert f"held {joint.hold_s:g} s" in ui.out_buffer.getvalue() + ui.buffer.getvalue()
+    ui = _Ui()
+    assert _cli_monitor.cmd_calibrate(parser.parse_args([*cal, "--hold", "nan"]), ui) == 2
+    assert "--hold must be a number of seconds >= 0; got nan" in ui.buffer.getvalue()
