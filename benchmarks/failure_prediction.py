@@ -61,7 +61,10 @@ read the ring (``navigation_hazard_spec(ring=True)``; off by default: measured n
 docs/monitoring.md); ``--ground on`` makes the hazards read the ground-speed sensor
 (``navigation_hazard_spec(ground=True)``, and adds ``hazard (no ground speed)``);
 ``--faults sessions|issue|all`` picks the fault kinds drawn from (:data:`FAULT_SETS`);
-``--oracle`` adds oracles that read the simulator's truth: a
+``--warning-holds 0 5 10`` lets every hazard's warning stay on for one of those many
+seconds after the hazard last reached its threshold, chosen on validation with the
+thresholds (``introspect.alarms.hold_alarms``; default 0, no hold, as measured before
+session 21); ``--oracle`` adds oracles that read the simulator's truth: a
 collision-course rule and a pursuit rule on every person's true position
 (``SimRun.people``), each alone and OR'd with the hazards per failure label, and an alarm
 from each fault's onset on (docs/monitoring.md, "Bounds").
@@ -86,7 +89,7 @@ from datetime import date
 import numpy as np
 from joblib import Parallel, delayed
 
-from introspect.alarms import score_alarms
+from introspect.alarms import hold_alarms, score_alarms
 from introspect.features import FeatureField, FeatureSpec, navigation_spec
 from introspect.hazard import (
     FailureHazard,
@@ -121,7 +124,7 @@ LABEL_HORIZONS_S = {"collision": (5.0, 8.0, 10.0), "stuck": (10.0, 20.0, 30.0)}
 progress, so ``stuck`` is foreseeable further ahead than a collision."""
 LABEL_CS = (0.01, 0.1)
 THETAS_H = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98)
-HOLDS = (1, 3)
+PERSISTS = (1, 3)
 RING_SECTORS = 12
 COLUMNS = (*RAW_COLUMNS, *COMMAND_COLUMNS, *ring_columns(RING_SECTORS), *GROUND_COLUMNS)
 """The logged columns: the 16 raw variables, the velocity commands (log_commands), the
@@ -254,7 +257,7 @@ def baseline_alarms(runs: list[Run], r0: float, v0: float, hold: float) -> list[
 
 
 def persist(alarm: np.ndarray, m: int) -> np.ndarray:
-    """Alarms that have held for the last ``m`` samples."""
+    """Alarms that have held for the last ``m`` samples (the persistence ``m``)."""
     out = alarm.copy()
     for s in range(1, m):
         out[s:] &= alarm[:-s]
@@ -287,11 +290,16 @@ def per_sample(values: dict[str, np.ndarray], runs: list[Run], window: int) -> l
     return [np.concatenate([np.zeros(window - 1), values[r.id]]) for r in runs]
 
 
-def choose_threshold(runs: list[Run], values: list[np.ndarray]):  # type: ignore[no-untyped-def]
-    """(θ, m) with the best detection under the false-alarm limit, and its score."""
+def warn(runs: list[Run], alarms: list[np.ndarray], m: int, hold_s: float) -> list[np.ndarray]:
+    """The warnings of raw alarms: persisting ``m`` samples, then held ``hold_s`` seconds."""
+    return [hold_alarms(persist(a, m), r.t, hold_s) for a, r in zip(alarms, runs, strict=True)]
+
+
+def choose_threshold(runs: list[Run], values: list[np.ndarray], holds_s: tuple[float, ...]):  # type: ignore[no-untyped-def]
+    """(θ, m, hold) with the best detection under the false-alarm limit, and its score."""
     cands = [
-        ((theta, m), score(runs, [persist(v >= theta, m) for v in values]))
-        for theta, m in itertools.product(THETAS_H, HOLDS)
+        ((theta, m, e), score(runs, warn(runs, [v >= theta for v in values], m, e)))
+        for e, theta, m in itertools.product(holds_s, THETAS_H, PERSISTS)
     ]
     best = choose(cands)
     return best, dict(cands)[best]
@@ -317,8 +325,9 @@ def hazard_online(model, hazard, reference, runs: list[Run]) -> list[np.ndarray]
     return [v[:, 0] for v in hazard_online_many(model, [hazard], reference, runs)]
 
 
-def per_label_hazards(model, train, validation, val_runs, spec):  # type: ignore[no-untyped-def]
-    """A hazard per failure label, OR'd: horizons, C, thresholds and hold chosen jointly."""
+def per_label_hazards(model, train, validation, val_runs, spec, holds_s):  # type: ignore[no-untyped-def]
+    """A hazard per failure label, OR'd: horizons, C, thresholds, persistence and the
+    warning's hold chosen jointly."""
     c = model.features_.spec_.window
     fits: dict[str, list] = {}  # type: ignore[type-arg]
     for label, horizons in LABEL_HORIZONS_S.items():
@@ -332,21 +341,26 @@ def per_label_hazards(model, train, validation, val_runs, spec):  # type: ignore
             fits[label].append((hazard, values))
     best = None
     for (hc, vc), (hs, vs) in itertools.product(fits["collision"], fits["stuck"]):
-        for theta_c, theta_s, m in itertools.product(THETAS_H, THETAS_H, HOLDS):
+        for e, theta_c, theta_s, m in itertools.product(holds_s, THETAS_H, THETAS_H, PERSISTS):
             pairs = zip(vc, vs, strict=True)
-            alarms = [persist((a >= theta_c) | (b >= theta_s), m) for a, b in pairs]
+            alarms = warn(val_runs, [(a >= theta_c) | (b >= theta_s) for a, b in pairs], m, e)
             s = score(val_runs, alarms)
             key = (s.fa_per_10min < FA_LIMIT, s.detection, -s.fa_per_10min)
             if best is None or key > best[0]:
-                best = (key, hc, hs, theta_c, theta_s, m, s)
+                best = (key, hc, hs, theta_c, theta_s, m, e, s)
     assert best is not None
-    _, hc, hs, theta_c, theta_s, m, s = best
+    _, hc, hs, theta_c, theta_s, m, e, s = best
     print(
         f"  per label: collision T={hc.horizon_s:g} s C={hc.C:g} θ={theta_c}, stuck "
-        f"T={hs.horizon_s:g} s C={hs.C:g} θ={theta_s}, m={m}: validation "
+        f"T={hs.horizon_s:g} s C={hs.C:g} θ={theta_s}, m={m}{held(e)}: validation "
         f"{s.flagged}/{s.failures}, {s.fa_per_10min:.2f} FA/10 min"
     )
-    return hc, hs, theta_c, theta_s, m
+    return hc, hs, theta_c, theta_s, m, e
+
+
+def held(hold_s: float) -> str:
+    """A chosen hold as the tables print it: nothing for none."""
+    return f" E={hold_s:g}s" if hold_s else ""
 
 
 CONTACT = 0.55
@@ -553,6 +567,15 @@ def main() -> None:
         "default), issue (laser, slip, blocker: the issue's three), all",
     )
     parser.add_argument(
+        "--warning-holds",
+        type=float,
+        nargs="+",
+        default=[0.0],
+        metavar="S",
+        help="candidate holds, seconds a hazard's warning stays on after the hazard last "
+        "reached its threshold, chosen on validation with the thresholds (default 0: none)",
+    )
+    parser.add_argument(
         "--oracle",
         action="store_true",
         help="also score oracles on the simulator's truth: two rules on every person's "
@@ -561,6 +584,9 @@ def main() -> None:
         "an alarm from each fault's onset on",
     )
     args = parser.parse_args()
+    holds_s = tuple(sorted(set(args.warning_holds)))
+    if any(not (math.isfinite(h) and h >= 0) for h in holds_s):
+        parser.error("--warning-holds must be numbers of seconds >= 0")
     n_train, n_val, n_test = (30, 20, 20) if args.quick else (120, 240, 120)
     if args.train_runs is not None:
         if args.train_runs < 10:
@@ -587,7 +613,7 @@ def main() -> None:
         spec = FeatureSpec(base.fields + extra, base.window)
     print(
         f"feature spec {args.spec}, failure window {args.failure_window:g} s, "
-        f"faults {args.faults} {list(config.faults.kinds)}"
+        f"faults {args.faults} {list(config.faults.kinds)}, warning holds {list(holds_s)} s"
     )
     start = time.perf_counter()
     print(f"date {date.today()}, {platform.machine()}, python {platform.python_version()}")
@@ -666,16 +692,16 @@ def main() -> None:
             random_state=1,
         ).fit(model, hazard_train)
         values = per_sample(hazard.predict(model, validation), val_runs, c)
-        (theta, m), s = choose_threshold(val_runs, values)
+        (theta, m, e), s = choose_threshold(val_runs, values, holds_s)
         key = (s.fa_per_10min < FA_LIMIT, s.detection, -s.fa_per_10min)
         print(
-            f"  hazard T={horizon_s:g} s lead={lead_s:g} s C={cost:g}: θ={theta} m={m}, "
-            f"validation {s.flagged}/{s.failures}, {s.fa_per_10min:.2f} FA/10 min"
+            f"  hazard T={horizon_s:g} s lead={lead_s:g} s C={cost:g}: θ={theta} m={m}"
+            f"{held(e)}, validation {s.flagged}/{s.failures}, {s.fa_per_10min:.2f} FA/10 min"
         )
         if best is None or key > best[0]:
-            best = (key, hazard, theta, m)
+            best = (key, hazard, theta, m, e)
     assert best is not None
-    _, hazard, theta, m = best
+    _, hazard, theta, m, e_single = best
     live = hazard_online(model, hazard, reference, test_runs)
     batch = per_sample(hazard.predict(model, test), test_runs, c)
     gap = max(float(np.abs(a - b).max()) for a, b in zip(live, batch, strict=True))
@@ -684,8 +710,11 @@ def main() -> None:
         f"test pass in {time.perf_counter() - hazard_start:.0f} s; live vs batch on the test "
         f"set: max |difference| {gap:.1e}"
     )
-    label = f"T={hazard.horizon_s:g}s lead={hazard.lead_s:g}s C={hazard.C:g} θ={theta} m={m}"
-    alarms = [persist(v >= theta, m) for v in live]
+    label = (
+        f"T={hazard.horizon_s:g}s lead={hazard.lead_s:g}s C={hazard.C:g} θ={theta} m={m}"
+        f"{held(e_single)}"
+    )
+    alarms = warn(test_runs, [v >= theta for v in live], m, e_single)
     results["hazard"] = (label, score(test_runs, alarms), alarms)
     hazard_live = live
 
@@ -694,16 +723,16 @@ def main() -> None:
         other = FailureHazard(
             horizon_s=hazard.horizon_s, lead_s=hazard.lead_s, C=hazard.C, spec=spec, random_state=1
         ).fit(model, hazard_train)
-        (theta_v, m_v), _ = choose_threshold(
-            val_runs, per_sample(other.predict(model, validation), val_runs, c)
+        (theta_v, m_v, e_v), _ = choose_threshold(
+            val_runs, per_sample(other.predict(model, validation), val_runs, c), holds_s
         )
         live_v = per_sample(other.predict(model, test), test_runs, c)
-        alarms_v = [persist(v >= theta_v, m_v) for v in live_v]
-        return f"θ={theta_v} m={m_v}", score(test_runs, alarms_v), alarms_v
+        alarms_v = warn(test_runs, [v >= theta_v for v in live_v], m_v, e_v)
+        return f"θ={theta_v} m={m_v}{held(e_v)}", score(test_runs, alarms_v), alarms_v
 
     labelled_start = time.perf_counter()
-    hc, hs, theta_c, theta_s, m_l = per_label_hazards(
-        model, hazard_train, validation, val_runs, chosen_spec
+    hc, hs, theta_c, theta_s, m_l, e_l = per_label_hazards(
+        model, hazard_train, validation, val_runs, chosen_spec, holds_s
     )
     n_pairs = math.prod(len(h) * len(LABEL_CS) for h in LABEL_HORIZONS_S.values())
     live_l = hazard_online_many(model, [hc, hs], reference, test_runs)
@@ -718,22 +747,25 @@ def main() -> None:
     )
     label = (
         f"c: T={hc.horizon_s:g}s C={hc.C:g} θ={theta_c}; s: T={hs.horizon_s:g}s C={hs.C:g} "
-        f"θ={theta_s}; m={m_l}"
+        f"θ={theta_s}; m={m_l}{held(e_l)}"
     )
-    alarms = [persist((v[:, 0] >= theta_c) | (v[:, 1] >= theta_s), m_l) for v in live_l]
+    alarms = warn(
+        test_runs, [(v[:, 0] >= theta_c) | (v[:, 1] >= theta_s) for v in live_l], m_l, e_l
+    )
     results["hazard per failure label"] = (label, score(test_runs, alarms), alarms)
 
     # the same pair calibrated as a user would (introspect calibrate): thresholds chosen
     # together on validation by the library, no hold, failures from the observer's marks
     copies = [copy.deepcopy(h) for h in (hc, hs)]
-    joint = calibrate_hazards(copies, model, validation, max_false_alarms=FA_LIMIT)
+    joint = calibrate_hazards(copies, model, validation, max_false_alarms=FA_LIMIT, holds_s=holds_s)
     print(
         f"  calibrate_hazards on validation: collision >= {joint.thresholds[0]:g}, stuck >= "
-        f"{joint.thresholds[1]:g}: {joint.score.flagged}/{joint.score.failures} marked, "
-        f"{joint.score.false_alarms_per_10min:.2f} FA/10 min"
+        f"{joint.thresholds[1]:g}{held(joint.hold_s)}: {joint.score.flagged}/"
+        f"{joint.score.failures} marked, {joint.score.false_alarms_per_10min:.2f} FA/10 min"
     )
-    alarms = [(v[:, 0] >= joint.thresholds[0]) | (v[:, 1] >= joint.thresholds[1]) for v in live_l]
-    label = f"c: θ={joint.thresholds[0]:g}; s: θ={joint.thresholds[1]:g}; m=1"
+    raw = [(v[:, 0] >= joint.thresholds[0]) | (v[:, 1] >= joint.thresholds[1]) for v in live_l]
+    alarms = warn(test_runs, raw, 1, joint.hold_s)
+    label = f"c: θ={joint.thresholds[0]:g}; s: θ={joint.thresholds[1]:g}; m=1{held(joint.hold_s)}"
     results["per label, calibrated"] = (label, score(test_runs, alarms), alarms)
 
     results["hazard (monitor only)"] = variant(HazardSpec())
@@ -765,9 +797,15 @@ def main() -> None:
             feats = hazard.features(model, trajectories)
             return per_sample({k: trees.predict_proba(v)[:, 1] for k, v in feats.items()}, runs, c)
 
-        (theta_t, m_t), _ = choose_threshold(val_runs, tree_values(validation, val_runs))
-        alarms = [persist(v >= theta_t, m_t) for v in tree_values(test, test_runs)]
-        results["hazard (trees)"] = (f"θ={theta_t} m={m_t}", score(test_runs, alarms), alarms)
+        (theta_t, m_t, e_t), _ = choose_threshold(
+            val_runs, tree_values(validation, val_runs), holds_s
+        )
+        alarms = warn(test_runs, [v >= theta_t for v in tree_values(test, test_runs)], m_t, e_t)
+        results["hazard (trees)"] = (
+            f"θ={theta_t} m={m_t}{held(e_t)}",
+            score(test_runs, alarms),
+            alarms,
+        )
 
     runs2: list[Run] = []
     pair_alarms2: list[np.ndarray] = []
@@ -775,15 +813,14 @@ def main() -> None:
         runs2, set2 = make_set(34, 40 if args.quick else 240, config)
         single = per_sample(hazard.predict(model, set2), runs2, c)
         pair = [per_sample(h.predict(model, set2), runs2, c) for h in (hc, hs)]
+        ors = [
+            [(a >= tc) | (b >= ts) for a, b in zip(*pair, strict=True)]
+            for tc, ts in ((theta_c, theta_s), joint.thresholds)
+        ]
         rows2 = {
-            "hazard": [persist(v >= theta, m) for v in single],
-            "hazard per failure label": [
-                persist((a >= theta_c) | (b >= theta_s), m_l) for a, b in zip(*pair, strict=True)
-            ],
-            "per label, calibrated": [
-                (a >= joint.thresholds[0]) | (b >= joint.thresholds[1])
-                for a, b in zip(*pair, strict=True)
-            ],
+            "hazard": warn(runs2, [v >= theta for v in single], m, e_single),
+            "hazard per failure label": warn(runs2, ors[0], m_l, e_l),
+            "per label, calibrated": warn(runs2, ors[1], 1, joint.hold_s),
         }
         pair_alarms2 = rows2["hazard per failure label"]
         failed = sum(r.failed for r in runs2)
@@ -793,13 +830,18 @@ def main() -> None:
             print(f"  {'':<26} {by_cause(runs2, alarms)}")
 
     if args.oracle:
-        pair_val = [
-            persist((a >= theta_c) | (b >= theta_s), m_l)
-            for a, b in zip(
-                *(per_sample(h.predict(model, validation), val_runs, c) for h in (hc, hs)),
-                strict=True,
-            )
-        ]
+        pair_val = warn(
+            val_runs,
+            [
+                (a >= theta_c) | (b >= theta_s)
+                for a, b in zip(
+                    *(per_sample(h.predict(model, validation), val_runs, c) for h in (hc, hs)),
+                    strict=True,
+                )
+            ],
+            m_l,
+            e_l,
+        )
         sets = [("test", test_runs)] + ([("second test set", runs2)] if runs2 else [])
         bases = [results["hazard per failure label"][2]] + ([pair_alarms2] if runs2 else [])
         per_set: dict[str, dict[str, tuple[str, list[np.ndarray]]]] = {}
