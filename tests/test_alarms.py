@@ -179,9 +179,7 @@ def test_a_held_alarm_is_on_while_one_fired_within_the_hold() -> None:
     alarm = rng.random(200) < 0.08
     for hold in (0.0, 0.3, 1.0, 4.0):
         # the definition, sample by sample: some alarm in [t_i - hold, t_i]
-        brute = np.array(
-            [bool(np.any(alarm & (t <= t_i) & (t >= t_i - hold - 1e-9))) for t_i in t]
-        )
+        brute = np.array([bool(np.any(alarm & (t <= t_i) & (t >= t_i - hold - 1e-9))) for t_i in t])
         np.testing.assert_array_equal(hold_alarms(alarm, t, hold), brute)
     # a hold of a whole number of 0.2 s steps ends on a sample, whatever the rounding
     steps = np.arange(60) * 0.2
