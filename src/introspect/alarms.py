@@ -347,7 +347,7 @@ def choose_threshold(
         )
         theta, s, within = _pick(table, max_false_alarms)
         choice = AlarmChoice(theta, s, within, table, hold)
-        if best is None or _better(choice, best, max_false_alarms):
+        if best is None or _better(choice, best):
             best = choice
     assert best is not None
     return best
@@ -418,7 +418,7 @@ def choose_thresholds(
             scored.append((combination, s))
         combination, s, within = _pick(scored, max_false_alarms)
         choice = JointChoice(combination, s, within, hold)
-        if best is None or _better(choice, best, max_false_alarms):
+        if best is None or _better(choice, best):
             best = choice
     assert best is not None
     return best
@@ -438,7 +438,7 @@ def _pick(scored: Sequence[tuple[Any, AlarmScore]], budget: float) -> tuple[Any,
     return candidate, s, bool(ok)
 
 
-def _better(a: AlarmChoice | JointChoice, b: AlarmChoice | JointChoice, budget: float) -> bool:
+def _better(a: AlarmChoice | JointChoice, b: AlarmChoice | JointChoice) -> bool:
     """Whether choice ``a`` (at a longer hold) beats ``b``: under the budget when ``b`` is
     not, more flagged, or as many with fewer false alarms (:func:`_pick`'s order)."""
     if a.within_budget != b.within_budget:
