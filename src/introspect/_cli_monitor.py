@@ -216,19 +216,24 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         default=1.0,
         help="the false-alarm budget of --calibrate, per 10 minutes of normal running (default 1)",
     )
+    _add_hold_argument(p, "chosen with the threshold by --calibrate")
+    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
+    p.set_defaults(run=cmd_hazard)
+
+
+def _add_hold_argument(p: argparse.ArgumentParser, chosen: str) -> None:
+    """Add ``--hold S`` (repeatable): the candidate holds of the warning, ``chosen`` how."""
     p.add_argument(
         "--hold",
         type=float,
         action="append",
         default=None,
         metavar="S",
-        help="a candidate hold for --calibrate, seconds the warning stays on after the "
-        "hazard last reached its threshold, chosen with it; repeat it for several (e.g. "
-        "--hold 0 --hold 5 --hold 10; default 0, no hold)",
+        help=f"a candidate hold, seconds a warning stays on after its hazard last reached "
+        f"its threshold, {chosen}; repeat it for several (e.g. --hold 0 --hold 5 --hold 10; "
+        "default 0, no hold)",
     )
-    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
-    p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
-    p.set_defaults(run=cmd_hazard)
 
 
 def add_calibrate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
@@ -269,16 +274,7 @@ def add_calibrate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentPar
         default=1.0,
         help="the budget, false alarms per 10 minutes of normal running (default 1)",
     )
-    p.add_argument(
-        "--hold",
-        type=float,
-        action="append",
-        default=None,
-        metavar="S",
-        help="a candidate hold, seconds a warning stays on after its hazard last reached "
-        "its threshold, chosen with the thresholds; repeat it for several (e.g. --hold 0 "
-        "--hold 5 --hold 10; default 0, no hold)",
-    )
+    _add_hold_argument(p, "chosen with the thresholds")
     p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
     p.set_defaults(run=cmd_calibrate)
 
