@@ -755,7 +755,7 @@ def main() -> None:
     results["hazard per failure label"] = (label, score(test_runs, alarms), alarms)
 
     # the same pair calibrated as a user would (introspect calibrate): thresholds chosen
-    # together on validation by the library, no hold, failures from the observer's marks
+    # together on validation by the library among --warning-holds, failures from the marks
     copies = [copy.deepcopy(h) for h in (hc, hs)]
     joint = calibrate_hazards(copies, model, validation, max_false_alarms=FA_LIMIT, holds_s=holds_s)
     print(

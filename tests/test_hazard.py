@@ -18,7 +18,7 @@ from rich.console import Console
 from sklearn.metrics import roc_auc_score
 
 from introspect import _cli_monitor, _hazard_kernels
-from introspect.alarms import score_alarms
+from introspect.alarms import hold_alarms, score_alarms
 from introspect.errors import (
     ConfigError,
     ConvergenceWarning,
@@ -1370,7 +1370,7 @@ def test_calibrate_picks_the_best_threshold_within_the_budget(
 ) -> None:
     fitted = copy.deepcopy(hazard)
     assert fitted.alarm_threshold_ is None
-    choice = fitted.calibrate(model, held_out, max_false_alarms=3.0)
+    choice = fitted.calibrate(model, held_out, max_false_alarms=3.0, holds_s=(0.0,))
     assert fitted.alarm_threshold_ == choice.threshold
     assert fitted.alarm_max_false_alarms_ == 3.0
     # every candidate's score from the runs' own marks and the hazard, written out here
@@ -1449,7 +1449,7 @@ def test_cli_hazard_calibrates_and_the_monitor_warns_at_the_calibrated_threshold
     assert _cli_monitor.cmd_hazard(parser.parse_args(argv), ui) == 0
     expected = copy.deepcopy(hazard).calibrate(model, held_out, max_false_alarms=3.0)
     loaded = load_hazard(tmp_path / "h")
-    assert loaded.alarm_threshold_ == expected.threshold
+    assert (loaded.alarm_threshold_, loaded.alarm_hold_s_) == (expected.threshold, expected.hold_s)
     said = ui.out_buffer.getvalue() + ui.buffer.getvalue()
     assert f"hazard >= {expected.threshold:g}" in said
     # the monitor warns at the saved threshold unless --hazard-threshold says otherwise
@@ -1504,7 +1504,8 @@ def test_hazards_calibrated_together_and_by_the_command_line(
     alarms, times, fail_at = [], [], []
     for run in held_out:
         v = [np.concatenate([np.zeros(c - 1), x[run.id]]) for x in values]
-        alarms.append((v[0] >= choice.thresholds[0]) | (v[1] >= choice.thresholds[1]))
+        either = (v[0] >= choice.thresholds[0]) | (v[1] >= choice.thresholds[1])
+        alarms.append(hold_alarms(either, run.t, choice.hold_s))
         times.append(run.t)
         marked = np.flatnonzero(np.isin(run.labels, ["collision", "stuck"]))
         fail_at.append(float(run.t[marked[0]]) if marked.size else None)
@@ -1564,8 +1565,6 @@ def test_calibrate_chooses_a_hold_with_the_threshold_and_saves_it(
     choice = fitted.calibrate(model, held_out, max_false_alarms=3.0, holds_s=holds)
     each = [copy.deepcopy(hazard).calibrate(model, held_out, 3.0, holds_s=(h,)) for h in holds]
     # each hold's score, from the batch values padded and held by hand
-    from introspect.alarms import hold_alarms
-
     c = model.features_.spec_.window
     values = hazard.predict(model, held_out)
     fail_at = []
@@ -1586,7 +1585,13 @@ def test_calibrate_chooses_a_hold_with_the_threshold_and_saves_it(
         expected.score,
     )
     assert fitted.alarm_hold_s_ == choice.hold_s
-    assert copy.deepcopy(hazard).calibrate(model, held_out, 3.0).hold_s == 0.0
+    # by default calibration chooses among no hold, 5 s and 10 s
+    default = copy.deepcopy(hazard).calibrate(model, held_out, 3.0)
+    assert (default.hold_s, default.threshold, default.score) == (
+        expected.hold_s,
+        expected.threshold,
+        expected.score,
+    )
     # the pair, calibrated together: one hold for the monitor's warning, in both
     pair = [copy.deepcopy(h) for h in per_label_one_spec]
     joint = calibrate_hazards(pair, model, held_out, max_false_alarms=3.0, holds_s=holds)
@@ -1624,8 +1629,6 @@ def test_cli_monitor_holds_a_hazard_warning_and_warns_again_only_after_the_hold(
     tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    from introspect.alarms import hold_alarms
-
     c = model.features_.spec_.window
     batch = hazard.predict(model, held_out)
     hold = 5.0

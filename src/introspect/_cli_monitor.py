@@ -231,8 +231,8 @@ def _add_hold_argument(p: argparse.ArgumentParser, chosen: str) -> None:
         default=None,
         metavar="S",
         help=f"a candidate hold, seconds a warning stays on after its hazard last reached "
-        f"its threshold, {chosen}; repeat it for several (e.g. --hold 0 --hold 5 --hold 10; "
-        "default 0, no hold)",
+        f"its threshold, {chosen}; repeat it for several (default 0, 5 and 10; --hold 0 "
+        "for none)",
     )
 
 
@@ -691,8 +691,10 @@ def cmd(args: argparse.Namespace, ui: _UiLike, *, stdin: TextIO | None = None) -
 
 
 def _holds(given: list[float] | None) -> list[float] | str:
-    """The candidate holds of ``--hold`` (default none), or what is wrong."""
-    holds = given if given else [0.0]
+    """The candidate holds of ``--hold`` (default the library's), or what is wrong."""
+    from .alarms import CALIBRATION_HOLDS_S
+
+    holds = given if given else list(CALIBRATION_HOLDS_S)
     bad = [h for h in holds if not (math.isfinite(h) and h >= 0)]
     if bad:
         return f"--hold must be a number of seconds >= 0; got {bad[0]:g}"

@@ -37,6 +37,7 @@ from .errors import ConfigError, InputError
 from .trajectories import Trajectories
 
 __all__ = [
+    "CALIBRATION_HOLDS_S",
     "JOINT_THRESHOLDS",
     "AlarmChoice",
     "AlarmScore",
@@ -61,6 +62,10 @@ MERGE_S = 2.0
 HOLD_TOLERANCE_S = 1e-9
 """Slack on a hold's end, so that a hold of a whole number of sampling steps ends on a
 sample despite the times' rounding."""
+CALIBRATION_HOLDS_S: tuple[float, ...] = (0.0, 5.0, 10.0)
+"""The candidate holds, seconds, that a hazard's calibration chooses among by default:
+chosen on held-out runs, a hold flagged more failures at about the same false-alarm rate
+in the failure benchmark (docs/monitoring.md, "More failing runs, and a warning hold")."""
 JOINT_THRESHOLDS: tuple[float, ...] = (
     0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98,
 )  # fmt: skip

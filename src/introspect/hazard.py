@@ -60,7 +60,13 @@ from scipy.special import expit
 from . import _hazard_kernels
 from ._io import atomic_path, read_npz
 from ._version import __version__
-from .alarms import AlarmChoice, JointChoice, choose_threshold, choose_thresholds
+from .alarms import (
+    CALIBRATION_HOLDS_S,
+    AlarmChoice,
+    JointChoice,
+    choose_threshold,
+    choose_thresholds,
+)
 from .codebook import wrap_histories
 from .errors import ConfigError, ConvergenceWarning, InputError, ModelFileError, NotFittedError
 from .features import AGGREGATIONS, FeatureSpec, check_aggregation, window_features
@@ -1669,7 +1675,7 @@ class FailureHazard:
         model: BehaviourModel,
         trajectories: Trajectories,
         max_false_alarms: float = 1.0,
-        holds_s: Sequence[float] = (0.0,),
+        holds_s: Sequence[float] = CALIBRATION_HOLDS_S,
     ) -> AlarmChoice:
         """Choose the warning threshold on held-out labelled runs for a false-alarm budget.
 
@@ -1679,7 +1685,9 @@ class FailureHazard:
         docs/monitoring.md), the hazard being 0 while the monitor warms up, as live. It
         becomes :attr:`alarm_threshold_`, and the hold chosen with it among ``holds_s``
         (seconds the warning stays on after the hazard last reached the threshold;
-        :func:`~introspect.alarms.hold_alarms`) :attr:`alarm_hold_s_`. Runs the hazard
+        :func:`~introspect.alarms.hold_alarms`; default
+        :data:`~introspect.alarms.CALIBRATION_HOLDS_S`, 0, 5 or 10 s; ``(0.0,)`` for no
+        hold) :attr:`alarm_hold_s_`. Runs the hazard
         was fitted on would make the choice optimistic: give others.
 
         Returns
@@ -1726,7 +1734,7 @@ def calibrate_hazards(
     model: BehaviourModel,
     trajectories: Trajectories,
     max_false_alarms: float = 1.0,
-    holds_s: Sequence[float] = (0.0,),
+    holds_s: Sequence[float] = CALIBRATION_HOLDS_S,
 ) -> JointChoice:
     """Choose the warning thresholds of hazards that one monitor holds, together.
 
@@ -1735,7 +1743,7 @@ def calibrate_hazards(
     14 candidates each; a run fails at its first mark of any hazard's failure labels).
     Each hazard's :attr:`~FailureHazard.alarm_threshold_` becomes its share of the choice,
     and its :attr:`~FailureHazard.alarm_hold_s_` the warning's hold chosen among
-    ``holds_s`` with them.
+    ``holds_s`` with them (default :data:`~introspect.alarms.CALIBRATION_HOLDS_S`).
 
     Raises
     ------
