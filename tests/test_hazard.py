@@ -54,7 +54,7 @@ from introspect.labels import NOMARK
 from introspect.logs import write_logs
 from introspect.model import BehaviourModel
 from introspect.modelfile import save_model
-from introspect.monitor import FleetMonitor, Monitor, novelty_reference
+from introspect.monitor import FleetMonitor, Monitor, hazard_name, novelty_reference
 from introspect.simulate import FaultConfig, SimConfig, simulate
 from introspect.trajectories import Trajectories, Trajectory
 
@@ -773,6 +773,8 @@ def test_cli_monitor_takes_a_hazard_per_failure_label_with_its_own_threshold(
     warnings_ = [x for x in ui.buffer.getvalue().splitlines() if "failure hazard" in x]
     assert len(warnings_) == 1
     assert "failure hazard (stuck)" in warnings_[0]
+    stuck = np.concatenate([np.zeros(c - 1), batch[1]]) >= low
+    assert [line["hazard_warnings"] for line in lines] == [["stuck"] if x else [] for x in stuck]
 
     ui = _Ui()
     three = _monitor_args(*base, *["--hazard-threshold", "0.5"] * 3)
@@ -1653,12 +1655,17 @@ def test_cli_monitor_holds_a_hazard_warning_and_warns_again_only_after_the_hold(
     save_hazard(fitted, tmp_path / "h")
     base = [str(tmp_path / "model"), "--input", str(tmp_path / "run.parquet")]
     base += ["--hazard", str(tmp_path / "h")]
-    # the calibrated hold by default, --hazard-hold otherwise
-    for extra, expected in (([], n_held), (["--hazard-hold", "0"], n_raw)):
+    # the calibrated hold by default, --hazard-hold otherwise; each JSON line says
+    # whether the (held) warning is on
+    v = np.concatenate([np.zeros(c - 1), batch[run.id]])
+    name = hazard_name(hazard)
+    for extra, expected, hold_s in (([], n_held, hold), (["--hazard-hold", "0"], n_raw, 0.0)):
         ui = _Ui()
         assert _cli_monitor.cmd(_monitor_args(*base, *extra), ui) == 0
-        capsys.readouterr()
+        lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
         assert ui.buffer.getvalue().count("failure hazard") == expected
+        on = hold_alarms(v >= theta, run.t, hold_s)
+        assert [line["hazard_warnings"] for line in lines] == [[name] if x else [] for x in on]
     ui = _Ui()
     assert _cli_monitor.cmd(_monitor_args(*base, "--hazard-hold", "-1"), ui) == 2
     assert ui.buffer.getvalue().strip() == (

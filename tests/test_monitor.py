@@ -527,6 +527,7 @@ def test_cli_json_lines_skip_malformed_lines(
     out = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
     assert len(out) == good
     assert all(o["trajectory"] == "r1" for o in out)
+    assert all(o["hazard_warnings"] is None for o in out)  # no --hazard
     assert [o["warming_up"] for o in out] == [True] * 9 + [False] * 6
     err = ui.buffer.getvalue()
     assert "line 4: not valid JSON" in err

@@ -5,14 +5,15 @@ input contract of design §2) run by run; ``--input -`` reads samples as JSON li
 stdin, one object per line with the same columns as a log (``trajectory`` optional,
 ``t``, the raw columns; others ignored). Either way each update becomes one JSON line on
 stdout (the :meth:`~introspect.monitor.Belief.to_dict` of the belief plus
-``trajectory``), written with ``sys.stdout.write`` and flushed, never through rich.
+``trajectory`` and ``hazard_warnings``), written with ``sys.stdout.write`` and flushed,
+never through rich.
 Alarms and failure warnings are also reported on stderr when they start; with
 ``--hazard DIR`` (a :class:`~introspect.hazard.FailureHazard` saved by
 :func:`~introspect.hazard.save_hazard`, fitted on the same model; repeat it for hazards
 that watch different failure labels) each line also holds the hazards, and a hazard
 warning starts when one reaches its ``--hazard-threshold`` and stays on for
 ``--hazard-hold`` seconds after it last did, so a new one is reported only after
-that. A malformed
+that; ``hazard_warnings`` lists the hazards whose warning is on. A malformed
 line gets one error line on stderr (its number and what was wrong) and is skipped; the
 stream goes on. Interleaved trajectories are monitored separately.
 
@@ -491,7 +492,9 @@ class _Session:
         )
 
     def emit(self, trajectory: str | None, belief: Any) -> None:
+        hazardous = self._hazard_warnings(trajectory, belief)
         record = {"trajectory": trajectory, **belief.to_dict()}
+        record["hazard_warnings"] = None if belief.hazards is None else sorted(hazardous)
         _write(record)
         alarm, warning, hazard_warning = self._alarmed[trajectory]
         name = "" if trajectory is None else f"trajectory {trajectory} "
@@ -509,7 +512,6 @@ class _Session:
                 f"{belief.undesired_probability:.2f} (now {belief.interpreted_label})",
             )
         values = belief.hazards or {}
-        hazardous = self._hazard_warnings(trajectory, belief)
         for h in sorted(hazardous - hazard_warning):
             what = "failure hazard" if len(values) == 1 else f"failure hazard ({h})"
             _error(
