@@ -1697,6 +1697,9 @@ def test_cli_hazard_and_calibrate_choose_a_hold(
     )
     expected = copy.deepcopy(hazard).calibrate(model, held_out, 3.0, holds_s=(0.0, 5.0))
     assert load_hazard(tmp_path / "h").alarm_hold_s_ == expected.hold_s
+    said = f"held {expected.hold_s:g} s" if expected.hold_s else "no hold"
+    printed = " ".join(ui.out_buffer.getvalue().split())  # rich wraps long lines
+    assert f"warn at hazard >= {expected.threshold:g}, {said}: it flagged" in printed
     ui = _Ui()
     bad = [*argv, "--hold", "-2", "--out", str(tmp_path / "h2")]
     assert _cli_monitor.cmd_hazard(parser.parse_args(bad), ui) == 2
@@ -1714,7 +1717,9 @@ def test_cli_hazard_and_calibrate_choose_a_hold(
     joint = calibrate_hazards(pair, model, held_out, 3.0, holds_s=(0.0, 5.0, 10.0))
     for name in ("collision", "stuck"):
         assert load_hazard(tmp_path / name).alarm_hold_s_ == joint.hold_s
-    assert f"held {joint.hold_s:g} s" in ui.out_buffer.getvalue() + ui.buffer.getvalue()
+    said = f"held {joint.hold_s:g} s" if joint.hold_s else "no hold"
+    printed = " ".join((ui.out_buffer.getvalue() + ui.buffer.getvalue()).split())
+    assert f"stuck >= {joint.thresholds[1]:g}, {said}:" in printed
     ui = _Ui()
     assert _cli_monitor.cmd_calibrate(parser.parse_args([*cal, "--hold", "nan"]), ui) == 2
     assert "--hold must be a number of seconds >= 0; got nan" in ui.buffer.getvalue()

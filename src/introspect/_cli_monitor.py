@@ -316,8 +316,7 @@ def cmd_calibrate(args: argparse.Namespace, ui: _UiLike) -> int:
     chosen = ", ".join(
         f"{hazard_name(h)} >= {t:g}" for h, t in zip(hazards, choice.thresholds, strict=True)
     )
-    if len(holds) > 1 or choice.hold_s:
-        chosen += f", held {choice.hold_s:g} s"
+    chosen += _hold_text(choice.hold_s, len(holds))
     summary = (
         f"{s.flagged} of {s.failures} marked failures flagged 2-10 s ahead, at "
         f"{s.false_alarms_per_10min:.2f} false alarms per 10 min ({s.false_alarms} in "
@@ -402,7 +401,7 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
             choice = hazard.calibrate(
                 model, held_out, max_false_alarms=args.max_false_alarms, holds_s=holds
             )
-            _report_calibration(ui, choice, args.max_false_alarms, str(args.calibrate))
+            _report_calibration(ui, choice, args.max_false_alarms, str(args.calibrate), len(holds))
         save_hazard(hazard, args.out)
     except IntrospectError as err:
         _error(ui, f"error: {err}")
@@ -415,14 +414,23 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
     return 0
 
 
-def _report_calibration(ui: _UiLike, choice: AlarmChoice, budget: float, source: str) -> None:
+def _hold_text(hold_s: float, n_candidates: int) -> str:
+    """The chosen hold as the calibration commands print it: nothing when none was asked."""
+    if hold_s:
+        return f", held {hold_s:g} s"
+    return ", no hold" if n_candidates > 1 else ""
+
+
+def _report_calibration(
+    ui: _UiLike, choice: AlarmChoice, budget: float, source: str, n_holds: int
+) -> None:
     """The chosen threshold and every fifth candidate's score (verbose: every one)."""
     s = choice.score
     lead = f", median lead {s.median_lead:.1f} s" if s.leads else ""
-    held = f" held {choice.hold_s:g} s" if choice.hold_s else ""
+    held = _hold_text(choice.hold_s, n_holds)
     if choice.within_budget:
         ui.info(
-            f"calibrated on {source}: warn at hazard >= {choice.threshold:g}{held}, which flagged "
+            f"calibrated on {source}: warn at hazard >= {choice.threshold:g}{held}: it flagged "
             f"{s.flagged} of {s.failures} marked failures 2-10 s ahead{lead}, at "
             f"{s.false_alarms_per_10min:.2f} false alarms per 10 min "
             f"({s.false_alarms} in {s.normal_minutes:.0f} min of normal running)"
