@@ -168,6 +168,10 @@ class Concatenated:
         flagged = np.unique(self.run_of[warning & self.window]).size
         return int(flagged), int(self.early[ends].sum())
 
+    def share_on(self, warning: np.ndarray) -> float:
+        """The share of normal running's samples at which the warning is on."""
+        return float(warning[self.normal].mean())
+
     def held(self, alarm: np.ndarray, hold_s: float) -> np.ndarray:
         """``hold_alarms`` over all runs at once."""
         if hold_s == 0:
@@ -248,12 +252,13 @@ def validation_table(joined, cat: Concatenated, holds, releases):  # type: ignor
 
     collision = sorted(k for k in joined if k[0] == "collision")
     stuck = sorted(k for k in joined if k[0] == "stuck")
-    table: dict[Combo, tuple[int, int]] = {}
+    table: dict[Combo, tuple[int, int, float]] = {}
     for kc, ks in itertools.product(collision, stuck):
         for tc, ts, r in itertools.product(fp.THETAS_H, fp.THETAS_H, releases):
             either = warning(kc, tc, r) | warning(ks, ts, r)
             for hold in holds:
-                table[kc, ks, tc, ts, r, hold] = cat.score(cat.held(either, hold))
+                held = cat.held(either, hold)
+                table[kc, ks, tc, ts, r, hold] = (*cat.score(held), cat.share_on(held))
     return table
 
 
@@ -264,11 +269,13 @@ def report(table, joined, cat: list[Concatenated], holds, releases) -> None:  # 
     def ucb(count: int, confidence: float) -> float:
         return 10.0 * chi2.ppf(confidence, 2 * count + 2) / 2.0 / minutes
 
-    rules: dict[str, Callable[[int], bool]] = {
-        "< 1 (the benchmark's)": lambda a: cat[0].rate(a) < 1.0,
-        "< 0.8": lambda a: cat[0].rate(a) < 0.8,
-        "upper 75 % bound < 1": lambda a: ucb(a, 0.75) < 1.0,
-        "upper 90 % bound < 1": lambda a: ucb(a, 0.9) < 1.0,
+    rules: dict[str, Callable[[int, float], bool]] = {
+        "< 1 (the benchmark's)": lambda a, on: cat[0].rate(a) < 1.0,
+        "< 0.8": lambda a, on: cat[0].rate(a) < 0.8,
+        "upper 75 % bound < 1": lambda a, on: ucb(a, 0.75) < 1.0,
+        "upper 90 % bound < 1": lambda a, on: ucb(a, 0.9) < 1.0,
+        "< 1, on < 5 %": lambda a, on: cat[0].rate(a) < 1.0 and on < 0.05,
+        "< 1, on < 2 %": lambda a, on: cat[0].rate(a) < 1.0 and on < 0.02,
     }
     short = [h for h in holds if h <= 10]
     families: dict[str, Callable[[Combo], bool]] = {
@@ -281,21 +288,21 @@ def report(table, joined, cat: list[Concatenated], holds, releases) -> None:  # 
     for family, keep in families.items():
         print(f"\n{family}")
         for rule, ok in rules.items():
-            within = [(c, fa) for c, fa in table.items() if keep(c) and ok(fa[1])]
+            within = [(c, x) for c, x in table.items() if keep(c) and ok(x[1], x[2])]
             if within:
-                combo, (f, a) = max(within, key=lambda x: (x[1][0], -x[1][1], -x[0][5]))
-                print(f"  {rule:22s} {_row(combo, f, a, cat[0], joined, cat)}")
+                combo, (f, a, on) = max(within, key=lambda x: (x[1][0], -x[1][1], -x[0][5]))
+                print(f"  {rule:22s} {_row(combo, f, a, on, cat[0], joined, cat)}")
         robust = _robust(table, keep, cat[0])
         if robust is not None:
-            combo, (f, a) = robust
-            print(f"  {'robust < 1':22s} {_row(combo, f, a, cat[0], joined, cat)}")
+            combo, (f, a, on) = robust
+            print(f"  {'robust < 1':22s} {_row(combo, f, a, on, cat[0], joined, cat)}")
 
 
 def _robust(table, keep, val: Concatenated):  # type: ignore[no-untyped-def]
     """Most flagged on average over the combination's threshold neighbours, each of which
     stays under the budget too."""
     best = None
-    for combo, (f, a) in table.items():
+    for combo, (f, a, on) in table.items():
         if not keep(combo) or val.rate(a) >= 1.0:
             continue
         around = [table[n] for n in _neighbours(combo)]
@@ -303,7 +310,7 @@ def _robust(table, keep, val: Concatenated):  # type: ignore[no-untyped-def]
             continue
         key = (float(np.mean([x[0] for x in around])), -a)
         if best is None or key > best[0]:
-            best = (key, combo, (f, a))
+            best = (key, combo, (f, a, on))
     return None if best is None else best[1:]
 
 
@@ -316,13 +323,13 @@ def _neighbours(combo: Combo) -> Iterator[Combo]:
             yield kc, ks, fp.THETAS_H[i + di], fp.THETAS_H[j + dj], r, hold
 
 
-def _row(combo: Combo, f: int, a: int, val: Concatenated, joined, cat) -> str:  # type: ignore[no-untyped-def]
+def _row(combo: Combo, f: int, a: int, on: float, val: Concatenated, joined, cat) -> str:  # type: ignore[no-untyped-def]
     kc, ks, tc, ts, r, hold = combo
-    out = [f"validation {f}/{val.failures} at {val.rate(a):.2f}"]
+    out = [f"validation {f}/{val.failures} at {val.rate(a):.2f} (on {on:.1%})"]
     for j in (1, 2):
         warning = cat[j].held(released(joined[kc][j], tc, r) | released(joined[ks][j], ts, r), hold)
         flagged, false_alarms = cat[j].score(warning)
-        on = float(warning[cat[j].normal].mean())
+        on = cat[j].share_on(warning)
         rate = cat[j].rate(false_alarms)
         out.append(f"{SETS[j]} {flagged}/{cat[j].failures} at {rate:.2f} (on {on:.1%})")
     out.append(

@@ -53,6 +53,10 @@ def test_a_hand_worked_score() -> None:
     assert s.false_alarms_per_10min == pytest.approx(90.0)
     assert s.detection == 0.5
     assert s.median_lead == 11.0
+    # the warning is on at a's 3 and 9 s (its 10 and 11 s are in the window) and b's 2, 4
+    # and 7 s: one 1 s step each, 5 s of the 20 s of normal running
+    assert s.warning_minutes == pytest.approx(5.0 / 60.0)
+    assert s.warning_share == pytest.approx(0.25)
     # a warning window of 15 s reaches back to 5 s: a's alarm at 3 s is still false
     wide = score_alarms([a, b, c], [t_a, t_b, t_c], [20.0, None, 5.0], warn_s=15.0)
     assert (wide.flagged, wide.false_alarms) == (1, 3)
@@ -244,3 +248,36 @@ def test_thresholds_chosen_together_with_a_hold() -> None:
     assert each[0].score.flagged == 0
     assert (joint.thresholds, joint.score) == (each[1].thresholds, each[1].score)
     assert choose_thresholds([values, other], runs, ["collision"]).hold_s == 0.0
+
+
+def test_the_warning_share_caps_how_long_a_held_warning_may_be_on() -> None:
+    runs, values = _early_warning_runs()
+    # held 5 s, f's warning is on at 17, 18 and 19 s before its window opens at 20 s:
+    # 3 s of the 100 s of normal running (f's first 20 s and n's 80 s)
+    held = choose_threshold(values, runs, ["collision"], holds_s=(0, 5))
+    assert held.hold_s == 5.0
+    assert held.score.warning_share == pytest.approx(0.03)
+    times = [run.t for run in runs]
+    on = [hold_alarms(values[r.id] >= held.threshold, r.t, 5.0) for r in runs]
+    normal = [r.t < 20.0 if r.id == "f" else np.ones(len(r), dtype=bool) for r in runs]
+    share = sum(int((a & m).sum()) for a, m in zip(on, normal, strict=True)) / 100.0
+    assert score_alarms(on, times, [30.0, None]).warning_share == pytest.approx(share)
+    # a cap just above it keeps that choice; just below, nothing within the budget warns
+    # longer than 2 s, so the best is never to warn, and with no hold (the shortest)
+    kept = choose_threshold(values, runs, ["collision"], holds_s=(0, 5), max_warning_share=0.031)
+    assert (kept.hold_s, kept.threshold, kept.score) == (held.hold_s, held.threshold, held.score)
+    capped = choose_threshold(values, runs, ["collision"], holds_s=(0, 5), max_warning_share=0.029)
+    assert capped.within_budget
+    assert (capped.hold_s, capped.score.flagged, capped.score.false_alarms) == (0.0, 0, 0)
+    # the same cap where the thresholds are chosen together
+    other = {"f": np.zeros(31), "n": np.zeros(80)}
+    both = [values, other]
+    joint = choose_thresholds(both, runs, ["collision"], holds_s=(0, 5), max_warning_share=0.029)
+    assert (joint.hold_s, joint.score.flagged) == (0.0, 0)
+    free = choose_thresholds(both, runs, ["collision"], holds_s=(0, 5), max_warning_share=0.031)
+    assert (free.hold_s, free.score.flagged) == (5.0, 1)
+    for bad in (0.0, -0.1, 1.5, float("nan")):
+        with pytest.raises(ConfigError, match="max_warning_share must be a share in"):
+            choose_threshold(values, runs, ["collision"], max_warning_share=bad)
+        with pytest.raises(ConfigError, match="max_warning_share must be a share in"):
+            choose_thresholds(both, runs, ["collision"], max_warning_share=bad)

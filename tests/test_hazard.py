@@ -1375,13 +1375,15 @@ def test_calibrate_picks_the_best_threshold_within_the_budget(
     choice = fitted.calibrate(model, held_out, max_false_alarms=3.0, holds_s=(0.0,))
     assert fitted.alarm_threshold_ == choice.threshold
     assert fitted.alarm_max_false_alarms_ == 3.0
+    assert fitted.alarm_max_warning_share_ == 0.05  # the default cap
+    assert choice.score.warning_share <= 0.05 or not choice.within_budget
     # every candidate's score from the runs' own marks and the hazard, written out here
     values = hazard.predict(model, held_out)
     c = model.features_.spec_.window
     failing = {"collision", "stuck"}
     for theta, s in choice.table:
         flagged = failures = false_alarms = 0
-        normal = 0.0
+        normal = warning = 0.0
         for run in held_out:
             v = np.concatenate([np.zeros(c - 1), values[run.id]])
             marked = np.flatnonzero(np.isin(run.labels, sorted(failing)))
@@ -1392,14 +1394,17 @@ def test_calibrate_picks_the_best_threshold_within_the_budget(
             ends = [x for k, x in enumerate(times) if k == len(times) - 1 or times[k + 1] - x > 2.0]
             if t_f is None:
                 normal += float(run.t[-1] - run.t[0]) + 1.0 / 5.0
+                warning += alarm.sum() / 5.0
                 false_alarms += len(starts)
                 continue
             failures += 1
             flagged += bool(np.any(alarm & (run.t >= t_f - 10.0) & (run.t <= t_f - 2.0)))
             false_alarms += sum(e < t_f - 10.0 for e in ends)
             normal += max(0.0, t_f - 10.0 - float(run.t[0]))
+            warning += (alarm & (run.t < t_f - 10.0)).sum() / 5.0
         assert (s.flagged, s.failures, s.false_alarms) == (flagged, failures, false_alarms)
         assert s.normal_minutes == pytest.approx(normal / 60.0)
+        assert s.warning_minutes == pytest.approx(warning / 60.0)
     ok = [(s.flagged, -s.false_alarms, theta) for theta, s in choice.table
           if s.false_alarms_per_10min < 3.0]  # fmt: skip
     assert choice.within_budget == bool(ok)
@@ -1618,6 +1623,17 @@ def test_calibrate_chooses_a_hold_with_the_threshold_and_saves_it(
         (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
         with pytest.raises(ModelFileError, match="alarm_hold_s must be a number of seconds"):
             load_hazard(tmp_path / "h")
+    # the warning-share cap it was chosen under, saved and checked the same way
+    meta["alarm_hold_s"] = choice.hold_s
+    assert meta["alarm_max_warning_share"] == 0.05
+    for share in (0.0, 1.5, "0.05", False):
+        meta["alarm_max_warning_share"] = share
+        (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
+        with pytest.raises(ModelFileError, match="alarm_max_warning_share must be a share"):
+            load_hazard(tmp_path / "h")
+    meta["alarm_max_warning_share"] = None  # as hazards calibrated before session 22
+    (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
+    assert load_hazard(tmp_path / "h").alarm_max_warning_share_ is None
 
 
 def _rising_edges(on: np.ndarray) -> int:
@@ -1723,3 +1739,33 @@ def test_cli_hazard_and_calibrate_choose_a_hold(
     ui = _Ui()
     assert _cli_monitor.cmd_calibrate(parser.parse_args([*cal, "--hold", "nan"]), ui) == 2
     assert "--hold must be a number of seconds >= 0; got nan" in ui.buffer.getvalue()
+    assert f"the warning on {joint.score.warning_share:.1%} of it" in printed
+    # --max-warning-share: the cap handed to the library and saved; a share out of (0, 1]
+    # is one error line for both commands
+    ui = _Ui()
+    uncapped = [*cal, "--max-warning-share", "1"]
+    assert _cli_monitor.cmd_calibrate(parser.parse_args(uncapped), ui) == 0
+    free = calibrate_hazards(
+        [copy.deepcopy(h) for h in per_label_one_spec],
+        model,
+        held_out,
+        3.0,
+        holds_s=(0.0, 5.0, 10.0),
+        max_warning_share=1.0,
+    )
+    for name, threshold in zip(("collision", "stuck"), free.thresholds, strict=True):
+        loaded = load_hazard(tmp_path / name)
+        assert (loaded.alarm_threshold_, loaded.alarm_hold_s_) == (threshold, free.hold_s)
+        assert loaded.alarm_max_warning_share_ == 1.0
+    for bad in ("0", "1.5", "nan"):
+        ui = _Ui()
+        args = parser.parse_args([*cal, "--max-warning-share", bad])
+        assert _cli_monitor.cmd_calibrate(args, ui) == 2
+        assert ui.buffer.getvalue().strip() == (
+            f"error: --max-warning-share must be a share in (0, 1]; got {float(bad):g}"
+        )
+        ui = _Ui()
+        args = parser.parse_args([*argv, "--max-warning-share", bad, "--out", str(tmp_path / "h4")])
+        assert _cli_monitor.cmd_hazard(args, ui) == 2
+        assert "--max-warning-share must be a share in (0, 1]" in ui.buffer.getvalue()
+        assert not (tmp_path / "h4").exists()

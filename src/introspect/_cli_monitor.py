@@ -218,6 +218,7 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         help="the false-alarm budget of --calibrate, per 10 minutes of normal running (default 1)",
     )
     _add_hold_argument(p, "chosen with the threshold by --calibrate")
+    _add_share_argument(p)
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
     p.set_defaults(run=cmd_hazard)
@@ -234,6 +235,21 @@ def _add_hold_argument(p: argparse.ArgumentParser, chosen: str) -> None:
         help=f"a candidate hold, seconds a warning stays on after its hazard last reached "
         f"its threshold, {chosen}; repeat it for several (default 0, 5 and 10; --hold 0 "
         "for none)",
+    )
+
+
+def _add_share_argument(p: argparse.ArgumentParser) -> None:
+    """Add ``--max-warning-share``: the cap on the time the calibrated warning is on."""
+    from .alarms import CALIBRATION_MAX_WARNING_SHARE
+
+    p.add_argument(
+        "--max-warning-share",
+        type=float,
+        default=CALIBRATION_MAX_WARNING_SHARE,
+        metavar="F",
+        help="the largest share of normal running the warning may be on, as a fraction "
+        f"(default {CALIBRATION_MAX_WARNING_SHARE:g}; 1 for no cap): false alarms are "
+        "counted as episodes, and a long hold makes few long ones",
     )
 
 
@@ -276,6 +292,7 @@ def add_calibrate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentPar
         help="the budget, false alarms per 10 minutes of normal running (default 1)",
     )
     _add_hold_argument(p, "chosen with the thresholds")
+    _add_share_argument(p)
     p.add_argument("--rate", type=float, default=5.0, help="sampling rate in Hz (default 5)")
     p.set_defaults(run=cmd_calibrate)
 
@@ -292,8 +309,9 @@ def cmd_calibrate(args: argparse.Namespace, ui: _UiLike) -> int:
     from .monitor import hazard_name
 
     budget = args.max_false_alarms
-    if not (math.isfinite(budget) and budget > 0):
-        _error(ui, f"error: --max-false-alarms must be a positive number; got {budget:g}")
+    bad = _budgets_error(args)
+    if bad is not None:
+        _error(ui, f"error: {bad}")
         return EXIT_ERROR
     if len(args.hazard) > MAX_CALIBRATED:
         _error(ui, f"error: give at most {MAX_CALIBRATED} --hazard; got {len(args.hazard)}")
@@ -306,7 +324,14 @@ def cmd_calibrate(args: argparse.Namespace, ui: _UiLike) -> int:
         model = load_model(args.model)
         hazards = [load_hazard(folder) for folder in args.hazard]
         runs = load_logs(args.logs, label_set=model.label_set_, rate_hz=args.rate)
-        choice = calibrate_hazards(hazards, model, runs, max_false_alarms=budget, holds_s=holds)
+        choice = calibrate_hazards(
+            hazards,
+            model,
+            runs,
+            max_false_alarms=budget,
+            holds_s=holds,
+            max_warning_share=args.max_warning_share,
+        )
         for hazard, folder in zip(hazards, args.hazard, strict=True):
             save_hazard(hazard, folder)
     except IntrospectError as err:
@@ -320,15 +345,17 @@ def cmd_calibrate(args: argparse.Namespace, ui: _UiLike) -> int:
     summary = (
         f"{s.flagged} of {s.failures} marked failures flagged 2-10 s ahead, at "
         f"{s.false_alarms_per_10min:.2f} false alarms per 10 min ({s.false_alarms} in "
-        f"{s.normal_minutes:.0f} min of normal running)"
+        f"{s.normal_minutes:.0f} min of normal running, the warning on "
+        f"{s.warning_share:.1%} of it)"
     )
     if choice.within_budget:
         ui.info(f"calibrated on {args.logs}: warn at {chosen}: {summary}; saved")
     else:
         _error(
             ui,
-            f"warning: no combination stays under {budget:g} false alarms per 10 min on "
-            f"{args.logs}; the fewest: {chosen}: {summary}; saved",
+            f"warning: no combination stays under {budget:g} false alarms per 10 min "
+            f"{_share_text(args.max_warning_share)}on {args.logs}; the fewest: {chosen}: "
+            f"{summary}; saved",
         )
     return 0
 
@@ -339,9 +366,9 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
     from .logs import load_logs
     from .modelfile import load_model
 
-    budget = args.max_false_alarms
-    if args.calibrate is not None and not (math.isfinite(budget) and budget > 0):
-        _error(ui, f"error: --max-false-alarms must be a positive number; got {budget:g}")
+    bad = _budgets_error(args) if args.calibrate is not None else None
+    if bad is not None:
+        _error(ui, f"error: {bad}")
         return EXIT_ERROR
     holds = _holds(args.hold)
     if isinstance(holds, str):
@@ -399,9 +426,13 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
         if args.calibrate is not None:
             held_out = load_logs(args.calibrate, label_set=model.label_set_, rate_hz=args.rate)
             choice = hazard.calibrate(
-                model, held_out, max_false_alarms=args.max_false_alarms, holds_s=holds
+                model,
+                held_out,
+                max_false_alarms=args.max_false_alarms,
+                holds_s=holds,
+                max_warning_share=args.max_warning_share,
             )
-            _report_calibration(ui, choice, args.max_false_alarms, str(args.calibrate), len(holds))
+            _report_calibration(ui, choice, args, len(holds))
         save_hazard(hazard, args.out)
     except IntrospectError as err:
         _error(ui, f"error: {err}")
@@ -414,6 +445,21 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
     return 0
 
 
+def _budgets_error(args: argparse.Namespace) -> str | None:
+    """What is wrong with ``--max-false-alarms`` or ``--max-warning-share``, if anything."""
+    budget, share = args.max_false_alarms, args.max_warning_share
+    if not (math.isfinite(budget) and budget > 0):
+        return f"--max-false-alarms must be a positive number; got {budget:g}"
+    if not (math.isfinite(share) and 0 < share <= 1):
+        return f"--max-warning-share must be a share in (0, 1]; got {share:g}"
+    return None
+
+
+def _share_text(share: float) -> str:
+    """The warning-share cap as a failed calibration names it: nothing when there is none."""
+    return "" if share >= 1 else f"with the warning on at most {share:.0%} of the time "
+
+
 def _hold_text(hold_s: float, n_candidates: int) -> str:
     """The chosen hold as the calibration commands print it: nothing when none was asked."""
     if hold_s:
@@ -422,9 +468,10 @@ def _hold_text(hold_s: float, n_candidates: int) -> str:
 
 
 def _report_calibration(
-    ui: _UiLike, choice: AlarmChoice, budget: float, source: str, n_holds: int
+    ui: _UiLike, choice: AlarmChoice, args: argparse.Namespace, n_holds: int
 ) -> None:
     """The chosen threshold and every fifth candidate's score (verbose: every one)."""
+    budget, source = args.max_false_alarms, str(args.calibrate)
     s = choice.score
     lead = f", median lead {s.median_lead:.1f} s" if s.leads else ""
     held = _hold_text(choice.hold_s, n_holds)
@@ -433,14 +480,16 @@ def _report_calibration(
             f"calibrated on {source}: warn at hazard >= {choice.threshold:g}{held}: it flagged "
             f"{s.flagged} of {s.failures} marked failures 2-10 s ahead{lead}, at "
             f"{s.false_alarms_per_10min:.2f} false alarms per 10 min "
-            f"({s.false_alarms} in {s.normal_minutes:.0f} min of normal running)"
+            f"({s.false_alarms} in {s.normal_minutes:.0f} min of normal running, the "
+            f"warning on {s.warning_share:.1%} of it)"
         )
     else:
         _error(
             ui,
-            f"warning: no threshold stays under {budget:g} false alarms per 10 min on "
-            f"{source}; the fewest is {s.false_alarms_per_10min:.2f}, at hazard >= "
-            f"{choice.threshold:g}{held} ({s.flagged} of {s.failures} flagged), which is saved",
+            f"warning: no threshold stays under {budget:g} false alarms per 10 min "
+            f"{_share_text(args.max_warning_share)}on {source}; the fewest is "
+            f"{s.false_alarms_per_10min:.2f}, at hazard >= {choice.threshold:g}{held} "
+            f"({s.flagged} of {s.failures} flagged), which is saved",
         )
     say = ui.detail if ui.verbose else ui.info
     for theta, row in choice.table if ui.verbose else choice.table[4::5]:

@@ -13,12 +13,16 @@ held-out runs for a false-alarm budget:
   warning, with its whole lead, not a false alarm;
 * an episode that ends before ``t_f - warn_s`` (or any episode of a run without a
   failure) is a *false alarm*; *normal running* is all time outside the ``warn_s``
-  before each failure and after it. Only a run's first failure counts.
+  before each failure and after it. Only a run's first failure counts;
+* the *warning share* is the share of normal running during which the alarm is on.
+  False alarms are counted as episodes, so one long warning counts once: the share is
+  what it costs.
 
 A warning may also be *held*: kept on for ``hold_s`` seconds after the score last
 reached its threshold (:func:`hold_alarms`), so that a score flickering around its
 threshold gives one warning rather than several. The choices below can choose the hold
-with the threshold.
+with the threshold, and can cap the warning share, so that a long hold does not buy its
+fewer episodes with a warning that is on much of the time.
 
 Pure functions and frozen values; nothing here knows the task or prints.
 """
@@ -38,6 +42,7 @@ from .trajectories import Trajectories
 
 __all__ = [
     "CALIBRATION_HOLDS_S",
+    "CALIBRATION_MAX_WARNING_SHARE",
     "JOINT_THRESHOLDS",
     "AlarmChoice",
     "AlarmScore",
@@ -66,6 +71,10 @@ CALIBRATION_HOLDS_S: tuple[float, ...] = (0.0, 5.0, 10.0)
 """The candidate holds, seconds, that a hazard's calibration chooses among by default:
 chosen on held-out runs, a hold flagged more failures at about the same false-alarm rate
 in the failure benchmark (docs/monitoring.md, "More failing runs, and a warning hold")."""
+CALIBRATION_MAX_WARNING_SHARE = 0.05
+"""The largest share of normal running a calibrated warning may be on, by default: with
+the holds it kept the warning on 4 % of the time instead of 10 % in the failure
+benchmark, at fewer false alarms on both test sets (docs/monitoring.md)."""
 JOINT_THRESHOLDS: tuple[float, ...] = (
     0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98,
 )  # fmt: skip
@@ -87,6 +96,9 @@ class AlarmScore:
         Alarm episodes outside the ``warn_s`` before a failure.
     normal_minutes : float
         Minutes of normal running, over which the false alarms are counted.
+    warning_minutes : float
+        Minutes of normal running during which the alarm is on (each sample at which it
+        is on counts its run's sampling interval).
     """
 
     flagged: int
@@ -94,6 +106,12 @@ class AlarmScore:
     leads: tuple[float, ...]
     false_alarms: int
     normal_minutes: float
+    warning_minutes: float = 0.0
+
+    @property
+    def warning_share(self) -> float:
+        """Share of normal running during which the alarm is on (0 without any)."""
+        return self.warning_minutes / self.normal_minutes if self.normal_minutes > 0 else 0.0
 
     @property
     def detection(self) -> float:
@@ -125,8 +143,8 @@ class AlarmChoice:
     score : AlarmScore
         The chosen threshold's score on the runs it was chosen on.
     within_budget : bool
-        Whether any candidate stayed under the budget; if none did, ``threshold`` is the
-        candidate with the fewest false alarms.
+        Whether any candidate stayed under the budget (and within the warning share); if
+        none did, ``threshold`` is the candidate with the fewest false alarms.
     table : tuple of (float, AlarmScore)
         Every candidate threshold with its score at the chosen hold, in increasing order.
     hold_s : float
@@ -151,8 +169,8 @@ class JointChoice:
     score : AlarmScore
         The OR'd alarms' score on the runs they were chosen on.
     within_budget : bool
-        Whether any combination stayed under the budget; if none did, ``thresholds`` is
-        the combination with the fewest false alarms.
+        Whether any combination stayed under the budget (and within the warning share);
+        if none did, ``thresholds`` is the combination with the fewest false alarms.
     hold_s : float
         The chosen hold of the OR'd warning, seconds (:func:`hold_alarms`; 0 for none).
     """
@@ -227,7 +245,7 @@ def score_alarms(
         )
     flagged = failures = false_alarms = 0
     leads: list[float] = []
-    normal = 0.0
+    normal = warning = 0.0
     for k, (alarm, t, t_f) in enumerate(zip(alarms, times, fail_at, strict=True)):
         a, ts = np.asarray(alarm, dtype=bool), np.asarray(t, dtype=np.float64)
         if a.shape != ts.shape or a.ndim != 1:
@@ -237,13 +255,16 @@ def score_alarms(
         if ts.size == 0:
             continue
         episodes = alarm_episodes(a, ts, merge_s)
+        step = _step(ts)
         if t_f is None:
             normal += _duration(ts)
+            warning += step * int(a.sum())
             false_alarms += len(episodes)
             continue
         failures += 1
         lo, hi = t_f - warn_s, t_f - lead_s
         normal += max(0.0, lo - float(ts[0]))
+        warning += step * int(np.count_nonzero(a & (ts < lo)))
         early = ts[a & (ts >= lo) & (ts <= hi)]
         if early.size:
             flagged += 1
@@ -251,7 +272,7 @@ def score_alarms(
             start = next(s for s, e in episodes if s <= first <= e)
             leads.append(t_f - start)
         false_alarms += sum(1 for _, e in episodes if e < lo)
-    return AlarmScore(flagged, failures, tuple(leads), false_alarms, normal / 60.0)
+    return AlarmScore(flagged, failures, tuple(leads), false_alarms, normal / 60.0, warning / 60.0)
 
 
 def failure_times(runs: Trajectories, failure_labels: Sequence[str]) -> dict[str, float | None]:
@@ -282,6 +303,7 @@ def choose_threshold(
     failure_labels: Sequence[str],
     *,
     max_false_alarms: float = 1.0,
+    max_warning_share: float = 1.0,
     thresholds: Sequence[float] | None = None,
     holds_s: Sequence[float] = (0.0,),
     warn_s: float = WARN_S,
@@ -300,6 +322,9 @@ def choose_threshold(
     failure_labels : sequence of str
     max_false_alarms : float
         The budget, false alarms per 10 minutes of normal running (strictly under it).
+    max_warning_share : float
+        The largest share of normal running the alarm may be on (at most it; default 1,
+        no cap): a candidate within the budget must stay within this too.
     thresholds : sequence of float, optional
         The candidates; default 0.02, 0.04, ..., 0.98 and 0.99.
     holds_s : sequence of float
@@ -320,8 +345,7 @@ def choose_threshold(
         If no run is marked with a failure label, a run has no values, or its values
         are not one finite number per sample.
     """
-    if not (np.isfinite(max_false_alarms) and max_false_alarms > 0):
-        raise ConfigError(f"max_false_alarms must be a positive number; got {max_false_alarms}")
+    _check_budgets(max_false_alarms, max_warning_share)
     candidates = sorted(
         {*np.round(np.arange(0.02, 0.99, 0.02), 2).tolist(), 0.99}
         if thresholds is None
@@ -350,7 +374,7 @@ def choose_threshold(
             )
             for theta in candidates
         )
-        theta, s, within = _pick(table, max_false_alarms)
+        theta, s, within = _pick(table, max_false_alarms, max_warning_share)
         choice = AlarmChoice(theta, s, within, table, hold)
         if best is None or _better(choice, best):
             best = choice
@@ -364,6 +388,7 @@ def choose_thresholds(
     failure_labels: Sequence[str],
     *,
     max_false_alarms: float = 1.0,
+    max_warning_share: float = 1.0,
     thresholds: Sequence[float] = JOINT_THRESHOLDS,
     holds_s: Sequence[float] = (0.0,),
     warn_s: float = WARN_S,
@@ -382,7 +407,7 @@ def choose_thresholds(
     ----------
     values : sequence of mappings run id -> array
         One mapping per score (e.g. per hazard), each a value per sample of every run.
-    runs, failure_labels, max_false_alarms, warn_s, lead_s, merge_s
+    runs, failure_labels, max_false_alarms, max_warning_share, warn_s, lead_s, merge_s
         As :func:`choose_threshold`; ``failure_labels`` are all the scores' labels
         together.
     thresholds : sequence of float
@@ -395,8 +420,7 @@ def choose_thresholds(
     -------
     JointChoice
     """
-    if not (np.isfinite(max_false_alarms) and max_false_alarms > 0):
-        raise ConfigError(f"max_false_alarms must be a positive number; got {max_false_alarms}")
+    _check_budgets(max_false_alarms, max_warning_share)
     candidates = sorted({float(x) for x in thresholds})
     if not values or not candidates:
         raise ConfigError("choose_thresholds needs at least one score and one candidate")
@@ -421,7 +445,7 @@ def choose_thresholds(
             ]
             s = score_alarms(alarms, times, failing, warn_s=warn_s, lead_s=lead_s, merge_s=merge_s)
             scored.append((combination, s))
-        combination, s, within = _pick(scored, max_false_alarms)
+        combination, s, within = _pick(scored, max_false_alarms, max_warning_share)
         choice = JointChoice(combination, s, within, hold)
         if best is None or _better(choice, best):
             best = choice
@@ -429,10 +453,15 @@ def choose_thresholds(
     return best
 
 
-def _pick(scored: Sequence[tuple[Any, AlarmScore]], budget: float) -> tuple[Any, AlarmScore, bool]:
-    """The candidate that flags the most under the budget, or failing that the fewest
-    false alarms; among candidates still tied, the middle one of their given order."""
-    ok = [(c, s) for c, s in scored if s.false_alarms_per_10min < budget]
+def _pick(
+    scored: Sequence[tuple[Any, AlarmScore]], budget: float, share: float
+) -> tuple[Any, AlarmScore, bool]:
+    """The candidate that flags the most under the budget and within the warning share,
+    or failing that the fewest false alarms; among candidates still tied, the middle one
+    of their given order."""
+    ok = [
+        (c, s) for c, s in scored if s.false_alarms_per_10min < budget and s.warning_share <= share
+    ]
     if ok:
         best = max((s.flagged, -s.false_alarms) for _, s in ok)
         tied = [(c, s) for c, s in ok if (s.flagged, -s.false_alarms) == best]
@@ -454,6 +483,13 @@ def _better(a: AlarmChoice | JointChoice, b: AlarmChoice | JointChoice) -> bool:
             -b.score.flagged,
         )
     return (a.score.flagged, -a.score.false_alarms) > (b.score.flagged, -b.score.false_alarms)
+
+
+def _check_budgets(max_false_alarms: float, max_warning_share: float) -> None:
+    if not (np.isfinite(max_false_alarms) and max_false_alarms > 0):
+        raise ConfigError(f"max_false_alarms must be a positive number; got {max_false_alarms}")
+    if not (np.isfinite(max_warning_share) and 0 < max_warning_share <= 1):
+        raise ConfigError(f"max_warning_share must be a share in (0, 1]; got {max_warning_share}")
 
 
 def _holds(holds_s: Sequence[float]) -> list[float]:
@@ -501,8 +537,12 @@ def _series(values: Mapping[str, npt.ArrayLike], runs: Trajectories) -> list[Flo
 
 def _duration(t: FloatArray) -> float:
     """A run's length in seconds: its span plus one sampling interval."""
-    step = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    return float(t[-1] - t[0]) + step
+    return float(t[-1] - t[0]) + _step(t)
+
+
+def _step(t: FloatArray) -> float:
+    """A run's sampling interval, seconds: the median of its steps (0 for one sample)."""
+    return float(np.median(np.diff(t))) if t.size > 1 else 0.0
 
 
 def _check_windows(warn_s: float, lead_s: float, merge_s: float) -> None:

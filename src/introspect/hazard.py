@@ -62,6 +62,7 @@ from ._io import atomic_path, read_npz
 from ._version import __version__
 from .alarms import (
     CALIBRATION_HOLDS_S,
+    CALIBRATION_MAX_WARNING_SHARE,
     AlarmChoice,
     JointChoice,
     choose_threshold,
@@ -1188,6 +1189,8 @@ class FailureHazard:
         budget (``None`` until then); ``introspect monitor`` warns at it by default.
     alarm_max_false_alarms_ : float or None
         The budget it was chosen for, false alarms per 10 minutes.
+    alarm_max_warning_share_ : float or None
+        The largest share of normal running the warning could be on when it was chosen.
     alarm_hold_s_ : float or None
         The hold chosen with the threshold, seconds the warning stays on after the hazard
         last reached it (:func:`~introspect.alarms.hold_alarms`; ``None`` until then).
@@ -1666,6 +1669,7 @@ class FailureHazard:
         self.n_positive_ = n_pos
         self.alarm_threshold_: float | None = None
         self.alarm_max_false_alarms_: float | None = None
+        self.alarm_max_warning_share_: float | None = None
         self.alarm_hold_s_: float | None = None
         self._fold()
         return self
@@ -1676,6 +1680,7 @@ class FailureHazard:
         trajectories: Trajectories,
         max_false_alarms: float = 1.0,
         holds_s: Sequence[float] = CALIBRATION_HOLDS_S,
+        max_warning_share: float = CALIBRATION_MAX_WARNING_SHARE,
     ) -> AlarmChoice:
         """Choose the warning threshold on held-out labelled runs for a false-alarm budget.
 
@@ -1687,7 +1692,11 @@ class FailureHazard:
         (seconds the warning stays on after the hazard last reached the threshold;
         :func:`~introspect.alarms.hold_alarms`; default
         :data:`~introspect.alarms.CALIBRATION_HOLDS_S`, 0, 5 or 10 s; ``(0.0,)`` for no
-        hold) :attr:`alarm_hold_s_`. Runs the hazard
+        hold) :attr:`alarm_hold_s_`. The warning may be on for at most
+        ``max_warning_share`` of normal running there (default
+        :data:`~introspect.alarms.CALIBRATION_MAX_WARNING_SHARE`, 5 %; 1 for no cap),
+        since false alarms are counted as episodes and a long hold makes few long ones.
+        Runs the hazard
         was fitted on would make the choice optimistic: give others.
 
         Returns
@@ -1701,10 +1710,12 @@ class FailureHazard:
             trajectories,
             self.failure_labels_,
             max_false_alarms=max_false_alarms,
+            max_warning_share=max_warning_share,
             holds_s=holds_s,
         )
         self.alarm_threshold_ = choice.threshold
         self.alarm_max_false_alarms_ = float(max_false_alarms)
+        self.alarm_max_warning_share_ = float(max_warning_share)
         self.alarm_hold_s_ = choice.hold_s
         return choice
 
@@ -1735,6 +1746,7 @@ def calibrate_hazards(
     trajectories: Trajectories,
     max_false_alarms: float = 1.0,
     holds_s: Sequence[float] = CALIBRATION_HOLDS_S,
+    max_warning_share: float = CALIBRATION_MAX_WARNING_SHARE,
 ) -> JointChoice:
     """Choose the warning thresholds of hazards that one monitor holds, together.
 
@@ -1743,7 +1755,9 @@ def calibrate_hazards(
     14 candidates each; a run fails at its first mark of any hazard's failure labels).
     Each hazard's :attr:`~FailureHazard.alarm_threshold_` becomes its share of the choice,
     and its :attr:`~FailureHazard.alarm_hold_s_` the warning's hold chosen among
-    ``holds_s`` with them (default :data:`~introspect.alarms.CALIBRATION_HOLDS_S`).
+    ``holds_s`` with them (default :data:`~introspect.alarms.CALIBRATION_HOLDS_S`), the
+    OR'd warning on for at most ``max_warning_share`` of normal running (as
+    :meth:`FailureHazard.calibrate`).
 
     Raises
     ------
@@ -1768,11 +1782,13 @@ def calibrate_hazards(
         trajectories,
         labels,
         max_false_alarms=max_false_alarms,
+        max_warning_share=max_warning_share,
         holds_s=holds_s,
     )
     for hazard, threshold in zip(hazards, choice.thresholds, strict=True):
         hazard.alarm_threshold_ = threshold
         hazard.alarm_max_false_alarms_ = float(max_false_alarms)
+        hazard.alarm_max_warning_share_ = float(max_warning_share)
         hazard.alarm_hold_s_ = choice.hold_s
     return choice
 
@@ -2146,6 +2162,7 @@ def save_hazard(hazard: FailureHazard, folder: str | Path) -> Path:
         "npz_sha256": hashlib.sha256(data).hexdigest(),
         "alarm_threshold": getattr(hazard, "alarm_threshold_", None),
         "alarm_max_false_alarms": getattr(hazard, "alarm_max_false_alarms_", None),
+        "alarm_max_warning_share": getattr(hazard, "alarm_max_warning_share_", None),
         "alarm_hold_s": getattr(hazard, "alarm_hold_s_", None),
     }
     with atomic_path(folder / NPZ_NAME) as tmp:
@@ -2274,6 +2291,12 @@ def _build_hazard(meta: Mapping[str, Any], arrays: Mapping[str, npt.NDArray[Any]
             f"{JSON_NAME}: alarm_max_false_alarms must be a positive number or null; got {budget!r}"
         )
     hazard.alarm_max_false_alarms_ = None if budget is None else float(budget)
+    share = meta.get("alarm_max_warning_share")
+    if share is not None and not (_is_number(share) and 0 < share <= 1):
+        raise ModelFileError(
+            f"{JSON_NAME}: alarm_max_warning_share must be a share in (0, 1] or null; got {share!r}"
+        )
+    hazard.alarm_max_warning_share_ = None if share is None else float(share)
     hold = meta.get("alarm_hold_s")
     if hold is not None and not (_is_number(hold) and hold >= 0):
         raise ModelFileError(
