@@ -69,6 +69,13 @@ collision-course rule and a pursuit rule on every person's true position
 (``SimRun.people``), each alone and OR'd with the hazards per failure label, and an alarm
 from each fault's onset on (docs/monitoring.md, "Bounds").
 
+The test table's last column, ``warning on``, is the share of normal running during
+which the method's warning is on (``AlarmScore.warning_share``; since session 22): the
+protocol counts false alarms as episodes, so a held warning's fewer episodes cost time.
+``per label, calibrated`` is the pair chosen by ``calibrate_hazards`` with the library's
+defaults but the holds, so its warning is on for at most 5 % of validation's normal
+running.
+
 Run: ``python benchmarks/failure_prediction.py``; it prints the tables that
 docs/monitoring.md quotes.
 """
@@ -203,6 +210,7 @@ class Score:
     normal_minutes: float
     false_alarms_clean: int
     clean_minutes: float
+    warning_share: float = 0.0
 
     @property
     def detection(self) -> float:
@@ -234,6 +242,7 @@ def score(runs: list[Run], alarms: list[np.ndarray]) -> Score:
         s.normal_minutes,
         c.false_alarms,
         c.normal_minutes,
+        s.warning_share,
     )
 
 
@@ -494,7 +503,8 @@ def describe(name: str, params: str, s: Score) -> str:
     lead = f"{np.median(s.leads):5.1f}" if s.leads else "   - "
     return (
         f"{name:<26} {params:<34} {s.flagged:>3}/{s.failures:<3} {s.detection:6.1%}  "
-        f"{lead} s   {s.fa_per_10min:5.2f}   {s.fa_clean_per_10min:5.2f}"
+        f"{lead} s   {s.fa_per_10min:5.2f}   {s.fa_clean_per_10min:5.2f}     "
+        f"{s.warning_share:5.1%}"
     )
 
 
@@ -864,7 +874,10 @@ def main() -> None:
                 print(f"  {'':<26} {by_cause(runs, alarms)}")
 
     print(f"\nheld-out test set: flagged >= {LEAD:g} s ahead within the last {WARN:g} s")
-    print(f"{'method':<26} {'parameters':<34} flagged  rate    lead     FA/10min  (fault-free)")
+    print(
+        f"{'method':<26} {'parameters':<34} flagged  rate    lead     FA/10min  (fault-free)"
+        "  warning on"
+    )
     for name, (params, s, _) in results.items():
         print(describe(name, params, s))
     print("\nflagged failures by cause (test)")
