@@ -281,3 +281,84 @@ def test_the_warning_share_caps_how_long_a_held_warning_may_be_on() -> None:
             choose_threshold(values, runs, ["collision"], max_warning_share=bad)
         with pytest.raises(ConfigError, match="max_warning_share must be a share in"):
             choose_thresholds(both, runs, ["collision"], max_warning_share=bad)
+
+
+def test_all_runs_counted_at_once_equal_the_scores_run_by_run() -> None:
+    from introspect.alarms import _EndToEnd
+
+    rng = np.random.default_rng(11)
+    for trial in range(30):
+        n_runs = int(rng.integers(1, 7))
+        times, alarms, fail_at = [], [], []
+        for _ in range(n_runs):
+            n = int(rng.integers(1, 120))
+            # odd trials on a 0.2 s grid, where alarms exactly merge_s or a hold apart abound
+            grid = 3.0 + 0.2 * np.arange(n)
+            t = grid if trial % 2 else np.cumsum(rng.uniform(0.05, 1.5, size=n))
+            times.append(t)
+            alarms.append(rng.random(n) < rng.uniform(0.02, 0.5))
+            fail_at.append(float(t[int(rng.integers(n))]) if rng.random() < 0.6 else None)
+        laid = _EndToEnd(times, fail_at, 10.0, 2.0)
+        for hold in (0.0, 0.4, 2.0, 5.0):
+            held = [hold_alarms(a, t, hold) for a, t in zip(alarms, times, strict=True)]
+            at_once = laid.held(np.concatenate(alarms), hold)
+            np.testing.assert_array_equal(at_once, np.concatenate(held))
+            for merge_s in (0.0, 0.4, 2.0):
+                s = score_alarms(held, times, fail_at, merge_s=merge_s)
+                c = laid.counts(at_once, merge_s)
+                assert (c.flagged, c.failures, c.false_alarms) == (
+                    s.flagged,
+                    s.failures,
+                    s.false_alarms,
+                )
+                # equal, not close: a cap on the share must decide the same way
+                assert (c.normal_minutes, c.warning_minutes) == (
+                    s.normal_minutes,
+                    s.warning_minutes,
+                )
+
+
+def test_thresholds_chosen_together_equal_the_choice_from_every_score_run_by_run() -> None:
+    from introspect.alarms import JointChoice, _better, _pick
+
+    rng = np.random.default_rng(5)
+    marks = {k: (int(rng.integers(60, 200)), {}) for k in ("n1", "n2", "n3")}
+    for k, label in (("f1", "collision"), ("f2", "stuck"), ("f3", "collision")):
+        n = int(rng.integers(60, 200))
+        marks[k] = (n, {n - 1: label})
+    runs = _runs(marks)
+    scores = [{r.id: rng.random(len(r)) ** 6 for r in runs} for _ in range(2)]
+    candidates = (0.2, 0.5, 0.8, 0.95)
+    labels = ["collision", "stuck"]
+    fail_at = [failure_times(runs, labels)[r.id] for r in runs]
+    times = [r.t for r in runs]
+    chosen = []
+    for budget, share in ((60.0, 1.0), (30.0, 0.05), (15.0, 0.2)):
+        # the choice made the slow way: every combination scored run by run
+        best = None
+        for hold in (0.0, 3.0):
+            table = []
+            for combo in [(a, b) for a in candidates for b in candidates]:
+                alarms = [
+                    hold_alarms(
+                        (scores[0][r.id] >= combo[0]) | (scores[1][r.id] >= combo[1]), r.t, hold
+                    )
+                    for r in runs
+                ]
+                table.append((combo, score_alarms(alarms, times, fail_at)))
+            combo, s, within = _pick(table, budget, share)
+            choice = JointChoice(combo, s, within, hold)
+            if best is None or _better(choice, best):
+                best = choice
+        got = choose_thresholds(
+            scores,
+            runs,
+            labels,
+            max_false_alarms=budget,
+            max_warning_share=share,
+            thresholds=candidates,
+            holds_s=(0.0, 3.0),
+        )
+        assert got == best
+        chosen.append((got.thresholds, got.hold_s))
+    assert len(set(chosen)) == 3  # the three budgets choose three different warnings

@@ -425,32 +425,102 @@ def choose_thresholds(
     if not values or not candidates:
         raise ConfigError("choose_thresholds needs at least one score and one candidate")
     holds = _holds(holds_s)
+    _check_windows(warn_s, lead_s, merge_s)
     fail_at = _failure_times_of(runs, failure_labels)
     failing = [fail_at[run.id] for run in runs]
     times = [run.t for run in runs]
+    laid = _EndToEnd(times, failing, warn_s, lead_s)
     above = [
-        {theta: [v >= theta for v in _series(one, runs)] for theta in candidates} for one in values
+        {theta: np.concatenate(_series(one, runs)) >= theta for theta in candidates}
+        for one in values
     ]
     best: JointChoice | None = None
     for hold in holds:
         scored = []
         for combination in itertools.product(candidates, repeat=len(values)):
-            alarms = [
-                hold_alarms(
-                    np.logical_or.reduce([above[k][th][r] for k, th in enumerate(combination)]),
-                    times[r],
-                    hold,
-                )
-                for r in range(len(runs))
-            ]
-            s = score_alarms(alarms, times, failing, warn_s=warn_s, lead_s=lead_s, merge_s=merge_s)
-            scored.append((combination, s))
-        combination, s, within = _pick(scored, max_false_alarms, max_warning_share)
+            either = np.logical_or.reduce([above[k][th] for k, th in enumerate(combination)])
+            scored.append((combination, laid.counts(laid.held(either, hold), merge_s)))
+        combination, counted, within = _pick(scored, max_false_alarms, max_warning_share)
+        alarms = np.split(
+            laid.held(
+                np.logical_or.reduce([above[k][th] for k, th in enumerate(combination)]), hold
+            ),
+            laid.starts[1:],
+        )
+        s = score_alarms(alarms, times, failing, warn_s=warn_s, lead_s=lead_s, merge_s=merge_s)
+        assert (s.flagged, s.false_alarms) == (counted.flagged, counted.false_alarms)
         choice = JointChoice(combination, s, within, hold)
         if best is None or _better(choice, best):
             best = choice
     assert best is not None
     return best
+
+
+class _EndToEnd:
+    """Runs laid end to end, so that one pass over all their samples gives a warning's
+    counts: flagged failures, false alarms and warning minutes as :func:`score_alarms`
+    gives them, without leads.
+
+    Nothing crosses from one run to the next: an episode breaks where the run changes,
+    and a hold looks back only to its own run's alarms. Every comparison is made on the
+    runs' own times, as :func:`alarm_episodes` and :func:`hold_alarms` make it, so the
+    counts are equal, not close (tests).
+    """
+
+    def __init__(
+        self,
+        times: Sequence[FloatArray],
+        fail_at: Sequence[float | None],
+        warn_s: float,
+        lead_s: float,
+    ) -> None:
+        lengths = np.array([len(t) for t in times])
+        self.starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        self.t = np.concatenate(times)
+        self.run_of = np.repeat(np.arange(len(times)), lengths)
+        self.steps = [_step(np.asarray(t, dtype=np.float64)) for t in times]
+        window, early = [], []
+        for t, t_f in zip(times, fail_at, strict=True):
+            if t_f is None:
+                window.append(np.zeros(len(t), dtype=bool))
+                early.append(np.ones(len(t), dtype=bool))
+            else:
+                window.append((t >= t_f - warn_s) & (t <= t_f - lead_s))
+                early.append(t < t_f - warn_s)
+        self.window, self.early = np.concatenate(window), np.concatenate(early)
+        none = score_alarms(
+            [np.zeros(len(t), dtype=bool) for t in times], times, fail_at,
+            warn_s=warn_s, lead_s=lead_s,
+        )  # fmt: skip
+        self.failures, self.normal_minutes = none.failures, none.normal_minutes
+
+    def held(self, alarm: BoolArray, hold_s: float) -> BoolArray:
+        """:func:`hold_alarms` of every run at once."""
+        if hold_s == 0.0:
+            return alarm
+        index = np.arange(alarm.size)
+        last = np.maximum.accumulate(np.where(alarm, index, -1))
+        own = last >= self.starts[self.run_of]
+        since = self.t - self.t[np.maximum(last, 0)]
+        return np.asarray(own & (since <= hold_s + HOLD_TOLERANCE_S))
+
+    def counts(self, alarm: BoolArray, merge_s: float) -> AlarmScore:
+        """The warning's :class:`AlarmScore`, its leads left out."""
+        at = np.flatnonzero(alarm)
+        if at.size:
+            next_run = np.diff(self.run_of[at]) != 0
+            ends = at[np.append(next_run | (np.diff(self.t[at]) > merge_s), True)]
+            false_alarms = int(np.count_nonzero(self.early[ends]))
+            flagged = int(np.unique(self.run_of[alarm & self.window]).size)
+        else:
+            false_alarms = flagged = 0
+        on = np.bincount(self.run_of[alarm & self.early], minlength=len(self.steps))
+        warning = 0.0
+        for step, n in zip(self.steps, on.tolist(), strict=True):
+            warning += step * n  # in score_alarms' order, so the sums are the same
+        return AlarmScore(
+            flagged, self.failures, (), false_alarms, self.normal_minutes, warning / 60.0
+        )
 
 
 def _pick(
