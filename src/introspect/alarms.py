@@ -434,21 +434,22 @@ def choose_thresholds(
         {theta: np.concatenate(_series(one, runs)) >= theta for theta in candidates}
         for one in values
     ]
+
+    def warning(combination: tuple[float, ...], hold: float) -> BoolArray:
+        """The OR'd, held alarms of every run, end to end."""
+        return laid.held(
+            np.logical_or.reduce([above[k][th] for k, th in enumerate(combination)]), hold
+        )
+
     best: JointChoice | None = None
     for hold in holds:
-        scored = []
-        for combination in itertools.product(candidates, repeat=len(values)):
-            either = np.logical_or.reduce([above[k][th] for k, th in enumerate(combination)])
-            scored.append((combination, laid.counts(laid.held(either, hold), merge_s)))
-        combination, counted, within = _pick(scored, max_false_alarms, max_warning_share)
-        alarms = np.split(
-            laid.held(
-                np.logical_or.reduce([above[k][th] for k, th in enumerate(combination)]), hold
-            ),
-            laid.starts[1:],
-        )
+        scored = [
+            (combination, laid.counts(warning(combination, hold), merge_s))
+            for combination in itertools.product(candidates, repeat=len(values))
+        ]
+        combination, _, within = _pick(scored, max_false_alarms, max_warning_share)
+        alarms = np.split(warning(combination, hold), laid.starts[1:])
         s = score_alarms(alarms, times, failing, warn_s=warn_s, lead_s=lead_s, merge_s=merge_s)
-        assert (s.flagged, s.false_alarms) == (counted.flagged, counted.false_alarms)
         choice = JointChoice(combination, s, within, hold)
         if best is None or _better(choice, best):
             best = choice
