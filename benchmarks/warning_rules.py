@@ -45,6 +45,7 @@ from scipy.stats import chi2
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import failure_prediction as fp
+from introspect.alarms import _EndToEnd
 from introspect.hazard import FailureHazard, navigation_hazard_spec
 from introspect.model import BehaviourModel
 from introspect.simulate import FaultConfig, SimConfig
@@ -52,7 +53,6 @@ from introspect.simulate import FaultConfig, SimConfig
 HazardKey = tuple[str, float, float]  # (failure label, horizon s, C)
 Combo = tuple[HazardKey, HazardKey, float, float, float, float]  # kc, ks, θc, θs, r, hold
 SETS = ("validation", "test", "second test")
-TOLERANCE_S = 1e-9
 
 
 def simulate_and_fit(faults: str, ground: bool, n_hazard: int):  # type: ignore[no-untyped-def]
@@ -130,54 +130,23 @@ def load_cache(path: Path):  # type: ignore[no-untyped-def]
 
 
 class Concatenated:
-    """All runs of a set end to end, 1,000 s apart, so one pass scores a warning.
-
-    The counts are :func:`introspect.alarms.score_alarms`'s: episodes join alarms at most
-    ``MERGE`` s apart (never across runs, being 1,000 s apart); an episode ending before
-    a failing run's window, or in a run without a failure, is a false alarm; a failure is
-    flagged when an alarm lies in its window ``[t_f - WARN, t_f - LEAD]``.
-    """
+    """All runs of a set end to end, so one pass scores a warning: the library's own
+    counting for ``choose_thresholds`` (``introspect.alarms._EndToEnd``), which gives
+    :func:`introspect.alarms.score_alarms`'s counts and warning share exactly."""
 
     def __init__(self, runs: list[fp.Run]) -> None:
-        times, run_of, window, early = [], [], [], []
-        offset = 0.0
-        for k, r in enumerate(runs):
-            t = r.t - r.t[0] + offset
-            times.append(t)
-            run_of.append(np.full(len(t), k))
-            if r.failed:
-                lo, hi = r.t_fail - fp.WARN, r.t_fail - fp.LEAD
-                window.append((r.t >= lo) & (r.t <= hi))
-                early.append(r.t < lo)
-            else:
-                window.append(np.zeros(len(t), dtype=bool))
-                early.append(np.ones(len(t), dtype=bool))
-            offset = float(t[-1]) + 1000.0
-        self.t, self.run_of = np.concatenate(times), np.concatenate(run_of)
-        self.window, self.early = np.concatenate(window), np.concatenate(early)
-        self.normal = self.early & ~self.window
-        none = fp.score(runs, [np.zeros(len(r.t), dtype=bool) for r in runs])
-        self.failures, self.normal_minutes = none.failures, none.normal_minutes
+        fail_at = [r.t_fail if r.failed else None for r in runs]
+        self.laid = _EndToEnd([r.t for r in runs], fail_at, fp.WARN, fp.LEAD)
+        self.failures, self.normal_minutes = self.laid.failures, self.laid.normal_minutes
 
-    def score(self, warning: np.ndarray) -> tuple[int, int]:
-        """(flagged failures, false alarms) of a warning given at every sample."""
-        at = np.flatnonzero(warning)
-        if at.size == 0:
-            return 0, 0
-        ends = at[np.append(np.diff(self.t[at]) > fp.MERGE, True)]
-        flagged = np.unique(self.run_of[warning & self.window]).size
-        return int(flagged), int(self.early[ends].sum())
-
-    def share_on(self, warning: np.ndarray) -> float:
-        """The share of normal running's samples at which the warning is on."""
-        return float(warning[self.normal].mean())
+    def score(self, warning: np.ndarray) -> tuple[int, int, float]:
+        """(flagged failures, false alarms, warning share) of a warning at every sample."""
+        c = self.laid.counts(warning, fp.MERGE)
+        return c.flagged, c.false_alarms, c.warning_share
 
     def held(self, alarm: np.ndarray, hold_s: float) -> np.ndarray:
         """``hold_alarms`` over all runs at once."""
-        if hold_s == 0:
-            return alarm
-        last = np.maximum.accumulate(np.where(alarm, self.t, -np.inf))
-        return np.asarray(self.t - last <= hold_s + TOLERANCE_S)
+        return self.laid.held(alarm, hold_s)
 
     def rate(self, false_alarms: int) -> float:
         return 10.0 * false_alarms / self.normal_minutes
@@ -207,7 +176,7 @@ def check_scorer(sets: list[list[fp.Run]], values, cat: list[Concatenated]) -> N
                 sets[j], fp.warn(sets[j], [(a >= tc) | (b >= ts) for a, b in pairs], 1, hold)
             )
             v = [np.concatenate(values[k][j]) for k in (kc, ks)]
-            got = cat[j].score(cat[j].held((v[0] >= tc) | (v[1] >= ts), hold))
+            got = cat[j].score(cat[j].held((v[0] >= tc) | (v[1] >= ts), hold))[:2]
             if got != (s.flagged, s.false_alarms):
                 raise SystemExit(f"scorer differs: {got} against {s.flagged, s.false_alarms}")
 
@@ -258,7 +227,7 @@ def validation_table(joined, cat: Concatenated, holds, releases):  # type: ignor
             either = warning(kc, tc, r) | warning(ks, ts, r)
             for hold in holds:
                 held = cat.held(either, hold)
-                table[kc, ks, tc, ts, r, hold] = (*cat.score(held), cat.share_on(held))
+                table[kc, ks, tc, ts, r, hold] = cat.score(held)
     return table
 
 
@@ -328,8 +297,7 @@ def _row(combo: Combo, f: int, a: int, on: float, val: Concatenated, joined, cat
     out = [f"validation {f}/{val.failures} at {val.rate(a):.2f} (on {on:.1%})"]
     for j in (1, 2):
         warning = cat[j].held(released(joined[kc][j], tc, r) | released(joined[ks][j], ts, r), hold)
-        flagged, false_alarms = cat[j].score(warning)
-        on = cat[j].share_on(warning)
+        flagged, false_alarms, on = cat[j].score(warning)
         rate = cat[j].rate(false_alarms)
         out.append(f"{SETS[j]} {flagged}/{cat[j].failures} at {rate:.2f} (on {on:.1%})")
     out.append(
