@@ -1713,11 +1713,17 @@ class FailureHazard:
             max_warning_share=max_warning_share,
             holds_s=holds_s,
         )
-        self.alarm_threshold_ = choice.threshold
+        self._set_alarm(choice.threshold, max_false_alarms, max_warning_share, choice.hold_s)
+        return choice
+
+    def _set_alarm(
+        self, threshold: float, max_false_alarms: float, max_warning_share: float, hold_s: float
+    ) -> None:
+        """Keep a calibration's choice and the budgets it was chosen under."""
+        self.alarm_threshold_ = threshold
         self.alarm_max_false_alarms_ = float(max_false_alarms)
         self.alarm_max_warning_share_ = float(max_warning_share)
-        self.alarm_hold_s_ = choice.hold_s
-        return choice
+        self.alarm_hold_s_ = hold_s
 
     def _per_sample(
         self, model: BehaviourModel, trajectories: Trajectories
@@ -1786,10 +1792,7 @@ def calibrate_hazards(
         holds_s=holds_s,
     )
     for hazard, threshold in zip(hazards, choice.thresholds, strict=True):
-        hazard.alarm_threshold_ = threshold
-        hazard.alarm_max_false_alarms_ = float(max_false_alarms)
-        hazard.alarm_max_warning_share_ = float(max_warning_share)
-        hazard.alarm_hold_s_ = choice.hold_s
+        hazard._set_alarm(threshold, max_false_alarms, max_warning_share, choice.hold_s)
     return choice
 
 
