@@ -96,7 +96,7 @@ from datetime import date
 import numpy as np
 from joblib import Parallel, delayed
 
-from introspect.alarms import hold_alarms, score_alarms
+from introspect.alarms import _EndToEnd, hold_alarms, score_alarms
 from introspect.features import FeatureField, FeatureSpec, navigation_spec
 from introspect.hazard import (
     FailureHazard,
@@ -334,9 +334,10 @@ def hazard_online(model, hazard, reference, runs: list[Run]) -> list[np.ndarray]
     return [v[:, 0] for v in hazard_online_many(model, [hazard], reference, runs)]
 
 
-def per_label_hazards(model, train, validation, val_runs, spec, holds_s):  # type: ignore[no-untyped-def]
+def per_label_hazards(model, train, validation, val_runs, spec, holds_s, check=False):  # type: ignore[no-untyped-def]
     """A hazard per failure label, OR'd: horizons, C, thresholds, persistence and the
-    warning's hold chosen jointly."""
+    warning's hold chosen jointly (``check``: and stop unless scoring run by run chooses
+    the same)."""
     c = model.features_.spec_.window
     fits: dict[str, list] = {}  # type: ignore[type-arg]
     for label, horizons in LABEL_HORIZONS_S.items():
@@ -348,23 +349,78 @@ def per_label_hazards(model, train, validation, val_runs, spec, holds_s):  # typ
             ).fit(model, train)  # fmt: skip
             values = per_sample(hazard.predict(model, validation), val_runs, c)
             fits[label].append((hazard, values))
-    best = None
-    for (hc, vc), (hs, vs) in itertools.product(fits["collision"], fits["stuck"]):
-        for e, theta_c, theta_s, m in itertools.product(holds_s, THETAS_H, THETAS_H, PERSISTS):
-            pairs = zip(vc, vs, strict=True)
-            alarms = warn(val_runs, [(a >= theta_c) | (b >= theta_s) for a, b in pairs], m, e)
-            s = score(val_runs, alarms)
-            key = (s.fa_per_10min < FA_LIMIT, s.detection, -s.fa_per_10min)
-            if best is None or key > best[0]:
-                best = (key, hc, hs, theta_c, theta_s, m, e, s)
-    assert best is not None
-    _, hc, hs, theta_c, theta_s, m, e, s = best
+    hc, hs, theta_c, theta_s, m, e = pair_search(val_runs, fits, holds_s)
+    if check and pair_search_by_run(val_runs, fits, holds_s) != (hc, hs, theta_c, theta_s, m, e):
+        raise SystemExit("the end-to-end pair search chose otherwise than run by run")
+    s = score(
+        val_runs, warn(val_runs, or_alarms(fits_values(fits, hc, hs), theta_c, theta_s), m, e)
+    )
     print(
         f"  per label: collision T={hc.horizon_s:g} s C={hc.C:g} θ={theta_c}, stuck "
         f"T={hs.horizon_s:g} s C={hs.C:g} θ={theta_s}, m={m}{held(e)}: validation "
         f"{s.flagged}/{s.failures}, {s.fa_per_10min:.2f} FA/10 min"
     )
     return hc, hs, theta_c, theta_s, m, e
+
+
+def fits_values(fits, hc, hs):  # type: ignore[no-untyped-def]
+    """The validation values of the two hazards chosen from ``fits``."""
+    values = {id(h): v for label in fits for h, v in fits[label]}
+    return values[id(hc)], values[id(hs)]
+
+
+def or_alarms(values, theta_c: float, theta_s: float) -> list[np.ndarray]:  # type: ignore[no-untyped-def]
+    """Either hazard at or above its threshold, per sample of each run."""
+    return [(a >= theta_c) | (b >= theta_s) for a, b in zip(*values, strict=True)]
+
+
+def pair_search(runs: list[Run], fits, holds_s):  # type: ignore[no-untyped-def]
+    """The (collision hazard, stuck hazard, θc, θs, m, hold) that flags the most failures
+    under the false-alarm limit, the first best in the order of the loop, which
+    :func:`pair_search_by_run` keeps.
+
+    Every combination is counted over all runs laid end to end
+    (``introspect.alarms._EndToEnd``, the library's counting for ``choose_thresholds``),
+    whose counts equal :func:`score`'s; the persistence looks back within a run only.
+    """
+    laid = _EndToEnd(
+        [r.t for r in runs], [r.t_fail if r.failed else None for r in runs], WARN, LEAD
+    )
+    in_run = np.arange(laid.t.size) - laid.starts[laid.run_of]
+
+    def persisted(alarm: np.ndarray, m: int) -> np.ndarray:
+        out = alarm.copy()
+        for back in range(1, m):
+            out[back:] &= alarm[:-back]
+        return out & (in_run >= m - 1)
+
+    best = None
+    for (hc, vc), (hs, vs) in itertools.product(fits["collision"], fits["stuck"]):
+        joined_c, joined_s = np.concatenate(vc), np.concatenate(vs)
+        above_c = {theta: joined_c >= theta for theta in THETAS_H}
+        above_s = {theta: joined_s >= theta for theta in THETAS_H}
+        for e, theta_c, theta_s, m in itertools.product(holds_s, THETAS_H, THETAS_H, PERSISTS):
+            n = laid.counts(laid.held(persisted(above_c[theta_c] | above_s[theta_s], m), e), MERGE)
+            rate = 10.0 * n.false_alarms / max(n.normal_minutes, 1e-9)
+            key = (rate < FA_LIMIT, n.flagged / max(n.failures, 1), -rate)
+            if best is None or key > best[0]:
+                best = (key, hc, hs, theta_c, theta_s, m, e)
+    assert best is not None
+    return best[1:]
+
+
+def pair_search_by_run(runs: list[Run], fits, holds_s):  # type: ignore[no-untyped-def]
+    """:func:`pair_search` scored run by run with :func:`score` (the benchmark's search
+    until session 23, about 20 minutes with three holds; ``--check-search`` compares)."""
+    best = None
+    for (hc, vc), (hs, vs) in itertools.product(fits["collision"], fits["stuck"]):
+        for e, theta_c, theta_s, m in itertools.product(holds_s, THETAS_H, THETAS_H, PERSISTS):
+            s = score(runs, warn(runs, or_alarms((vc, vs), theta_c, theta_s), m, e))
+            key = (s.fa_per_10min < FA_LIMIT, s.detection, -s.fa_per_10min)
+            if best is None or key > best[0]:
+                best = (key, hc, hs, theta_c, theta_s, m, e)
+    assert best is not None
+    return best[1:]
 
 
 def held(hold_s: float) -> str:
@@ -593,6 +649,12 @@ def main() -> None:
         "squarely at the robot), alone and OR'd with the hazards per failure label, and "
         "an alarm from each fault's onset on",
     )
+    parser.add_argument(
+        "--check-search",
+        action="store_true",
+        help="also search the pairs run by run (the search until session 23, slow) and "
+        "stop unless it chooses the same",
+    )
     args = parser.parse_args()
     holds_s = tuple(sorted(set(args.warning_holds)))
     if any(not (math.isfinite(h) and h >= 0) for h in holds_s):
@@ -742,7 +804,7 @@ def main() -> None:
 
     labelled_start = time.perf_counter()
     hc, hs, theta_c, theta_s, m_l, e_l = per_label_hazards(
-        model, hazard_train, validation, val_runs, chosen_spec, holds_s
+        model, hazard_train, validation, val_runs, chosen_spec, holds_s, args.check_search
     )
     n_pairs = math.prod(len(h) * len(LABEL_CS) for h in LABEL_HORIZONS_S.values())
     live_l = hazard_online_many(model, [hc, hs], reference, test_runs)

@@ -161,7 +161,8 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         parents=list(parents),
         help="fit a failure hazard on top of a model: P(failure within T seconds)",
         description=(
-            "Fit a logistic model of 'a failure within the next T seconds' on labelled logs "
+            "Fit a model of 'a failure within the next T seconds' (logistic regression or "
+            "gradient-boosted trees) on labelled logs "
             "(failures marked by the observer), from what the monitor has at each update; "
             "save it for 'introspect monitor --hazard'."
         ),
@@ -182,7 +183,33 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         default=2.0,
         help="seconds before a failure left out of training (default 2)",
     )
-    p.add_argument("--C", type=float, default=0.1, help="inverse regularisation (default 0.1)")
+    p.add_argument(
+        "--C",
+        type=float,
+        default=0.1,
+        help="inverse regularisation of the logistic regression (default 0.1)",
+    )
+    p.add_argument(
+        "--classifier",
+        choices=("logistic", "trees"),
+        default="logistic",
+        help="logistic regression, or gradient-boosted trees, which need many failing runs "
+        "(hundreds of marked failures) and then flag more (default logistic)",
+    )
+    p.add_argument(
+        "--trees",
+        type=int,
+        default=400,
+        metavar="N",
+        help="boosting iterations of --classifier trees (default 400)",
+    )
+    p.add_argument(
+        "--leaves",
+        type=int,
+        default=31,
+        metavar="N",
+        help="leaves per tree of --classifier trees (default 31)",
+    )
     p.add_argument(
         "--spec",
         choices=(
@@ -421,6 +448,9 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
             failure_labels=labels,
             spec=spec,
             C=args.C,
+            classifier=args.classifier,
+            n_trees=args.trees,
+            max_leaf_nodes=args.leaves,
             random_state=args.seed,
         ).fit(model, runs)
         if args.calibrate is not None:
@@ -438,11 +468,19 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
         _error(ui, f"error: {err}")
         return EXIT_ERROR
     ui.info(
-        f"hazard written to {args.out}: {hazard.n_features_in_} features, "
+        f"hazard written to {args.out}: {_classifier_text(hazard)} on "
+        f"{hazard.n_features_in_} features, "
         f"{hazard.n_windows_} training windows, {hazard.n_positive_} within "
         f"{hazard.horizon_s:g} s before a marked failure ({', '.join(hazard.failure_labels_)})"
     )
     return 0
+
+
+def _classifier_text(hazard: Any) -> str:
+    """What the hazard's classifier is, as ``introspect hazard`` reports it."""
+    if hazard.trees_ is not None:
+        return f"{hazard.trees_.n_trees} gradient-boosted trees"
+    return "logistic regression"
 
 
 def _budgets_error(args: argparse.Namespace) -> str | None:

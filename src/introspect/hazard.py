@@ -76,6 +76,7 @@ from .labels import LabelSet
 from .model import BehaviourModel
 from .monitor import absorbing_transmat, recent_means
 from .trajectories import Trajectories, Trajectory
+from .trees import TreeEnsemble, from_histgradientboosting
 
 __all__ = [
     "HAZARD_AGGREGATIONS",
@@ -125,7 +126,10 @@ ENDED_KEY = "s_end"
 """Name of the belief column "the run has ended" (the supplementary end state)."""
 
 FORMAT = "introspect-failure-hazard"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""Version 2 (session 23) adds the classifier and the trees' hyperparameters."""
+CLASSIFIERS = ("logistic", "trees")
+"""What :class:`FailureHazard` can turn its feature vector into a hazard with."""
 JSON_NAME = "hazard.json"
 NPZ_NAME = "hazard.npz"
 
@@ -1158,17 +1162,28 @@ class FailureHazard:
     C : float
         Inverse L2 regularisation strength of the logistic regression.
     class_weight : {None, "balanced"}
-        Passed to scikit-learn's ``LogisticRegression``.
+        Passed to scikit-learn's ``LogisticRegression`` (or its gradient-boosted trees).
     max_iter : int
         Iterations of the solver (lbfgs).
+    classifier : {"logistic", "trees"}
+        What turns the feature vector into the hazard: logistic regression (4 arrays), or
+        gradient-boosted trees (scikit-learn's ``HistGradientBoostingClassifier``, kept
+        as a :class:`~introspect.trees.TreeEnsemble`), which need many failing runs but
+        then flag more (docs/monitoring.md, "Gradient-boosted trees").
+    n_trees, max_leaf_nodes, learning_rate, min_samples_leaf : int, int, float, int
+        The trees' boosting iterations, leaves per tree, shrinkage and smallest leaf
+        (windows); used with ``classifier="trees"`` only.
     random_state : int or None
         Seed; the solver's own seed is drawn from it.
 
     Attributes
     ----------
-    coef_ : array of shape (n_features,)
-        Logistic-regression weights on the standardised features.
-    intercept_ : float
+    coef_ : array of shape (n_features,), or None
+        Logistic-regression weights on the standardised features (None with trees).
+    intercept_ : float or None
+    trees_ : TreeEnsemble or None
+        The gradient-boosted trees on the raw feature rows (None with logistic
+        regression).
     mean_, scale_ : arrays of shape (n_features,)
         The standardisation fitted on the training windows.
     feature_names_ : tuple of str
@@ -1214,7 +1229,8 @@ class FailureHazard:
     6. the spec's raw-signal fields.
 
     Each is standardised with the training statistics; the hazard is
-    ``sigmoid(w · x + b)``. While the monitor warms up (no window yet) the hazard is 0.
+    ``sigmoid(w · x + b)``, or with trees ``sigmoid`` of the trees' summed log-odds on the
+    unstandardised row. While the monitor warms up (no window yet) the hazard is 0.
     """
 
     def __init__(
@@ -1232,6 +1248,11 @@ class FailureHazard:
         class_weight: str | None = None,
         max_iter: int = 2000,
         random_state: int | None = None,
+        classifier: str = "logistic",
+        n_trees: int = 400,
+        max_leaf_nodes: int = 31,
+        learning_rate: float = 0.05,
+        min_samples_leaf: int = 100,
     ) -> None:
         self.horizon_s = horizon_s
         self.lead_s = lead_s
@@ -1246,6 +1267,11 @@ class FailureHazard:
         self.class_weight = class_weight
         self.max_iter = max_iter
         self.random_state = random_state
+        self.classifier = classifier
+        self.n_trees = n_trees
+        self.max_leaf_nodes = max_leaf_nodes
+        self.learning_rate = learning_rate
+        self.min_samples_leaf = min_samples_leaf
 
     _PARAMS = (
         "horizon_s",
@@ -1261,6 +1287,11 @@ class FailureHazard:
         "class_weight",
         "max_iter",
         "random_state",
+        "classifier",
+        "n_trees",
+        "max_leaf_nodes",
+        "learning_rate",
+        "min_samples_leaf",
     )
 
     def get_params(self) -> dict[str, Any]:
@@ -1299,9 +1330,20 @@ class FailureHazard:
             raise ConfigError(f"class_weight must be None or 'balanced'; got {self.class_weight!r}")
         if int(self.max_iter) < 1:
             raise ConfigError(f"max_iter must be at least 1; got {self.max_iter}")
+        if self.classifier not in CLASSIFIERS:
+            raise ConfigError(
+                f"classifier must be one of {list(CLASSIFIERS)}; got {self.classifier!r}"
+            )
+        for name, least in (("n_trees", 1), ("max_leaf_nodes", 2), ("min_samples_leaf", 1)):
+            value = getattr(self, name)
+            if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < least:
+                raise ConfigError(f"{name} must be a whole number >= {least}; got {value!r}")
+        rate = self.learning_rate
+        if not (isinstance(rate, int | float) and math.isfinite(rate) and 0 < rate <= 1):
+            raise ConfigError(f"learning_rate must be in (0, 1]; got {rate!r}")
 
     def _check_fitted(self) -> None:
-        if not hasattr(self, "coef_"):
+        if not hasattr(self, "model_digest_"):
             raise NotFittedError("FailureHazard is not fitted; call fit(model, runs) first")
 
     def _check_model(self, model: BehaviourModel) -> None:
@@ -1401,7 +1443,10 @@ class FailureHazard:
         return out
 
     def _decision(self, features: FloatArray) -> FloatArray:
-        """The hazard of feature rows (R, n_features): ``sigmoid(w · standardised + b)``."""
+        """The hazard of feature rows (R, n_features): ``sigmoid(w · standardised + b)``,
+        or of the trees' log-odds."""
+        if self.trees_ is not None:
+            return np.asarray(expit(self.trees_.decision(features)), dtype=np.float64)
         return np.asarray(expit(features @ self._weights + self._bias), dtype=np.float64)
 
     def _prepare(self) -> None:
@@ -1420,8 +1465,9 @@ class FailureHazard:
 
     def _fold(self) -> None:
         self._prepare()
-        self._weights = np.ascontiguousarray(self.coef_ / self.scale_)
-        self._bias = float(self.intercept_ - self.mean_ @ self._weights)
+        if self.coef_ is not None and self.intercept_ is not None:
+            self._weights = np.ascontiguousarray(self.coef_ / self.scale_)
+            self._bias = float(self.intercept_ - self.mean_ @ self._weights)
 
     def _run_features(
         self,
@@ -1600,9 +1646,6 @@ class FailureHazard:
             Bad hyperparameters, failure labels outside the model's label set, or runs
             with no marked failure (nothing to learn) or nothing but failures.
         """
-        from sklearn.exceptions import ConvergenceWarning as SkConvergenceWarning
-        from sklearn.linear_model import LogisticRegression
-
         self._validate()
         model._check_fitted()
         rng = np.random.default_rng(self.random_state)
@@ -1641,29 +1684,15 @@ class FailureHazard:
         mean = x.mean(axis=0)
         std = x.std(axis=0)
         scale = np.where(std > 1e-12, std, 1.0)
-        clf = LogisticRegression(
-            C=float(self.C),
-            class_weight=self.class_weight,
-            max_iter=int(self.max_iter),
-            random_state=int(rng.integers(2**31 - 1)),
-        )
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", SkConvergenceWarning)
-            clf.fit((x - mean) / scale, y)
-        for w in caught:
-            if not issubclass(w.category, SkConvergenceWarning):
-                warnings.warn(w.message, w.category, stacklevel=2)
-        if any(issubclass(w.category, SkConvergenceWarning) for w in caught):
-            warnings.warn(
-                f"the hazard's logistic regression stopped at max_iter={self.max_iter} before "
-                "converging; raise max_iter or lower C",
-                ConvergenceWarning,
-                stacklevel=2,
-            )
         self.mean_ = mean
         self.scale_ = scale
-        self.coef_ = np.asarray(clf.coef_[0], dtype=np.float64)
-        self.intercept_ = float(clf.intercept_[0])
+        seed = int(rng.integers(2**31 - 1))
+        if self.classifier == "trees":
+            self.coef_, self.intercept_ = None, None
+            self.trees_: TreeEnsemble | None = self._fit_trees(x, y, seed)
+        else:
+            self.coef_, self.intercept_ = self._fit_logistic((x - mean) / scale, y, seed)
+            self.trees_ = None
         self.model_digest_ = model_digest(model)
         self.n_windows_ = int(y.shape[0])
         self.n_positive_ = n_pos
@@ -1673,6 +1702,47 @@ class FailureHazard:
         self.alarm_hold_s_: float | None = None
         self._fold()
         return self
+
+    def _fit_logistic(self, z: FloatArray, y: BoolArray, seed: int) -> tuple[FloatArray, float]:
+        """Weights and intercept of the logistic regression on standardised rows."""
+        from sklearn.exceptions import ConvergenceWarning as SkConvergenceWarning
+        from sklearn.linear_model import LogisticRegression
+
+        clf = LogisticRegression(
+            C=float(self.C),
+            class_weight=self.class_weight,
+            max_iter=int(self.max_iter),
+            random_state=seed,
+        )
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", SkConvergenceWarning)
+            clf.fit(z, y)
+        for w in caught:
+            if not issubclass(w.category, SkConvergenceWarning):
+                warnings.warn(w.message, w.category, stacklevel=3)
+        if any(issubclass(w.category, SkConvergenceWarning) for w in caught):
+            warnings.warn(
+                f"the hazard's logistic regression stopped at max_iter={self.max_iter} before "
+                "converging; raise max_iter or lower C",
+                ConvergenceWarning,
+                stacklevel=3,
+            )
+        return np.asarray(clf.coef_[0], dtype=np.float64), float(clf.intercept_[0])
+
+    def _fit_trees(self, x: FloatArray, y: BoolArray, seed: int) -> TreeEnsemble:
+        """Gradient-boosted trees on the raw rows (trees need no standardisation)."""
+        from sklearn.ensemble import HistGradientBoostingClassifier
+
+        clf = HistGradientBoostingClassifier(
+            max_iter=int(self.n_trees),
+            learning_rate=float(self.learning_rate),
+            max_leaf_nodes=int(self.max_leaf_nodes),
+            min_samples_leaf=int(self.min_samples_leaf),
+            early_stopping=False,
+            class_weight=self.class_weight,
+            random_state=seed,
+        )
+        return from_histgradientboosting(clf.fit(x, y))
 
     def calibrate(
         self,
@@ -2137,14 +2207,14 @@ def save_hazard(hazard: FailureHazard, folder: str | Path) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     buffer = io.BytesIO()
-    np.savez(
-        buffer,
-        allow_pickle=False,
-        mean=hazard.mean_,
-        scale=hazard.scale_,
-        coef=hazard.coef_,
-        intercept=np.array([hazard.intercept_]),
-    )
+    arrays: dict[str, npt.NDArray[Any]] = {"mean": hazard.mean_, "scale": hazard.scale_}
+    if hazard.trees_ is not None:
+        arrays.update(hazard.trees_.to_arrays())
+    else:
+        assert hazard.coef_ is not None
+        assert hazard.intercept_ is not None
+        arrays.update(coef=hazard.coef_, intercept=np.array([hazard.intercept_]))
+    np.savez(buffer, allow_pickle=False, **arrays)
     data = buffer.getvalue()
     hyper = _json_safe(hazard.get_params())
     hyper["failure_labels"] = None if hazard.failure_labels is None else list(hazard.failure_labels)
@@ -2230,10 +2300,25 @@ def _strings(value: Any, what: str) -> tuple[str, ...]:
     return tuple(value)
 
 
+_VERSION_1_DEFAULTS: Mapping[str, Any] = {
+    "classifier": "logistic",
+    "n_trees": 400,
+    "max_leaf_nodes": 31,
+    "learning_rate": 0.05,
+    "min_samples_leaf": 100,
+}
+"""The hyperparameters schema version 2 added, as a version-1 file (logistic) reads."""
+
+
 def _build_hazard(meta: Mapping[str, Any], arrays: Mapping[str, npt.NDArray[Any]]) -> FailureHazard:
-    hyper = dict(meta["hyperparameters"])
+    hyper = meta["hyperparameters"]
+    if not isinstance(hyper, dict):
+        raise ModelFileError(f"{JSON_NAME}: hyperparameters must be an object")
+    hyper = dict(hyper)
+    if meta["schema_version"] == 1:  # before the classifier: logistic regression
+        hyper = {**_VERSION_1_DEFAULTS, **hyper}
     expected = sorted(set(FailureHazard._PARAMS) - {"spec"})
-    if not isinstance(hyper, dict) or sorted(hyper) != expected:
+    if sorted(hyper) != expected:
         raise ModelFileError(f"{JSON_NAME}: hyperparameters must be exactly {expected}")
     spec = HazardSpec.from_mapping(meta["spec"])
     for key in ("horizons", "timer_knots"):
@@ -2265,23 +2350,22 @@ def _build_hazard(meta: Mapping[str, Any], arrays: Mapping[str, npt.NDArray[Any]
     if not isinstance(digest, str) or len(digest) != 64:
         raise ModelFileError(f"{JSON_NAME}: model_digest must be a SHA-256 hex digest")
     n = len(names)
-    for key, shape in (("mean", (n,)), ("scale", (n,)), ("coef", (n,)), ("intercept", (1,))):
-        if key not in arrays:
-            raise ModelFileError(f"{NPZ_NAME}: missing array {key!r}")
-        a = arrays[key]
-        if a.dtype != np.float64 or a.shape != shape:
-            raise ModelFileError(
-                f"{NPZ_NAME}: array {key!r} must be float64 of shape {shape}; got "
-                f"{a.dtype} {a.shape}"
-            )
-        if not np.all(np.isfinite(a)):
-            raise ModelFileError(f"{NPZ_NAME}: array {key!r} holds NaN or infinite values")
+    _check_vectors(arrays, (("mean", (n,)), ("scale", (n,))))
     if np.any(arrays["scale"] <= 0):
         raise ModelFileError(f"{NPZ_NAME}: scale must be positive")
     hazard.mean_ = np.array(arrays["mean"])
     hazard.scale_ = np.array(arrays["scale"])
-    hazard.coef_ = np.array(arrays["coef"])
-    hazard.intercept_ = float(arrays["intercept"][0])
+    if hazard.classifier == "trees":
+        try:
+            hazard.trees_ = TreeEnsemble.from_arrays(arrays, n)
+        except ModelFileError as err:
+            raise ModelFileError(f"{NPZ_NAME}: {err}") from err
+        hazard.coef_, hazard.intercept_ = None, None
+    else:
+        _check_vectors(arrays, (("coef", (n,)), ("intercept", (1,))))
+        hazard.coef_ = np.array(arrays["coef"])
+        hazard.intercept_ = float(arrays["intercept"][0])
+        hazard.trees_ = None
     hazard.model_digest_ = digest
     hazard.feature_names_ = names
     hazard.n_features_in_ = n
@@ -2308,6 +2392,23 @@ def _build_hazard(meta: Mapping[str, Any], arrays: Mapping[str, npt.NDArray[Any]
     hazard.alarm_hold_s_ = None if hold is None else float(hold)
     hazard._fold()
     return hazard
+
+
+def _check_vectors(
+    arrays: Mapping[str, npt.NDArray[Any]], shapes: Sequence[tuple[str, tuple[int, ...]]]
+) -> None:
+    """Each named array is there, float64 of its shape and finite."""
+    for key, shape in shapes:
+        if key not in arrays:
+            raise ModelFileError(f"{NPZ_NAME}: missing array {key!r}")
+        a = arrays[key]
+        if a.dtype != np.float64 or a.shape != shape:
+            raise ModelFileError(
+                f"{NPZ_NAME}: array {key!r} must be float64 of shape {shape}; got "
+                f"{a.dtype} {a.shape}"
+            )
+        if not np.all(np.isfinite(a)):
+            raise ModelFileError(f"{NPZ_NAME}: array {key!r} holds NaN or infinite values")
 
 
 def _is_number(value: Any) -> bool:
