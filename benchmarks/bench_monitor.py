@@ -10,7 +10,9 @@ navigation hazard spec) the same updates also carry its probability; the tables 
 rate with and without it, and with the ring hazard (``navigation_hazard_spec(ring=True)``,
 which also reads a simulated 12-sector range ring; the runs are simulated with
 ``ring_sectors=12``, which leaves the other columns unchanged), and with a hazard per
-failure label (two, on the ``collision`` and the ``stuck`` marks, in one monitor).
+failure label (two, on the ``collision`` and the ``stuck`` marks, in one monitor), and
+with that pair as gradient-boosted trees (``classifier="trees"``, 400 trees of 31 leaves
+each; since session 23).
 The four fleets of a size take turns of ``BLOCK`` steps, and each rate is from the
 median step, so the shared machine's changes of pace fall on all four alike.
 
@@ -23,7 +25,10 @@ Peers:
   model's own frames (items and field levels; see ``bench_hmmlearn``);
 * for the hazard's raw fields alone, each field's numpy definition
   (``HazardField.function()``) against the compiled kernel the tracker uses, on 1 and
-  1,000 robots' windows, with the largest difference between their values.
+  1,000 robots' windows, with the largest difference between their values;
+* for the trees alone, scikit-learn's ``HistGradientBoostingClassifier.decision_function``
+  against the compiled kernel (``introspect.trees``) on the same trees and rows, 1 and
+  1,000 robots' feature rows.
 
 Run: ``python benchmarks/bench_monitor.py`` (one core: ``NUMBA_NUM_THREADS=1`` is set).
 """
@@ -259,6 +264,15 @@ def main() -> None:
         )
         for label in ("collision", "stuck")
     ]
+    tree_pair = [
+        FailureHazard(
+            failure_labels=[label],
+            spec=navigation_hazard_spec(),
+            classifier="trees",
+            random_state=1,
+        ).fit(model, runs)
+        for label in ("collision", "stuck")
+    ]
     columns = FleetMonitor(model, 1, reference=reference).columns
     data = replay_arrays(runs, columns, 260)
     hazard_columns = FleetMonitor(model, 1, reference=reference, hazard=hazard).columns
@@ -271,7 +285,7 @@ def main() -> None:
     print(f"\nmany robots updated together (FleetMonitor.update; in turns of {BLOCK} steps)")
     print(
         f"{'robots':>8} {'ours (updates/s)':>18} {'with hazard':>12} {'ring hazard':>12} "
-        f"{'two hazards':>12} {'naive loop':>12} {'ratio':>7}"
+        f"{'two hazards':>12} {'two of trees':>13} {'naive loop':>12} {'ratio':>7}"
     )
     for n_robots, steps in ((100, 200), (1000, 100), (10000, 30)):
         configurations = [
@@ -279,15 +293,16 @@ def main() -> None:
             (hazard_data, hazard),
             (ring_data, ring_hazard),
             (pair_data, pair),
+            (pair_data, tree_pair),
         ]
-        ours, with_hazard, with_ring, with_pair = bench_fleets(
+        ours, with_hazard, with_ring, with_pair, with_trees = bench_fleets(
             model, reference, configurations, n_robots, steps
         )
         naive_robots = min(n_robots, 200)
         naive = bench_naive(model, data, naive_robots, 10)
         print(
             f"{n_robots:>8} {ours:>18,.0f} {with_hazard:>12,.0f} {with_ring:>12,.0f} "
-            f"{with_pair:>12,.0f} {naive:>12,.0f} "
+            f"{with_pair:>12,.0f} {with_trees:>13,.0f} {naive:>12,.0f} "
             f"{ours / naive:>6.0f}x"
         )
 
@@ -297,6 +312,7 @@ def main() -> None:
         (" with the hazard", hazard_columns, hazard),
         (" with the ring hazard", ring_columns, ring_hazard),
         (" with a hazard per failure label", pair_columns, pair),
+        (" with a hazard per failure label, of trees", pair_columns, tree_pair),
     )
     all_times, run = bench_singles(model, reference, runs, [(c, h) for _, c, h in singles])
     for (name, _, _), times in zip(singles, all_times, strict=True):
@@ -331,6 +347,50 @@ def main() -> None:
             f"{n_robots:>8} {kernel * 1e6:>9.1f} µs {numpy_fields * 1e6:>9.1f} µs "
             f"{numpy_fields / kernel:>6.1f}x {diff:>19.1e}"
         )
+
+    print("\nthe trees of one hazard alone (400 trees of 31 leaves, best of 5)")
+    print(
+        f"{'robots':>8} {'kernel':>12} {'scikit-learn':>13} {'ratio':>7} {'largest difference':>19}"
+    )
+    for n_robots in (1, 1000):
+        kernel, peer, diff = bench_trees(tree_pair[0], model, runs, n_robots)
+        print(
+            f"{n_robots:>8} {kernel * 1e6:>9.1f} µs {peer * 1e6:>10.1f} µs "
+            f"{peer / kernel:>6.1f}x {diff:>19.1e}"
+        )
+
+
+def bench_trees(hazard, model, runs, n_robots):  # type: ignore[no-untyped-def]
+    """The trees' log-odds of n_robots feature rows: our kernel against scikit-learn's.
+
+    scikit-learn's classifier is fitted on the hazard's own training rows with the
+    hazard's settings and seed, so it holds the same trees (checked: the values agree).
+    """
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    features, targets = hazard.features(model, runs), hazard.targets(model, runs)
+    x = np.concatenate([features[k][targets[k][1]] for k in features])
+    y = np.concatenate([targets[k][0][targets[k][1]] for k in features])
+    peer = HistGradientBoostingClassifier(
+        max_iter=hazard.n_trees, learning_rate=hazard.learning_rate,
+        max_leaf_nodes=hazard.max_leaf_nodes, min_samples_leaf=hazard.min_samples_leaf,
+        early_stopping=False, random_state=int(np.random.default_rng(1).integers(2**31 - 1)),
+    ).fit(x, y)  # fmt: skip
+    rows = np.concatenate(list(features.values()))
+    rows = rows[(np.arange(n_robots) * 37) % rows.shape[0]]
+    times = []
+    for call in (lambda: hazard.trees_.decision(rows), lambda: peer.decision_function(rows)):
+        call()
+        reps = max(1, 200 // n_robots)
+        best = math.inf
+        for _ in range(5):
+            start = time.perf_counter()
+            for _ in range(reps):
+                call()
+            best = min(best, (time.perf_counter() - start) / reps)
+        times.append(best)
+    diff = float(np.abs(hazard.trees_.decision(rows) - peer.decision_function(rows)).max())
+    return times[0], times[1], diff
 
 
 if __name__ == "__main__":

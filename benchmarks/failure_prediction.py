@@ -47,7 +47,10 @@ estimator without raw-signal fields (the chosen T, lead and C; θ and m chosen a
 ``hazard (no ring, no stuck)`` the spec without the ring and without the search counts
 and deadlines (the spec before them).
 With ``--trees``, ``hazard (trees)`` fits scikit-learn's HistGradientBoostingClassifier
-on the same features and targets (θ and m chosen on validation), for comparison.
+on the same features and targets (θ and m chosen on validation), for comparison. With
+``--classifier trees`` (session 23) the hazards per failure label, and their calibrated
+row, are ``FailureHazard(classifier="trees")`` with its default trees (400 of 31 leaves)
+instead of logistic regressions, so C is not searched: 3 × 3 pairs.
 
 Options: ``--spec monitoring`` adds closing-speed fields to the feature spec (net change
 of the front and minimum ranges over the window, minimum front range);
@@ -334,18 +337,19 @@ def hazard_online(model, hazard, reference, runs: list[Run]) -> list[np.ndarray]
     return [v[:, 0] for v in hazard_online_many(model, [hazard], reference, runs)]
 
 
-def per_label_hazards(model, train, validation, val_runs, spec, holds_s, check=False):  # type: ignore[no-untyped-def]
-    """A hazard per failure label, OR'd: horizons, C, thresholds, persistence and the
-    warning's hold chosen jointly (``check``: and stop unless scoring run by run chooses
-    the same)."""
+def per_label_hazards(model, train, validation, val_runs, spec, holds_s, classifier, check):  # type: ignore[no-untyped-def]
+    """A hazard per failure label, OR'd: horizons, C (logistic only), thresholds,
+    persistence and the warning's hold chosen jointly (``check``: and stop unless scoring
+    run by run chooses the same)."""
     c = model.features_.spec_.window
     fits: dict[str, list] = {}  # type: ignore[type-arg]
+    costs = LABEL_CS if classifier == "logistic" else LABEL_CS[:1]
     for label, horizons in LABEL_HORIZONS_S.items():
         fits[label] = []
-        for horizon_s, cost in itertools.product(horizons, LABEL_CS):
+        for horizon_s, cost in itertools.product(horizons, costs):
             hazard = FailureHazard(
                 horizon_s=horizon_s, lead_s=0.0, C=cost, failure_labels=[label], spec=spec,
-                random_state=1,
+                classifier=classifier, random_state=1,
             ).fit(model, train)  # fmt: skip
             values = per_sample(hazard.predict(model, validation), val_runs, c)
             fits[label].append((hazard, values))
@@ -650,6 +654,12 @@ def main() -> None:
         "an alarm from each fault's onset on",
     )
     parser.add_argument(
+        "--classifier",
+        choices=("logistic", "trees"),
+        default="logistic",
+        help="what the hazards per failure label are (default logistic; trees since session 23)",
+    )
+    parser.add_argument(
         "--check-search",
         action="store_true",
         help="also search the pairs run by run (the search until session 23, slow) and "
@@ -804,9 +814,11 @@ def main() -> None:
 
     labelled_start = time.perf_counter()
     hc, hs, theta_c, theta_s, m_l, e_l = per_label_hazards(
-        model, hazard_train, validation, val_runs, chosen_spec, holds_s, args.check_search
-    )
-    n_pairs = math.prod(len(h) * len(LABEL_CS) for h in LABEL_HORIZONS_S.values())
+        model, hazard_train, validation, val_runs, chosen_spec, holds_s, args.classifier,
+        args.check_search,
+    )  # fmt: skip
+    n_costs = len(LABEL_CS) if args.classifier == "logistic" else 1
+    n_pairs = math.prod(len(h) * n_costs for h in LABEL_HORIZONS_S.values())
     live_l = hazard_online_many(model, [hc, hs], reference, test_runs)
     batch_l = [per_sample(h.predict(model, test), test_runs, c) for h in (hc, hs)]
     gap_l = max(

@@ -99,6 +99,16 @@ def hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
     return FailureHazard(spec=navigation_hazard_spec(), C=0.03, random_state=0).fit(model, train)
 
 
+TREES = {"n_trees": 60, "max_leaf_nodes": 15, "min_samples_leaf": 20}
+"""Trees small enough for the test's few runs."""
+
+
+@pytest.fixture(scope="module")
+def tree_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
+    spec = navigation_hazard_spec()
+    return FailureHazard(spec=spec, classifier="trees", random_state=0, **TREES).fit(model, train)
+
+
 @pytest.fixture(scope="module")
 def ground_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
     spec = navigation_hazard_spec(ground=True)
@@ -144,7 +154,9 @@ def _without_columns(runs: Trajectories, prefix: str) -> Trajectories:
 # ------------------------------------------------------------------ live == batch
 
 
-@pytest.mark.parametrize("which", ["hazard", "ring_hazard", "nearest_hazard", "ground_hazard"])
+@pytest.mark.parametrize(
+    "which", ["hazard", "ring_hazard", "nearest_hazard", "ground_hazard", "tree_hazard"]
+)
 def test_live_hazard_equals_the_batch_computation(
     model: BehaviourModel, which: str, held_out: Trajectories, request: pytest.FixtureRequest
 ) -> None:
@@ -166,7 +178,7 @@ def test_live_hazard_equals_the_batch_computation(
         assert values.max() < 1.0
 
 
-@pytest.mark.parametrize("which", ["hazard", "ring_hazard", "per_label_one_spec"])
+@pytest.mark.parametrize("which", ["hazard", "ring_hazard", "per_label_one_spec", "tree_hazard"])
 def test_fleet_hazard_with_interleaved_robots_equals_batch(
     model: BehaviourModel, which: str, held_out: Trajectories, request: pytest.FixtureRequest
 ) -> None:
@@ -483,6 +495,18 @@ def test_the_target_comes_from_the_observer_labels(
 
 
 def test_bad_settings_are_refused(model: BehaviourModel, train: Trajectories) -> None:
+    for bad in (
+        {"classifier": "forest"},
+        {"n_trees": 0},
+        {"n_trees": 2.5},
+        {"max_leaf_nodes": 1},
+        {"min_samples_leaf": 0},
+        {"learning_rate": 0.0},
+        {"learning_rate": float("nan")},
+        {"learning_rate": 1.5},
+    ):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            FailureHazard(**{"classifier": "trees", **bad}).fit(model, train)  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="lead_s"):
         FailureHazard(horizon_s=2.0, lead_s=3.0).fit(model, train)
     with pytest.raises(ConfigError, match="timer_knots"):
@@ -500,6 +524,113 @@ def test_bad_settings_are_refused(model: BehaviourModel, train: Trajectories) ->
 def test_an_unfinished_solver_warns(model: BehaviourModel, train: Trajectories) -> None:
     with pytest.warns(ConvergenceWarning, match="max_iter=1"):
         FailureHazard(max_iter=1, random_state=0).fit(model, train)
+
+
+# ------------------------------------------------------------------ trees
+
+
+def test_the_tree_hazard_is_scikit_learns_trees_on_the_hazard_features(
+    model: BehaviourModel, tree_hazard: FailureHazard, train: Trajectories, held_out: Trajectories
+) -> None:
+    """The same rows, targets, settings and seed given to scikit-learn directly."""
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    features, targets = tree_hazard.features(model, train), tree_hazard.targets(model, train)
+    x = np.concatenate([features[k][targets[k][1]] for k in features])
+    y = np.concatenate([targets[k][0][targets[k][1]] for k in features])
+    assert tree_hazard.n_windows_ == y.shape[0]
+    seed = int(np.random.default_rng(0).integers(2**31 - 1))  # as fit draws it from random_state
+    reference = HistGradientBoostingClassifier(
+        max_iter=60, max_leaf_nodes=15, min_samples_leaf=20, learning_rate=0.05,
+        early_stopping=False, random_state=seed,
+    ).fit(x, y)  # fmt: skip
+    assert tree_hazard.coef_ is None
+    assert tree_hazard.trees_ is not None
+    assert tree_hazard.trees_.n_trees == 60
+    got = tree_hazard.predict(model, held_out)
+    rows = tree_hazard.features(model, held_out)
+    for k, values in got.items():
+        np.testing.assert_allclose(
+            values, reference.predict_proba(rows[k])[:, 1], rtol=0, atol=1e-14
+        )
+
+
+def test_the_tree_hazard_ranks_pre_failure_windows_above_normal_ones(
+    model: BehaviourModel, tree_hazard: FailureHazard, held_out: Trajectories
+) -> None:
+    """As the logistic hazard's test: above 0.5 by 3.3 standard errors on held-out runs."""
+    auc, _, positives = _auc(tree_hazard, model, held_out)
+    negatives = _negatives(tree_hazard, model, held_out)
+    assert auc - 3.3 * _auc_standard_error(auc, positives, negatives) > 0.5
+
+
+def test_tree_fits_are_deterministic_by_seed(
+    model: BehaviourModel, tree_hazard: FailureHazard, train: Trajectories, held_out: Trajectories
+) -> None:
+    spec = navigation_hazard_spec()
+    again = FailureHazard(spec=spec, classifier="trees", random_state=0, **TREES).fit(model, train)
+    assert again.trees_ is not None
+    assert tree_hazard.trees_ is not None
+    for name, a in again.trees_.to_arrays().items():
+        np.testing.assert_array_equal(a, tree_hazard.trees_.to_arrays()[name])
+    # other trees give other values: the comparison is not vacuous
+    fewer = FailureHazard(spec=spec, classifier="trees", random_state=0, **{**TREES, "n_trees": 5})
+    a = fewer.fit(model, train).predict(model, held_out)
+    b = tree_hazard.predict(model, held_out)
+    assert any(not np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_a_tree_hazard_round_trips_and_a_bad_tree_is_refused(
+    model: BehaviourModel, tree_hazard: FailureHazard, held_out: Trajectories, tmp_path: Path
+) -> None:
+    save_hazard(tree_hazard, tmp_path / "a")
+    with np.load(tmp_path / "a" / "hazard.npz") as npz:
+        assert "coef" not in npz.files
+        assert "tree_left" in npz.files
+    loaded = load_hazard(tmp_path / "a")
+    assert loaded.get_params() | {"spec": None} == tree_hazard.get_params() | {"spec": None}
+    a, b = tree_hazard.predict(model, held_out), loaded.predict(model, held_out)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    save_hazard(loaded, tmp_path / "b")
+    for name in ("hazard.json", "hazard.npz"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+
+    shutil.copytree(tmp_path / "a", tmp_path / "cycle")
+    with np.load(tmp_path / "a" / "hazard.npz") as npz:
+        left = npz["tree_left"].copy()
+    left[int(np.flatnonzero(left != -1)[1])] = 0
+    _rewrite_npz(tmp_path / "cycle", tree_left=left)
+    with pytest.raises(ModelFileError, match=r"hazard\.npz: tree_left must point to later nodes"):
+        load_hazard(tmp_path / "cycle")
+    # the file says logistic, but holds trees: no weights to read
+    shutil.copytree(tmp_path / "a", tmp_path / "said")
+    _edit_json(tmp_path / "said", lambda m: m["hyperparameters"].update(classifier="logistic"))
+    with pytest.raises(ModelFileError, match="missing array 'coef'"):
+        load_hazard(tmp_path / "said")
+
+
+def test_a_version_1_hazard_file_loads_as_logistic_regression(
+    model: BehaviourModel, hazard: FailureHazard, held_out: Trajectories, tmp_path: Path
+) -> None:
+    folder = save_hazard(hazard, tmp_path / "old")
+
+    def as_version_1(meta: dict[str, Any]) -> None:
+        meta["schema_version"] = 1
+        for key in ("classifier", "n_trees", "max_leaf_nodes", "learning_rate", "min_samples_leaf"):
+            del meta["hyperparameters"][key]
+
+    _edit_json(folder, as_version_1)
+    loaded = load_hazard(folder)
+    assert loaded.classifier == "logistic"
+    assert loaded.trees_ is None
+    a, b = hazard.predict(model, held_out), loaded.predict(model, held_out)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    # version 2 must name them
+    _edit_json(folder, lambda m: m.update(schema_version=2))
+    with pytest.raises(ModelFileError, match="hyperparameters must be exactly"):
+        load_hazard(folder)
 
 
 # ------------------------------------------------------------------ it predicts
@@ -761,7 +892,7 @@ def test_cli_monitor_takes_a_hazard_per_failure_label_with_its_own_threshold(
     base += ["--hazard", str(tmp_path / "collision"), "--hazard", str(tmp_path / "stuck")]
     # the collision hazard's threshold above anything it reaches, the stuck one's below
     high = float(batch[0].max()) + 1e-6
-    low = float(batch[1].min())
+    low = float(batch[1].min()) - 1e-6
     ui = _Ui()
     args = _monitor_args(*base, "--hazard-threshold", str(high), "--hazard-threshold", str(low))
     assert _cli_monitor.cmd(args, ui) == 0
@@ -825,6 +956,40 @@ def test_cli_hazard_fits_what_the_api_fits(
     )
     assert _cli_monitor.cmd_hazard(args, ui) == 0
     assert "cmd_v" not in load_hazard(tmp_path / "h4").spec_.raw_columns
+
+
+def test_cli_hazard_fits_the_trees_the_api_fits(
+    model: BehaviourModel, train: Trajectories, tmp_path: Path
+) -> None:
+    save_model(model, tmp_path / "model")
+    write_logs(train, tmp_path / "train.parquet")
+    parser = argparse.ArgumentParser()
+    _cli_monitor.add_hazard_parser(parser.add_subparsers(), [])
+    argv = ["hazard", str(tmp_path / "model"), "--train", str(tmp_path / "train.parquet")]
+    argv += ["--classifier", "trees", "--trees", "20", "--leaves", "7", "--seed", "0"]
+    ui = _Ui()
+    assert (
+        _cli_monitor.cmd_hazard(parser.parse_args([*argv, "--out", str(tmp_path / "h")]), ui) == 0
+    )
+    loaded = load_hazard(tmp_path / "h")
+    summary = " ".join(ui.out_buffer.getvalue().split())
+    assert f"20 gradient-boosted trees on {loaded.n_features_in_} features" in summary
+    api = FailureHazard(
+        spec=navigation_hazard_spec(), classifier="trees", n_trees=20, max_leaf_nodes=7,
+        random_state=0,
+    ).fit(model, train)  # fmt: skip
+    assert loaded.trees_ is not None
+    assert api.trees_ is not None
+    for name, a in api.trees_.to_arrays().items():
+        np.testing.assert_array_equal(loaded.trees_.to_arrays()[name], a)
+
+    ui = _Ui()
+    bad = parser.parse_args([*argv, "--out", str(tmp_path / "bad"), "--leaves", "1"])
+    assert _cli_monitor.cmd_hazard(bad, ui) == 2
+    message = ui.buffer.getvalue().strip().splitlines()
+    assert len(message) == 1
+    assert "max_leaf_nodes" in message[0]
+    assert not (tmp_path / "bad").exists()
 
 
 # ------------------------------------------------------------------ kernels
