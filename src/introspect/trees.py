@@ -196,11 +196,19 @@ def tree_decision(
     baseline: float,
     out: FloatArray,
 ) -> None:  # pragma: no cover - compiled
-    """``out[r]``: ``baseline`` plus the leaf value row ``r`` reaches in every tree."""
+    """``out[r]``: ``baseline`` plus the leaf value row ``r`` reaches in every tree.
+
+    Trees outer, rows inner, as scikit-learn's own predictor: one tree's nodes stay in
+    cache while every row goes down it (1.3-1.9 times faster than rows outer from 10
+    rows up, the same for one row; docs/benchmarks.md). Each row still adds its leaves
+    in tree order, so the sum is scikit-learn's to the last bit.
+    """
     for r in range(x.shape[0]):
-        total = baseline
-        for k in range(roots.shape[0]):
-            node = roots[k]
+        out[r] = baseline
+    for k in range(roots.shape[0]):
+        root = roots[k]
+        for r in range(x.shape[0]):
+            node = root
             while left[node] != -1:
                 v = x[r, feature[node]]
                 if np.isnan(v):
@@ -209,5 +217,4 @@ def tree_decision(
                     node = left[node]
                 else:
                     node = right[node]
-            total += value[node]
-        out[r] = total
+            out[r] += value[node]
