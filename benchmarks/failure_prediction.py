@@ -360,8 +360,8 @@ def per_label_hazards(model, train, validation, val_runs, spec, holds_s, classif
         val_runs, warn(val_runs, or_alarms(fits_values(fits, hc, hs), theta_c, theta_s), m, e)
     )
     print(
-        f"  per label: collision T={hc.horizon_s:g} s C={hc.C:g} θ={theta_c}, stuck "
-        f"T={hs.horizon_s:g} s C={hs.C:g} θ={theta_s}, m={m}{held(e)}: validation "
+        f"  per label: collision T={hc.horizon_s:g} s{fit_text(hc)} θ={theta_c}, stuck "
+        f"T={hs.horizon_s:g} s{fit_text(hs)} θ={theta_s}, m={m}{held(e)}: validation "
         f"{s.flagged}/{s.failures}, {s.fa_per_10min:.2f} FA/10 min"
     )
     return hc, hs, theta_c, theta_s, m, e
@@ -425,6 +425,13 @@ def pair_search_by_run(runs: list[Run], fits, holds_s):  # type: ignore[no-untyp
                 best = (key, hc, hs, theta_c, theta_s, m, e)
     assert best is not None
     return best[1:]
+
+
+def fit_text(hazard: FailureHazard) -> str:
+    """A per-label hazard's fitted setting as the tables print it: C, or the trees."""
+    if hazard.classifier == "trees":
+        return f" trees={hazard.n_trees}x{hazard.max_leaf_nodes}"
+    return f" C={hazard.C:g}"
 
 
 def held(hold_s: float) -> str:
@@ -830,7 +837,7 @@ def main() -> None:
         f"{gap_l:.1e}"
     )
     label = (
-        f"c: T={hc.horizon_s:g}s C={hc.C:g} θ={theta_c}; s: T={hs.horizon_s:g}s C={hs.C:g} "
+        f"c: T={hc.horizon_s:g}s{fit_text(hc)} θ={theta_c}; s: T={hs.horizon_s:g}s{fit_text(hs)} "
         f"θ={theta_s}; m={m_l}{held(e_l)}"
     )
     alarms = warn(

@@ -199,8 +199,8 @@ def tree_decision(
     """``out[r]``: ``baseline`` plus the leaf value row ``r`` reaches in every tree.
 
     Trees outer, rows inner, as scikit-learn's own predictor: one tree's nodes stay in
-    cache while every row goes down it (1.3-1.9 times faster than rows outer from 10
-    rows up, the same for one row; docs/benchmarks.md). Each row still adds its leaves
+    cache while every row goes down it (1.2-2.1 times faster than rows outer from 10
+    rows up, within 1 µs for one row; docs/benchmarks.md). Each row still adds its leaves
     in tree order, so the sum is scikit-learn's to the last bit.
     """
     for r in range(x.shape[0]):
