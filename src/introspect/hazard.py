@@ -1169,7 +1169,7 @@ class FailureHazard:
         What turns the feature vector into the hazard: logistic regression (4 arrays), or
         gradient-boosted trees (scikit-learn's ``HistGradientBoostingClassifier``, kept
         as a :class:`~introspect.trees.TreeEnsemble`), which need many failing runs but
-        then flag more (docs/monitoring.md, "Gradient-boosted trees").
+        then flag more (docs/monitoring.md, "Gradient-boosted trees on 1,000 runs").
     n_trees, max_leaf_nodes, learning_rate, min_samples_leaf : int, int, float, int
         The trees' boosting iterations, leaves per tree, shrinkage and smallest leaf
         (windows); used with ``classifier="trees"`` only.
