@@ -187,18 +187,20 @@ def bench_fields(hazard, runs, n_robots):  # type: ignore[no-untyped-def]
         for k, (func, rows, width) in enumerate(functions):
             peer[:, k] = func(*(windows[:, j, w - width :] for j in rows))
 
-    times = []
-    for call in (kernel, numpy_fields):
-        call()
-        reps = max(1, 2000 // n_robots)
-        best = math.inf
-        for _ in range(5):
-            start = time.perf_counter()
-            for _ in range(reps):
-                call()
-            best = min(best, (time.perf_counter() - start) / reps)
-        times.append(best)
+    times = [best_of_5(call, max(1, 2000 // n_robots)) for call in (kernel, numpy_fields)]
     return times[0], times[1], float(np.abs(ours - peer).max())
+
+
+def best_of_5(call, reps: int) -> float:  # type: ignore[no-untyped-def]
+    """Seconds per call: the fastest of 5 rounds of ``reps`` calls, after one to warm up."""
+    call()
+    best = math.inf
+    for _ in range(5):
+        start = time.perf_counter()
+        for _ in range(reps):
+            call()
+        best = min(best, (time.perf_counter() - start) / reps)
+    return best
 
 
 def bench_hmmlearn(model, runs, run):  # type: ignore[no-untyped-def]
@@ -378,17 +380,8 @@ def bench_trees(hazard, model, runs, n_robots):  # type: ignore[no-untyped-def]
     ).fit(x, y)  # fmt: skip
     rows = np.concatenate(list(features.values()))
     rows = rows[(np.arange(n_robots) * 37) % rows.shape[0]]
-    times = []
-    for call in (lambda: hazard.trees_.decision(rows), lambda: peer.decision_function(rows)):
-        call()
-        reps = max(1, 200 // n_robots)
-        best = math.inf
-        for _ in range(5):
-            start = time.perf_counter()
-            for _ in range(reps):
-                call()
-            best = min(best, (time.perf_counter() - start) / reps)
-        times.append(best)
+    calls = (lambda: hazard.trees_.decision(rows), lambda: peer.decision_function(rows))
+    times = [best_of_5(call, max(1, 200 // n_robots)) for call in calls]
     diff = float(np.abs(hazard.trees_.decision(rows) - peer.decision_function(rows)).max())
     return times[0], times[1], diff
 

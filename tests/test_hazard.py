@@ -580,6 +580,19 @@ def test_tree_fits_are_deterministic_by_seed(
     assert any(not np.array_equal(a[k], b[k]) for k in a)
 
 
+def _assert_same_values_and_bytes(
+    hazard: FailureHazard, loaded: FailureHazard, model: Any, runs: Any, tmp_path: Path
+) -> None:
+    """The loaded hazard (saved in ``tmp_path / "a"``) predicts what the fitted one does,
+    and saved again it gives the same bytes."""
+    a, b = hazard.predict(model, runs), loaded.predict(model, runs)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    save_hazard(loaded, tmp_path / "b")
+    for name in ("hazard.json", "hazard.npz"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+
+
 def test_a_tree_hazard_round_trips_and_a_bad_tree_is_refused(
     model: BehaviourModel, tree_hazard: FailureHazard, held_out: Trajectories, tmp_path: Path
 ) -> None:
@@ -589,12 +602,7 @@ def test_a_tree_hazard_round_trips_and_a_bad_tree_is_refused(
         assert "tree_left" in npz.files
     loaded = load_hazard(tmp_path / "a")
     assert loaded.get_params() | {"spec": None} == tree_hazard.get_params() | {"spec": None}
-    a, b = tree_hazard.predict(model, held_out), loaded.predict(model, held_out)
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k])
-    save_hazard(loaded, tmp_path / "b")
-    for name in ("hazard.json", "hazard.npz"):
-        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    _assert_same_values_and_bytes(tree_hazard, loaded, model, held_out, tmp_path)
 
     shutil.copytree(tmp_path / "a", tmp_path / "cycle")
     with np.load(tmp_path / "a" / "hazard.npz") as npz:
@@ -701,13 +709,7 @@ def test_save_load_round_trip(
     assert loaded.feature_names_ == hazard.feature_names_
     assert loaded.spec_ == hazard.spec_
     assert loaded.get_params().keys() == hazard.get_params().keys()
-    a, b = hazard.predict(model, held_out), loaded.predict(model, held_out)
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k])
-    # the same hazard saved twice gives the same bytes
-    save_hazard(loaded, tmp_path / "b")
-    for name in ("hazard.json", "hazard.npz"):
-        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    _assert_same_values_and_bytes(hazard, loaded, model, held_out, tmp_path)
 
 
 def _rewrite_npz(folder: Path, **arrays: np.ndarray) -> None:
