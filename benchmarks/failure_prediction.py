@@ -58,9 +58,10 @@ of the front and minimum ranges over the window, minimum front range);
 failure as the failure (default 1, the simulator's); ``--quick`` uses small sets;
 ``--trees`` adds the gradient-boosted comparison; ``--hazard-train N`` fits the hazards on
 the first N runs of seed 31 (the model still on its own); ``--train-runs N`` fits the
-model and the hazards on the first N (default 120); ``--second-test`` also scores the
-chosen hazards on 240 runs of seed 34; ``--ring on`` makes the chosen hazard
-read the ring (``navigation_hazard_spec(ring=True)``; off by default: measured no better,
+model and the hazards on the first N (default 120); ``--validation-runs N`` chooses the
+thresholds on the first N runs of seed 32 (default 240); ``--second-test`` also scores
+the chosen hazards on 240 runs of seed 34; ``--ring on`` makes the chosen hazard read the
+ring (``navigation_hazard_spec(ring=True)``; off by default: measured no better,
 docs/monitoring.md); ``--ground on`` makes the hazards read the ground-speed sensor
 (``navigation_hazard_spec(ground=True)``, and adds ``hazard (no ground speed)``);
 ``--faults sessions|issue|all`` picks the fault kinds drawn from (:data:`FAULT_SETS`);
@@ -586,14 +587,23 @@ three the issue names (laser dropout, wheel slip, a person blocking the way); ``
 
 
 def by_cause(runs: list[Run], alarms: list[np.ndarray]) -> dict[str, str]:
+    """Flagged of failed, per fault; with how many of the missed the warning reached only
+    within ``LEAD`` of the failure (too late), when any."""
     out = {}
     for cause in (*FAULT_KINDS, "none"):
         pick = [i for i, r in enumerate(runs) if r.failed and r.fault == cause]
         if not pick:
             continue
         s = score([runs[i] for i in pick], [alarms[i] for i in pick])
-        out[cause] = f"{s.flagged}/{s.failures}"
+        late = sum(_late(runs[i], alarms[i]) for i in pick)
+        out[cause] = f"{s.flagged}/{s.failures}" + (f" ({late} late)" if late else "")
     return out
+
+
+def _late(run: Run, alarm: np.ndarray) -> bool:
+    """Whether a failed run's warning came only after ``t_f - LEAD``: not in time."""
+    in_time = alarm & (run.t >= run.t_fail - WARN) & (run.t <= run.t_fail - LEAD)
+    return bool(not in_time.any() and (alarm & (run.t > run.t_fail - LEAD)).any())
 
 
 def main() -> None:
@@ -616,6 +626,14 @@ def main() -> None:
         metavar="N",
         help="fit the hazards on the first N runs of the training seed (N >= the model's "
         "training runs, which stay as they are): how much more failing runs help",
+    )
+    parser.add_argument(
+        "--validation-runs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="choose every method's thresholds on the first N runs of seed 32 (default "
+        "240): whether a larger validation set carries its false-alarm rate over better",
     )
     parser.add_argument(
         "--second-test",
@@ -681,6 +699,10 @@ def main() -> None:
         if args.train_runs < 10:
             parser.error("--train-runs must be at least 10")
         n_train = args.train_runs
+    if args.validation_runs is not None:
+        if args.validation_runs < 10:
+            parser.error("--validation-runs must be at least 10")
+        n_val = args.validation_runs
     config = SimConfig(
         failure_rate=0.12,
         failure_window=args.failure_window,

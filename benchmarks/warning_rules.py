@@ -25,7 +25,10 @@ combinations, count for count, and stops if they differ.
 
 Run: ``python benchmarks/warning_rules.py --faults issue --ground on --hazard-train
 1000``; ``--cache FILE.npz`` keeps the hazards' values, so a second run with other rules
-skips the simulation and the fits (about 16 minutes at 1,000 training runs on 2 cores).
+skips the simulation and the fits (about 16 minutes at 1,000 training runs on 2 cores),
+and refuses a cache made with other options. ``--classifier trees`` makes the hazards
+gradient-boosted trees (``FailureHazard(classifier="trees")``, as
+``failure_prediction.py --classifier trees``: three horizons per label, no C).
 """
 
 from __future__ import annotations
@@ -55,8 +58,9 @@ Combo = tuple[HazardKey, HazardKey, float, float, float, float]  # kc, ks, θc, 
 SETS = ("validation", "test", "second test")
 
 
-def simulate_and_fit(faults: str, ground: bool, n_hazard: int):  # type: ignore[no-untyped-def]
-    """The benchmark's sets (seeds 31-34) and each pair-search hazard's values per sample."""
+def simulate_and_fit(faults: str, ground: bool, n_hazard: int, classifier: str):  # type: ignore[no-untyped-def]
+    """The benchmark's sets (seeds 31-34) and each pair-search hazard's values per sample
+    (``classifier`` as ``failure_prediction.py --classifier``: trees search no C)."""
     config = SimConfig(
         failure_rate=0.12,
         failure_window=1.0,
@@ -74,11 +78,12 @@ def simulate_and_fit(faults: str, ground: bool, n_hazard: int):  # type: ignore[
         model = BehaviourModel(random_state=1).fit(train)
     window = model.features_.spec_.window
     values: dict[HazardKey, list[list[np.ndarray]]] = {}
+    costs = fp.LABEL_CS if classifier == "logistic" else fp.LABEL_CS[:1]
     for label, horizons in fp.LABEL_HORIZONS_S.items():
-        for horizon, cost in itertools.product(horizons, fp.LABEL_CS):
+        for horizon, cost in itertools.product(horizons, costs):
             hazard = FailureHazard(
                 horizon_s=horizon, lead_s=0.0, C=cost, failure_labels=[label], spec=spec,
-                random_state=1,
+                classifier=classifier, random_state=1,
             ).fit(model, hazard_train)  # fmt: skip
             values[label, horizon, cost] = [
                 fp.per_sample(hazard.predict(model, trajectories), runs, window)
@@ -87,9 +92,10 @@ def simulate_and_fit(faults: str, ground: bool, n_hazard: int):  # type: ignore[
     return [runs for runs, _ in made], values
 
 
-def save_cache(path: Path, sets: list[list[fp.Run]], values) -> None:  # type: ignore[no-untyped-def]
-    """The runs' times and outcomes and the hazards' values, as plain arrays."""
-    arrays: dict[str, np.ndarray] = {}
+def save_cache(path: Path, sets: list[list[fp.Run]], values, what: str) -> None:  # type: ignore[no-untyped-def]
+    """The runs' times and outcomes and the hazards' values, as plain arrays; ``what``
+    names the options they were made with."""
+    arrays: dict[str, np.ndarray] = {"what": np.array(what)}
     for j, runs in enumerate(sets):
         arrays[f"t{j}"] = np.concatenate([r.t for r in runs])
         arrays[f"n{j}"] = np.array([len(r.t) for r in runs])
@@ -102,9 +108,13 @@ def save_cache(path: Path, sets: list[list[fp.Run]], values) -> None:  # type: i
     tmp.replace(path)
 
 
-def load_cache(path: Path):  # type: ignore[no-untyped-def]
-    """What :func:`save_cache` wrote: the runs (times and outcomes only) and the values."""
+def load_cache(path: Path, what: str):  # type: ignore[no-untyped-def]
+    """What :func:`save_cache` wrote: the runs (times and outcomes only) and the values;
+    refused unless made with the options ``what`` names."""
     with np.load(path) as z:
+        made = str(z["what"]) if "what" in z.files else "unrecorded options"
+        if made != what:
+            raise SystemExit(f"{path}: the cache was made with {made}, not {what}")
         sets = []
         for j in range(len(SETS)):
             pieces = np.split(z[f"t{j}"], np.cumsum(z[f"n{j}"])[:-1])
@@ -188,17 +198,24 @@ def main() -> None:
     parser.add_argument("--hazard-train", type=int, default=120, metavar="N")
     parser.add_argument("--holds", type=float, nargs="+", default=[0, 5, 10, 15, 20, 30, 60])
     parser.add_argument("--releases", type=float, nargs="+", default=[1.0, 0.5])
+    parser.add_argument("--classifier", choices=("logistic", "trees"), default="logistic")
     parser.add_argument("--cache", type=Path, default=None, help="an .npz of the values")
     args = parser.parse_args()
     print(f"date {date.today()}, {platform.machine()}, python {platform.python_version()}")
-    print(f"faults {args.faults}, ground {args.ground}, hazards on {args.hazard_train} runs")
+    what = (
+        f"faults {args.faults}, ground {args.ground}, hazards on {args.hazard_train} runs, "
+        f"{args.classifier}"
+    )
+    print(what)
     start = time.perf_counter()
     if args.cache is not None and args.cache.exists():
-        sets, values = load_cache(args.cache)
+        sets, values = load_cache(args.cache, what)
     else:
-        sets, values = simulate_and_fit(args.faults, args.ground == "on", args.hazard_train)
+        sets, values = simulate_and_fit(
+            args.faults, args.ground == "on", args.hazard_train, args.classifier
+        )
         if args.cache is not None:
-            save_cache(args.cache, sets, values)
+            save_cache(args.cache, sets, values, what)
     cat = [Concatenated(runs) for runs in sets]
     check_scorer(sets, values, cat)
     print(f"sets and hazards {time.perf_counter() - start:.0f} s; scorer checked")
