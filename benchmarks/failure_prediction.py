@@ -50,7 +50,9 @@ With ``--trees``, ``hazard (trees)`` fits scikit-learn's HistGradientBoostingCla
 on the same features and targets (θ and m chosen on validation), for comparison. With
 ``--classifier trees`` (session 23) the hazards per failure label, and their calibrated
 row, are ``FailureHazard(classifier="trees")`` with its default trees (400 of 31 leaves)
-instead of logistic regressions, so C is not searched: 3 × 3 pairs.
+instead of logistic regressions, so C is not searched: 3 × 3 pairs;
+``--tree-settings TREES LEAVES RATE`` sets their number of trees, leaves and learning rate
+(session 26).
 
 Options: ``--spec monitoring`` adds closing-speed fields to the feature spec (net change
 of the front and minimum ranges over the window, minimum front range);
@@ -338,19 +340,19 @@ def hazard_online(model, hazard, reference, runs: list[Run]) -> list[np.ndarray]
     return [v[:, 0] for v in hazard_online_many(model, [hazard], reference, runs)]
 
 
-def per_label_hazards(model, train, validation, val_runs, spec, holds_s, classifier, check):  # type: ignore[no-untyped-def]
+def per_label_hazards(model, train, validation, val_runs, spec, holds_s, settings, check):  # type: ignore[no-untyped-def]
     """A hazard per failure label, OR'd: horizons, C (logistic only), thresholds,
-    persistence and the warning's hold chosen jointly (``check``: and stop unless scoring
-    run by run chooses the same)."""
+    persistence and the warning's hold chosen jointly (``settings``: the classifier and
+    its trees' settings; ``check``: and stop unless scoring run by run chooses the same)."""
     c = model.features_.spec_.window
     fits: dict[str, list] = {}  # type: ignore[type-arg]
-    costs = LABEL_CS if classifier == "logistic" else LABEL_CS[:1]
+    costs = LABEL_CS if settings["classifier"] == "logistic" else LABEL_CS[:1]
     for label, horizons in LABEL_HORIZONS_S.items():
         fits[label] = []
         for horizon_s, cost in itertools.product(horizons, costs):
             hazard = FailureHazard(
                 horizon_s=horizon_s, lead_s=0.0, C=cost, failure_labels=[label], spec=spec,
-                classifier=classifier, random_state=1,
+                random_state=1, **settings,
             ).fit(model, train)  # fmt: skip
             values = per_sample(hazard.predict(model, validation), val_runs, c)
             fits[label].append((hazard, values))
@@ -685,6 +687,15 @@ def main() -> None:
         help="what the hazards per failure label are (default logistic; trees since session 23)",
     )
     parser.add_argument(
+        "--tree-settings",
+        nargs=3,
+        type=float,
+        default=None,
+        metavar=("TREES", "LEAVES", "RATE"),
+        help="with --classifier trees: the number of trees, their leaves and the learning "
+        "rate (default the library's, 400 31 0.05)",
+    )
+    parser.add_argument(
         "--check-search",
         action="store_true",
         help="also search the pairs run by run (the search until session 23, slow) and "
@@ -692,6 +703,14 @@ def main() -> None:
     )
     args = parser.parse_args()
     holds_s = tuple(sorted(set(args.warning_holds)))
+    settings: dict[str, object] = {"classifier": args.classifier}
+    if args.tree_settings is not None:
+        n_trees, leaves, rate = args.tree_settings
+        if args.classifier != "trees":
+            parser.error("--tree-settings needs --classifier trees")
+        if n_trees != int(n_trees) or leaves != int(leaves):
+            parser.error("--tree-settings: the trees and leaves must be whole numbers")
+        settings |= {"n_trees": int(n_trees), "max_leaf_nodes": int(leaves), "learning_rate": rate}
     if any(not (math.isfinite(h) and h >= 0) for h in holds_s):
         parser.error("--warning-holds must be numbers of seconds >= 0")
     n_train, n_val, n_test = (30, 20, 20) if args.quick else (120, 240, 120)
@@ -843,7 +862,7 @@ def main() -> None:
 
     labelled_start = time.perf_counter()
     hc, hs, theta_c, theta_s, m_l, e_l = per_label_hazards(
-        model, hazard_train, validation, val_runs, chosen_spec, holds_s, args.classifier,
+        model, hazard_train, validation, val_runs, chosen_spec, holds_s, settings,
         args.check_search,
     )  # fmt: skip
     n_costs = len(LABEL_CS) if args.classifier == "logistic" else 1
