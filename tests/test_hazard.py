@@ -968,7 +968,8 @@ def test_cli_hazard_fits_the_trees_the_api_fits(
     parser = argparse.ArgumentParser()
     _cli_monitor.add_hazard_parser(parser.add_subparsers(), [])
     argv = ["hazard", str(tmp_path / "model"), "--train", str(tmp_path / "train.parquet")]
-    argv += ["--classifier", "trees", "--trees", "20", "--leaves", "7", "--seed", "0"]
+    argv += ["--classifier", "trees", "--trees", "20", "--leaves", "7", "--learning-rate", "0.2"]
+    argv += ["--seed", "0"]
     ui = _Ui()
     assert (
         _cli_monitor.cmd_hazard(parser.parse_args([*argv, "--out", str(tmp_path / "h")]), ui) == 0
@@ -978,7 +979,7 @@ def test_cli_hazard_fits_the_trees_the_api_fits(
     assert f"20 gradient-boosted trees on {loaded.n_features_in_} features" in summary
     api = FailureHazard(
         spec=navigation_hazard_spec(), classifier="trees", n_trees=20, max_leaf_nodes=7,
-        random_state=0,
+        learning_rate=0.2, random_state=0,
     ).fit(model, train)  # fmt: skip
     assert loaded.trees_ is not None
     assert api.trees_ is not None
@@ -991,6 +992,11 @@ def test_cli_hazard_fits_the_trees_the_api_fits(
     message = ui.buffer.getvalue().strip().splitlines()
     assert len(message) == 1
     assert "max_leaf_nodes" in message[0]
+    assert not (tmp_path / "bad").exists()
+    bad = parser.parse_args([*argv, "--out", str(tmp_path / "bad"), "--learning-rate", "0"])
+    ui = _Ui()
+    assert _cli_monitor.cmd_hazard(bad, ui) == 2
+    assert "learning_rate" in ui.buffer.getvalue()
     assert not (tmp_path / "bad").exists()
 
 

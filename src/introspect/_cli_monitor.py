@@ -211,6 +211,13 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         help="leaves per tree of --classifier trees (default 31)",
     )
     p.add_argument(
+        "--learning-rate",
+        type=float,
+        default=0.05,
+        metavar="R",
+        help="shrinkage of each tree of --classifier trees, in (0, 1] (default 0.05)",
+    )
+    p.add_argument(
         "--spec",
         choices=(
             "navigation",
@@ -451,6 +458,7 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
             classifier=args.classifier,
             n_trees=args.trees,
             max_leaf_nodes=args.leaves,
+            learning_rate=args.learning_rate,
             random_state=args.seed,
         ).fit(model, runs)
         if args.calibrate is not None:
