@@ -708,8 +708,8 @@ def main() -> None:
         n_trees, leaves, rate = args.tree_settings
         if args.classifier != "trees":
             parser.error("--tree-settings needs --classifier trees")
-        if n_trees != int(n_trees) or leaves != int(leaves):
-            parser.error("--tree-settings: the trees and leaves must be whole numbers")
+        if n_trees != int(n_trees) or leaves != int(leaves) or not 0 < rate <= 1:
+            parser.error("--tree-settings: whole numbers of trees and leaves, a rate in (0, 1]")
         settings |= {"n_trees": int(n_trees), "max_leaf_nodes": int(leaves), "learning_rate": rate}
     if any(not (math.isfinite(h) and h >= 0) for h in holds_s):
         parser.error("--warning-holds must be numbers of seconds >= 0")
