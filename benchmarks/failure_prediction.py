@@ -340,13 +340,18 @@ def hazard_online(model, hazard, reference, runs: list[Run]) -> list[np.ndarray]
     return [v[:, 0] for v in hazard_online_many(model, [hazard], reference, runs)]
 
 
+def label_costs(classifier: str) -> tuple[float, ...]:
+    """The C searched per horizon: the logistic pair's, or one (unused) for trees."""
+    return LABEL_CS if classifier == "logistic" else LABEL_CS[:1]
+
+
 def per_label_hazards(model, train, validation, val_runs, spec, holds_s, settings, check):  # type: ignore[no-untyped-def]
     """A hazard per failure label, OR'd: horizons, C (logistic only), thresholds,
     persistence and the warning's hold chosen jointly (``settings``: the classifier and
     its trees' settings; ``check``: and stop unless scoring run by run chooses the same)."""
     c = model.features_.spec_.window
     fits: dict[str, list] = {}  # type: ignore[type-arg]
-    costs = LABEL_CS if settings["classifier"] == "logistic" else LABEL_CS[:1]
+    costs = label_costs(settings["classifier"])
     for label, horizons in LABEL_HORIZONS_S.items():
         fits[label] = []
         for horizon_s, cost in itertools.product(horizons, costs):
@@ -865,7 +870,7 @@ def main() -> None:
         model, hazard_train, validation, val_runs, chosen_spec, holds_s, settings,
         args.check_search,
     )  # fmt: skip
-    n_costs = len(LABEL_CS) if args.classifier == "logistic" else 1
+    n_costs = len(label_costs(args.classifier))
     n_pairs = math.prod(len(h) * n_costs for h in LABEL_HORIZONS_S.values())
     live_l = hazard_online_many(model, [hc, hs], reference, test_runs)
     batch_l = [per_sample(h.predict(model, test), test_runs, c) for h in (hc, hs)]

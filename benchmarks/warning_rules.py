@@ -78,7 +78,7 @@ def simulate_and_fit(faults: str, ground: bool, n_hazard: int, classifier: str):
         model = BehaviourModel(random_state=1).fit(train)
     window = model.features_.spec_.window
     values: dict[HazardKey, list[list[np.ndarray]]] = {}
-    costs = fp.LABEL_CS if classifier == "logistic" else fp.LABEL_CS[:1]
+    costs = fp.label_costs(classifier)
     for label, horizons in fp.LABEL_HORIZONS_S.items():
         for horizon, cost in itertools.product(horizons, costs):
             hazard = FailureHazard(
