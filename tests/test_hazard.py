@@ -18,7 +18,7 @@ from rich.console import Console
 from sklearn.metrics import roc_auc_score
 
 from introspect import _cli_monitor, _hazard_kernels
-from introspect.alarms import hold_alarms, score_alarms
+from introspect.alarms import CALIBRATION_MIN_ALLOWED_FALSE_ALARMS, hold_alarms, score_alarms
 from introspect.errors import (
     ConfigError,
     ConvergenceWarning,
@@ -1632,6 +1632,12 @@ def test_cli_hazard_calibrates_and_the_monitor_warns_at_the_calibrated_threshold
     assert (loaded.alarm_threshold_, loaded.alarm_hold_s_) == (expected.threshold, expected.hold_s)
     said = ui.out_buffer.getvalue() + ui.buffer.getvalue()
     assert f"hazard >= {expected.threshold:g}" in said
+    minutes = expected.score.normal_minutes
+    assert ui.buffer.getvalue().splitlines()[-1] == (
+        f"warning: {minutes:.0f} min of normal running on {tmp_path / 'held_out.parquet'} "
+        f"allow {0.3 * minutes:.0f} false alarms at 3 per 10 min, so new runs may raise more "
+        "than the rate chosen there; calibrate on at least 133 min (docs/monitoring.md)"
+    )
     # the monitor warns at the saved threshold unless --hazard-threshold says otherwise
     run = held_out[0]
     write_logs(held_out.subset([run.id]), tmp_path / "run.parquet")
@@ -1705,11 +1711,26 @@ def test_hazards_calibrated_together_and_by_the_command_line(
     assert run(parser.parse_args([*argv, "--max-false-alarms", "3"]), ui) == 0
     saved = [load_hazard(tmp_path / name).alarm_threshold_ for name in ("collision", "stuck")]
     assert tuple(saved) == choice.thresholds
+    warned = ui.buffer.getvalue().splitlines()
     if choice.within_budget:
         assert "calibrated on" in ui.out_buffer.getvalue()
-        assert ui.buffer.getvalue() == ""
     else:
-        assert ui.buffer.getvalue().startswith("warning: no combination stays under 3")
+        assert warned.pop(0).startswith("warning: no combination stays under 3")
+    # the held-out running is minutes long: too short for a budget of 3 to carry over
+    minutes = choice.score.normal_minutes
+    assert 3.0 * minutes / 10 < CALIBRATION_MIN_ALLOWED_FALSE_ALARMS
+    assert choice.score.allowed_false_alarms(3.0) == pytest.approx(0.3 * minutes)
+    assert " ".join(warned) == (
+        f"warning: {minutes:.0f} min of normal running on {tmp_path / 'held_out.parquet'} "
+        f"allow {0.3 * minutes:.0f} false alarms at 3 per 10 min, so new runs may raise more "
+        "than the rate chosen there; calibrate on at least 133 min (docs/monitoring.md)"
+    )
+    # a budget that allows 40 false alarms over them warns of nothing
+    loose = 401 / minutes
+    ui = _Ui()
+    assert run(parser.parse_args([*argv, "--max-false-alarms", f"{loose:.6f}"]), ui) == 0
+    assert "calibrated on" in ui.out_buffer.getvalue()
+    assert ui.buffer.getvalue() == ""
     ui = _Ui()
     assert run(parser.parse_args([*argv, "--max-false-alarms", "-1"]), ui) == 2
     assert ui.buffer.getvalue().startswith("error: --max-false-alarms must be a positive")

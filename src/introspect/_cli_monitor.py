@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, Any, Protocol, TextIO
 from .errors import IntrospectError
 
 if TYPE_CHECKING:
-    from .alarms import AlarmChoice
+    from .alarms import AlarmChoice, AlarmScore
     from .hazard import FailureHazard
 
 __all__ = [
@@ -391,6 +391,7 @@ def cmd_calibrate(args: argparse.Namespace, ui: _UiLike) -> int:
             f"{_share_text(args.max_warning_share)}on {args.logs}; the fewest: {chosen}: "
             f"{summary}; saved",
         )
+    _warn_if_short(ui, s, budget, str(args.logs))
     return 0
 
 
@@ -537,12 +538,30 @@ def _report_calibration(
             f"{s.false_alarms_per_10min:.2f}, at hazard >= {choice.threshold:g}{held} "
             f"({s.flagged} of {s.failures} flagged), which is saved",
         )
+    _warn_if_short(ui, s, budget, source)
     say = ui.detail if ui.verbose else ui.info
     for theta, row in choice.table if ui.verbose else choice.table[4::5]:
         say(
             f"  hazard >= {theta:<5g} flagged {row.flagged}/{row.failures}, "
             f"{row.false_alarms_per_10min:.2f} false alarms per 10 min"
         )
+
+
+def _warn_if_short(ui: _UiLike, score: AlarmScore, budget: float, source: str) -> None:
+    """Warn when the held-out normal running is too short for the rate chosen on it to
+    hold on new runs (:data:`~introspect.alarms.CALIBRATION_MIN_ALLOWED_FALSE_ALARMS`)."""
+    from .alarms import CALIBRATION_MIN_ALLOWED_FALSE_ALARMS as fewest
+
+    allowed = score.allowed_false_alarms(budget)
+    if allowed >= fewest:
+        return
+    _error(
+        ui,
+        f"warning: {score.normal_minutes:.0f} min of normal running on {source} allow "
+        f"{allowed:.0f} false alarms at {budget:g} per 10 min, so new runs may raise more "
+        f"than the rate chosen there; calibrate on at least {10 * fewest / budget:.0f} min "
+        "(docs/monitoring.md)",
+    )
 
 
 def _write(record: dict[str, Any]) -> None:

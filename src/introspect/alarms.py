@@ -43,6 +43,7 @@ from .trajectories import Trajectories
 __all__ = [
     "CALIBRATION_HOLDS_S",
     "CALIBRATION_MAX_WARNING_SHARE",
+    "CALIBRATION_MIN_ALLOWED_FALSE_ALARMS",
     "JOINT_THRESHOLDS",
     "AlarmChoice",
     "AlarmScore",
@@ -75,6 +76,13 @@ CALIBRATION_MAX_WARNING_SHARE = 0.05
 """The largest share of normal running a calibrated warning may be on, by default: with
 the holds it kept the warning on 4 % of the time instead of 10 % in the failure
 benchmark, at fewer false alarms on both test sets (docs/monitoring.md)."""
+CALIBRATION_MIN_ALLOWED_FALSE_ALARMS = 40.0
+"""The fewest false alarms a budget should allow over the held-out normal running
+(:meth:`AlarmScore.allowed_false_alarms`) for the rate chosen there to hold on new runs;
+below it the calibration commands warn. In the failure benchmark thresholds chosen on
+225 minutes (22 false alarms at the limit) at 0.85 per 10 minutes raised 1.69 and 1.13 on
+the two test sets; chosen on 453 minutes (45) at 0.91, they raised 1.13 and 0.72
+(docs/monitoring.md, "A larger validation set")."""
 JOINT_THRESHOLDS: tuple[float, ...] = (
     0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98,
 )  # fmt: skip
@@ -125,6 +133,12 @@ class AlarmScore:
         if self.normal_minutes > 0:
             return 10.0 * self.false_alarms / self.normal_minutes
         return float("inf") if self.false_alarms else 0.0
+
+    def allowed_false_alarms(self, max_false_alarms: float) -> float:
+        """False-alarm episodes a budget of ``max_false_alarms`` per 10 minutes allows over
+        this normal running: the count whose Poisson noise decides how well a rate chosen
+        here carries over to new runs."""
+        return max_false_alarms * self.normal_minutes / 10.0
 
     @property
     def median_lead(self) -> float:
