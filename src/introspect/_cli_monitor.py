@@ -243,7 +243,7 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         default=None,
         help="held-out labelled logs on which to choose the warning threshold that flags "
         "the most marked failures 2-10 s ahead within --max-false-alarms; it is saved with "
-        "the hazard and 'introspect monitor' warns at it",
+        f"the hazard and 'introspect monitor' warns at it; {_minutes_advice()}",
     )
     p.add_argument(
         "--max-false-alarms",
@@ -287,6 +287,13 @@ def _add_share_argument(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _minutes_advice() -> str:
+    """How much held-out running the calibration needs at the default budget, for --help."""
+    from .alarms import CALIBRATION_MIN_ALLOWED_FALSE_ALARMS as fewest
+
+    return f"at least {10 * fewest:.0f} minutes of normal running at the default budget"
+
+
 def add_calibrate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
     """Add ``calibrate`` (the warning thresholds of hazards monitored together)."""
     p = subparsers.add_parser(
@@ -317,7 +324,8 @@ def add_calibrate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentPar
         "--logs",
         type=Path,
         required=True,
-        help="held-out labelled logs (.parquet, .csv or a folder) with the failures marked",
+        help="held-out labelled logs (.parquet, .csv or a folder) with the failures marked; "
+        + _minutes_advice(),
     )
     p.add_argument(
         "--max-false-alarms",
