@@ -12,9 +12,10 @@ which also reads a simulated 12-sector range ring; the runs are simulated with
 ``ring_sectors=12``, which leaves the other columns unchanged), and with a hazard per
 failure label (two, on the ``collision`` and the ``stuck`` marks, in one monitor), and
 with that pair as gradient-boosted trees (``classifier="trees"``, 400 trees of 31 leaves
-each; since session 23).
-The four fleets of a size take turns of ``BLOCK`` steps, and each rate is from the
-median step, so the shared machine's changes of pace fall on all four alike.
+each; since session 23), and as fewer trees (``FEWER_TREES``: 100 of 63 leaves; since
+session 28).
+The fleets of a size take turns of ``BLOCK`` steps, and each rate is from the
+median step, so the shared machine's changes of pace fall on all of them alike.
 
 Peers:
 
@@ -266,15 +267,8 @@ def main() -> None:
         )
         for label in ("collision", "stuck")
     ]
-    tree_pair = [
-        FailureHazard(
-            failure_labels=[label],
-            spec=navigation_hazard_spec(),
-            classifier="trees",
-            random_state=1,
-        ).fit(model, runs)
-        for label in ("collision", "stuck")
-    ]
+    tree_pair = tree_hazards(model, runs)
+    fewer_trees = tree_hazards(model, runs, *FEWER_TREES)
     columns = FleetMonitor(model, 1, reference=reference).columns
     data = replay_arrays(runs, columns, 260)
     hazard_columns = FleetMonitor(model, 1, reference=reference, hazard=hazard).columns
@@ -287,7 +281,8 @@ def main() -> None:
     print(f"\nmany robots updated together (FleetMonitor.update; in turns of {BLOCK} steps)")
     print(
         f"{'robots':>8} {'ours (updates/s)':>18} {'with hazard':>12} {'ring hazard':>12} "
-        f"{'two hazards':>12} {'two of trees':>13} {'naive loop':>12} {'ratio':>7}"
+        f"{'two hazards':>12} {'two of trees':>13} {'fewer trees':>12} {'naive loop':>12} "
+        f"{'ratio':>7}"
     )
     for n_robots, steps in ((100, 200), (1000, 100), (10000, 30)):
         configurations = [
@@ -296,15 +291,16 @@ def main() -> None:
             (ring_data, ring_hazard),
             (pair_data, pair),
             (pair_data, tree_pair),
+            (pair_data, fewer_trees),
         ]
-        ours, with_hazard, with_ring, with_pair, with_trees = bench_fleets(
+        ours, with_hazard, with_ring, with_pair, with_trees, with_fewer = bench_fleets(
             model, reference, configurations, n_robots, steps
         )
         naive_robots = min(n_robots, 200)
         naive = bench_naive(model, data, naive_robots, 10)
         print(
             f"{n_robots:>8} {ours:>18,.0f} {with_hazard:>12,.0f} {with_ring:>12,.0f} "
-            f"{with_pair:>12,.0f} {with_trees:>13,.0f} {naive:>12,.0f} "
+            f"{with_pair:>12,.0f} {with_trees:>13,.0f} {with_fewer:>12,.0f} {naive:>12,.0f} "
             f"{ours / naive:>6.0f}x"
         )
 
@@ -315,6 +311,7 @@ def main() -> None:
         (" with the ring hazard", ring_columns, ring_hazard),
         (" with a hazard per failure label", pair_columns, pair),
         (" with a hazard per failure label, of trees", pair_columns, tree_pair),
+        (" with a hazard per failure label, of fewer trees", pair_columns, fewer_trees),
     )
     all_times, run = bench_singles(model, reference, runs, [(c, h) for _, c, h in singles])
     for (name, _, _), times in zip(singles, all_times, strict=True):
@@ -360,6 +357,29 @@ def main() -> None:
             f"{n_robots:>8} {kernel * 1e6:>9.1f} µs {peer * 1e6:>10.1f} µs "
             f"{peer / kernel:>6.1f}x {diff:>19.1e}"
         )
+
+
+FEWER_TREES = (100, 63, 0.2)
+"""Trees, leaves and learning rate of the fleet's smaller tree pair: a quarter of the
+default trees, each with twice the leaves and four times the rate, for the 100k updates/s
+target (``benchmarks/failure_prediction.py --tree-settings 100 63 0.2`` measures what
+they flag)."""
+
+
+def tree_hazards(model, runs, n_trees=400, max_leaf_nodes=31, learning_rate=0.05):  # type: ignore[no-untyped-def]
+    """A hazard of gradient-boosted trees per failure label (``collision``, ``stuck``)."""
+    return [
+        FailureHazard(
+            failure_labels=[label],
+            spec=navigation_hazard_spec(),
+            classifier="trees",
+            n_trees=n_trees,
+            max_leaf_nodes=max_leaf_nodes,
+            learning_rate=learning_rate,
+            random_state=1,
+        ).fit(model, runs)
+        for label in ("collision", "stuck")
+    ]
 
 
 def bench_trees(hazard, model, runs, n_robots):  # type: ignore[no-untyped-def]
