@@ -8,7 +8,10 @@ import copy
 import io
 import json
 import math
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -1963,3 +1966,33 @@ def test_cli_hazard_and_calibrate_choose_a_hold(
         assert _cli_monitor.cmd_hazard(args, ui) == 2
         assert "--max-warning-share must be a share in (0, 1]" in ui.buffer.getvalue()
         assert not (tmp_path / "h4").exists()
+
+
+def test_cli_hazard_writes_the_same_bytes_on_one_or_two_blas_threads(
+    model: BehaviourModel, train: Trajectories, tmp_path: Path
+) -> None:
+    # the hazard's features hold matrix products and its logistic fit is iterative, so a
+    # last-bit difference from BLAS's threads could grow into another hazard and another
+    # chosen threshold; the same seed must give the same file on any thread count
+    save_model(model, tmp_path / "model")
+    write_logs(train, tmp_path / "train.parquet")
+    command = [sys.executable, "-m", "introspect.cli", "hazard", str(tmp_path / "model")]
+    command += ["--train", str(tmp_path / "train.parquet"), "--C", "0.03", "--seed", "0", "-q"]
+    children = {}
+    for threads in ("1", "2"):
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": threads, "OMP_NUM_THREADS": threads}
+        out = tmp_path / f"blas-{threads}"
+        children[threads] = subprocess.Popen(
+            [*command, "--out", str(out)], env=env, stderr=subprocess.PIPE
+        )
+    for child in children.values():
+        _, stderr = child.communicate(timeout=300)
+        assert child.returncode == 0, stderr
+    one, two = load_hazard(tmp_path / "blas-1"), load_hazard(tmp_path / "blas-2")
+    assert one.coef_ is not None
+    assert two.coef_ is not None
+    assert one.coef_.tobytes() == two.coef_.tobytes()
+    for name in ("hazard.json", "hazard.npz"):
+        assert (tmp_path / "blas-1" / name).read_bytes() == (
+            tmp_path / "blas-2" / name
+        ).read_bytes()

@@ -72,6 +72,7 @@ from .codebook import wrap_histories
 from .errors import ConfigError, ConvergenceWarning, InputError, ModelFileError, NotFittedError
 from .features import AGGREGATIONS, FeatureSpec, check_aggregation, window_features
 from .hmm import _kernels
+from .hmm.inference import one_blas_thread
 from .labels import LabelSet
 from .model import BehaviourModel
 from .monitor import absorbing_transmat, recent_means
@@ -1555,6 +1556,14 @@ class FailureHazard:
         return self._features(model, trajectories)
 
     def _features(self, model: BehaviourModel, trajectories: Trajectories) -> dict[str, FloatArray]:
+        # BLAS on one thread: its matrix products' last bits depend on the thread count,
+        # and the fit and the chosen thresholds must not (the same seed, the same hazard)
+        with one_blas_thread():
+            return self._blas_features(model, trajectories)
+
+    def _blas_features(
+        self, model: BehaviourModel, trajectories: Trajectories
+    ) -> dict[str, FloatArray]:
         view = _model_view(model, self.failure_labels_, self.horizons_)
         spec = model.features_.spec_
         needed = [*spec.raw_columns, *self.spec_.raw_columns]
@@ -1714,7 +1723,7 @@ class FailureHazard:
             max_iter=int(self.max_iter),
             random_state=seed,
         )
-        with warnings.catch_warnings(record=True) as caught:
+        with warnings.catch_warnings(record=True) as caught, one_blas_thread():
             warnings.simplefilter("always", SkConvergenceWarning)
             clf.fit(z, y)
         for w in caught:
