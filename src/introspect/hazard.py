@@ -1559,9 +1559,9 @@ class FailureHazard:
         # BLAS on one thread: its matrix products' last bits depend on the thread count,
         # and the fit and the chosen thresholds must not (the same seed, the same hazard)
         with one_blas_thread():
-            return self._blas_features(model, trajectories)
+            return self._compute_features(model, trajectories)
 
-    def _blas_features(
+    def _compute_features(
         self, model: BehaviourModel, trajectories: Trajectories
     ) -> dict[str, FloatArray]:
         view = _model_view(model, self.failure_labels_, self.horizons_)
