@@ -201,7 +201,9 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         type=int,
         default=400,
         metavar="N",
-        help="boosting iterations of --classifier trees (default 400)",
+        help="boosting iterations of --classifier trees (default 400; 100 with --leaves 63 "
+        "--learning-rate 0.2 keeps a fleet of 1,000 robots above 100k updates/s and flags "
+        "a few fewer failures, docs/monitoring.md)",
     )
     p.add_argument(
         "--leaves",
