@@ -183,6 +183,13 @@ def from_histgradientboosting(clf: Any) -> TreeEnsemble:
     )
 
 
+ROW_BLOCK = 2048
+"""Rows the kernel takes through all trees at a time: 2 MB of 125 features, a core's L2
+cache here. Measured (400 trees of 31 leaves, µs per row, before and after): 11.4 and
+12.0 at 1,000 rows, 12.9 and 13.2 at 3,000, 23.8 and 14.6 at 10,000, 36.8 and 12.3 at
+30,000 (docs/benchmarks.md)."""
+
+
 @_jit
 def tree_decision(
     x: FloatArray,
@@ -200,21 +207,26 @@ def tree_decision(
 
     Trees outer, rows inner, as scikit-learn's own predictor: one tree's nodes stay in
     cache while every row goes down it (1.2-2.1 times faster than rows outer from 10
-    rows up, within 1 µs for one row; docs/benchmarks.md). Each row still adds its leaves
-    in tree order, so the sum is scikit-learn's to the last bit.
+    rows up, within 1 µs for one row; docs/benchmarks.md). Rows go in blocks of
+    :data:`ROW_BLOCK`, so that a block's rows also stay in cache while every tree goes
+    over them (1.6-3 times faster from 10,000 rows). Each row still adds its leaves in
+    tree order, so the sum is scikit-learn's to the last bit.
     """
-    for r in range(x.shape[0]):
+    n = x.shape[0]
+    for r in range(n):
         out[r] = baseline
-    for k in range(roots.shape[0]):
-        root = roots[k]
-        for r in range(x.shape[0]):
-            node = root
-            while left[node] != -1:
-                v = x[r, feature[node]]
-                if np.isnan(v):
-                    node = left[node] if missing_left[node] else right[node]
-                elif v <= threshold[node]:
-                    node = left[node]
-                else:
-                    node = right[node]
-            out[r] += value[node]
+    for start in range(0, n, ROW_BLOCK):
+        stop = min(start + ROW_BLOCK, n)
+        for k in range(roots.shape[0]):
+            root = roots[k]
+            for r in range(start, stop):
+                node = root
+                while left[node] != -1:
+                    v = x[r, feature[node]]
+                    if np.isnan(v):
+                        node = left[node] if missing_left[node] else right[node]
+                    elif v <= threshold[node]:
+                        node = left[node]
+                    else:
+                        node = right[node]
+                out[r] += value[node]
