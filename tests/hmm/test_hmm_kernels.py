@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hmm_helpers import brute_force, random_params, random_stochastic
@@ -687,6 +689,7 @@ def test_frame_likelihoods_are_the_gathered_emissions_times_the_weights(
     n_states=st.integers(1, 40),
     n_channels=st.integers(0, 9),
 )
+@example(seed=1255, n_steps=47, n_states=32, n_channels=1)  # numpy's log is a bit off there
 def test_product_frames_are_the_table_rows_multiplied_in_channel_order(
     seed: int, n_steps: int, n_states: int, n_channels: int
 ) -> None:
@@ -716,7 +719,9 @@ def test_product_frames_are_the_table_rows_multiplied_in_channel_order(
     live = top > 0
     scaled = np.zeros((n_steps, n_states), dtype=np.float32)
     scaled[live] = (expected[live] * (1.0 / top[live])[:, None]).astype(np.float32)
-    log_scale = np.where(live, np.log(np.where(live, top, 1.0)), 0.0)
+    # libm's log, as the compiled kernel calls: numpy's vectorised log can differ from it
+    # in the last bit (seed 1255: numpy's is the farther of the two nearest doubles)
+    log_scale = np.array([math.log(t) if t > 0 else 0.0 for t in top])
     single = np.full((n_steps, n_states), np.nan, dtype=np.float32)
     logs = np.full(n_steps, np.nan)
     k.product_frames_rescaled_into(
