@@ -185,9 +185,9 @@ def from_histgradientboosting(clf: Any) -> TreeEnsemble:
 
 ROW_BLOCK = 2048
 """Rows the kernel takes through all trees at a time: 2 MB of 125 features, the L2 cache
-of a core of the benchmark machine (2 MiB). Measured (400 trees of 31 leaves, µs per row, before and after): 11.4 and
-12.0 at 1,000 rows, 12.9 and 13.2 at 3,000, 23.8 and 14.6 at 10,000, 36.8 and 12.3 at
-30,000 (docs/benchmarks.md)."""
+of a core of the benchmark machine (2 MiB). Measured (400 trees of 31 leaves, µs per
+row, before and after): 11.4 and 12.0 at 1,000 rows, 12.9 and 13.2 at 3,000, 23.8 and
+14.6 at 10,000, 36.8 and 12.3 at 30,000 (docs/benchmarks.md)."""
 
 
 @_jit
