@@ -261,14 +261,9 @@ def main() -> None:
     ring_hazard = FailureHazard(spec=navigation_hazard_spec(ring=True), random_state=1)
     ring_hazard.fit(model, runs)
     print(f"hazard: {hazard.n_features_in_} features; ring hazard {ring_hazard.n_features_in_}")
-    pair = [
-        FailureHazard(failure_labels=[label], spec=navigation_hazard_spec(), random_state=1).fit(
-            model, runs
-        )
-        for label in ("collision", "stuck")
-    ]
-    tree_pair = tree_hazards(model, runs)
-    fewer_trees = tree_hazards(model, runs, *FEWER_TREES)
+    pair = label_hazards(model, runs)
+    tree_pair = label_hazards(model, runs, classifier="trees")
+    fewer_trees = label_hazards(model, runs, classifier="trees", **FEWER_TREES)
     columns = FleetMonitor(model, 1, reference=reference).columns
     data = replay_arrays(runs, columns, 260)
     hazard_columns = FleetMonitor(model, 1, reference=reference, hazard=hazard).columns
@@ -359,24 +354,19 @@ def main() -> None:
         )
 
 
-FEWER_TREES = (100, 63, 0.2)
-"""Trees, leaves and learning rate of the fleet's smaller tree pair: a quarter of the
-default trees, each with twice the leaves and four times the rate, for the 100k updates/s
-target (``benchmarks/failure_prediction.py --tree-settings 100 63 0.2`` measures what
-they flag)."""
+FEWER_TREES = {"n_trees": 100, "max_leaf_nodes": 63, "learning_rate": 0.2}
+"""The fleet's smaller tree pair: a quarter of the default trees, each with twice the
+leaves and four times the rate, for the 100k updates/s target
+(``benchmarks/failure_prediction.py --tree-settings 100 63 0.2`` measures what they
+flag)."""
 
 
-def tree_hazards(model, runs, n_trees=400, max_leaf_nodes=31, learning_rate=0.05):  # type: ignore[no-untyped-def]
-    """A hazard of gradient-boosted trees per failure label (``collision``, ``stuck``)."""
+def label_hazards(model, runs, **settings):  # type: ignore[no-untyped-def]
+    """A hazard per failure label (``collision``, ``stuck``) with the navigation spec and
+    ``settings`` (the library's defaults otherwise)."""
     return [
         FailureHazard(
-            failure_labels=[label],
-            spec=navigation_hazard_spec(),
-            classifier="trees",
-            n_trees=n_trees,
-            max_leaf_nodes=max_leaf_nodes,
-            learning_rate=learning_rate,
-            random_state=1,
+            failure_labels=[label], spec=navigation_hazard_spec(), random_state=1, **settings
         ).fit(model, runs)
         for label in ("collision", "stuck")
     ]
