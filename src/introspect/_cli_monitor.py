@@ -291,9 +291,12 @@ def _add_share_argument(p: argparse.ArgumentParser) -> None:
 
 def _minutes_advice() -> str:
     """How much held-out running the calibration needs at the default budget, for --help."""
-    from .alarms import CALIBRATION_MIN_ALLOWED_FALSE_ALARMS as fewest
+    from .alarms import calibration_minutes_needed
 
-    return f"at least {10 * fewest:.0f} minutes of normal running at the default budget"
+    return (
+        f"at least {calibration_minutes_needed(1.0):.0f} minutes of normal running at the "
+        "default budget"
+    )
 
 
 def add_calibrate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser]) -> None:
@@ -561,15 +564,17 @@ def _warn_if_short(ui: _UiLike, score: AlarmScore, budget: float, source: str) -
     """Warn when the held-out normal running is too short for the rate chosen on it to
     hold on new runs (:data:`~introspect.alarms.CALIBRATION_MIN_ALLOWED_FALSE_ALARMS`)."""
     from .alarms import CALIBRATION_MIN_ALLOWED_FALSE_ALARMS as fewest
+    from .alarms import calibration_minutes_needed
 
     allowed = score.allowed_false_alarms(budget)
     if allowed >= fewest:
         return
+    needed = calibration_minutes_needed(budget)
     _error(
         ui,
         f"warning: {score.normal_minutes:.0f} min of normal running on {source} allow "
         f"{allowed:.0f} false alarms at {budget:g} per 10 min, so new runs may raise more "
-        f"than the rate chosen there; calibrate on at least {10 * fewest / budget:.0f} min "
+        f"than the rate chosen there; calibrate on at least {needed:.0f} min "
         "(docs/monitoring.md)",
     )
 

@@ -49,6 +49,7 @@ __all__ = [
     "AlarmScore",
     "JointChoice",
     "alarm_episodes",
+    "calibration_minutes_needed",
     "choose_threshold",
     "choose_thresholds",
     "failure_times",
@@ -635,3 +636,9 @@ def _check_windows(warn_s: float, lead_s: float, merge_s: float) -> None:
         raise ConfigError(f"need 0 <= lead_s < warn_s; got lead_s={lead_s}, warn_s={warn_s}")
     if not (np.isfinite(merge_s) and merge_s >= 0):
         raise ConfigError(f"merge_s must be a number >= 0; got {merge_s}")
+
+
+def calibration_minutes_needed(max_false_alarms: float) -> float:
+    """Minutes of held-out normal running a budget of ``max_false_alarms`` per 10 minutes
+    needs to allow :data:`CALIBRATION_MIN_ALLOWED_FALSE_ALARMS` false alarms there."""
+    return 10.0 * CALIBRATION_MIN_ALLOWED_FALSE_ALARMS / max_false_alarms
