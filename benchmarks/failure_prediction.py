@@ -66,6 +66,9 @@ the chosen hazards on 240 runs of seed 34; ``--ring on`` makes the chosen hazard
 ring (``navigation_hazard_spec(ring=True)``; off by default: measured no better,
 docs/monitoring.md); ``--ground on`` makes the hazards read the ground-speed sensor
 (``navigation_hazard_spec(ground=True)``, and adds ``hazard (no ground speed)``);
+``--ground velocity`` the two-axis ground-velocity sensor too
+(``navigation_hazard_spec(ground=True, ground_velocity=True)``; with ``--ring on`` its
+slide contact over the ring's sectors; adds ``hazard (no ground velocity)``);
 ``--faults sessions|issue|all`` picks the fault kinds drawn from (:data:`FAULT_SETS`);
 ``--warning-holds 0 5 10`` lets every hazard's warning stay on for one of those many
 seconds after the hazard last reached its threshold, chosen on validation with the
@@ -116,6 +119,7 @@ from introspect.simulate import FAULT_KINDS, FaultConfig, SimConfig, SimRun, gen
 from introspect.simulate.runner import (
     COMMAND_COLUMNS,
     GROUND_COLUMNS,
+    GROUND_VELOCITY_COLUMNS,
     RAW_COLUMNS,
     ring_columns,
 )
@@ -139,10 +143,16 @@ LABEL_CS = (0.01, 0.1)
 THETAS_H = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98)
 PERSISTS = (1, 3)
 RING_SECTORS = 12
-COLUMNS = (*RAW_COLUMNS, *COMMAND_COLUMNS, *ring_columns(RING_SECTORS), *GROUND_COLUMNS)
+COLUMNS = (
+    *RAW_COLUMNS,
+    *COMMAND_COLUMNS,
+    *ring_columns(RING_SECTORS),
+    *GROUND_COLUMNS,
+    *GROUND_VELOCITY_COLUMNS,
+)
 """The logged columns: the 16 raw variables, the velocity commands (log_commands), the
-range ring's 12 sectors (ring_sectors=12) and the ground speed (log_ground_speed; the same
-runs otherwise, bit for bit)."""
+range ring's 12 sectors (ring_sectors=12), the ground speed (log_ground_speed) and the
+ground velocity (log_ground_velocity; the same runs otherwise, bit for bit)."""
 
 
 @dataclass
@@ -656,10 +666,11 @@ def main() -> None:
     )
     parser.add_argument(
         "--ground",
-        choices=("on", "off"),
+        choices=("on", "off", "velocity"),
         default="off",
         help="whether the hazards read the ground-speed sensor (navigation_hazard_spec("
-        "ground=True): its gap to the odometry's speed, which a wheel slip opens)",
+        "ground=True): its gap to the odometry's speed, which a wheel slip opens); "
+        "velocity: and the two-axis ground-velocity sensor (ground_velocity=True)",
     )
     parser.add_argument(
         "--faults",
@@ -734,9 +745,12 @@ def main() -> None:
         log_commands=True,
         ring_sectors=RING_SECTORS,
         log_ground_speed=True,
+        log_ground_velocity=True,
     )
-    ring, ground = args.ring == "on", args.ground == "on"
-    chosen_spec = navigation_hazard_spec(ring=ring, ring_sectors=RING_SECTORS, ground=ground)
+    ring, ground, velocity = args.ring == "on", args.ground != "off", args.ground == "velocity"
+    chosen_spec = navigation_hazard_spec(
+        ring=ring, ring_sectors=RING_SECTORS, ground=ground, ground_velocity=velocity
+    )
     spec = None
     if args.spec == "monitoring":
         base = navigation_spec()
@@ -912,8 +926,18 @@ def main() -> None:
         results["hazard (with ring)"] = variant(navigation_hazard_spec(ring=True))
     results["hazard (no ring, no stuck)"] = variant(navigation_hazard_spec(stuck=False))
     results["hazard (no commands)"] = variant(
-        navigation_hazard_spec(commands=False, ring=ring, ring_sectors=RING_SECTORS, ground=ground)
+        navigation_hazard_spec(
+            commands=False,
+            ring=ring,
+            ring_sectors=RING_SECTORS,
+            ground=ground,
+            ground_velocity=velocity,
+        )
     )
+    if velocity:
+        results["hazard (no ground velocity)"] = variant(
+            navigation_hazard_spec(ring=ring, ring_sectors=RING_SECTORS, ground=True)
+        )
     if ground:
         results["hazard (no ground speed)"] = variant(
             navigation_hazard_spec(ring=ring, ring_sectors=RING_SECTORS)

@@ -32,6 +32,7 @@ from introspect.errors import (
 from introspect.hazard import (
     HAZARD_AGGREGATIONS,
     RING_AGGREGATIONS,
+    SLIDE_AGGREGATIONS,
     FailureHazard,
     HazardField,
     HazardSpec,
@@ -40,6 +41,7 @@ from introspect.hazard import (
     _FieldProgram,
     _model_view,
     _ring_groups,
+    _slide_groups,
     calibrate_hazards,
     failure_targets,
     hinge_basis,
@@ -51,6 +53,8 @@ from introspect.hazard import (
     ring_excess,
     ring_field,
     save_hazard,
+    slide_excess,
+    slide_field,
     stall_timer,
 )
 from introspect.labels import NOMARK
@@ -67,9 +71,9 @@ N_TRAIN = 18
 @pytest.fixture(scope="module")
 def runs() -> Trajectories:
     # with the velocity commands, which the navigation hazard spec compares with the motion,
-    # a 12-sector range ring and the ground speed (the ring and ground specs read them; the
-    # others ignore them); the four fault kinds before wheel slip, whose runs here hold both
-    # collisions and stuck robots
+    # a 12-sector range ring, the ground speed and the ground velocity (the ring, ground and
+    # slide specs read them; the others ignore them); the four fault kinds before wheel
+    # slip, whose runs here hold both collisions and stuck robots
     faults = FaultConfig(rate=0.5, kinds=("laser", "runaway", "pusher", "blocker"))
     config = SimConfig(
         failure_rate=0.12,
@@ -77,6 +81,7 @@ def runs() -> Trajectories:
         log_commands=True,
         ring_sectors=12,
         log_ground_speed=True,
+        log_ground_velocity=True,
     )
     return simulate(n_runs=26, seed=7, config=config, n_jobs=2)
 
@@ -115,6 +120,12 @@ def tree_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
 @pytest.fixture(scope="module")
 def ground_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
     spec = navigation_hazard_spec(ground=True)
+    return FailureHazard(spec=spec, C=0.03, random_state=0).fit(model, train)
+
+
+@pytest.fixture(scope="module")
+def slide_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
+    spec = navigation_hazard_spec(ring=True, ground=True, ground_velocity=True)
     return FailureHazard(spec=spec, C=0.03, random_state=0).fit(model, train)
 
 
@@ -158,7 +169,8 @@ def _without_columns(runs: Trajectories, prefix: str) -> Trajectories:
 
 
 @pytest.mark.parametrize(
-    "which", ["hazard", "ring_hazard", "nearest_hazard", "ground_hazard", "tree_hazard"]
+    "which",
+    ["hazard", "ring_hazard", "nearest_hazard", "ground_hazard", "slide_hazard", "tree_hazard"],
 )
 def test_live_hazard_equals_the_batch_computation(
     model: BehaviourModel, which: str, held_out: Trajectories, request: pytest.FixtureRequest
@@ -181,7 +193,9 @@ def test_live_hazard_equals_the_batch_computation(
         assert values.max() < 1.0
 
 
-@pytest.mark.parametrize("which", ["hazard", "ring_hazard", "per_label_one_spec", "tree_hazard"])
+@pytest.mark.parametrize(
+    "which", ["hazard", "ring_hazard", "slide_hazard", "per_label_one_spec", "tree_hazard"]
+)
 def test_fleet_hazard_with_interleaved_robots_equals_batch(
     model: BehaviourModel, which: str, held_out: Trajectories, request: pytest.FixtureRequest
 ) -> None:
@@ -1148,6 +1162,23 @@ def test_command_and_closing_aggregations_against_plain_loops() -> None:
     assert np.any(got > 0.0)
     assert np.any(got == 0.0)
 
+    # a ground-velocity sensor's axes against the odometry turned into the robot frame
+    theta = rng.uniform(-math.pi, math.pi, size=(n, w))
+    ahead, left = rng.normal(0.0, 0.3, size=(2, n, w))
+    forward = HAZARD_AGGREGATIONS["forward_gap"][1](ahead, vx, vy, theta)
+    lateral = HAZARD_AGGREGATIONS["lateral_gap"][1](left, vx, vy, theta)
+    for i in range(n):
+        c, h = np.cos(theta[i]), np.sin(theta[i])
+        want_f = [abs(ahead[i, k] - (vx[i, k] * c[k] + vy[i, k] * h[k])) for k in range(w)]
+        want_l = [abs(left[i, k] - (vy[i, k] * c[k] - vx[i, k] * h[k])) for k in range(w)]
+        assert forward[i] == pytest.approx(sum(want_f) / w, abs=1e-12)
+        assert lateral[i] == pytest.approx(sum(want_l) / w, abs=1e-12)
+    # a sensor that reads the odometry's own motion sees no gap
+    still = HAZARD_AGGREGATIONS["forward_gap"][1](
+        vx * np.cos(theta) + vy * np.sin(theta), vx, vy, theta
+    )
+    np.testing.assert_allclose(still, 0.0, atol=1e-15)
+
 
 def test_the_field_kernel_equals_the_numpy_aggregations() -> None:
     # every aggregation, every window from 1 to 12 samples, on windows where the steady and
@@ -1353,6 +1384,93 @@ def test_ring_aggregations_against_plain_loops() -> None:
             assert got[0] == pytest.approx(value, abs=1e-12), agg
     one = ring_field("ring_closing", x[:, :1], y[:, :1], theta[:, :1], rings[:, :, :1], bearings)
     np.testing.assert_array_equal(one, 0.0)
+
+
+SLIDE_COLUMNS = ("vx", "vy", "theta", "ahead", "left")
+
+
+def test_slide_contact_against_plain_loops_and_the_kernel() -> None:
+    rng = np.random.default_rng(21)
+    n_win, n_sec, depth = 9, 6, 7
+    windows = np.empty((n_win, 5 + n_sec, depth))
+    windows[:, [0, 1, 3, 4]] = rng.normal(0.0, 0.3, size=(n_win, 4, depth))
+    windows[:, 2] = rng.uniform(-math.pi, math.pi, size=(n_win, depth))  # wraps across ±π
+    windows[:, 5:] = rng.uniform(0.01, 4.0, size=(n_win, n_sec, depth))  # some below the floor
+    bearings = rng.uniform(-math.pi, math.pi, n_sec)
+    columns = (*SLIDE_COLUMNS, *(f"s{k}" for k in range(n_sec)))
+    fields = [
+        HazardField(f"slide_{w}", "slide_contact", columns, w, tuple(bearings))
+        for w in range(1, depth + 1)
+    ]
+    assert set(_hazard_kernels.SLIDE_OPS) == set(SLIDE_AGGREGATIONS)
+    (group,) = _slide_groups(fields, {c: j for j, c in enumerate(columns)})
+    got = np.full((n_win, len(fields)), np.nan)
+    group.values(windows, got)
+    for j, f in enumerate(fields):
+        w = f.window
+        part = windows[:, :, depth - w :]
+        numpy_value = slide_field("slide_contact", *part[:, :5].transpose(1, 0, 2), part[:, 5:],
+                                  bearings)  # fmt: skip
+        np.testing.assert_allclose(got[:, j], numpy_value, rtol=1e-12, atol=1e-12)
+        for r in range(n_win):
+            vx, vy, theta, ahead, left = part[r, :5]
+            rates = []
+            for k in range(n_sec):
+                e = [
+                    ahead[i] * math.cos(bearings[k]) + left[i] * math.sin(bearings[k])
+                    - vx[i] * math.cos(theta[i] + bearings[k])
+                    - vy[i] * math.sin(theta[i] + bearings[k])
+                    for i in range(w)
+                ]  # fmt: skip
+                rates.append(max(float(np.median(e)), 0.0) / max(part[r, 5 + k, -1], 0.05))
+            assert got[r, j] == pytest.approx(max(rates), abs=1e-12)
+    assert np.all(got >= 0.0)
+    assert np.any(got > 0.0)
+
+
+def test_slide_contact_sees_a_base_sliding_backwards_into_a_wall() -> None:
+    # the wheels drive the base ahead at 0.4 m/s along the odometry's x (heading 0), while
+    # the ground sensor says it slides backwards at 0.3 m/s: the sector behind, 0.6 m from
+    # a wall, closes at 0.7 m/s beyond what the wheels say; ahead, 3 m of free floor
+    bearings = np.radians([0.0, 90.0, 180.0, -90.0])
+    w = 5
+    vx, vy, theta = np.full((1, w), 0.4), np.zeros((1, w)), np.zeros((1, w))
+    rings = np.array([[3.0, 2.0, 0.6, 2.0]])[:, :, None].repeat(w, axis=2)
+    ahead, left = np.full((1, w), -0.3), np.zeros((1, w))
+    excess = slide_excess(vx, vy, theta, ahead, left, bearings)
+    np.testing.assert_allclose(excess[0, :, 0], [-0.7, 0.0, 0.7, 0.0], atol=1e-12)
+    rate = slide_field("slide_contact", vx, vy, theta, ahead, left, rings, bearings)
+    assert rate[0] == pytest.approx(0.7 / 0.6)
+    # the same motion with the wheels and the floor agreeing: nothing slides
+    agree = slide_field("slide_contact", vx, vy, theta, vx.copy(), left, rings, bearings)
+    np.testing.assert_allclose(agree, 0.0, atol=1e-15)
+    # the odometry's frame turned by 90°: its vy is the robot's ahead
+    turned = slide_field("slide_contact", vy, vx, theta + math.pi / 2, ahead, left, rings,
+                         bearings)  # fmt: skip
+    assert turned[0] == pytest.approx(0.7 / 0.6)
+
+
+def test_slide_specs_round_trip_and_bad_slide_fields_are_refused() -> None:
+    spec = navigation_hazard_spec(ring=True, ring_sectors=8, ground_velocity=True)
+    assert HazardSpec.from_mapping(json.loads(json.dumps(spec.to_mapping()))) == spec
+    slide = [f for f in spec.fields if f.agg in SLIDE_AGGREGATIONS]
+    assert [f.window for f in slide] == [3, 5]
+    assert slide[0].columns[:5] == ("vx", "vy", "theta", "ground_forward", "ground_left")
+    assert slide[0].columns[5:] == tuple(f"ring_{k}" for k in range(8))
+    np.testing.assert_allclose(slide[0].bearings[:3], np.radians([0.0, 45.0, 90.0]))
+    # without the ring, only the gaps ahead and to the left
+    plain = navigation_hazard_spec(ground_velocity=True)
+    assert not any(f.agg in SLIDE_AGGREGATIONS for f in plain.fields)
+    assert {"forward_gap_5", "lateral_gap_10"} <= {f.name for f in plain.fields}
+    assert "ground_left" in plain.raw_columns
+    assert "ground_left" not in navigation_hazard_spec(ring=True).raw_columns
+    cols = (*SLIDE_COLUMNS, "s0", "s1")
+    with pytest.raises(ConfigError, match="one bearing per sector"):
+        HazardField("s", "slide_contact", cols, 3, (0.0,))
+    with pytest.raises(ConfigError, match="one bearing per sector"):
+        HazardField("s", "slide_contact", ("x", "y", "theta", "s0"), 3, (0.0,))
+    with pytest.raises(ConfigError, match="takes no jump"):
+        HazardField("s", "slide_contact", cols, 3, (0.0, 1.0), 0.5)
 
 
 def test_ring_excess_sees_a_person_walking_at_the_robot_not_furniture() -> None:

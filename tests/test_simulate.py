@@ -510,6 +510,43 @@ def test_the_ground_speed_sensor_reads_the_base_and_leaves_the_other_columns_alo
     assert parted >= 2
 
 
+def test_the_ground_velocity_sensor_reads_the_base_in_its_own_frame() -> None:
+    from introspect.simulate import GROUND_VELOCITY_COLUMNS, FaultConfig
+    from introspect.simulate.runner import GROUND_SPEED_NOISE
+
+    fcfg = FaultConfig(rate=1.0, kinds=("slip",), onset=(8.0, 12.0))
+    plain = SimConfig(log_commands=True, faults=fcfg, log_ground_speed=True)
+    config = SimConfig(log_commands=True, faults=fcfg, log_ground_speed=True,
+                       log_ground_velocity=True)  # fmt: skip
+    assert config.columns == (*plain.columns, *GROUND_VELOCITY_COLUMNS)
+    i_f = config.columns.index("ground_forward")
+    sideways = 0
+    for i in range(3):
+        run, without = generate_run(i, seed=2, config=config), generate_run(i, seed=2, config=plain)
+        raw = run.trajectory.raw
+        np.testing.assert_array_equal(raw[:, :i_f], without.trajectory.raw)
+        np.testing.assert_array_equal(run.path, without.path)
+        # the base's displacement over the sample before, turned into the frame it ends in
+        step = np.diff(run.path[:, :2], axis=0) * 5.0
+        heading = run.path[1:, 2]
+        ahead = np.cos(heading) * step[:, 0] + np.sin(heading) * step[:, 1]
+        left = -np.sin(heading) * step[:, 0] + np.cos(heading) * step[:, 1]
+        turning = np.abs(np.diff(run.path[:, 2])) > 0.02  # the frame turns within the sample
+        for measured, truth in ((raw[1:, i_f], ahead), (raw[1:, i_f + 1], left)):
+            error = (measured - truth)[~turning]
+            assert abs(np.mean(error)) < 0.01
+            assert np.std(error) < 2 * GROUND_SPEED_NOISE
+        # its norm is the speed over the floor
+        speed = np.hypot(raw[1:, i_f], raw[1:, i_f + 1])
+        assert abs(np.mean(speed - np.hypot(*step.T))) < 0.02
+        # a slipping base slides sideways faster than the navigator ever steers it
+        before = run.trajectory.t[1:] < run.fault_onset
+        late = run.trajectory.t[1:] > run.fault_onset + 2.0
+        assert np.max(np.abs(raw[1:, i_f + 1][before])) < 0.2
+        sideways += bool(np.max(np.abs(raw[1:, i_f + 1][late])) > 0.25)
+    assert sideways >= 2
+
+
 def test_a_fault_person_appears_only_in_the_open_and_in_sight() -> None:
     from introspect.simulate.faults import in_the_open
 

@@ -54,6 +54,8 @@ OPS: tuple[str, ...] = (
     "closing_excess",
     "speed_gap",
     "excess_contact",
+    "forward_gap",
+    "lateral_gap",
 )
 """The aggregations the kernel computes; a field's op code is its place here."""
 
@@ -232,12 +234,19 @@ def _value(op: int, a: FloatArray, r: int, rows: IntArray, f: int, s: int, k: Fl
         for i in range(s, e + 1):
             total += abs(math.hypot(a[r, y, i], a[r, u, i]) - a[r, x, i])
         return total / (e + 1 - s)
-    # op == 26, excess_contact
-    low = math.inf
+    if op == 26:  # excess_contact
+        low = math.inf
+        for i in range(s, e + 1):
+            beyond = max(a[r, y, i] - math.hypot(a[r, u, i], a[r, v, i]), 0.0)
+            low = min(low, beyond / max(a[r, x, i], k[0]))
+        return low
+    # op == 27, forward_gap, or 28, lateral_gap: the odometry's velocity in the robot frame
+    total = 0.0
     for i in range(s, e + 1):
-        beyond = max(a[r, y, i] - math.hypot(a[r, u, i], a[r, v, i]), 0.0)
-        low = min(low, beyond / max(a[r, x, i], k[0]))
-    return low
+        c, h = math.cos(a[r, v, i]), math.sin(a[r, v, i])
+        wheels = a[r, y, i] * c + a[r, u, i] * h if op == 27 else a[r, u, i] * c - a[r, y, i] * h
+        total += abs(a[r, x, i] - wheels)
+    return total / (e + 1 - s)
 
 
 @_jit
@@ -440,4 +449,61 @@ def ring_values(
                     else:
                         held = max(_median(excess, r, k, s, scratch), 0.0)
                         value = max(value, held / max(windows[r, sectors[k], last], floor))
+            out[r, positions[f]] = value
+
+
+SLIDE_OPS: tuple[str, ...] = ("slide_contact",)
+"""The slide aggregations :func:`slide_values` computes; a field's op code is its place here."""
+
+
+@_jit
+def slide_values(
+    windows: FloatArray,
+    rows: IntArray,
+    bearings: FloatArray,
+    ops: IntArray,
+    lengths: IntArray,
+    floor: float,
+    out: FloatArray,
+    positions: IntArray,
+) -> None:
+    """``out[r, positions[f]]`` = slide field ``f`` of window ``r``.
+
+    Parameters
+    ----------
+    windows : array of shape (R, n_rows, W)
+        The stacked raw windows, oldest first.
+    rows : int array of shape (5 + n_sectors,)
+        The rows of vx, vy, heading, the ground velocity ahead and to the left, then the
+        sectors' ranges (``introspect.hazard.slide_excess``).
+    bearings : array of shape (n_sectors,)
+    ops : int array of shape (F,)
+        Each field's place in :data:`SLIDE_OPS` (only ``slide_contact`` so far).
+    lengths : int array of shape (F,)
+        Each field's window: it reads the last ``lengths[f]`` samples.
+    floor : float
+        The range floor.
+    out : array of shape (R, n_out)
+    positions : int array of shape (F,)
+    """
+    n_sectors = bearings.shape[0]
+    last = windows.shape[2] - 1
+    scratch = np.empty((1, 1, windows.shape[2]))
+    sorted_ = np.empty(windows.shape[2])
+    vx, vy, theta, ahead, left = rows[0], rows[1], rows[2], rows[3], rows[4]
+    for r in range(windows.shape[0]):
+        for f in range(ops.shape[0]):
+            s = windows.shape[2] - lengths[f]
+            value = -math.inf
+            for k in range(n_sectors):
+                c, h = math.cos(bearings[k]), math.sin(bearings[k])
+                for i in range(s, last + 1):
+                    heading = windows[r, theta, i] + bearings[k]
+                    ground = windows[r, ahead, i] * c + windows[r, left, i] * h
+                    wheels = windows[r, vx, i] * math.cos(heading) + windows[r, vy, i] * math.sin(
+                        heading
+                    )
+                    scratch[0, 0, i] = ground - wheels
+                held = max(_median(scratch, 0, 0, s, sorted_), 0.0)
+                value = max(value, held / max(windows[r, rows[5 + k], last], floor))
             out[r, positions[f]] = value

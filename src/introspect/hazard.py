@@ -82,6 +82,7 @@ from .trees import TreeEnsemble, from_histgradientboosting
 __all__ = [
     "HAZARD_AGGREGATIONS",
     "RING_AGGREGATIONS",
+    "SLIDE_AGGREGATIONS",
     "FailureHazard",
     "HazardField",
     "HazardSpec",
@@ -99,6 +100,8 @@ __all__ = [
     "ring_excess",
     "ring_field",
     "save_hazard",
+    "slide_excess",
+    "slide_field",
     "stall_timer",
 ]
 
@@ -326,6 +329,112 @@ def _ring_value(agg: str, excess: FloatArray, rings: FloatArray) -> FloatArray:
     return RING_AGGREGATIONS[agg](excess, rings)
 
 
+def slide_excess(
+    vx: FloatArray,
+    vy: FloatArray,
+    theta: FloatArray,
+    forward: FloatArray,
+    left: FloatArray,
+    bearings: FloatArray,
+) -> FloatArray:
+    """How much faster the base closes on each sector's bearing than its wheels say.
+
+    A ground-velocity sensor fixed to the base (``forward``, ``left``: its velocity over
+    the floor in the robot frame) closes on a still obstacle at bearing ``φ`` at
+    ``forward cos φ + left sin φ``; the wheel odometry (``vx``, ``vy`` in its own frame,
+    heading ``θ``) says ``vx cos(θ + φ) + vy sin(θ + φ)``. They agree until the wheels
+    slip; then a base that has turned while sliding on closes on what lies beside or
+    behind it, which no speed tells.
+
+    Parameters
+    ----------
+    vx, vy, theta, forward, left : arrays of shape (R, w)
+        ``w`` samples of ``R`` windows.
+    bearings : array of shape (n,)
+        The sectors' bearings in the robot frame (radians, 0 ahead, to the left positive).
+
+    Returns
+    -------
+    array of shape (R, n, w)
+        The ground's closing speed minus the wheels', per sector and sample (units of the
+        velocities).
+    """
+    phi = bearings[None, :, None]
+    ground = forward[:, None, :] * np.cos(phi) + left[:, None, :] * np.sin(phi)
+    heading = theta[:, None, :] + phi
+    wheels = vx[:, None, :] * np.cos(heading) + vy[:, None, :] * np.sin(heading)
+    return np.asarray(ground - wheels, dtype=np.float64)
+
+
+def _slide_contact(excess: FloatArray, rings: FloatArray) -> FloatArray:
+    held = np.maximum(np.median(excess, axis=2), 0.0)
+    return np.asarray((held / np.maximum(rings[:, :, -1], RANGE_FLOOR)).max(axis=1))
+
+
+SLIDE_AGGREGATIONS: dict[str, Callable[[FloatArray, FloatArray], FloatArray]] = {
+    "slide_contact": _slide_contact,
+}
+"""Aggregation name → function for fields of a sliding base over a ring of range sectors.
+
+A slide field's columns are the odometry's ``vx``, ``vy`` and heading, a ground-velocity
+sensor's two axes in the robot frame (ahead, to the left), then one range column per
+sector; its :attr:`HazardField.bearings` are the sectors' bearings. Each function takes
+the per-sample excess ``e`` of :func:`slide_excess`, shape ``(R, n, w)``, and the ranges
+``(R, n, w)``, and returns ``(R,)``:
+
+``slide_contact``
+    ``max_k max(median_i e[k, i], 0) / max(r[k, -1], RANGE_FLOOR)``: the inverse of the
+    time to contact (1/s with velocities in m/s) at the speed the base closes on sector
+    ``k`` beyond what its wheels say, held over the window; a slipping base sliding on
+    into something, ahead, beside or behind.
+"""
+
+
+def slide_field(
+    agg: str,
+    vx: FloatArray,
+    vy: FloatArray,
+    theta: FloatArray,
+    forward: FloatArray,
+    left: FloatArray,
+    rings: FloatArray,
+    bearings: FloatArray,
+) -> FloatArray:
+    """A slide aggregation of :data:`SLIDE_AGGREGATIONS` on ``R`` windows.
+
+    Parameters
+    ----------
+    agg : str
+    vx, vy, theta, forward, left : arrays of shape (R, w)
+    rings : array of shape (R, n, w)
+    bearings : array of shape (n,)
+
+    Returns
+    -------
+    array of shape (R,)
+    """
+    return SLIDE_AGGREGATIONS[agg](slide_excess(vx, vy, theta, forward, left, bearings), rings)
+
+
+SECTOR_LEADS = {**dict.fromkeys(RING_AGGREGATIONS, 3), **dict.fromkeys(SLIDE_AGGREGATIONS, 5)}
+"""Columns before the sectors' ranges in a ring field (x, y, heading) and in a slide field
+(vx, vy, heading, ahead, left)."""
+
+
+def _forward_gap(
+    ground: FloatArray, vx: FloatArray, vy: FloatArray, theta: FloatArray
+) -> FloatArray:
+    wheels = vx * np.cos(theta) + vy * np.sin(theta)
+    return np.asarray(np.abs(ground - wheels).mean(axis=-1), dtype=np.float64)
+
+
+def _lateral_gap(
+    ground: FloatArray, vx: FloatArray, vy: FloatArray, theta: FloatArray
+) -> FloatArray:
+    wheels = vy * np.cos(theta) - vx * np.sin(theta)
+    return np.asarray(np.abs(ground - wheels).mean(axis=-1), dtype=np.float64)
+
+
 def _lift(func: Callable[[FloatArray, FloatArray | None], FloatArray], arity: int) -> Any:
     if arity == 1:
         return lambda a: func(a, None)
@@ -343,6 +452,8 @@ HAZARD_AGGREGATIONS: dict[str, tuple[int, HazardAggregation]] = {
     "closing_excess": (2, _closing_excess),
     "speed_gap": (3, _speed_gap),
     "excess_contact": (4, _excess_contact),
+    "forward_gap": (4, _forward_gap),
+    "lateral_gap": (4, _lateral_gap),
 }
 """Aggregation name → (number of raw columns, function) for hazard fields.
 
@@ -384,12 +495,18 @@ rounding; :mod:`introspect._hazard_kernels`). The feature spec's
     (floored at :data:`RANGE_FLOOR`): the inverse time to contact at the speed one sensor
     sees beyond another, held; a base that slides on towards something while its wheels
     say it has slowed down.
+``forward_gap`` (ahead, vx, vy, heading)
+    the mean ``|ahead - (vx cos θ + vy sin θ)|`` over the window: a ground-velocity
+    sensor's speed ahead in the robot frame against the odometry's (``vx``, ``vy`` in
+    the odometry's frame, heading ``θ``), which part when the wheels slip.
+``lateral_gap`` (left, vx, vy, heading)
+    the same to the left, against ``vy cos θ - vx sin θ``: a base sliding sideways.
 """
 
 
 @dataclass(frozen=True, eq=False)
 class _FieldProgram:
-    """The non-ring fields of a spec as the compiled kernel's arrays.
+    """The fields of a spec over no sectors as the compiled kernel's arrays.
 
     ``ops[i]`` is field ``i``'s aggregation (its place in
     :data:`~introspect._hazard_kernels.OPS`), ``rows[i]`` its columns as rows of the
@@ -405,7 +522,7 @@ class _FieldProgram:
     @classmethod
     def of(cls, fields: Sequence[HazardField], row_of: Mapping[str, int]) -> _FieldProgram:
         """The program of ``fields``, whose columns are rows ``row_of`` of the windows."""
-        ks = [k for k, f in enumerate(fields) if f.agg not in RING_AGGREGATIONS]
+        ks = [k for k, f in enumerate(fields) if f.agg not in SECTOR_LEADS]
         rows = np.zeros((len(ks), 4), dtype=np.int64)
         for i, k in enumerate(ks):
             cols = [row_of[c] for c in fields[k].columns]
@@ -467,6 +584,48 @@ def _ring_groups(fields: Sequence[HazardField], row_of: Mapping[str, int]) -> li
             np.array(ks, dtype=np.int64),
         )
         for (columns, bearings, jump), ks in members.items()
+    ]
+
+
+@dataclass(frozen=True, eq=False)
+class _SlideGroup:
+    """The slide fields over one set of sectors (the same columns and bearings).
+
+    ``rows`` are their columns (vx, vy, heading, ahead, left, then the sectors) as rows of
+    the stacked windows; ``ops``, ``lengths`` and ``positions`` the fields' places in
+    :data:`~introspect._hazard_kernels.SLIDE_OPS`, windows and places in the spec. Unlike
+    a ring field's, the excess needs no step, so the kernel reads it off the windows.
+    """
+
+    rows: IntArray
+    bearings: FloatArray
+    ops: IntArray
+    lengths: IntArray
+    positions: IntArray
+
+    def values(self, windows: FloatArray, out: FloatArray) -> None:
+        """Write the fields of ``windows`` (R, n_rows, W; oldest first) into ``out`` (R, F)."""
+        _hazard_kernels.slide_values(
+            windows, self.rows, self.bearings, self.ops, self.lengths, RANGE_FLOOR, out,
+            self.positions,
+        )  # fmt: skip
+
+
+def _slide_groups(fields: Sequence[HazardField], row_of: Mapping[str, int]) -> list[_SlideGroup]:
+    """The slide fields of ``fields`` by sectors (first-use order)."""
+    members: dict[tuple[tuple[str, ...], tuple[float, ...]], list[int]] = {}
+    for k, f in enumerate(fields):
+        if f.agg in SLIDE_AGGREGATIONS:
+            members.setdefault((f.columns, f.bearings), []).append(k)
+    return [
+        _SlideGroup(
+            np.array([row_of[c] for c in columns], dtype=np.int64),
+            np.asarray(bearings, dtype=np.float64),
+            np.array([_hazard_kernels.SLIDE_OPS.index(fields[k].agg) for k in ks], dtype=np.int64),
+            np.array([fields[k].window for k in ks], dtype=np.int64),
+            np.array(ks, dtype=np.int64),
+        )
+        for (columns, bearings), ks in members.items()
     ]
 
 
@@ -628,8 +787,10 @@ class HazardField:
     ``agg`` is a name of :data:`HAZARD_AGGREGATIONS`, or of :data:`RING_AGGREGATIONS`: then
     ``columns`` are ``x``, ``y``, heading and one range column per sector, ``bearings``
     the sectors' bearings in the robot frame (radians, one per sector) and ``jump`` the
-    largest per-sample excess that counts as motion (:func:`ring_excess`). Other fields
-    take no bearings.
+    largest per-sample excess that counts as motion (:func:`ring_excess`); or of
+    :data:`SLIDE_AGGREGATIONS`: then ``columns`` are ``vx``, ``vy``, heading, a
+    ground-velocity sensor's two axes (ahead, left) and one range column per sector, with
+    one bearing per sector and no jump. Other fields take no bearings.
     """
 
     name: str
@@ -647,25 +808,32 @@ class HazardField:
                 f"hazard field {self.name!r}: window must be a whole number of samples >= 1; "
                 f"got {self.window!r}"
             )
-        if self.agg not in RING_AGGREGATIONS:
+        if self.agg not in SECTOR_LEADS:
             check_aggregation(
                 "hazard field", self.name, self.agg, self.columns, HAZARD_AGGREGATIONS
             )
             if self.bearings or self.jump != math.inf:
                 raise ConfigError(
                     f"hazard field {self.name!r}: bearings and jump belong to ring "
-                    f"aggregations {sorted(RING_AGGREGATIONS)}, not {self.agg!r}"
+                    f"aggregations {sorted(SECTOR_LEADS)}, not {self.agg!r}"
                 )
             return
-        n = len(self.columns) - 3
+        n = len(self.columns) - SECTOR_LEADS[self.agg]
         if n < 1 or len(self.bearings) != n:
+            lead = "x, y, heading" if self.agg in RING_AGGREGATIONS else (
+                "vx, vy, heading, the ground velocity ahead and to the left"
+            )  # fmt: skip
             raise ConfigError(
-                f"hazard field {self.name!r}: ring aggregation {self.agg!r} takes x, y, "
-                "heading and one range column per sector, with one bearing per sector; got "
+                f"hazard field {self.name!r}: ring aggregation {self.agg!r} takes {lead} "
+                "and one range column per sector, with one bearing per sector; got "
                 f"columns {list(self.columns)} and {len(self.bearings)} bearings"
             )
         if not all(math.isfinite(b) for b in self.bearings):
             raise ConfigError(f"hazard field {self.name!r}: bearings must be finite radians")
+        if self.agg in SLIDE_AGGREGATIONS and self.jump != math.inf:
+            raise ConfigError(
+                f"hazard field {self.name!r}: slide aggregation {self.agg!r} takes no jump"
+            )
         if not (isinstance(self.jump, int | float) and self.jump > 0):
             raise ConfigError(
                 f"hazard field {self.name!r}: jump must be a positive number (or inf); "
@@ -674,9 +842,23 @@ class HazardField:
 
     def function(self) -> Callable[..., FloatArray]:
         """The field as a function of its columns' windows, each ``(R, w)``, to ``(R,)``."""
-        if self.agg not in RING_AGGREGATIONS:
+        if self.agg not in SECTOR_LEADS:
             return HAZARD_AGGREGATIONS[self.agg][1]
         agg, bearings, jump = self.agg, np.asarray(self.bearings), float(self.jump)
+        if agg in SLIDE_AGGREGATIONS:
+
+            def slide(
+                vx: FloatArray,
+                vy: FloatArray,
+                theta: FloatArray,
+                ahead: FloatArray,
+                left: FloatArray,
+                *sectors: FloatArray,
+            ) -> Any:
+                rings = np.stack(sectors, axis=1)
+                return slide_field(agg, vx, vy, theta, ahead, left, rings, bearings)
+
+            return slide
 
         def ring(x: FloatArray, y: FloatArray, theta: FloatArray, *sectors: FloatArray) -> Any:
             return ring_field(agg, x, y, theta, np.stack(sectors, axis=1), bearings, jump)
@@ -684,14 +866,15 @@ class HazardField:
         return ring
 
     def to_mapping(self) -> dict[str, Any]:
-        """JSON-ready form (``bearings`` and ``jump`` only for a ring field; ``inf`` as None)."""
+        """JSON-ready form (``bearings`` and ``jump`` only for a ring or slide field; ``inf``
+        as None)."""
         out: dict[str, Any] = {
             "name": self.name,
             "agg": self.agg,
             "columns": list(self.columns),
             "window": self.window,
         }
-        if self.agg in RING_AGGREGATIONS:
+        if self.agg in SECTOR_LEADS:
             out["bearings"] = list(self.bearings)
             out["jump"] = None if math.isinf(self.jump) else self.jump
         return out
@@ -912,6 +1095,7 @@ def navigation_hazard_spec(
     ring_sectors: int = 12,
     stuck: bool = True,
     ground: bool = False,
+    ground_velocity: bool = False,
 ) -> HazardSpec:
     """Raw-signal fields of the navigation task for the hazard (docs/monitoring.md).
 
@@ -952,6 +1136,13 @@ def navigation_hazard_spec(
         and the inverse time to contact at the ground speed beyond the odometry's, ahead
         (held 0.6 s and 1 s) and at the nearest range (1 s): a base sliding on into
         something.
+    ground_velocity : bool
+        Also compare the odometry's velocity with a two-axis ground-velocity sensor's in
+        the robot frame, ``ground_forward`` and ``ground_left`` (the optional columns of
+        docs/input-format.md): the mean gap ahead and to the left over 1 s and 2 s, and,
+        with ``ring``, the inverse time to contact at the speed the base closes on some
+        sector beyond what its wheels say, held 0.6 s and 1 s (``slide_contact``): a
+        slipping base that has turned while sliding on, into what lies beside or behind it.
     """
     f = HazardField
     fields = [
@@ -1011,6 +1202,18 @@ def navigation_hazard_spec(
             f("slide_front_5", "excess_contact", ("laser_front", "ground_speed", "vx", "vy"), 5),
             f("slide_min_5", "excess_contact", ("laser_min", "ground_speed", "vx", "vy"), 5),
         ]
+    if ground_velocity:
+        fields += [
+            f(f"{axis}_gap_{w}", f"{axis}_gap", (column, "vx", "vy", "theta"), w)
+            for axis, column in (("forward", "ground_forward"), ("lateral", "ground_left"))
+            for w in (5, 10)
+        ]
+        if ring:
+            slide_cols = ("vx", "vy", "theta", "ground_forward", "ground_left", *sectors)
+            fields += [
+                HazardField(f"slide_contact_{w}", "slide_contact", slide_cols, w, bearings)
+                for w in (3, 5)
+            ]
     counts: tuple[LabelCount, ...] = ()
     deadlines: tuple[float, ...] = ()
     if stuck:
@@ -1533,6 +1736,8 @@ class FailureHazard:
             first = w - 1 + (c - 1) - steps
             held = sliding_window_view(excess, steps, axis=1)[:, first : first + out.shape[0]]
             group.values(np.ascontiguousarray(held.transpose(1, 0, 2)), windows, out)
+        for slide in _slide_groups(spec.fields, row_of):
+            slide.values(windows, out)
         return out
 
     def features(self, model: BehaviourModel, trajectories: Trajectories) -> dict[str, FloatArray]:
@@ -1939,6 +2144,7 @@ class HazardTracker:
         # step's computed once, when its sample arrives (ring_excess of the last two)
         self._ring_groups = _ring_groups(spec.fields, row_of)
         self._excess = [np.zeros((r, g.rows.shape[0] - 3, g.depth - 1)) for g in self._ring_groups]
+        self._slide_groups = _slide_groups(spec.fields, row_of)
         self._stall = np.array([position[s.column] for s in spec.stall], dtype=np.int64)
         self._margin = np.array([s.margin for s in spec.stall], dtype=np.float64)
         names = hazard.label_names_
@@ -2188,6 +2394,8 @@ class HazardTracker:
             self._program.values(held, fields)
             for group, excess in zip(self._ring_groups, self._excess, strict=True):
                 group.values(excess[rows_sel], held, fields)
+            for slide in self._slide_groups:
+                slide.values(held, fields)
         return _TrackedWindow(step, recent, timers, counts, fields)
 
 

@@ -53,6 +53,7 @@ __all__ = [
     "BEHAVIOURS",
     "COMMAND_COLUMNS",
     "GROUND_COLUMNS",
+    "GROUND_VELOCITY_COLUMNS",
     "RAW_COLUMNS",
     "SimConfig",
     "SimRun",
@@ -84,7 +85,15 @@ sensor looking at the floor measures it. The odometry's ``vx``, ``vy`` count the
 turns instead, so the two part when the wheels slip."""
 
 GROUND_SPEED_NOISE = 0.02
-"""Standard deviation (m/s) of the ground-speed sensor's noise."""
+"""Standard deviation (m/s) of the ground-speed sensor's noise (of each axis of the
+ground-velocity sensor's)."""
+
+GROUND_VELOCITY_COLUMNS: tuple[str, ...] = ("ground_forward", "ground_left")
+"""The two-axis ground-velocity sensor's columns, logged last with
+``SimConfig(log_ground_velocity=True)``: the base's velocity over the floor (m/s) during the
+step before the sample in the robot frame, ahead and to the left, as an optical-flow sensor
+fixed to the base measures it. A slipping base that has turned while sliding on moves
+sideways or backwards, which no speed tells."""
 
 
 def ring_columns(n_sectors: int) -> tuple[str, ...]:
@@ -161,6 +170,10 @@ class SimConfig:
         noise of :data:`GROUND_SPEED_NOISE` m/s, floored at 0), which a wheel slip does
         not fool as it fools the odometry. Its noise comes from a random stream of its own,
         so the other columns do not change. Default off.
+    log_ground_velocity : bool
+        Also log :data:`GROUND_VELOCITY_COLUMNS`, last: the base's velocity over the floor
+        in the robot frame, each axis with Gaussian noise of :data:`GROUND_SPEED_NOISE` m/s
+        from a random stream of its own (the other columns do not change). Default off.
     """
 
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -178,6 +191,7 @@ class SimConfig:
     ring_sectors: int = 0
     ring_beams: int = 360
     log_ground_speed: bool = False
+    log_ground_velocity: bool = False
 
     def __post_init__(self) -> None:
         for name in ("ring_sectors", "ring_beams"):
@@ -216,7 +230,8 @@ class SimConfig:
         """The raw columns of the runs this configuration makes."""
         commands = COMMAND_COLUMNS if self.log_commands else ()
         ground = GROUND_COLUMNS if self.log_ground_speed else ()
-        return (*RAW_COLUMNS, *commands, *ring_columns(self.ring_sectors), *ground)
+        velocity = GROUND_VELOCITY_COLUMNS if self.log_ground_velocity else ()
+        return (*RAW_COLUMNS, *commands, *ring_columns(self.ring_sectors), *ground, *velocity)
 
     @property
     def steps_per_sample(self) -> int:
@@ -280,9 +295,10 @@ def _streams(seed_seq: np.random.SeedSequence) -> list[np.random.Generator]:
     return [_stream(seed_seq, k) for k in range(4)]
 
 
-FAULT_STREAM, RING_STREAM, GROUND_STREAM = 4, 5, 6
+FAULT_STREAM, RING_STREAM, GROUND_STREAM, VELOCITY_STREAM = 4, 5, 6, 7
 """The optional parts' own streams (injected faults, the range ring's noise, the ground
-speed's noise), so that switching one on changes none of the others' numbers."""
+speed's noise, the ground velocity's), so that switching one on changes none of the
+others' numbers."""
 
 
 def _wrap(a: float) -> float:
@@ -371,6 +387,8 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     rings: list[FloatArray] = []
     ground_rng = _stream(seed_seq, GROUND_STREAM) if config.log_ground_speed else None
     ground: list[float] = []
+    velocity_rng = _stream(seed_seq, VELOCITY_STREAM) if config.log_ground_velocity else None
+    velocities: list[FloatArray] = []
     odometry = Odometry(robot_rng, rcfg)
     controller = Controller(ccfg, rcfg.radius, rcfg.max_speed, rcfg.max_range, robot_rng)
 
@@ -447,6 +465,10 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
             if ground_rng is not None:
                 measured = math.hypot(vel[0], vel[1]) + ground_rng.normal(0.0, GROUND_SPEED_NOISE)
                 ground.append(max(0.0, measured))
+            if velocity_rng is not None:
+                ch, sh = math.cos(pose[2]), math.sin(pose[2])
+                along = np.array([ch * vel[0] + sh * vel[1], -sh * vel[0] + ch * vel[1]])
+                velocities.append(along + velocity_rng.normal(0.0, GROUND_SPEED_NOISE, 2))
             if outcome is not None:
                 break
         if fault == "runaway" and t >= onset:
@@ -491,6 +513,8 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
         raw = np.column_stack([raw, np.array(rings, dtype=np.float64)])
     if ground_rng is not None:
         raw = np.column_stack([raw, np.array(ground, dtype=np.float64)])
+    if velocity_rng is not None:
+        raw = np.column_stack([raw, np.array(velocities, dtype=np.float64)])
     truth = _truth(modes, outcome, config)
     labels = observe(truth, observer_rng, config.observer, config.rate_hz)
     t_axis = np.arange(raw.shape[0]) / config.rate_hz
