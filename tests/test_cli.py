@@ -60,6 +60,21 @@ def test_simulate_can_inject_faults_and_log_commands(tmp_path: Path) -> None:
     assert failures(faulty) > failures(plain)
 
 
+def test_simulate_can_log_the_ground_velocity(tmp_path: Path) -> None:
+    out = tmp_path / "velocity.parquet"
+    assert main(["simulate", "--runs", "2", "--seed", "4", "--jobs", "1", "-q",
+                 "--ground-velocity", "--out", str(out)]) == 0  # fmt: skip
+    logs = load_logs(out)
+    assert logs.columns[-2:] == ("ground_forward", "ground_left")
+    table = logs.to_frame()
+    # without a slip its norm is about the odometry's speed, and its angle off the heading
+    # the odometry's own: the wheels and the floor agree
+    speed = np.hypot(table["ground_forward"], table["ground_left"])
+    assert (speed - np.hypot(table["vx"], table["vy"])).abs().median() < 0.05
+    ahead = table["vx"] * np.cos(table["theta"]) + table["vy"] * np.sin(table["theta"])
+    assert (table["ground_forward"] - ahead).abs().median() < 0.05
+
+
 def test_simulate_can_log_the_ground_speed(tmp_path: Path) -> None:
     out = tmp_path / "ground.parquet"
     assert main(["simulate", "--runs", "2", "--seed", "4", "--jobs", "1", "-q", "--ground-speed",

@@ -1625,6 +1625,8 @@ def test_the_behaviour_model_does_not_read_the_ring(
     [
         ("ring_hazard", "navigation-ring", "ring_", "ring_0"),
         ("ground_hazard", "navigation-ground", "ground_", "ground_speed"),
+        ("slide_hazard", "navigation-slide", "ground_left", "ground_left"),
+        ("slide_hazard", "navigation-slide", "ring_", "ring_0"),
     ],
 )
 def test_cli_hazard_reads_the_optional_sensor_its_spec_names(

@@ -225,14 +225,16 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
             "navigation",
             "navigation-ring",
             "navigation-ground",
+            "navigation-slide",
             "navigation-no-commands",
             "none",
         ),
         default="navigation",
         help="raw-signal fields: the navigation task's (with the velocity-command columns "
         "cmd_v, cmd_omega), the same with an all-round range ring (columns ring_0, ring_1, "
-        "...), the same with a ground-speed sensor (column ground_speed), the same without "
-        "commands, or none (the monitor's own quantities)",
+        "...), the same with a ground-speed sensor (column ground_speed), the same with the "
+        "ring, the ground speed and a ground-velocity sensor (columns ground_forward, "
+        "ground_left), the same without commands, or none (the monitor's own quantities)",
     )
     p.add_argument(
         "--failure-labels",
@@ -408,6 +410,30 @@ def cmd_calibrate(args: argparse.Namespace, ui: _UiLike) -> int:
     return 0
 
 
+def _missing_sensor(spec: str, columns: Sequence[str], sectors: int) -> str | None:
+    """The error line when the logs lack an optional sensor the hazard spec reads, else None."""
+    if spec in ("navigation-ring", "navigation-slide") and sectors == 0:
+        return (
+            f"error: --spec {spec} reads an all-round range ring, but the logs have no "
+            "columns ring_0, ring_1, ...; log one (the simulator logs one with --ring 12), or "
+            "pass --spec navigation"
+        )
+    if spec in ("navigation-ground", "navigation-slide") and "ground_speed" not in columns:
+        return (
+            f"error: --spec {spec} compares the odometry's speed with a ground-speed "
+            "sensor's, but the logs have no column ground_speed; log it (the simulator logs "
+            "it with --ground-speed), or pass --spec navigation"
+        )
+    lacking = [c for c in ("ground_forward", "ground_left") if c not in columns]
+    if spec == "navigation-slide" and lacking:
+        return (
+            f"error: --spec {spec} compares the odometry's velocity with a ground-velocity "
+            f"sensor's, but the logs lack the columns {lacking}; log them (the simulator "
+            "logs them with --ground-velocity), or pass --spec navigation-ring"
+        )
+    return None
+
+
 def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
     """Run ``introspect hazard``; returns the exit code (2 for a bad model, logs or settings)."""
     from .hazard import FailureHazard, HazardSpec, navigation_hazard_spec, save_hazard
@@ -425,7 +451,7 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
     try:
         model = load_model(args.model)
         runs = load_logs(args.train, label_set=model.label_set_, rate_hz=args.rate)
-        if args.spec in ("navigation", "navigation-ring", "navigation-ground"):
+        if args.spec in ("navigation", "navigation-ring", "navigation-ground", "navigation-slide"):
             missing = [c for c in ("cmd_v", "cmd_omega") if c not in runs.columns]
             if missing:
                 _error(
@@ -438,26 +464,17 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
         sectors = 0
         while f"ring_{sectors}" in runs.columns:
             sectors += 1
-        if args.spec == "navigation-ring" and sectors == 0:
-            _error(
-                ui,
-                "error: --spec navigation-ring reads an all-round range ring, but the logs "
-                "have no columns ring_0, ring_1, ...; log one (the simulator logs one with "
-                "SimConfig(ring_sectors=12)), or pass --spec navigation",
-            )
-            return EXIT_ERROR
-        if args.spec == "navigation-ground" and "ground_speed" not in runs.columns:
-            _error(
-                ui,
-                "error: --spec navigation-ground compares the odometry's speed with a "
-                "ground-speed sensor's, but the logs have no column ground_speed; log it (the "
-                "simulator logs it with --ground-speed), or pass --spec navigation",
-            )
+        lacking = _missing_sensor(args.spec, runs.columns, sectors)
+        if lacking is not None:
+            _error(ui, lacking)
             return EXIT_ERROR
         spec = {
             "navigation": navigation_hazard_spec(),
             "navigation-ground": navigation_hazard_spec(ground=True),
             "navigation-ring": navigation_hazard_spec(ring=True, ring_sectors=max(sectors, 1)),
+            "navigation-slide": navigation_hazard_spec(
+                ring=True, ring_sectors=max(sectors, 1), ground=True, ground_velocity=True
+            ),
             "navigation-no-commands": navigation_hazard_spec(commands=False),
         }.get(args.spec, HazardSpec())
         labels = None

@@ -125,6 +125,8 @@ def _simulate(args: argparse.Namespace, ui: _Ui) -> Any:
         config = dataclasses.replace(config, ring_sectors=args.ring)
     if getattr(args, "ground_speed", False):
         config = dataclasses.replace(config, log_ground_speed=True)
+    if getattr(args, "ground_velocity", False):
+        config = dataclasses.replace(config, log_ground_velocity=True)
     with ui.progress() as progress:
         runs = simulate(
             n_runs=args.runs,
@@ -503,6 +505,13 @@ def _add_simulate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentPar
         action="store_true",
         help="also log ground_speed, the base's speed over the floor from an optical-flow "
         "sensor (the navigation-ground hazard spec compares it with the odometry)",
+    )
+    p.add_argument(
+        "--ground-velocity",
+        action="store_true",
+        help="also log ground_forward and ground_left, the base's velocity over the floor in "
+        "its own frame from a two-axis optical-flow sensor (the navigation-slide hazard spec "
+        "compares it with the odometry over the range ring)",
     )
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--out", type=Path, required=True, help="output .parquet or .csv")
