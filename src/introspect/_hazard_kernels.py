@@ -487,23 +487,28 @@ def slide_values(
     positions : int array of shape (F,)
     """
     n_sectors = bearings.shape[0]
-    last = windows.shape[2] - 1
-    scratch = np.empty((1, 1, windows.shape[2]))
-    sorted_ = np.empty(windows.shape[2])
+    width = windows.shape[2]
+    last = width - 1
+    cos_b, sin_b = np.cos(bearings), np.sin(bearings)
+    # the gap of the ground's velocity to the wheels' in the robot frame, ahead and left
+    ahead_gap, left_gap = np.empty(width), np.empty(width)
+    scratch = np.empty((1, 1, width))
+    sorted_ = np.empty(width)
     vx, vy, theta, ahead, left = rows[0], rows[1], rows[2], rows[3], rows[4]
+    first = width - lengths.max() if lengths.shape[0] else width
     for r in range(windows.shape[0]):
+        for i in range(first, width):
+            c, h = math.cos(windows[r, theta, i]), math.sin(windows[r, theta, i])
+            wheels_ahead = windows[r, vx, i] * c + windows[r, vy, i] * h
+            wheels_left = windows[r, vy, i] * c - windows[r, vx, i] * h
+            ahead_gap[i] = windows[r, ahead, i] - wheels_ahead
+            left_gap[i] = windows[r, left, i] - wheels_left
         for f in range(ops.shape[0]):
-            s = windows.shape[2] - lengths[f]
+            s = width - lengths[f]
             value = -math.inf
             for k in range(n_sectors):
-                c, h = math.cos(bearings[k]), math.sin(bearings[k])
-                for i in range(s, last + 1):
-                    heading = windows[r, theta, i] + bearings[k]
-                    ground = windows[r, ahead, i] * c + windows[r, left, i] * h
-                    wheels = windows[r, vx, i] * math.cos(heading) + windows[r, vy, i] * math.sin(
-                        heading
-                    )
-                    scratch[0, 0, i] = ground - wheels
+                for i in range(s, width):
+                    scratch[0, 0, i] = ahead_gap[i] * cos_b[k] + left_gap[i] * sin_b[k]
                 held = max(_median(scratch, 0, 0, s, sorted_), 0.0)
                 value = max(value, held / max(windows[r, rows[5 + k], last], floor))
             out[r, positions[f]] = value

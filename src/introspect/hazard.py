@@ -342,9 +342,10 @@ def slide_excess(
     A ground-velocity sensor fixed to the base (``forward``, ``left``: its velocity over
     the floor in the robot frame) closes on a still obstacle at bearing ``φ`` at
     ``forward cos φ + left sin φ``; the wheel odometry (``vx``, ``vy`` in its own frame,
-    heading ``θ``) says ``vx cos(θ + φ) + vy sin(θ + φ)``. They agree until the wheels
-    slip; then a base that has turned while sliding on closes on what lies beside or
-    behind it, which no speed tells.
+    heading ``θ``) says ``vx cos(θ + φ) + vy sin(θ + φ)``. The difference is the gap of
+    the two velocities in the robot frame projected on the bearing. They agree until the
+    wheels slip; then a base that has turned while sliding on closes on what lies beside
+    or behind it, which no speed tells.
 
     Parameters
     ----------
@@ -359,11 +360,11 @@ def slide_excess(
         The ground's closing speed minus the wheels', per sector and sample (units of the
         velocities).
     """
+    c, s = np.cos(theta), np.sin(theta)
+    ahead_gap = (forward - (vx * c + vy * s))[:, None, :]
+    left_gap = (left - (vy * c - vx * s))[:, None, :]
     phi = bearings[None, :, None]
-    ground = forward[:, None, :] * np.cos(phi) + left[:, None, :] * np.sin(phi)
-    heading = theta[:, None, :] + phi
-    wheels = vx[:, None, :] * np.cos(heading) + vy[:, None, :] * np.sin(heading)
-    return np.asarray(ground - wheels, dtype=np.float64)
+    return np.asarray(ahead_gap * np.cos(phi) + left_gap * np.sin(phi), dtype=np.float64)
 
 
 def _slide_contact(excess: FloatArray, rings: FloatArray) -> FloatArray:
