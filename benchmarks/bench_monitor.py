@@ -13,7 +13,9 @@ which also reads a simulated 12-sector range ring; the runs are simulated with
 failure label (two, on the ``collision`` and the ``stuck`` marks, in one monitor), and
 with that pair as gradient-boosted trees (``classifier="trees"``, 400 trees of 31 leaves
 each; since session 23), and as fewer trees (``FEWER_TREES``: 100 of 63 leaves; since
-session 28).
+session 28), and those fewer trees on the slide spec (``SLIDE_SPEC``: the ring, the ground
+speed and the two-axis ground velocity; the runs are simulated with both ground sensors,
+which leaves the other columns unchanged; since session 29).
 The fleets of a size take turns of ``BLOCK`` steps, and each rate is from the
 median step, so the shared machine's changes of pace fall on all of them alike.
 
@@ -251,7 +253,10 @@ def bench_hmmlearn(model, runs, run):  # type: ignore[no-untyped-def]
 def main() -> None:
     print(f"machine: {platform.machine()} {platform.processor() or ''} ".strip())
     print(f"python {platform.python_version()}, numpy {np.__version__}, one thread")
-    runs = simulate(58, seed=1, config=SimConfig(log_commands=True, ring_sectors=12), n_jobs=2)
+    config = SimConfig(
+        log_commands=True, ring_sectors=12, log_ground_speed=True, log_ground_velocity=True
+    )
+    runs = simulate(58, seed=1, config=config, n_jobs=2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = BehaviourModel(random_state=1, peak_exponent=0.75).fit(runs)
@@ -264,6 +269,7 @@ def main() -> None:
     pair = label_hazards(model, runs)
     tree_pair = label_hazards(model, runs, classifier="trees")
     fewer_trees = label_hazards(model, runs, classifier="trees", **FEWER_TREES)
+    slide_trees = label_hazards(model, runs, SLIDE_SPEC, classifier="trees", **FEWER_TREES)
     columns = FleetMonitor(model, 1, reference=reference).columns
     data = replay_arrays(runs, columns, 260)
     hazard_columns = FleetMonitor(model, 1, reference=reference, hazard=hazard).columns
@@ -272,12 +278,14 @@ def main() -> None:
     ring_data = replay_arrays(runs, ring_columns, 260)
     pair_columns = FleetMonitor(model, 1, reference=reference, hazard=pair).columns
     pair_data = replay_arrays(runs, pair_columns, 260)
+    slide_columns = FleetMonitor(model, 1, reference=reference, hazard=slide_trees).columns
+    slide_data = replay_arrays(runs, slide_columns, 260)
 
     print(f"\nmany robots updated together (FleetMonitor.update; in turns of {BLOCK} steps)")
     print(
         f"{'robots':>8} {'ours (updates/s)':>18} {'with hazard':>12} {'ring hazard':>12} "
-        f"{'two hazards':>12} {'two of trees':>13} {'fewer trees':>12} {'naive loop':>12} "
-        f"{'ratio':>7}"
+        f"{'two hazards':>12} {'two of trees':>13} {'fewer trees':>12} {'slide trees':>12} "
+        f"{'naive loop':>12} {'ratio':>7}"
     )
     for n_robots, steps in ((100, 200), (1000, 100), (10000, 30)):
         configurations = [
@@ -287,16 +295,16 @@ def main() -> None:
             (pair_data, pair),
             (pair_data, tree_pair),
             (pair_data, fewer_trees),
+            (slide_data, slide_trees),
         ]
-        ours, with_hazard, with_ring, with_pair, with_trees, with_fewer = bench_fleets(
-            model, reference, configurations, n_robots, steps
-        )
+        rates = bench_fleets(model, reference, configurations, n_robots, steps)
+        ours, with_hazard, with_ring, with_pair, with_trees, with_fewer, with_slide = rates
         naive_robots = min(n_robots, 200)
         naive = bench_naive(model, data, naive_robots, 10)
         print(
             f"{n_robots:>8} {ours:>18,.0f} {with_hazard:>12,.0f} {with_ring:>12,.0f} "
-            f"{with_pair:>12,.0f} {with_trees:>13,.0f} {with_fewer:>12,.0f} {naive:>12,.0f} "
-            f"{ours / naive:>6.0f}x"
+            f"{with_pair:>12,.0f} {with_trees:>13,.0f} {with_fewer:>12,.0f} {with_slide:>12,.0f} "
+            f"{naive:>12,.0f} {ours / naive:>6.0f}x"
         )
 
     warm = model.features_.spec_.window
@@ -307,6 +315,7 @@ def main() -> None:
         (" with a hazard per failure label", pair_columns, pair),
         (" with a hazard per failure label, of trees", pair_columns, tree_pair),
         (" with a hazard per failure label, of fewer trees", pair_columns, fewer_trees),
+        (" with the same on the slide spec", slide_columns, slide_trees),
     )
     all_times, run = bench_singles(model, reference, runs, [(c, h) for _, c, h in singles])
     for (name, _, _), times in zip(singles, all_times, strict=True):
@@ -361,13 +370,18 @@ leaves and four times the rate, for the 100k updates/s target
 flag)."""
 
 
-def label_hazards(model, runs, **settings):  # type: ignore[no-untyped-def]
-    """A hazard per failure label (``collision``, ``stuck``) with the navigation spec and
-    ``settings`` (the library's defaults otherwise)."""
+SLIDE_SPEC = navigation_hazard_spec(ring=True, ground=True, ground_velocity=True)
+"""The spec of ``introspect hazard --spec navigation-slide``."""
+
+
+def label_hazards(model, runs, spec=None, **settings):  # type: ignore[no-untyped-def]
+    """A hazard per failure label (``collision``, ``stuck``) with ``spec`` (default the
+    navigation spec) and ``settings`` (the library's defaults otherwise)."""
+    spec = navigation_hazard_spec() if spec is None else spec
     return [
-        FailureHazard(
-            failure_labels=[label], spec=navigation_hazard_spec(), random_state=1, **settings
-        ).fit(model, runs)
+        FailureHazard(failure_labels=[label], spec=spec, random_state=1, **settings).fit(
+            model, runs
+        )
         for label in ("collision", "stuck")
     ]
 
