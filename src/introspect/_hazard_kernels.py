@@ -1,13 +1,15 @@
 """Compiled kernels of the failure hazard: its raw-signal fields and its feature rows.
 
-Pure numba code on arrays, no validation. :data:`introspect.hazard.HAZARD_AGGREGATIONS`
-and :data:`~introspect.hazard.RING_AGGREGATIONS` define each field with numpy; these
-kernels compute the same values (to rounding: their sums run in sample order) without
+Pure numba code on arrays, no validation. :data:`introspect.hazard.HAZARD_AGGREGATIONS`,
+:data:`~introspect.hazard.RING_AGGREGATIONS` and :data:`~introspect.hazard.SLIDE_AGGREGATIONS`
+define each field with numpy; these kernels compute the same values (to rounding: their
+sums run in sample order) without
 numpy's per-call overhead, which is what a single robot's update pays for 27 small
 fields, 7 ring fields and a 125-column feature row:
 
-* :func:`field_values`: every non-ring field of every window in one call;
+* :func:`field_values`: every field over no sectors of every window in one call;
 * :func:`ring_values`: the ring aggregations from each sector's per-step excess;
+* :func:`slide_values`: the slide aggregations straight from the windows;
 * :func:`assemble_into`: the feature rows from the z-scores on.
 
 The live tracker and the batch computation both use them, so the live hazard equals the
