@@ -1389,7 +1389,7 @@ def test_ring_aggregations_against_plain_loops() -> None:
 SLIDE_COLUMNS = ("vx", "vy", "theta", "ahead", "left")
 
 
-def test_slide_contact_against_plain_loops_and_the_kernel() -> None:
+def test_slide_aggregations_against_plain_loops_and_the_kernel() -> None:
     rng = np.random.default_rng(21)
     n_win, n_sec, depth = 9, 6, 7
     windows = np.empty((n_win, 5 + n_sec, depth))
@@ -1399,31 +1399,40 @@ def test_slide_contact_against_plain_loops_and_the_kernel() -> None:
     bearings = rng.uniform(-math.pi, math.pi, n_sec)
     columns = (*SLIDE_COLUMNS, *(f"s{k}" for k in range(n_sec)))
     fields = [
-        HazardField(f"slide_{w}", "slide_contact", columns, w, tuple(bearings))
+        HazardField(f"{agg}_{w}", agg, columns, w, tuple(bearings))
+        for agg in SLIDE_AGGREGATIONS
         for w in range(1, depth + 1)
     ]
-    assert set(_hazard_kernels.SLIDE_OPS) == set(SLIDE_AGGREGATIONS)
+    assert set(_hazard_kernels.SLIDE_OPS) == set(SLIDE_AGGREGATIONS) == {
+        "slide_contact", "slide_braking"
+    }  # fmt: skip
     (group,) = _slide_groups(fields, {c: j for j, c in enumerate(columns)})
     got = np.full((n_win, len(fields)), np.nan)
     group.values(windows, got)
+
+    def oracle(agg: str, part: np.ndarray, w: int) -> float:
+        vx, vy, theta, ahead, left = part[:5]
+        values = []
+        for k in range(n_sec):
+            ground = [ahead[i] * math.cos(bearings[k]) + left[i] * math.sin(bearings[k])
+                      for i in range(w)]  # fmt: skip
+            wheels = [vx[i] * math.cos(theta[i] + bearings[k])
+                      + vy[i] * math.sin(theta[i] + bearings[k]) for i in range(w)]  # fmt: skip
+            reach = max(part[5 + k, -1], 0.05)
+            if agg == "slide_contact":
+                excess = [g - h for g, h in zip(ground, wheels, strict=True)]
+                values.append(max(float(np.median(excess)), 0.0) / reach)
+            else:
+                values.append(max(float(np.median(ground)), 0.0) ** 2 / (2.0 * reach))
+        return max(values)
+
     for j, f in enumerate(fields):
         w = f.window
         part = windows[:, :, depth - w :]
-        numpy_value = slide_field("slide_contact", *part[:, :5].transpose(1, 0, 2), part[:, 5:],
-                                  bearings)  # fmt: skip
+        numpy_value = slide_field(f.agg, *part[:, :5].transpose(1, 0, 2), part[:, 5:], bearings)
         np.testing.assert_allclose(got[:, j], numpy_value, rtol=1e-12, atol=1e-12)
         for r in range(n_win):
-            vx, vy, theta, ahead, left = part[r, :5]
-            rates = []
-            for k in range(n_sec):
-                e = [
-                    ahead[i] * math.cos(bearings[k]) + left[i] * math.sin(bearings[k])
-                    - vx[i] * math.cos(theta[i] + bearings[k])
-                    - vy[i] * math.sin(theta[i] + bearings[k])
-                    for i in range(w)
-                ]  # fmt: skip
-                rates.append(max(float(np.median(e)), 0.0) / max(part[r, 5 + k, -1], 0.05))
-            assert got[r, j] == pytest.approx(max(rates), abs=1e-12)
+            assert got[r, j] == pytest.approx(oracle(f.agg, part[r], w), abs=1e-12), f.name
     assert np.all(got >= 0.0)
     assert np.any(got > 0.0)
 
@@ -1441,9 +1450,16 @@ def test_slide_contact_sees_a_base_sliding_backwards_into_a_wall() -> None:
     np.testing.assert_allclose(excess[0, :, 0], [-0.7, 0.0, 0.7, 0.0], atol=1e-12)
     rate = slide_field("slide_contact", vx, vy, theta, ahead, left, rings, bearings)
     assert rate[0] == pytest.approx(0.7 / 0.6)
+    # to stop within the 0.6 m behind from 0.3 m/s takes 0.3² / (2 · 0.6) = 0.075 m/s²,
+    # whatever the wheels say
+    braking = slide_field("slide_braking", vx, vy, theta, ahead, left, rings, bearings)
+    assert braking[0] == pytest.approx(0.075)
     # the same motion with the wheels and the floor agreeing: nothing slides
     agree = slide_field("slide_contact", vx, vy, theta, vx.copy(), left, rings, bearings)
     np.testing.assert_allclose(agree, 0.0, atol=1e-15)
+    # which needs 0.4² / (2 · 3) on the free floor ahead
+    ahead_only = slide_field("slide_braking", vx, vy, theta, vx.copy(), left, rings, bearings)
+    assert ahead_only[0] == pytest.approx(0.16 / 6.0)
     # the odometry's frame turned by 90°: its vy is the robot's ahead
     turned = slide_field("slide_contact", vy, vx, theta + math.pi / 2, ahead, left, rings,
                          bearings)  # fmt: skip
@@ -1454,7 +1470,9 @@ def test_slide_specs_round_trip_and_bad_slide_fields_are_refused() -> None:
     spec = navigation_hazard_spec(ring=True, ring_sectors=8, ground_velocity=True)
     assert HazardSpec.from_mapping(json.loads(json.dumps(spec.to_mapping()))) == spec
     slide = [f for f in spec.fields if f.agg in SLIDE_AGGREGATIONS]
-    assert [f.window for f in slide] == [3, 5]
+    assert [(f.agg, f.window) for f in slide] == [
+        ("slide_contact", 3), ("slide_contact", 5), ("slide_braking", 3), ("slide_braking", 5)
+    ]  # fmt: skip
     assert slide[0].columns[:5] == ("vx", "vy", "theta", "ground_forward", "ground_left")
     assert slide[0].columns[5:] == tuple(f"ring_{k}" for k in range(8))
     np.testing.assert_allclose(slide[0].bearings[:3], np.radians([0.0, 45.0, 90.0]))

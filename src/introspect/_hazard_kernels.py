@@ -454,7 +454,7 @@ def ring_values(
             out[r, positions[f]] = value
 
 
-SLIDE_OPS: tuple[str, ...] = ("slide_contact",)
+SLIDE_OPS: tuple[str, ...] = ("slide_contact", "slide_braking")
 """The slide aggregations :func:`slide_values` computes; a field's op code is its place here."""
 
 
@@ -480,7 +480,7 @@ def slide_values(
         sectors' ranges (``introspect.hazard.slide_excess``).
     bearings : array of shape (n_sectors,)
     ops : int array of shape (F,)
-        Each field's place in :data:`SLIDE_OPS` (only ``slide_contact`` so far).
+        Each field's place in :data:`SLIDE_OPS`.
     lengths : int array of shape (F,)
         Each field's window: it reads the last ``lengths[f]`` samples.
     floor : float
@@ -493,6 +493,7 @@ def slide_values(
     last = width - 1
     cos_b, sin_b = np.cos(bearings), np.sin(bearings)
     # the gap of the ground's velocity to the wheels' in the robot frame, ahead and left
+    # (slide_contact), or the ground's velocity itself (slide_braking)
     ahead_gap, left_gap = np.empty(width), np.empty(width)
     scratch = np.empty((1, 1, width))
     sorted_ = np.empty(width)
@@ -510,7 +511,12 @@ def slide_values(
             value = -math.inf
             for k in range(n_sectors):
                 for i in range(s, width):
-                    scratch[0, 0, i] = ahead_gap[i] * cos_b[k] + left_gap[i] * sin_b[k]
+                    if ops[f] == 0:
+                        u, v = ahead_gap[i], left_gap[i]
+                    else:
+                        u, v = windows[r, ahead, i], windows[r, left, i]
+                    scratch[0, 0, i] = u * cos_b[k] + v * sin_b[k]
                 held = max(_median(scratch, 0, 0, s, sorted_), 0.0)
-                value = max(value, held / max(windows[r, rows[5 + k], last], floor))
+                reach = max(windows[r, rows[5 + k], last], floor)
+                value = max(value, held / reach if ops[f] == 0 else held * held / (2.0 * reach))
             out[r, positions[f]] = value

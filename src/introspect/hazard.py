@@ -91,6 +91,7 @@ __all__ = [
     "StallTimer",
     "calibrate_hazards",
     "failure_targets",
+    "ground_closing",
     "hinge_basis",
     "label_entries",
     "label_timers",
@@ -367,27 +368,58 @@ def slide_excess(
     return np.asarray(ahead_gap * np.cos(phi) + left_gap * np.sin(phi), dtype=np.float64)
 
 
-def _slide_contact(excess: FloatArray, rings: FloatArray) -> FloatArray:
+def ground_closing(forward: FloatArray, left: FloatArray, bearings: FloatArray) -> FloatArray:
+    """The speed at which the base closes on each sector's bearing over the floor.
+
+    Parameters
+    ----------
+    forward, left : arrays of shape (R, w)
+        A ground-velocity sensor's two axes in the robot frame.
+    bearings : array of shape (n,)
+
+    Returns
+    -------
+    array of shape (R, n, w)
+        ``forward cos φ + left sin φ`` per sector and sample.
+    """
+    phi = bearings[None, :, None]
+    return np.asarray(forward[:, None, :] * np.cos(phi) + left[:, None, :] * np.sin(phi))
+
+
+def _slide_contact(excess: FloatArray, closing: FloatArray, rings: FloatArray) -> FloatArray:
     held = np.maximum(np.median(excess, axis=2), 0.0)
     return np.asarray((held / np.maximum(rings[:, :, -1], RANGE_FLOOR)).max(axis=1))
 
 
-SLIDE_AGGREGATIONS: dict[str, Callable[[FloatArray, FloatArray], FloatArray]] = {
+def _slide_braking(excess: FloatArray, closing: FloatArray, rings: FloatArray) -> FloatArray:
+    held = np.maximum(np.median(closing, axis=2), 0.0)
+    return np.asarray((held * held / (2.0 * np.maximum(rings[:, :, -1], RANGE_FLOOR))).max(axis=1))
+
+
+SLIDE_AGGREGATIONS: dict[str, Callable[[FloatArray, FloatArray, FloatArray], FloatArray]] = {
     "slide_contact": _slide_contact,
+    "slide_braking": _slide_braking,
 }
 """Aggregation name → function for fields of a sliding base over a ring of range sectors.
 
 A slide field's columns are the odometry's ``vx``, ``vy`` and heading, a ground-velocity
 sensor's two axes in the robot frame (ahead, to the left), then one range column per
 sector; its :attr:`HazardField.bearings` are the sectors' bearings. Each function takes
-the per-sample excess ``e`` of :func:`slide_excess`, shape ``(R, n, w)``, and the ranges
-``(R, n, w)``, and returns ``(R,)``:
+the per-sample excess ``e`` of :func:`slide_excess`, the ground's closing speed ``g`` of
+:func:`ground_closing` and the ranges ``r``, each of shape ``(R, n, w)``, and returns
+``(R,)``:
 
 ``slide_contact``
     ``max_k max(median_i e[k, i], 0) / max(r[k, -1], RANGE_FLOOR)``: the inverse of the
     time to contact (1/s with velocities in m/s) at the speed the base closes on sector
     ``k`` beyond what its wheels say, held over the window; a slipping base sliding on
     into something, ahead, beside or behind.
+``slide_braking``
+    ``max_k max(median_i g[k, i], 0)² / (2 max(r[k, -1], RANGE_FLOOR))``: the deceleration
+    (m/s² with velocities in m/s and ranges in m) the base needs to stop before what lies
+    on sector ``k``'s bearing, at the speed it closes on it over the floor, held. A base
+    that brakes at 0.3 m/s² stops in time from most of what it meets; one whose wheels
+    slip, at a tenth of that, does not.
 """
 
 
@@ -414,7 +446,8 @@ def slide_field(
     -------
     array of shape (R,)
     """
-    return SLIDE_AGGREGATIONS[agg](slide_excess(vx, vy, theta, forward, left, bearings), rings)
+    excess = slide_excess(vx, vy, theta, forward, left, bearings)
+    return SLIDE_AGGREGATIONS[agg](excess, ground_closing(forward, left, bearings), rings)
 
 
 SECTOR_LEADS = {**dict.fromkeys(RING_AGGREGATIONS, 3), **dict.fromkeys(SLIDE_AGGREGATIONS, 5)}
@@ -1143,7 +1176,10 @@ def navigation_hazard_spec(
         docs/input-format.md): the mean gap ahead and to the left over 1 s and 2 s, and,
         with ``ring``, the inverse time to contact at the speed the base closes on some
         sector beyond what its wheels say, held 0.6 s and 1 s (``slide_contact``): a
-        slipping base that has turned while sliding on, into what lies beside or behind it.
+        slipping base that has turned while sliding on, into what lies beside or behind
+        it; and the deceleration it needs to stop before what lies on some sector's
+        bearing at the speed it closes on it over the floor (``slide_braking``, the same
+        windows).
     """
     f = HazardField
     fields = [
@@ -1212,7 +1248,8 @@ def navigation_hazard_spec(
         if ring:
             slide_cols = ("vx", "vy", "theta", "ground_forward", "ground_left", *sectors)
             fields += [
-                HazardField(f"slide_contact_{w}", "slide_contact", slide_cols, w, bearings)
+                HazardField(f"{agg}_{w}", agg, slide_cols, w, bearings)
+                for agg in ("slide_contact", "slide_braking")
                 for w in (3, 5)
             ]
     counts: tuple[LabelCount, ...] = ()
