@@ -14,6 +14,7 @@ from introspect.simulate import (
     RAW_COLUMNS,
     ObserverConfig,
     SimConfig,
+    SimRun,
     WorldConfig,
     generate_run,
     simulate,
@@ -480,6 +481,16 @@ def test_a_slip_leaves_the_odometry_counting_the_wheels_while_the_base_slides() 
     assert "collision" in outcomes
 
 
+def _adds_columns_only(index: int, config: SimConfig, plain: SimConfig) -> SimRun:
+    """Run ``index`` of seed 2 with ``config``, checked to equal ``plain``'s but for the
+    columns ``config`` adds last."""
+    run, without = generate_run(index, seed=2, config=config), generate_run(index, 2, plain)
+    n = len(plain.columns)
+    np.testing.assert_array_equal(run.trajectory.raw[:, :n], without.trajectory.raw)
+    np.testing.assert_array_equal(run.path, without.path)
+    return run
+
+
 def test_the_ground_speed_sensor_reads_the_base_and_leaves_the_other_columns_alone() -> None:
     from introspect.simulate import GROUND_COLUMNS, FaultConfig
     from introspect.simulate.runner import GROUND_SPEED_NOISE
@@ -492,10 +503,8 @@ def test_the_ground_speed_sensor_reads_the_base_and_leaves_the_other_columns_alo
     ix, iy = config.columns.index("vx"), config.columns.index("vy")
     parted = 0
     for i in range(3):
-        run, without = generate_run(i, seed=2, config=config), generate_run(i, seed=2, config=plain)
+        run = _adds_columns_only(i, config, plain)
         raw = run.trajectory.raw
-        np.testing.assert_array_equal(raw[:, :ig], without.trajectory.raw)
-        np.testing.assert_array_equal(run.path, without.path)
         assert np.all(raw[:, ig] >= 0.0)
         # the base's own speed over the step before each sample (2 steps of 0.1 s a sample)
         true_v = np.hypot(*np.diff(run.path[:, :2], axis=0).T) * 5.0
@@ -522,10 +531,8 @@ def test_the_ground_velocity_sensor_reads_the_base_in_its_own_frame() -> None:
     i_f = config.columns.index("ground_forward")
     sideways = 0
     for i in range(3):
-        run, without = generate_run(i, seed=2, config=config), generate_run(i, seed=2, config=plain)
+        run = _adds_columns_only(i, config, plain)
         raw = run.trajectory.raw
-        np.testing.assert_array_equal(raw[:, :i_f], without.trajectory.raw)
-        np.testing.assert_array_equal(run.path, without.path)
         # the base's displacement over the sample before, turned into the frame it ends in
         step = np.diff(run.path[:, :2], axis=0) * 5.0
         heading = run.path[1:, 2]
