@@ -1470,9 +1470,7 @@ def test_slide_specs_round_trip_and_bad_slide_fields_are_refused() -> None:
     spec = navigation_hazard_spec(ring=True, ring_sectors=8, ground_velocity=True)
     assert HazardSpec.from_mapping(json.loads(json.dumps(spec.to_mapping()))) == spec
     slide = [f for f in spec.fields if f.agg in SLIDE_AGGREGATIONS]
-    assert [(f.agg, f.window) for f in slide] == [
-        ("slide_contact", 3), ("slide_contact", 5), ("slide_braking", 3), ("slide_braking", 5)
-    ]  # fmt: skip
+    assert [(f.agg, f.window) for f in slide] == [("slide_contact", 3), ("slide_contact", 5)]
     assert slide[0].columns[:5] == ("vx", "vy", "theta", "ground_forward", "ground_left")
     assert slide[0].columns[5:] == tuple(f"ring_{k}" for k in range(8))
     np.testing.assert_allclose(slide[0].bearings[:3], np.radians([0.0, 45.0, 90.0]))

@@ -1177,9 +1177,7 @@ def navigation_hazard_spec(
         with ``ring``, the inverse time to contact at the speed the base closes on some
         sector beyond what its wheels say, held 0.6 s and 1 s (``slide_contact``): a
         slipping base that has turned while sliding on, into what lies beside or behind
-        it; and the deceleration it needs to stop before what lies on some sector's
-        bearing at the speed it closes on it over the floor (``slide_braking``, the same
-        windows).
+        it. (``slide_braking`` added nothing in the failure benchmark; docs/monitoring.md.)
     """
     f = HazardField
     fields = [
@@ -1248,8 +1246,7 @@ def navigation_hazard_spec(
         if ring:
             slide_cols = ("vx", "vy", "theta", "ground_forward", "ground_left", *sectors)
             fields += [
-                HazardField(f"{agg}_{w}", agg, slide_cols, w, bearings)
-                for agg in ("slide_contact", "slide_braking")
+                HazardField(f"slide_contact_{w}", "slide_contact", slide_cols, w, bearings)
                 for w in (3, 5)
             ]
     counts: tuple[LabelCount, ...] = ()
