@@ -374,14 +374,14 @@ def per_label_hazards(model, train, validation, val_runs, spec, holds_s, setting
     hc, hs, theta_c, theta_s, m, e = pair_search(val_runs, fits, holds_s)
     if check and pair_search_by_run(val_runs, fits, holds_s) != (hc, hs, theta_c, theta_s, m, e):
         raise SystemExit("the end-to-end pair search chose otherwise than run by run")
-    s = score(
-        val_runs, warn(val_runs, or_alarms(fits_values(fits, hc, hs), theta_c, theta_s), m, e)
-    )
+    alarms = warn(val_runs, or_alarms(fits_values(fits, hc, hs), theta_c, theta_s), m, e)
+    s = score(val_runs, alarms)
     print(
         f"  per label: collision T={hc.horizon_s:g} s{fit_text(hc)} θ={theta_c}, stuck "
         f"T={hs.horizon_s:g} s{fit_text(hs)} θ={theta_s}, m={m}{held(e)}: validation "
         f"{s.flagged}/{s.failures}, {s.fa_per_10min:.2f} FA/10 min"
     )
+    print(f"  {'':<10} {by_cause(val_runs, alarms)}")
     return hc, hs, theta_c, theta_s, m, e
 
 

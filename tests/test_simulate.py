@@ -600,6 +600,42 @@ def test_a_fault_person_never_walks_into_furniture() -> None:
     np.testing.assert_allclose(free, robot)
 
 
+def test_a_blocker_behind_the_robot_walks_round_it_to_stand_in_front() -> None:
+    from introspect.simulate import FaultConfig
+    from introspect.simulate.faults import move_person, round_the_robot
+
+    config = FaultConfig(rate=1.0)
+    gap = config.blocker_gap
+    robot, goal = np.array([0.0, 0.0]), np.array([5.0, 0.0])
+    nothing, no_walls = np.zeros((0, 3)), np.zeros((0, 4))
+    # 3 m behind the robot, slightly off its line to the goal: the straight way to its
+    # point in front, (gap, 0), runs through the robot
+    person = np.array([-3.0, 0.1])
+    track = [person]
+    for _ in range(400):
+        person = move_person("blocker", person, robot, goal, 0.05, config, 0.25, nothing, no_walls)
+        track.append(person)
+    distances = np.hypot(*np.array(track).T)
+    assert distances.min() >= gap - 1e-12
+    np.testing.assert_allclose(track[-1], [gap, 0.0], atol=1e-9)
+    # it went round by the side it stood on
+    assert min(p[1] for p in track) >= 0.0
+    # without the circle, the straight way passes within 0.1 m of the robot's centre
+    straight = np.array([-3.0, 0.1]) + np.linspace(0.0, 1.0, 50)[:, None] * np.array([3.95, -0.1])
+    assert np.hypot(*straight.T).min() < 0.1
+    # a step that stays outside is the step; one that ends inside is pushed onto the circle
+    far, out = np.array([3.0, 0.0]), np.array([2.9, 0.0])
+    np.testing.assert_array_equal(round_the_robot(far, out, robot, gap), out)
+    pushed = round_the_robot(np.array([1.0, 0.0]), np.array([0.5, 0.5]), robot, gap)
+    np.testing.assert_allclose(pushed, gap * np.array([1.0, 1.0]) / math.sqrt(2.0))
+    # a robot that came nearer than the gap: the circle shrinks to where the person stands
+    near = np.array([0.6, 0.0])
+    np.testing.assert_allclose(np.hypot(*round_the_robot(near, np.array([0.3, 0.1]), robot, gap)),
+                               0.6)  # fmt: skip
+    # straight through the centre has no side: the person waits
+    np.testing.assert_array_equal(round_the_robot(near, robot.copy(), robot, gap), near)
+
+
 # ------------------------------------------------------------------ the range ring
 
 

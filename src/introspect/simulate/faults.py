@@ -22,7 +22,10 @@ The kinds, each starting at an onset drawn per run:
 ``blocker``
     a person appears ahead and keeps standing between the robot and its goal,
     ``blocker_gap`` metres from the robot's centre: the navigator hesitates, searches and
-    finally gives up (``stuck``).
+    finally gives up (``stuck``). To get back in front of a robot that has passed it,
+    it walks round the robot, never nearer than ``blocker_gap`` (or than it already
+    stands): until session 30 it walked straight through, into the robot at 0.8 m/s,
+    and 5 of the 39 blockers in 240 runs ended in a collision no sensor saw coming.
 ``slip``
     the wheels lose their grip (a wet or dusty floor): they still turn as commanded,
     and the odometry, which counts their turns, reports the commanded motion, but the
@@ -56,6 +59,7 @@ __all__ = [
     "degrade_scan",
     "in_the_open",
     "move_person",
+    "round_the_robot",
     "runaway_velocity",
     "slide",
     "spawn_person",
@@ -204,9 +208,10 @@ def move_person(
     """One step of a fault's person (world frame).
 
     The ``pusher`` walks straight at the robot's centre; the ``blocker`` heads for the
-    point ``blocker_gap`` from the robot towards the goal, and so stays in the way. A
-    step that would bring the person's disc (``radius``) into the furniture or a wall
-    (``discs``, ``segments``) is not taken: the person waits where it is.
+    point ``blocker_gap`` from the robot towards the goal, and so stays in the way, going
+    round the robot rather than into it (:func:`round_the_robot`). A step that would
+    bring the person's disc (``radius``) into the furniture or a wall (``discs``,
+    ``segments``) is not taken: the person waits where it is.
     """
     if kind == "pusher":
         target, speed = robot, config.pusher_speed
@@ -218,9 +223,30 @@ def move_person(
     step = target - person
     dist = float(np.hypot(*step))
     moved = target if dist <= speed * dt else person + step * (speed * dt / dist)
+    if kind == "blocker":
+        moved = round_the_robot(person, moved, robot, config.blocker_gap)
     if clearance(moved, discs, segments) < radius:
         return person
     return np.asarray(moved, dtype=np.float64)
+
+
+def round_the_robot(
+    person: FloatArray, moved: FloatArray, robot: FloatArray, gap: float
+) -> FloatArray:
+    """A blocker's step ``person → moved`` kept out of the circle round ``robot``.
+
+    The circle's radius is ``gap``, or the person's distance now if that is less (the
+    robot may have come nearer): a step that ends inside it is pushed out along the
+    radius onto it, so a person whose way lies past the robot walks round it instead.
+    """
+    floor = min(gap, float(np.hypot(*(person - robot))))
+    offset = moved - robot
+    dist = float(np.hypot(*offset))
+    if dist >= floor:
+        return moved
+    if dist < 1e-9:  # straight through the centre: no side to go round by, so wait
+        return person
+    return np.asarray(robot + offset * (floor / dist), dtype=np.float64)
 
 
 def runaway_velocity(heading: float, config: FaultConfig) -> FloatArray:
