@@ -110,6 +110,7 @@ from introspect.features import FeatureField, FeatureSpec, navigation_spec
 from introspect.hazard import (
     FailureHazard,
     HazardSpec,
+    StallTimer,
     calibrate_hazards,
     navigation_hazard_spec,
 )
@@ -673,6 +674,13 @@ def main() -> None:
         "velocity: and the two-axis ground-velocity sensor (ground_velocity=True)",
     )
     parser.add_argument(
+        "--stall-after",
+        action="store_true",
+        help="add to the chosen hazard's spec a stall timer restarted only once the "
+        "belief leaves search (StallTimer(reset_after=True)), as the navigator's progress "
+        "clock runs on through a search and restarts at its end (untried until measured)",
+    )
+    parser.add_argument(
         "--faults",
         choices=tuple(FAULT_SETS),
         default="sessions",
@@ -751,6 +759,12 @@ def main() -> None:
     chosen_spec = navigation_hazard_spec(
         ring=ring, ring_sectors=RING_SECTORS, ground=ground, ground_velocity=velocity
     )
+    if args.stall_after:
+        after = StallTimer("goal_dist", 0.3, "search", reset_after=True)
+        chosen_spec = HazardSpec(
+            chosen_spec.fields, (*chosen_spec.stall, after), chosen_spec.counts,
+            chosen_spec.deadlines,
+        )  # fmt: skip
     spec = None
     if args.spec == "monitoring":
         base = navigation_spec()

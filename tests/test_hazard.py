@@ -130,6 +130,15 @@ def slide_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
 
 
 @pytest.fixture(scope="module")
+def after_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
+    # the navigation spec's timers and one restarted only once the belief leaves search
+    base = navigation_hazard_spec()
+    after = StallTimer("goal_dist", 0.3, "search", reset_after=True)
+    spec = HazardSpec(base.fields, (*base.stall, after), base.counts, base.deadlines)
+    return FailureHazard(spec=spec, C=0.03, random_state=0).fit(model, train)
+
+
+@pytest.fixture(scope="module")
 def ring_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
     spec = navigation_hazard_spec(ring=True)
     return FailureHazard(spec=spec, C=0.03, random_state=0).fit(model, train)
@@ -170,7 +179,15 @@ def _without_columns(runs: Trajectories, prefix: str) -> Trajectories:
 
 @pytest.mark.parametrize(
     "which",
-    ["hazard", "ring_hazard", "nearest_hazard", "ground_hazard", "slide_hazard", "tree_hazard"],
+    [
+        "hazard",
+        "ring_hazard",
+        "nearest_hazard",
+        "ground_hazard",
+        "slide_hazard",
+        "tree_hazard",
+        "after_hazard",
+    ],
 )
 def test_live_hazard_equals_the_batch_computation(
     model: BehaviourModel, which: str, held_out: Trajectories, request: pytest.FixtureRequest
@@ -194,7 +211,8 @@ def test_live_hazard_equals_the_batch_computation(
 
 
 @pytest.mark.parametrize(
-    "which", ["hazard", "ring_hazard", "slide_hazard", "per_label_one_spec", "tree_hazard"]
+    "which",
+    ["hazard", "ring_hazard", "slide_hazard", "per_label_one_spec", "tree_hazard", "after_hazard"],
 )
 def test_fleet_hazard_with_interleaved_robots_equals_batch(
     model: BehaviourModel, which: str, held_out: Trajectories, request: pytest.FixtureRequest
@@ -1304,6 +1322,69 @@ def test_the_restarted_stall_timer_follows_the_belief(
         np.testing.assert_allclose(phi[:, restarted], expected, rtol=0, atol=1e-12)
     assert any(np.any(r[:, searching] == 0.0) for r in rows.values())
     assert any(np.any(r[:, restarted] < r[:, plain] - 1.0) for r in rows.values())
+
+
+def test_the_timer_restarted_after_a_search_runs_on_through_it(
+    model: BehaviourModel, after_hazard: FailureHazard, held_out: Trajectories
+) -> None:
+    names = after_hazard.feature_names_
+    during = names.index("stall[goal_dist,reset=search]")
+    after = names.index("stall[goal_dist,reset_after=search]")
+    searching = names.index("since[search]")
+    rows = after_hazard.features(model, held_out)
+    c = model.features_.spec_.window
+    longer = 0
+    for run in held_out:
+        phi = rows[run.id]
+        search = np.zeros(len(run), dtype=bool)
+        search[c - 1 :] = phi[:, searching] == 0.0
+        goal = run.raw[:, held_out.column("goal_dist")]
+        # the navigator's clock, as a plain loop: the best is forgotten at the first
+        # window after a search, before that window's distance is weighed
+        expected = np.empty(len(run))
+        best, t_best = math.inf, float(run.t[0])
+        for i in range(len(run)):
+            if i > 0 and search[i - 1] and not search[i]:
+                best = math.inf
+            if goal[i] < best - 0.3:
+                best, t_best = float(goal[i]), float(run.t[i])
+            expected[i] = run.t[i] - t_best
+        capped = np.minimum(expected[c - 1 :], after_hazard.timer_cap)
+        np.testing.assert_allclose(phi[:, after], capped, rtol=0, atol=1e-12)
+        # through a search (after its first window) it runs on where the other reads 0
+        inside = search[c - 1 :] & np.append(False, search[c - 1 : -1])
+        assert np.all(phi[inside, during] == 0.0)
+        longer += int(np.sum(phi[inside, after] > 1.0))
+    assert longer > 0
+
+
+def test_a_hazard_with_a_timer_restarted_after_a_label_saves_and_loads(
+    model: BehaviourModel, after_hazard: FailureHazard, held_out: Trajectories, tmp_path: Path
+) -> None:
+    save_hazard(after_hazard, tmp_path / "a")
+    loaded = load_hazard(tmp_path / "a")
+    assert loaded.spec_ == after_hazard.spec_
+    assert loaded.spec_.stall[-1].reset_after
+    _assert_same_values_and_bytes(after_hazard, loaded, model, held_out, tmp_path)
+
+
+def test_reset_after_marks_each_runs_last_window_and_round_trips() -> None:
+    labels = np.array([0, 2, 2, 0, 2, 0, 0, 2])
+    during = StallTimer("goal_dist", 0.3, "search")
+    after = StallTimer("goal_dist", 0.3, "search", reset_after=True)
+    np.testing.assert_array_equal(during.resets(labels, 2), labels == 2)
+    np.testing.assert_array_equal(
+        after.resets(labels, 2), [False, False, True, False, True, False, False, False]
+    )
+    assert after.key == "goal_dist,reset_after=search" != during.key
+    spec = HazardSpec(stall=(during, after))
+    table = json.loads(json.dumps(spec.to_mapping()))
+    assert "reset_after" not in table["stall"][0]
+    assert HazardSpec.from_mapping(table) == spec
+    with pytest.raises(ConfigError, match="reset_after"):
+        StallTimer("goal_dist", 0.3, reset_after=True)
+    with pytest.raises(ConfigError, match="reset_after"):
+        StallTimer("goal_dist", 0.3, "search", reset_after="yes")  # type: ignore[arg-type]
 
 
 def test_the_command_fields_see_a_runaway_drive(

@@ -934,11 +934,16 @@ class StallTimer:
     With ``reset_label``, the minimum is forgotten at every window the belief's most
     probable state is interpreted as that label: progress then counts afresh from the
     first sample after it (the navigator restarts its own progress clock after a search).
+    With ``reset_after`` too, it is forgotten only once the belief leaves the label: the
+    timer runs on through the label and restarts at the first window after it, as the
+    navigator's progress clock runs on through a search (and can give up in one) and
+    restarts when the search ends.
     """
 
     column: str
     margin: float = 0.0
     reset_label: str | None = None
+    reset_after: bool = False
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.margin) and self.margin >= 0):
@@ -953,13 +958,33 @@ class StallTimer:
                 f"stall timer {self.column!r}: reset_label must be a label name or None; "
                 f"got {self.reset_label!r}"
             )
+        if not isinstance(self.reset_after, bool) or (
+            self.reset_after and self.reset_label is None
+        ):
+            raise ConfigError(
+                f"stall timer {self.column!r}: reset_after must be true or false, and true "
+                f"only with a reset_label; got {self.reset_after!r}"
+            )
 
     @property
     def key(self) -> str:
         """The timer's name in the hazard's feature names."""
         if self.reset_label is None:
             return self.column
+        if self.reset_after:
+            return f"{self.column},reset_after={self.reset_label}"
         return f"{self.column},reset={self.reset_label}"
+
+    def resets(self, labels: IntArray, code: int) -> BoolArray:
+        """The windows after which the minimum is forgotten, given each window's label.
+
+        ``code`` is ``reset_label``'s index: every window of it, or with ``reset_after``
+        the last window of each run of it (the next window is then the first after it).
+        """
+        mark = labels == code
+        if self.reset_after:
+            return np.asarray(mark & ~np.append(mark[1:], mark[-1:]))
+        return np.asarray(mark)
 
 
 @dataclass(frozen=True)
@@ -1065,6 +1090,7 @@ class HazardSpec:
             "fields": [f.to_mapping() for f in self.fields],
             "stall": [
                 {"column": s.column, "margin": s.margin, "reset_label": s.reset_label}
+                | ({"reset_after": True} if s.reset_after else {})
                 for s in self.stall
             ],
             "counts": [
@@ -1095,6 +1121,7 @@ class HazardSpec:
                     str(s["column"]),
                     float(s["margin"]),
                     None if s.get("reset_label") is None else str(s["reset_label"]),
+                    s.get("reset_after", False),
                 )
                 for s in table.get("stall", ())
             )
@@ -1733,7 +1760,7 @@ class FailureHazard:
             reset = None
             if s.reset_label is not None:
                 reset = np.zeros(len(run), dtype=bool)
-                reset[c - 1 :] = labels == self.label_names_.index(s.reset_label)
+                reset[c - 1 :] = s.resets(labels, self.label_names_.index(s.reset_label))
             stall.append(stall_timer(run.raw[:, where[s.column]], run.t, s.margin, reset)[c - 1 :])
         since = label_timers(labels, t, len(self.label_names_), t0)
         timers = np.column_stack([t - t0, *stall, since])
@@ -2183,12 +2210,22 @@ class HazardTracker:
         self._stall = np.array([position[s.column] for s in spec.stall], dtype=np.int64)
         self._margin = np.array([s.margin for s in spec.stall], dtype=np.float64)
         names = hazard.label_names_
-        # (stall timer, label) pairs: the timer's best is forgotten after a window of label
+        # (stall timer, label) pairs: the timer's best is forgotten after a window of label,
+        # or (reset_after) at the first window after a run of it
         self._resets = [
             (k, names.index(s.reset_label))
             for k, s in enumerate(spec.stall)
-            if s.reset_label is not None
+            if s.reset_label is not None and not s.reset_after
         ]
+        self._resets_after = [
+            (k, names.index(s.reset_label))
+            for k, s in enumerate(spec.stall)
+            if s.reset_label is not None and s.reset_after
+        ]
+        self._after_timers = np.array([k for k, _ in self._resets_after], dtype=np.int64)
+        self._after_codes = np.array([c for _, c in self._resets_after], dtype=np.int64)
+        self._stall_value = np.zeros((r, len(spec.stall)))
+        self._prev_label = np.full(r, -1, dtype=np.int64)
         counts = spec.counts
         self._count_label = np.array([names.index(c.label) for c in counts], dtype=np.int64)
         self._count_hold = np.array([c.hold for c in counts], dtype=np.int64)
@@ -2216,8 +2253,24 @@ class HazardTracker:
         self._label_run[idx] = 0
         self._label_count[idx] = 0.0
         self._best[idx] = np.inf
+        self._prev_label[idx] = -1
         self._ring[idx] = 0.0
         self._windows[idx] = 0
+
+    def _leave_labels(self, rows: Any, labels: IntArray, t: FloatArray) -> None:
+        """Restart the ``reset_after`` timers of the robots whose belief left their label.
+
+        The fold has already weighed this sample against the old best; forgetting the
+        best first would have made this sample the new best, so it is set so here.
+        """
+        leaving = self._prev_label[rows][:, None] == self._after_codes[None, :]
+        leaving &= labels[:, None] != self._after_codes[None, :]
+        cols = self._after_timers
+        best, t_best = self._best[rows], self._t_best[rows]
+        best[:, cols] = np.where(leaving, self._stall_value[rows][:, cols], best[:, cols])
+        t_best[:, cols] = np.where(leaving, t[:, None], t_best[:, cols])
+        self._best[rows], self._t_best[rows] = best, t_best
+        self._prev_label[rows] = labels
 
     @property
     def lead(self) -> HazardTracker | None:
@@ -2386,6 +2439,7 @@ class HazardTracker:
             better = values < best - self._margin
             self._best[sel] = np.where(better, values, best)
             self._t_best[sel] = np.where(better, times[:, None], self._t_best[sel])
+            self._stall_value[sel] = values
         self._count[sel] += 1
         if not ready.any():
             return None
@@ -2407,6 +2461,8 @@ class HazardTracker:
         windows += 1
         self._windows[rows_sel] = windows
         recent = ring.sum(axis=1) / np.minimum(windows, span)
+        if self._resets_after:
+            self._leave_labels(rows_sel, labels, t)
         timers = np.concatenate(
             [(t - self._t0[rows_sel])[:, None], t[:, None] - self._t_best[rows_sel], since], axis=1
         )
