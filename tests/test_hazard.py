@@ -1302,6 +1302,14 @@ def test_the_navigation_spec_reads_the_commands_only_when_asked() -> None:
     assert [s.reset_label for s in with_commands.stall] == [None, "search"]
 
 
+def _searching(phi: np.ndarray, column: int, n: int, c: int) -> np.ndarray:
+    """Per sample of a run, whether its window's belief is read as search (from ``c - 1``):
+    where the time since the belief's label was last "search" is 0."""
+    search = np.zeros(n, dtype=bool)
+    search[c - 1 :] = phi[:, column] == 0.0
+    return search
+
+
 def test_the_restarted_stall_timer_follows_the_belief(
     model: BehaviourModel, hazard: FailureHazard, held_out: Trajectories
 ) -> None:
@@ -1312,11 +1320,9 @@ def test_the_restarted_stall_timer_follows_the_belief(
     rows = hazard.features(model, held_out)
     c = model.features_.spec_.window
     for run in held_out:
-        # it restarts after the windows whose most probable state is a search state,
-        # i.e. where the time since the belief's label was last "search" is 0
+        # it restarts after the windows whose most probable state is a search state
         phi = rows[run.id]
-        reset = np.zeros(len(run), dtype=bool)
-        reset[c - 1 :] = phi[:, searching] == 0.0
+        reset = _searching(phi, searching, len(run), c)
         goal = run.raw[:, held_out.column("goal_dist")]
         expected = np.minimum(stall_timer(goal, run.t, 0.3, reset)[c - 1 :], hazard.timer_cap)
         np.testing.assert_allclose(phi[:, restarted], expected, rtol=0, atol=1e-12)
@@ -1336,8 +1342,7 @@ def test_the_timer_restarted_after_a_search_runs_on_through_it(
     longer = 0
     for run in held_out:
         phi = rows[run.id]
-        search = np.zeros(len(run), dtype=bool)
-        search[c - 1 :] = phi[:, searching] == 0.0
+        search = _searching(phi, searching, len(run), c)
         goal = run.raw[:, held_out.column("goal_dist")]
         # the navigator's clock, as a plain loop: the best is forgotten at the first
         # window after a search, before that window's distance is weighed
