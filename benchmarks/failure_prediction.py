@@ -678,7 +678,7 @@ def main() -> None:
         action="store_true",
         help="add to the chosen hazard's spec a stall timer restarted only once the "
         "belief leaves search (StallTimer(reset_after=True)), as the navigator's progress "
-        "clock runs on through a search and restarts at its end (untried until measured)",
+        "clock runs on through a search and restarts at its end (session 30: no gain)",
     )
     parser.add_argument(
         "--faults",
