@@ -121,6 +121,7 @@ from introspect.simulate.runner import (
     COMMAND_COLUMNS,
     GROUND_COLUMNS,
     GROUND_VELOCITY_COLUMNS,
+    NO_RETURN_COLUMNS,
     RAW_COLUMNS,
     ring_columns,
 )
@@ -150,10 +151,12 @@ COLUMNS = (
     *ring_columns(RING_SECTORS),
     *GROUND_COLUMNS,
     *GROUND_VELOCITY_COLUMNS,
+    *NO_RETURN_COLUMNS,
 )
 """The logged columns: the 16 raw variables, the velocity commands (log_commands), the
-range ring's 12 sectors (ring_sectors=12), the ground speed (log_ground_speed) and the
-ground velocity (log_ground_velocity; the same runs otherwise, bit for bit)."""
+range ring's 12 sectors (ring_sectors=12), the ground speed (log_ground_speed), the
+ground velocity (log_ground_velocity) and the laser's no-return share (log_no_return;
+the same runs otherwise, bit for bit)."""
 
 
 @dataclass
@@ -681,6 +684,13 @@ def main() -> None:
         "clock runs on through a search and restarts at its end (session 30: no gain)",
     )
     parser.add_argument(
+        "--no-return",
+        action="store_true",
+        help="the chosen hazard also reads the laser's no-return share "
+        "(navigation_hazard_spec(no_return=True)), which a failing laser raises from its "
+        "first lost beams",
+    )
+    parser.add_argument(
         "--faults",
         choices=tuple(FAULT_SETS),
         default="sessions",
@@ -754,10 +764,15 @@ def main() -> None:
         ring_sectors=RING_SECTORS,
         log_ground_speed=True,
         log_ground_velocity=True,
+        log_no_return=True,
     )
     ring, ground, velocity = args.ring == "on", args.ground != "off", args.ground == "velocity"
     chosen_spec = navigation_hazard_spec(
-        ring=ring, ring_sectors=RING_SECTORS, ground=ground, ground_velocity=velocity
+        ring=ring,
+        ring_sectors=RING_SECTORS,
+        ground=ground,
+        ground_velocity=velocity,
+        no_return=args.no_return,
     )
     if args.stall_after:
         after = StallTimer("goal_dist", 0.3, "search", reset_after=True)

@@ -1157,6 +1157,7 @@ def navigation_hazard_spec(
     stuck: bool = True,
     ground: bool = False,
     ground_velocity: bool = False,
+    no_return: bool = False,
 ) -> HazardSpec:
     """Raw-signal fields of the navigation task for the hazard (docs/monitoring.md).
 
@@ -1205,6 +1206,12 @@ def navigation_hazard_spec(
         sector beyond what its wheels say, held 0.6 s and 1 s (``slide_contact``): a
         slipping base that has turned while sliding on, into what lies beside or behind
         it. (``slide_braking`` added nothing in the failure benchmark; docs/monitoring.md.)
+    no_return : bool
+        Also read the laser's health, ``laser_no_return`` (the share of its beams that
+        returned nothing; the optional column of docs/input-format.md): its level and its
+        rise over 0.6 s and 1 s. A failing laser loses beams at random, so the minima of
+        the scan summaries stay true until nearly all are gone, while the share rises from
+        the first lost beams.
     """
     f = HazardField
     fields = [
@@ -1276,6 +1283,12 @@ def navigation_hazard_spec(
                 HazardField(f"slide_contact_{w}", "slide_contact", slide_cols, w, bearings)
                 for w in (3, 5)
             ]
+    if no_return:
+        fields += [
+            f("no_return", "last", ("laser_no_return",)),
+            f("no_return_slope_3", "slope", ("laser_no_return",), 3),
+            f("no_return_slope_5", "slope", ("laser_no_return",), 5),
+        ]
     counts: tuple[LabelCount, ...] = ()
     deadlines: tuple[float, ...] = ()
     if stuck:

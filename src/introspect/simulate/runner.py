@@ -54,6 +54,7 @@ __all__ = [
     "COMMAND_COLUMNS",
     "GROUND_COLUMNS",
     "GROUND_VELOCITY_COLUMNS",
+    "NO_RETURN_COLUMNS",
     "RAW_COLUMNS",
     "SimConfig",
     "SimRun",
@@ -83,6 +84,11 @@ GROUND_COLUMNS: tuple[str, ...] = ("ground_speed",)
 the base's speed over the floor (m/s) during the step before the sample, as an optical-flow
 sensor looking at the floor measures it. The odometry's ``vx``, ``vy`` count the wheels'
 turns instead, so the two part when the wheels slip."""
+
+NO_RETURN_COLUMNS: tuple[str, ...] = ("laser_no_return",)
+"""The laser's health column, logged last with ``SimConfig(log_no_return=True)``: the
+share of the sample's scan beams (0 to 1) that returned nothing (``inf``: nothing within
+range, a random dropout, or a failing laser's lost beam)."""
 
 GROUND_SPEED_NOISE = 0.02
 """Standard deviation (m/s) of the ground-speed sensor's noise (of each axis of the
@@ -174,6 +180,12 @@ class SimConfig:
         Also log :data:`GROUND_VELOCITY_COLUMNS`, last: the base's velocity over the floor
         in the robot frame, each axis with Gaussian noise of :data:`GROUND_SPEED_NOISE` m/s
         from a random stream of its own (the other columns do not change). Default off.
+    log_no_return : bool
+        Also log :data:`NO_RETURN_COLUMNS`, last: the share of the laser's beams that
+        returned nothing, the health a laser driver can report with every scan. A failing
+        laser raises it from its first lost beams, long before the minima of the seven
+        summaries move. Computed from the same scans, it draws no random numbers, so the
+        other columns do not change. Default off.
     """
 
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -192,6 +204,7 @@ class SimConfig:
     ring_beams: int = 360
     log_ground_speed: bool = False
     log_ground_velocity: bool = False
+    log_no_return: bool = False
 
     def __post_init__(self) -> None:
         for name in ("ring_sectors", "ring_beams"):
@@ -231,7 +244,15 @@ class SimConfig:
         commands = COMMAND_COLUMNS if self.log_commands else ()
         ground = GROUND_COLUMNS if self.log_ground_speed else ()
         velocity = GROUND_VELOCITY_COLUMNS if self.log_ground_velocity else ()
-        return (*RAW_COLUMNS, *commands, *ring_columns(self.ring_sectors), *ground, *velocity)
+        no_return = NO_RETURN_COLUMNS if self.log_no_return else ()
+        return (
+            *RAW_COLUMNS,
+            *commands,
+            *ring_columns(self.ring_sectors),
+            *ground,
+            *velocity,
+            *no_return,
+        )
 
     @property
     def steps_per_sample(self) -> int:
@@ -515,6 +536,8 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
         raw = np.column_stack([raw, np.array(ground, dtype=np.float64)])
     if velocity_rng is not None:
         raw = np.column_stack([raw, np.array(velocities, dtype=np.float64)])
+    if config.log_no_return:
+        raw = np.column_stack([raw, np.isinf(np.array(scans)).mean(axis=1)])
     truth = _truth(modes, outcome, config)
     labels = observe(truth, observer_rng, config.observer, config.rate_hz)
     t_axis = np.arange(raw.shape[0]) / config.rate_hz
