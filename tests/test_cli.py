@@ -75,6 +75,22 @@ def test_simulate_can_log_the_ground_velocity(tmp_path: Path) -> None:
     assert (table["ground_forward"] - ahead).abs().median() < 0.05
 
 
+def test_simulate_can_log_the_laser_no_return_share(tmp_path: Path) -> None:
+    out = tmp_path / "health.parquet"
+    assert main(["simulate", "--runs", "2", "--seed", "6", "--jobs", "1", "-q",
+                 "--faults", "1", "--no-return", "--out", str(out)]) == 0  # fmt: skip
+    logs = load_logs(out)
+    assert logs.columns[-1] == "laser_no_return"
+    table = logs.to_frame()
+    share = table["laser_no_return"]
+    assert share.between(0.0, 1.0).all()
+    # a run of seed 6 has a failing laser: a scan with no return reads max_range
+    blind = share == 1.0
+    assert blind.sum() > 10
+    assert (table.loc[blind, "laser_min"] == 8.0).all()
+    assert (table.loc[~blind, "laser_min"] < 8.0).all()
+
+
 def test_simulate_can_log_the_ground_speed(tmp_path: Path) -> None:
     out = tmp_path / "ground.parquet"
     assert main(["simulate", "--runs", "2", "--seed", "4", "--jobs", "1", "-q", "--ground-speed",

@@ -1575,6 +1575,22 @@ def test_slide_specs_round_trip_and_bad_slide_fields_are_refused() -> None:
         HazardField("s", "slide_contact", cols, 3, (0.0, 1.0), 0.5)
 
 
+def test_the_no_return_fields_read_the_laser_health_only_when_asked() -> None:
+    spec = navigation_hazard_spec(no_return=True)
+    assert HazardSpec.from_mapping(json.loads(json.dumps(spec.to_mapping()))) == spec
+    health = [f for f in spec.fields if f.columns == ("laser_no_return",)]
+    assert [(f.name, f.agg, f.window) for f in health] == [
+        ("no_return", "last", 1),
+        ("no_return_slope_3", "slope", 3),
+        ("no_return_slope_5", "slope", 5),
+    ]
+    assert "laser_no_return" in spec.raw_columns
+    assert "laser_no_return" not in navigation_hazard_spec().raw_columns
+    # the same fields as without, plus the three
+    plain = navigation_hazard_spec()
+    assert spec.fields[: len(plain.fields)] == plain.fields
+
+
 def test_ring_excess_sees_a_person_walking_at_the_robot_not_furniture() -> None:
     # the robot drives at 0.4 m/s (0.08 m per 0.2 s sample) along x while turning at
     # 0.5 rad/s; sectors 0..11 of 30°; a table at (3, 1) and a person starting behind the
@@ -1763,6 +1779,36 @@ def test_cli_hazard_reads_the_optional_sensor_its_spec_names(
     assert named in message[0]
     assert "--spec navigation" in message[0]
     assert not (tmp_path / "h2").exists()
+
+
+def test_cli_hazard_reads_the_laser_health_when_the_logs_have_it(
+    model: BehaviourModel, train: Trajectories, tmp_path: Path
+) -> None:
+    # a stand-in for the share of lost beams: 1 where the scan saw nothing at all
+    blind = [(r.raw[:, train.column("laser_min")] >= 8.0).astype(float) for r in train]
+    health = Trajectories(
+        tuple(
+            Trajectory(r.id, r.t, np.column_stack([r.raw, b]), r.labels, r.truth)
+            for r, b in zip(train, blind, strict=True)
+        ),
+        (*train.columns, "laser_no_return"),
+        train.label_set,
+        train.rate_hz,
+    )
+    save_model(model, tmp_path / "model")
+    write_logs(health, tmp_path / "health.parquet")
+    parser = argparse.ArgumentParser()
+    _cli_monitor.add_hazard_parser(parser.add_subparsers(), [])
+    for option, expected in (
+        ("navigation", navigation_hazard_spec(no_return=True)),
+        ("navigation-ring", navigation_hazard_spec(ring=True, no_return=True)),
+        ("none", HazardSpec()),
+    ):
+        out = tmp_path / option
+        args = ["hazard", str(tmp_path / "model"), "--C", "0.03", "--spec", option,
+                "--train", str(tmp_path / "health.parquet"), "--out", str(out)]  # fmt: skip
+        assert _cli_monitor.cmd_hazard(parser.parse_args(args), _Ui()) == 0
+        assert load_hazard(out).spec_ == expected
 
 
 def test_calibrate_picks_the_best_threshold_within_the_budget(

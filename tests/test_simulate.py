@@ -554,6 +554,37 @@ def test_the_ground_velocity_sensor_reads_the_base_in_its_own_frame() -> None:
     assert sideways >= 2
 
 
+def test_the_no_return_share_is_the_laser_health_a_failing_laser_raises() -> None:
+    from introspect.simulate import NO_RETURN_COLUMNS, FaultConfig
+
+    fcfg = FaultConfig(rate=1.0, kinds=("laser",), onset=(8.0, 12.0), laser_ramp=2.0)
+    plain = SimConfig(faults=fcfg, ring_sectors=4)
+    config = SimConfig(faults=fcfg, ring_sectors=4, log_no_return=True)
+    assert config.columns == (*plain.columns, *NO_RETURN_COLUMNS)
+    k = config.columns.index("laser_no_return")
+    i_min, i_mean = config.columns.index("laser_min"), config.columns.index("laser_mean")
+    max_range = config.robot.max_range
+    for i in range(3):
+        run = _adds_columns_only(i, config, plain)
+        raw, t = run.trajectory.raw, run.trajectory.t
+        share = raw[:, k]
+        assert np.all((share >= 0.0) & (share <= 1.0))
+        # a lost beam counts as max_range in the mean: the mean is at least their share of it
+        assert np.all(raw[:, i_mean] >= share * max_range - 1e-9)
+        # before the fault only beams into open space beyond range, and rare dropouts
+        assert np.max(share[t < run.fault_onset]) < 0.5
+        # the dropout ramps to all beams over 2 s: from then on nothing returns
+        blind = t >= run.fault_onset + 2.0
+        if blind.any():
+            assert np.all(share[blind] == 1.0)
+            assert np.all(raw[blind, i_min] == max_range)
+        # half-way up the ramp, about half the beams are lost while the minimum still sees
+        ramp = (t >= run.fault_onset + 0.8) & (t <= run.fault_onset + 1.2)
+        if ramp.any():
+            assert 0.3 < float(np.mean(share[ramp])) < 0.85
+            assert np.all(raw[ramp, i_min] < max_range)
+
+
 def test_a_fault_person_appears_only_in_the_open_and_in_sight() -> None:
     from introspect.simulate.faults import in_the_open
 

@@ -234,7 +234,9 @@ def add_hazard_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         "cmd_v, cmd_omega), the same with an all-round range ring (columns ring_0, ring_1, "
         "...), the same with a ground-speed sensor (column ground_speed), the same with the "
         "ring, the ground speed and a ground-velocity sensor (columns ground_forward, "
-        "ground_left), the same without commands, or none (the monitor's own quantities)",
+        "ground_left), the same without commands, or none (the monitor's own quantities); "
+        "each navigation spec also reads the laser's health when the logs have the column "
+        "laser_no_return",
     )
     p.add_argument(
         "--failure-labels",
@@ -468,14 +470,22 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
         if lacking is not None:
             _error(ui, lacking)
             return EXIT_ERROR
+        health = "laser_no_return" in runs.columns
+        ring = max(sectors, 1)
         spec = {
-            "navigation": navigation_hazard_spec(),
-            "navigation-ground": navigation_hazard_spec(ground=True),
-            "navigation-ring": navigation_hazard_spec(ring=True, ring_sectors=max(sectors, 1)),
-            "navigation-slide": navigation_hazard_spec(
-                ring=True, ring_sectors=max(sectors, 1), ground=True, ground_velocity=True
+            "navigation": navigation_hazard_spec(no_return=health),
+            "navigation-ground": navigation_hazard_spec(ground=True, no_return=health),
+            "navigation-ring": navigation_hazard_spec(
+                ring=True, ring_sectors=ring, no_return=health
             ),
-            "navigation-no-commands": navigation_hazard_spec(commands=False),
+            "navigation-slide": navigation_hazard_spec(
+                ring=True,
+                ring_sectors=ring,
+                ground=True,
+                ground_velocity=True,
+                no_return=health,
+            ),
+            "navigation-no-commands": navigation_hazard_spec(commands=False, no_return=health),
         }.get(args.spec, HazardSpec())
         labels = None
         if args.failure_labels is not None:

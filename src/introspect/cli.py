@@ -127,6 +127,8 @@ def _simulate(args: argparse.Namespace, ui: _Ui) -> Any:
         config = dataclasses.replace(config, log_ground_speed=True)
     if getattr(args, "ground_velocity", False):
         config = dataclasses.replace(config, log_ground_velocity=True)
+    if getattr(args, "no_return", False):
+        config = dataclasses.replace(config, log_no_return=True)
     with ui.progress() as progress:
         runs = simulate(
             n_runs=args.runs,
@@ -512,6 +514,12 @@ def _add_simulate_parser(subparsers: Any, parents: Sequence[argparse.ArgumentPar
         help="also log ground_forward and ground_left, the base's velocity over the floor in "
         "its own frame from a two-axis optical-flow sensor (the navigation-slide hazard spec "
         "compares it with the odometry over the range ring)",
+    )
+    p.add_argument(
+        "--no-return",
+        action="store_true",
+        help="also log laser_no_return, the share of the laser's beams that returned nothing "
+        "(its health; the navigation hazard specs read it when the logs have it)",
     )
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--out", type=Path, required=True, help="output .parquet or .csv")
