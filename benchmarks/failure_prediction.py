@@ -101,6 +101,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import date
+from pathlib import Path
 
 import numpy as np
 from joblib import Parallel, delayed
@@ -387,6 +388,21 @@ def per_label_hazards(model, train, validation, val_runs, spec, holds_s, setting
     )
     print(f"  {'':<10} {by_cause(val_runs, alarms)}")
     return hc, hs, theta_c, theta_s, m, e
+
+
+def save_values(path, model, pair, validation, val_runs, chosen):  # type: ignore[no-untyped-def]
+    """The chosen pair's per-sample validation values and warning settings, to an npz
+    for analyses that should not refit (``--save-values``)."""
+    c = model.features_.spec_.window
+    collision, stuck = (per_sample(h.predict(model, validation), val_runs, c) for h in pair)
+    np.savez(
+        path,
+        ids=np.array([r.id for r in val_runs]),
+        lengths=np.array([len(r.t) for r in val_runs]),
+        collision=np.concatenate(collision),
+        stuck=np.concatenate(stuck),
+        chosen=np.array(chosen, dtype=np.float64),
+    )
 
 
 def fits_values(fits, hc, hs):  # type: ignore[no-untyped-def]
@@ -691,6 +707,14 @@ def main() -> None:
         "first lost beams",
     )
     parser.add_argument(
+        "--save-values",
+        type=Path,
+        default=None,
+        metavar="NPZ",
+        help="write the chosen hazard pair's per-sample validation values, with its "
+        "thresholds, persistence and hold, to NPZ (for analyses of the misses)",
+    )
+    parser.add_argument(
         "--faults",
         choices=tuple(FAULT_SETS),
         default="sessions",
@@ -913,6 +937,10 @@ def main() -> None:
         model, hazard_train, validation, val_runs, chosen_spec, holds_s, settings,
         args.check_search,
     )  # fmt: skip
+    if args.save_values is not None:
+        save_values(
+            args.save_values, model, (hc, hs), validation, val_runs, (theta_c, theta_s, m_l, e_l)
+        )
     n_costs = len(label_costs(args.classifier))
     n_pairs = math.prod(len(h) * n_costs for h in LABEL_HORIZONS_S.values())
     live_l = hazard_online_many(model, [hc, hs], reference, test_runs)
