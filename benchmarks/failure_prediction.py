@@ -69,6 +69,10 @@ docs/monitoring.md); ``--ground on`` makes the hazards read the ground-speed sen
 ``--ground velocity`` the two-axis ground-velocity sensor too
 (``navigation_hazard_spec(ground=True, ground_velocity=True)``; with ``--ring on`` its
 slide contact over the ring's sectors; adds ``hazard (no ground velocity)``);
+``--no-return`` makes the chosen hazard read the laser's health, the share of beams
+that returned nothing (``navigation_hazard_spec(no_return=True)``; session 31);
+``--stall-after`` adds a stall timer restarted at each search's end (session 30);
+``--save-values NPZ`` writes the chosen pair's validation values for analyses;
 ``--faults sessions|issue|all`` picks the fault kinds drawn from (:data:`FAULT_SETS`);
 ``--warning-holds 0 5 10`` lets every hazard's warning stay on for one of those many
 seconds after the hazard last reached its threshold, chosen on validation with the
