@@ -46,6 +46,7 @@ from introspect.rosbag import (
     wrap_angle,
 )
 from introspect.rosbag import write_bag as write_bag_from_arrays
+from introspect.scan import HEALTH_VARIABLES
 
 EPOCH = 1_700_000_000  # seconds: the bags' clock starts here
 NS = 1_000_000_000
@@ -299,6 +300,8 @@ def expected_table(grid: np.ndarray, scans: list[tuple[float, int]]) -> dict[str
         "laser_mean": (others + front_a) / N_BEAMS,
         "obstacles_near": (front_a < 1.0).astype(float),
         "gaps": np.full(grid.shape, 2.0),
+        # the four beams of every scan that return nothing (inf, NaN, too short, too far)
+        "laser_no_return": np.full(grid.shape, 4 / N_BEAMS),
     }
 
 
@@ -308,7 +311,7 @@ def reference_scans(scan_skip: Sequence[int] = (20, 40)) -> list[tuple[float, in
 
 
 def assert_table(run: Any, columns: Sequence[str], expected: dict[str, np.ndarray]) -> None:
-    for name in BAG_VARIABLES:
+    for name in (*BAG_VARIABLES, *HEALTH_VARIABLES):
         got = run.raw[:, list(columns).index(name)]
         np.testing.assert_allclose(got, expected[name], rtol=0, atol=1e-6, err_msg=name)
 
@@ -319,7 +322,7 @@ def assert_table(run: Any, columns: Sequence[str], expected: dict[str, np.ndarra
 def test_reference_bag_matches_the_hand_computed_table(tmp_path: Path, fmt: str) -> None:
     bag = write_bag(tmp_path / "run", fmt, reference_messages())
     runs = read_bag(bag)
-    assert runs.columns == BAG_VARIABLES
+    assert runs.columns == (*BAG_VARIABLES, *HEALTH_VARIABLES)
     assert runs.ids == ("run",)
     assert runs.rate_hz == 5.0
     run = runs["run"]
@@ -372,7 +375,7 @@ def test_header_stamps_are_used_over_log_time(tmp_path: Path) -> None:
     ]  # 7 ms of logging latency
     run = read_bag(write_bag(tmp_path / "late", "mcap", late))[0]
     np.testing.assert_allclose(run.t, GRID, atol=1e-9)
-    assert_table(run, BAG_VARIABLES, expected_table(GRID, reference_scans()))
+    assert_table(run, (*BAG_VARIABLES, *HEALTH_VARIABLES), expected_table(GRID, reference_scans()))
     # with log times the grid moves with them; the bag start moves equally
     log_run = read_bag(write_bag(tmp_path / "late2", "mcap", late), time_source="log")[0]
     np.testing.assert_allclose(log_run.t, GRID, atol=1e-9)
@@ -383,7 +386,7 @@ def test_zero_header_stamps_fall_back_to_log_time(tmp_path: Path) -> None:
     messages += reference_messages()[N_ODOM:]
     run = read_bag(write_bag(tmp_path / "zero", "sqlite3", messages))[0]
     np.testing.assert_allclose(run.t, GRID, atol=1e-9)
-    assert_table(run, BAG_VARIABLES, expected_table(GRID, reference_scans()))
+    assert_table(run, (*BAG_VARIABLES, *HEALTH_VARIABLES), expected_table(GRID, reference_scans()))
 
 
 def test_out_of_order_and_repeated_stamps_are_sorted_and_dropped(tmp_path: Path) -> None:
@@ -395,7 +398,7 @@ def test_out_of_order_and_repeated_stamps_are_sorted_and_dropped(tmp_path: Path)
     bag = write_bag(tmp_path / "messy", "ros1", messages)
     with pytest.warns(DataWarning, match=r"'/odom'.*dropped 1 message of 301.*repeating"):
         run = read_bag(bag)[0]
-    assert_table(run, BAG_VARIABLES, expected_table(GRID, reference_scans()))
+    assert_table(run, (*BAG_VARIABLES, *HEALTH_VARIABLES), expected_table(GRID, reference_scans()))
 
 
 def test_a_gap_splits_the_run_and_is_reported(tmp_path: Path) -> None:
@@ -445,9 +448,9 @@ def test_pose_stamped_odometry_differentiates_the_velocity(tmp_path: Path) -> No
 def test_velocity_commands_are_held(tmp_path: Path) -> None:
     messages = [*reference_messages(), twist_message(1.0, 0.3, 0.0), twist_message(8.0, 0.0, 0.5)]
     runs = read_bag(write_bag(tmp_path / "cmd", "sqlite3", messages), cmd="/cmd_vel")
-    assert runs.columns == (*BAG_VARIABLES, *CMD_VARIABLES)
+    assert runs.columns == (*BAG_VARIABLES, *HEALTH_VARIABLES, *CMD_VARIABLES)
     t = runs[0].t
-    cmd_vx, cmd_omega = runs[0].raw[:, 16], runs[0].raw[:, 18]
+    cmd_vx, cmd_omega = (runs[0].raw[:, runs.column(c)] for c in ("cmd_vx", "cmd_omega"))
     np.testing.assert_array_equal(cmd_vx, np.where((t >= 1.0) & (t < 8.0), 0.3, 0.0))
     np.testing.assert_array_equal(cmd_omega, np.where(t >= 8.0, 0.5, 0.0))
 
@@ -743,7 +746,7 @@ def test_some_zero_header_stamps_are_dropped(tmp_path: Path) -> None:
         r"\(2 with a zero header stamp\)",
     ):
         run = read_bag(bag)[0]
-    assert_table(run, BAG_VARIABLES, expected_table(GRID, reference_scans()))
+    assert_table(run, (*BAG_VARIABLES, *HEALTH_VARIABLES), expected_table(GRID, reference_scans()))
 
 
 def test_write_bag_refuses_bad_input(tmp_path: Path) -> None:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from introspect.errors import InputError
-from introspect.scan import SCAN_VARIABLES, summarise_scan
+from introspect.scan import SCAN_VARIABLES, no_return_share, summarise_scan
 
 DEG = np.radians
 
@@ -49,6 +49,27 @@ def test_no_return_counts_as_max_range() -> None:
         assert out[key] == 8.0, key
     assert out["obstacles_near"] == 0
     assert out["gaps"] == 1  # everything free: one gap
+
+
+def test_the_no_return_share_counts_the_beams_the_summaries_read_as_max_range() -> None:
+    # inf, NaN, negative, at and beyond max_range, below min_range: no return
+    scan = [np.inf, np.nan, -1.0, 8.0, 9.0, 0.01, 0.5, 3.0]
+    assert float(no_return_share(scan, max_range=8.0, min_range=0.05)) == 6 / 8
+    assert float(no_return_share(scan, max_range=8.0)) == 5 / 8  # 0.01 is a return now
+    # a batch equals a loop over the scans, each counted by hand
+    rng = np.random.default_rng(0)
+    scans = np.where(rng.random((50, 30)) < 0.3, np.inf, rng.uniform(0.0, 10.0, (50, 30)))
+    expected = [sum(not (math.isfinite(r) and 0.05 <= r < 8.0) for r in row) / 30 for row in scans]
+    np.testing.assert_array_equal(no_return_share(scans, max_range=8.0, min_range=0.05), expected)
+    # the beams it counts are those the summaries read as max_range
+    angles = np.linspace(-math.pi / 2, math.pi / 2, 30)
+    mean = summarise_scan(scans, angles, max_range=8.0, min_range=0.05)["laser_mean"]
+    share = no_return_share(scans, max_range=8.0, min_range=0.05)
+    assert np.all(mean >= share * 8.0 - 1e-12)
+    with pytest.raises(InputError, match="max_range"):
+        no_return_share(scan, max_range=0.0)
+    with pytest.raises(InputError, match="at least one beam"):
+        no_return_share(np.zeros((3, 0)), max_range=8.0)
 
 
 def test_min_range_marks_too_short_returns_as_no_return() -> None:

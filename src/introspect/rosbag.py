@@ -15,7 +15,8 @@ rules (clocks, time span, the grid, interpolation, nearest-scan attachment, gaps
 labels) are described in ``docs/rosbags.md`` and in :func:`read_bag`. The table built
 here goes through :func:`introspect.logs.trajectories_from_frame`, so a bag and a CSV
 log are validated by the same code. The laser variables come from
-:func:`introspect.scan.summarise_scan`, as in the simulator. Nothing here learns, prints,
+:func:`introspect.scan.summarise_scan` and the laser's health from
+:func:`introspect.scan.no_return_share`, as in the simulator. Nothing here learns, prints,
 or knows the label names beyond the label set it is given.
 """
 
@@ -40,7 +41,13 @@ from rosbags.typesys import Stores, get_typestore
 from .errors import ConfigError, DataWarning, InputError
 from .labels import NAVIGATION_LABELS, NOMARK, LabelSet
 from .logs import regular_grid, trajectories_from_frame
-from .scan import POSE_VARIABLES, SCAN_VARIABLES, summarise_scan
+from .scan import (
+    HEALTH_VARIABLES,
+    POSE_VARIABLES,
+    SCAN_VARIABLES,
+    no_return_share,
+    summarise_scan,
+)
 from .trajectories import Trajectories, Trajectory
 
 __all__ = [
@@ -901,8 +908,9 @@ def _seconds(t_ns: IntArray, origin_ns: int) -> FloatArray:
 
 
 def _laser(scans: _Stream, index: IntArray) -> dict[str, FloatArray]:
-    """The laser variables of the scans ``index`` (one row per entry)."""
-    out = {name: np.empty(index.shape[0]) for name in SCAN_VARIABLES}
+    """The laser variables and the laser's health of the scans ``index`` (one row per entry)."""
+    names = (*SCAN_VARIABLES, *HEALTH_VARIABLES)
+    out = {name: np.empty(index.shape[0]) for name in names}
     geometry = scans.values["geometry"]
     ranges = scans.values["ranges"]
     unique, inverse = np.unique(index, return_inverse=True)
@@ -915,9 +923,12 @@ def _laser(scans: _Stream, index: IntArray) -> dict[str, FloatArray]:
         if increment < 0:  # a clockwise scanner: put the beams in increasing angle
             angles, block = angles[::-1], block[:, ::-1]
         summary = summarise_scan(block, angles, max_range=range_max, min_range=range_min)
+        summary["laser_no_return"] = no_return_share(
+            block, max_range=range_max, min_range=range_min
+        )
         rows = np.isin(inverse, members)
         position = np.searchsorted(members, inverse[rows])
-        for name in SCAN_VARIABLES:
+        for name in names:
             out[name][rows] = summary[name][position]
     return out
 
@@ -1248,7 +1259,8 @@ def read_bag(
     """Read ROS bags into runs of the navigation task's raw variables on a fixed clock.
 
     One bag is one trajectory (split in several where a topic falls silent, see
-    *Notes*). The 16 raw columns are :data:`BAG_VARIABLES`, plus
+    *Notes*). The 16 raw columns are :data:`BAG_VARIABLES`, then the laser's health
+    ``laser_no_return`` (:func:`introspect.scan.no_return_share`), plus
     :data:`CMD_VARIABLES` when ``cmd`` is given.
 
     Parameters

@@ -1,9 +1,9 @@
 """Raw 2-D laser scans → the seven laser summary variables of the navigation task.
 
-One public function, :func:`summarise_scan`, shared by the built-in simulator
-(:mod:`introspect.simulate`) and by readers of recorded logs (ROS bags), so simulated and
-real scans are summarised the same way. :data:`SCAN_VARIABLES` names its outputs in the
-order the navigation task records them.
+Two public functions, :func:`summarise_scan` and :func:`no_return_share` (the laser's
+health), shared by the built-in simulator (:mod:`introspect.simulate`) and by readers of
+recorded logs (ROS bags), so simulated and real scans are summarised the same way.
+:data:`SCAN_VARIABLES` names the summaries in the order the navigation task records them.
 
 The private kernel :func:`_free_runs` (runs of consecutive free beams) is also used by
 the simulator's gap-based controller. Nothing here knows about robots, goals or files.
@@ -18,7 +18,14 @@ import numpy.typing as npt
 
 from .errors import InputError
 
-__all__ = ["NAVIGATION_VARIABLES", "POSE_VARIABLES", "SCAN_VARIABLES", "summarise_scan"]
+__all__ = [
+    "HEALTH_VARIABLES",
+    "NAVIGATION_VARIABLES",
+    "POSE_VARIABLES",
+    "SCAN_VARIABLES",
+    "no_return_share",
+    "summarise_scan",
+]
 
 POSE_VARIABLES: tuple[str, ...] = (
     "x",
@@ -49,6 +56,9 @@ SCAN_VARIABLES: tuple[str, ...] = (
 
 NAVIGATION_VARIABLES: tuple[str, ...] = (*POSE_VARIABLES, *SCAN_VARIABLES)
 """The 16 raw variables of the navigation task (design §2), in order."""
+
+HEALTH_VARIABLES: tuple[str, ...] = ("laser_no_return",)
+"""The laser's health, :func:`no_return_share`: an optional column after the 16."""
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -198,7 +208,7 @@ def summarise_scan(
             "angles must be finite and strictly increasing (radians, 0 ahead, positive "
             "to the left); sort the beams or convert degrees to radians"
         )
-    no_return = ~np.isfinite(scans) | (scans >= max_range) | (scans < min_range)
+    no_return = _no_return(scans, max_range, min_range)
     clean = np.where(no_return, max_range, scans)
 
     # Beams exactly on a sector edge must not switch sides when angles pass through
@@ -231,3 +241,45 @@ def summarise_scan(
     if single:
         return {k: np.asarray(v[0], dtype=np.float64) for k, v in out.items()}
     return out
+
+
+def _no_return(scans: FloatArray, max_range: float, min_range: float) -> BoolArray:
+    """The beams without a return: ``inf``, NaN, at or beyond ``max_range``, below ``min_range``."""
+    return np.asarray(~np.isfinite(scans) | (scans >= max_range) | (scans < min_range))
+
+
+def no_return_share(
+    ranges: npt.ArrayLike, *, max_range: float, min_range: float = 0.0
+) -> FloatArray:
+    """The share of each scan's beams that returned nothing: the laser's health.
+
+    A beam has no return by the rule of :func:`summarise_scan`. A laser that fails beam
+    by beam raises the share from its first lost beam, while the summaries, sector minima,
+    stay true until nearly all are lost (``laser_no_return``, docs/input-format.md).
+
+    Parameters
+    ----------
+    ranges : array_like of shape (n_beams,) or (n_scans, n_beams)
+    max_range, min_range : float
+        As for :func:`summarise_scan`.
+
+    Returns
+    -------
+    array of shape (n_scans,), or of shape () for a single scan
+        In [0, 1].
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> float(no_return_share([3.0, np.inf, np.nan, 9.0], max_range=8.0))
+    0.75
+    """
+    if not (math.isfinite(max_range) and max_range > 0):
+        raise InputError(f"max_range must be a positive number of metres; got {max_range!r}")
+    r = np.asarray(ranges, dtype=np.float64)
+    if r.ndim not in (1, 2) or r.shape[-1] == 0:
+        raise InputError(
+            f"ranges must have shape (n_beams,) or (n_scans, n_beams) with at least one "
+            f"beam; got shape {r.shape}"
+        )
+    return np.asarray(_no_return(r, max_range, min_range).mean(axis=-1), dtype=np.float64)

@@ -25,7 +25,13 @@ import pandas as pd
 
 from ..errors import ConfigError, InputError
 from ..labels import NAVIGATION_LABELS, NOMARK
-from ..scan import NAVIGATION_VARIABLES, SCAN_VARIABLES, summarise_scan
+from ..scan import (
+    HEALTH_VARIABLES,
+    NAVIGATION_VARIABLES,
+    SCAN_VARIABLES,
+    no_return_share,
+    summarise_scan,
+)
 from ..trajectories import Trajectories, Trajectory
 from .controller import Controller, ControllerConfig
 from .faults import (
@@ -85,7 +91,7 @@ the base's speed over the floor (m/s) during the step before the sample, as an o
 sensor looking at the floor measures it. The odometry's ``vx``, ``vy`` count the wheels'
 turns instead, so the two part when the wheels slip."""
 
-NO_RETURN_COLUMNS: tuple[str, ...] = ("laser_no_return",)
+NO_RETURN_COLUMNS: tuple[str, ...] = HEALTH_VARIABLES
 """The laser's health column, logged last with ``SimConfig(log_no_return=True)``: the
 share of the sample's scan beams (0 to 1) that returned nothing (``inf``: nothing within
 range, a random dropout, or a failing laser's lost beam)."""
@@ -537,7 +543,7 @@ def _run(index: int, seed_seq: np.random.SeedSequence, config: SimConfig) -> Sim
     if velocity_rng is not None:
         raw = np.column_stack([raw, np.array(velocities, dtype=np.float64)])
     if config.log_no_return:
-        raw = np.column_stack([raw, np.isinf(np.array(scans)).mean(axis=1)])
+        raw = np.column_stack([raw, no_return_share(np.array(scans), max_range=rcfg.max_range)])
     truth = _truth(modes, outcome, config)
     labels = observe(truth, observer_rng, config.observer, config.rate_hz)
     t_axis = np.arange(raw.shape[0]) / config.rate_hz
