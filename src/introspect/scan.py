@@ -1,4 +1,5 @@
-"""Raw 2-D laser scans → the seven laser summary variables of the navigation task.
+"""Raw 2-D laser scans → the seven laser summary variables of the navigation task, and the
+laser's health.
 
 Two public functions, :func:`summarise_scan` and :func:`no_return_share` (the laser's
 health), shared by the built-in simulator (:mod:`introspect.simulate`) and by readers of
