@@ -12,6 +12,7 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -1302,12 +1303,20 @@ def test_the_navigation_spec_reads_the_commands_only_when_asked() -> None:
     assert [s.reset_label for s in with_commands.stall] == [None, "search"]
 
 
-def _searching(phi: np.ndarray, column: int, n: int, c: int) -> np.ndarray:
-    """Per sample of a run, whether its window's belief is read as search (from ``c - 1``):
-    where the time since the belief's label was last "search" is 0."""
-    search = np.zeros(n, dtype=bool)
-    search[c - 1 :] = phi[:, column] == 0.0
-    return search
+def _runs_read_as_searching(
+    hazard: FailureHazard, model: BehaviourModel, runs: Trajectories
+) -> Iterator[tuple[Trajectory, np.ndarray, np.ndarray, np.ndarray]]:
+    """Each run with its feature rows, whether each sample's window's belief is read as
+    search (from ``c - 1``: where the time since the label was last "search" is 0), and
+    its goal distance."""
+    rows = hazard.features(model, runs)
+    c = model.features_.spec_.window
+    column = hazard.feature_names_.index("since[search]")
+    for run in runs:
+        phi = rows[run.id]
+        search = np.zeros(len(run), dtype=bool)
+        search[c - 1 :] = phi[:, column] == 0.0
+        yield run, phi, search, run.raw[:, runs.column("goal_dist")]
 
 
 def test_the_restarted_stall_timer_follows_the_belief(
@@ -1316,18 +1325,16 @@ def test_the_restarted_stall_timer_follows_the_belief(
     names = hazard.feature_names_
     plain = names.index("stall[goal_dist]")
     restarted = names.index("stall[goal_dist,reset=search]")
-    searching = names.index("since[search]")
-    rows = hazard.features(model, held_out)
     c = model.features_.spec_.window
-    for run in held_out:
+    searched = shorter = False
+    for run, phi, reset, goal in _runs_read_as_searching(hazard, model, held_out):
         # it restarts after the windows whose most probable state is a search state
-        phi = rows[run.id]
-        reset = _searching(phi, searching, len(run), c)
-        goal = run.raw[:, held_out.column("goal_dist")]
         expected = np.minimum(stall_timer(goal, run.t, 0.3, reset)[c - 1 :], hazard.timer_cap)
         np.testing.assert_allclose(phi[:, restarted], expected, rtol=0, atol=1e-12)
-    assert any(np.any(r[:, searching] == 0.0) for r in rows.values())
-    assert any(np.any(r[:, restarted] < r[:, plain] - 1.0) for r in rows.values())
+        searched |= bool(reset.any())
+        shorter |= bool(np.any(phi[:, restarted] < phi[:, plain] - 1.0))
+    assert searched
+    assert shorter
 
 
 def test_the_timer_restarted_after_a_search_runs_on_through_it(
@@ -1336,14 +1343,9 @@ def test_the_timer_restarted_after_a_search_runs_on_through_it(
     names = after_hazard.feature_names_
     during = names.index("stall[goal_dist,reset=search]")
     after = names.index("stall[goal_dist,reset_after=search]")
-    searching = names.index("since[search]")
-    rows = after_hazard.features(model, held_out)
     c = model.features_.spec_.window
     longer = 0
-    for run in held_out:
-        phi = rows[run.id]
-        search = _searching(phi, searching, len(run), c)
-        goal = run.raw[:, held_out.column("goal_dist")]
+    for run, phi, search, goal in _runs_read_as_searching(after_hazard, model, held_out):
         # the navigator's clock, as a plain loop: the best is forgotten at the first
         # window after a search, before that window's distance is weighed
         expected = np.empty(len(run))
