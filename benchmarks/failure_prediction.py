@@ -71,6 +71,8 @@ docs/monitoring.md); ``--ground on`` makes the hazards read the ground-speed sen
 slide contact over the ring's sectors; adds ``hazard (no ground velocity)``);
 ``--no-return`` makes the chosen hazard read the laser's health, the share of beams
 that returned nothing (``navigation_hazard_spec(no_return=True)``; session 31);
+``--goal-clearance`` (with ``--ring on``) makes it read how far beyond the goal the ring
+sees ahead (``navigation_hazard_spec(goal_clearance=True)``; session 32);
 ``--stall-after`` adds a stall timer restarted at each search's end (session 30);
 ``--save-values NPZ`` writes the chosen pair's validation values for analyses;
 ``--faults sessions|issue|all`` picks the fault kinds drawn from (:data:`FAULT_SETS`);
@@ -711,6 +713,13 @@ def main() -> None:
         "first lost beams",
     )
     parser.add_argument(
+        "--goal-clearance",
+        action="store_true",
+        help="with --ring on, the chosen hazard also reads how far beyond the goal the "
+        "ring sees ahead (navigation_hazard_spec(goal_clearance=True)), which tells a blind "
+        "navigator that will reach its goal from one that will not",
+    )
+    parser.add_argument(
         "--save-values",
         type=Path,
         default=None,
@@ -795,12 +804,15 @@ def main() -> None:
         log_no_return=True,
     )
     ring, ground, velocity = args.ring == "on", args.ground != "off", args.ground == "velocity"
+    if args.goal_clearance and not ring:
+        parser.error("--goal-clearance reads the ring: give --ring on")
     chosen_spec = navigation_hazard_spec(
         ring=ring,
         ring_sectors=RING_SECTORS,
         ground=ground,
         ground_velocity=velocity,
         no_return=args.no_return,
+        goal_clearance=args.goal_clearance,
     )
     if args.stall_after:
         after = StallTimer("goal_dist", 0.3, "search", reset_after=True)

@@ -1593,6 +1593,24 @@ def test_the_no_return_fields_read_the_laser_health_only_when_asked() -> None:
     assert spec.fields[: len(plain.fields)] == plain.fields
 
 
+def test_goal_clearance_reads_the_ring_ahead_beyond_the_goal_only_with_the_ring() -> None:
+    spec = navigation_hazard_spec(ring=True, ring_sectors=8, goal_clearance=True)
+    assert HazardSpec.from_mapping(json.loads(json.dumps(spec.to_mapping()))) == spec
+    clearance = [f for f in spec.fields if f.name == "goal_clearance"]
+    assert [(f.agg, f.columns, f.window) for f in clearance] == [
+        ("last_difference", ("ring_0", "goal_dist"), 1)
+    ]
+    # the ring spec's fields, plus the one
+    ring = navigation_hazard_spec(ring=True, ring_sectors=8)
+    assert [f for f in spec.fields if f.name != "goal_clearance"] == list(ring.fields)
+    # 3 m seen ahead with the goal 1 m away: 2 m beyond it; the goal behind a wall at 1 m
+    ahead = np.array([[4.0, 3.0], [2.0, 1.0]])
+    goal = np.array([[2.0, 1.0], [2.5, 2.5]])
+    np.testing.assert_allclose(clearance[0].function()(ahead, goal), [2.0, -1.5])
+    with pytest.raises(ConfigError, match="reads the ring"):
+        navigation_hazard_spec(goal_clearance=True)
+
+
 def test_ring_excess_sees_a_person_walking_at_the_robot_not_furniture() -> None:
     # the robot drives at 0.4 m/s (0.08 m per 0.2 s sample) along x while turning at
     # 0.5 rad/s; sectors 0..11 of 30°; a table at (3, 1) and a person starting behind the

@@ -58,6 +58,7 @@ OPS: tuple[str, ...] = (
     "excess_contact",
     "forward_gap",
     "lateral_gap",
+    "last_difference",
 )
 """The aggregations the kernel computes; a field's op code is its place here."""
 
@@ -242,6 +243,8 @@ def _value(op: int, a: FloatArray, r: int, rows: IntArray, f: int, s: int, k: Fl
             beyond = max(a[r, y, i] - math.hypot(a[r, u, i], a[r, v, i]), 0.0)
             low = min(low, beyond / max(a[r, x, i], k[0]))
         return low
+    if op == 29:  # last_difference
+        return a[r, x, e] - a[r, y, e]
     # op == 27, forward_gap, or 28, lateral_gap: the odometry's velocity in the robot frame
     total = 0.0
     for i in range(s, e + 1):

@@ -488,6 +488,7 @@ HAZARD_AGGREGATIONS: dict[str, tuple[int, HazardAggregation]] = {
     "excess_contact": (4, _excess_contact),
     "forward_gap": (4, _forward_gap),
     "lateral_gap": (4, _lateral_gap),
+    "last_difference": (2, lambda a, b: a[:, -1] - b[:, -1]),
 }
 """Aggregation name → (number of raw columns, function) for hazard fields.
 
@@ -535,6 +536,9 @@ rounding; :mod:`introspect._hazard_kernels`). The feature spec's
     the odometry's frame, heading ``θ``), which part when the wheels slip.
 ``lateral_gap`` (left, vx, vy, heading)
     the same to the left, against ``vy cos θ - vx sin θ``: a base sliding sideways.
+``last_difference`` (a, b)
+    the last ``a - b``: e.g. how far beyond the goal a range ahead sees, which no split
+    on either column alone can tell a tree.
 """
 
 
@@ -1158,6 +1162,7 @@ def navigation_hazard_spec(
     ground: bool = False,
     ground_velocity: bool = False,
     no_return: bool = False,
+    goal_clearance: bool = False,
 ) -> HazardSpec:
     """Raw-signal fields of the navigation task for the hazard (docs/monitoring.md).
 
@@ -1212,8 +1217,20 @@ def navigation_hazard_spec(
         rise over 0.6 s and 1 s. A failing laser loses beams at random, so the minima of
         the scan summaries stay true until nearly all are gone, while the share rises from
         the first lost beams.
+    goal_clearance : bool
+        With ``ring``, also read how far beyond the goal the ring sees straight ahead,
+        ``ring_0 - goal_dist``: a navigator whose laser has gone blind heads straight for
+        the goal, and reaches it when nothing stands nearer on that line.
+
+    Raises
+    ------
+    ConfigError
+        If ``ring_sectors`` is not a whole number >= 1, or ``goal_clearance`` is asked
+        for without ``ring``.
     """
     f = HazardField
+    if goal_clearance and not ring:
+        raise ConfigError("goal_clearance reads the ring: ask for ring=True with it")
     fields = [
         f("laser_mean", "last", ("laser_mean",)),
         f("laser_left", "min", ("laser_left",), 5),
@@ -1263,6 +1280,8 @@ def navigation_hazard_spec(
             ring_field_("ring_contact_5", "ring_contact", 5),
             ring_field_("ring_contact_10", "ring_contact", 10),
         ]
+        if goal_clearance:
+            fields.append(f("goal_clearance", "last_difference", ("ring_0", "goal_dist")))
     if ground:
         fields += [
             f("ground_gap_5", "speed_gap", ("ground_speed", "vx", "vy"), 5),
