@@ -82,7 +82,7 @@ def run_by_run(values, runs: Trajectories) -> JointChoice:  # type: ignore[no-un
                 for r in runs
             ]
             table.append((combo, score_alarms(alarms, times, fail_at)))
-        combo, s, within = _pick(table, 1.0, 0.05)
+        combo, s, within = _pick(table, 1.0, 0.05, 0.5)
         choice = JointChoice(combo, s, within, hold)
         if best is None or _better(choice, best):
             best = choice

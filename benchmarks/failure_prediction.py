@@ -73,6 +73,8 @@ slide contact over the ring's sectors; adds ``hazard (no ground velocity)``);
 that returned nothing (``navigation_hazard_spec(no_return=True)``; session 31);
 ``--goal-clearance`` (with ``--ring on``) makes it read how far beyond the goal the ring
 sees ahead (``navigation_hazard_spec(goal_clearance=True)``; session 32);
+``--fa-confidence P`` chooses the pair and its calibration under the limit with
+probability ``P`` by the run-to-run standard error of the false-alarm rate (session 32);
 ``--stall-after`` adds a stall timer restarted at each search's end (session 30);
 ``--save-values NPZ`` writes the chosen pair's validation values for analyses;
 ``--faults sessions|issue|all`` picks the fault kinds drawn from (:data:`FAULT_SETS`);
@@ -108,6 +110,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import date
 from pathlib import Path
+from statistics import NormalDist
 
 import numpy as np
 from joblib import Parallel, delayed
@@ -366,10 +369,13 @@ def label_costs(classifier: str) -> tuple[float, ...]:
     return LABEL_CS if classifier == "logistic" else LABEL_CS[:1]
 
 
-def per_label_hazards(model, train, validation, val_runs, spec, holds_s, settings, check):  # type: ignore[no-untyped-def]
+def per_label_hazards(
+    model, train, validation, val_runs, spec, holds_s, settings, check, confidence
+):  # type: ignore[no-untyped-def]
     """A hazard per failure label, OR'd: horizons, C (logistic only), thresholds,
     persistence and the warning's hold chosen jointly (``settings``: the classifier and
-    its trees' settings; ``check``: and stop unless scoring run by run chooses the same)."""
+    its trees' settings; ``check``: and stop unless scoring run by run chooses the same;
+    ``confidence``: how sure the limit must be to hold, as :func:`pair_search` reads it)."""
     c = model.features_.spec_.window
     fits: dict[str, list] = {}  # type: ignore[type-arg]
     costs = label_costs(settings["classifier"])
@@ -382,7 +388,7 @@ def per_label_hazards(model, train, validation, val_runs, spec, holds_s, setting
             ).fit(model, train)  # fmt: skip
             values = per_sample(hazard.predict(model, validation), val_runs, c)
             fits[label].append((hazard, values))
-    hc, hs, theta_c, theta_s, m, e = pair_search(val_runs, fits, holds_s)
+    hc, hs, theta_c, theta_s, m, e = pair_search(val_runs, fits, holds_s, confidence)
     if check and pair_search_by_run(val_runs, fits, holds_s) != (hc, hs, theta_c, theta_s, m, e):
         raise SystemExit("the end-to-end pair search chose otherwise than run by run")
     alarms = warn(val_runs, or_alarms(fits_values(fits, hc, hs), theta_c, theta_s), m, e)
@@ -422,10 +428,12 @@ def or_alarms(values, theta_c: float, theta_s: float) -> list[np.ndarray]:  # ty
     return [(a >= theta_c) | (b >= theta_s) for a, b in zip(*values, strict=True)]
 
 
-def pair_search(runs: list[Run], fits, holds_s):  # type: ignore[no-untyped-def]
+def pair_search(runs: list[Run], fits, holds_s, confidence: float = 0.5):  # type: ignore[no-untyped-def]
     """The (collision hazard, stuck hazard, θc, θs, m, hold) that flags the most failures
     under the false-alarm limit, the first best in the order of the loop, which
-    :func:`pair_search_by_run` keeps.
+    :func:`pair_search_by_run` keeps. With ``confidence`` above 0.5 a combination is under
+    the limit when its rate plus that many standard errors is
+    (``AlarmScore.false_alarm_bound``), and ties go to the lower bound.
 
     Every combination is counted over all runs laid end to end
     (``introspect.alarms._EndToEnd``, the library's counting for ``choose_thresholds``),
@@ -435,6 +443,7 @@ def pair_search(runs: list[Run], fits, holds_s):  # type: ignore[no-untyped-def]
         [r.t for r in runs], [r.t_fail if r.failed else None for r in runs], WARN, LEAD
     )
     in_run = np.arange(laid.t.size) - laid.starts[laid.run_of]
+    z = NormalDist().inv_cdf(confidence) if confidence > 0.5 else 0.0
 
     def persisted(alarm: np.ndarray, m: int) -> np.ndarray:
         out = alarm.copy()
@@ -449,7 +458,7 @@ def pair_search(runs: list[Run], fits, holds_s):  # type: ignore[no-untyped-def]
         above_s = {theta: joined_s >= theta for theta in THETAS_H}
         for e, theta_c, theta_s, m in itertools.product(holds_s, THETAS_H, THETAS_H, PERSISTS):
             n = laid.counts(laid.held(persisted(above_c[theta_c] | above_s[theta_s], m), e), MERGE)
-            rate = 10.0 * n.false_alarms / max(n.normal_minutes, 1e-9)
+            rate = 10.0 * n.false_alarms / max(n.normal_minutes, 1e-9) + z * n.false_alarm_error
             key = (rate < FA_LIMIT, n.flagged / max(n.failures, 1), -rate)
             if best is None or key > best[0]:
                 best = (key, hc, hs, theta_c, theta_s, m, e)
@@ -720,6 +729,15 @@ def main() -> None:
         "navigator that will reach its goal from one that will not",
     )
     parser.add_argument(
+        "--fa-confidence",
+        type=float,
+        default=0.5,
+        metavar="P",
+        help="how sure the hazard pair's and its calibration's false-alarm limit must be "
+        "to hold on new runs (AlarmScore.false_alarm_bound; default 0.5, the validation "
+        "rate itself)",
+    )
+    parser.add_argument(
         "--save-values",
         type=Path,
         default=None,
@@ -774,6 +792,10 @@ def main() -> None:
     )
     args = parser.parse_args()
     holds_s = tuple(sorted(set(args.warning_holds)))
+    if not 0.5 <= args.fa_confidence < 1:
+        parser.error("--fa-confidence must be a probability in [0.5, 1)")
+    if args.check_search and args.fa_confidence != 0.5:
+        parser.error("--check-search scores the rate itself: leave --fa-confidence at 0.5")
     settings: dict[str, object] = {"classifier": args.classifier}
     if args.tree_settings is not None:
         n_trees, leaves, rate = args.tree_settings
@@ -951,7 +973,7 @@ def main() -> None:
     labelled_start = time.perf_counter()
     hc, hs, theta_c, theta_s, m_l, e_l = per_label_hazards(
         model, hazard_train, validation, val_runs, chosen_spec, holds_s, settings,
-        args.check_search,
+        args.check_search, args.fa_confidence,
     )  # fmt: skip
     if args.save_values is not None:
         save_values(
@@ -981,7 +1003,10 @@ def main() -> None:
     # the same pair calibrated as a user would (introspect calibrate): thresholds chosen
     # together on validation by the library among --warning-holds, failures from the marks
     copies = [copy.deepcopy(h) for h in (hc, hs)]
-    joint = calibrate_hazards(copies, model, validation, max_false_alarms=FA_LIMIT, holds_s=holds_s)
+    joint = calibrate_hazards(
+        copies, model, validation, max_false_alarms=FA_LIMIT, holds_s=holds_s,
+        confidence=args.fa_confidence,
+    )  # fmt: skip
     print(
         f"  calibrate_hazards on validation: collision >= {joint.thresholds[0]:g}, stuck >= "
         f"{joint.thresholds[1]:g}{held(joint.hold_s)}: {joint.score.flagged}/"

@@ -311,11 +311,79 @@ def test_all_runs_counted_at_once_equal_the_scores_run_by_run() -> None:
                     s.failures,
                     s.false_alarms,
                 )
-                # equal, not close: a cap on the share must decide the same way
-                assert (c.normal_minutes, c.warning_minutes) == (
+                # equal, not close: a cap on the share, or a bound, must decide the same way
+                assert (c.normal_minutes, c.warning_minutes, c.false_alarm_error) == (
                     s.normal_minutes,
                     s.warning_minutes,
+                    s.false_alarm_error,
                 )
+
+
+def _idle_runs(false_alarms: list[int], seconds: list[int]) -> tuple[list, list, list]:
+    """Runs that never fail, at 1 Hz, with ``false_alarms[i]`` one-sample alarms 3 s apart."""
+    times, alarms = [], []
+    for k, n in zip(false_alarms, seconds, strict=True):
+        times.append(np.arange(n, dtype=np.float64))
+        alarms.append(_flags(n, [3 * j for j in range(k)]))
+    return alarms, times, [None] * len(times)
+
+
+def test_the_false_alarm_error_is_the_standard_error_of_runs_of_equal_length() -> None:
+    import statistics
+
+    # runs of equal length: the rate is a mean over runs, its error the mean's
+    counts = [0, 3, 0, 1, 0, 0, 5, 0]
+    s = score_alarms(*_idle_runs(counts, [300] * len(counts)))
+    assert s.false_alarms_per_10min == pytest.approx(10.0 * 9 / (8 * 5.0))
+    per_run = [10.0 * k / 5.0 for k in counts]  # each run's own rate per 10 min
+    want = statistics.stdev(per_run) / len(counts) ** 0.5
+    assert s.false_alarm_error == pytest.approx(want, rel=1e-12)
+    # the same count spread evenly over the runs is more certain
+    even = score_alarms(*_idle_runs([1, 1, 1, 1, 1, 1, 1, 2], [300] * 8))
+    assert even.false_alarms == s.false_alarms
+    assert even.false_alarm_error < s.false_alarm_error / 3
+    # one run: no spread to measure
+    assert score_alarms(*_idle_runs([4], [300])).false_alarm_error == 0.0
+
+
+def test_the_false_alarm_error_agrees_with_a_jackknife_over_runs_of_any_length() -> None:
+    rng = np.random.default_rng(5)
+    seconds = rng.integers(60, 400, size=300).tolist()
+    counts = [int(rng.poisson(n / 200 * rng.gamma(0.5, 2.0))) for n in seconds]
+    counts = [min(k, (n - 1) // 3 + 1) for k, n in zip(counts, seconds, strict=True)]
+    s = score_alarms(*_idle_runs(counts, seconds))
+    a, m = np.array(counts, dtype=float), np.array(seconds, dtype=float)
+    assert s.false_alarms == int(a.sum())
+    # the jackknife: the rate without each run in turn, an estimator independent of ours
+    leave_one = np.array([(a.sum() - a[i]) / (m.sum() - m[i]) * 600.0 for i in range(a.size)])
+    n = a.size
+    jackknife = np.sqrt((n - 1) / n * np.sum((leave_one - leave_one.mean()) ** 2))
+    assert s.false_alarm_error == pytest.approx(jackknife, rel=0.02)
+
+
+def test_a_confident_budget_refuses_a_rate_carried_by_a_few_runs() -> None:
+    # f fails at 30 s (flagged at 0.9 in its window); ten idle runs of 120 s. At 0.5 the
+    # idle runs raise 2 false alarms, both in one run: 20 minutes of normal running
+    # (with f's 20 s) put that at 0.98 per 10 min, under a budget of 1
+    runs = _runs({"f": (31, {30: "collision"}), **{f"n{k}": (120, {}) for k in range(10)}})
+    values = {r.id: np.zeros(len(r)) for r in runs}
+    values["f"][25] = 0.5
+    values["n0"][[10, 60]] = 0.5
+    rate = choose_threshold(values, runs, ["collision"], thresholds=[0.5, 0.9])
+    assert (rate.threshold, rate.score.flagged, rate.score.false_alarms) == (0.5, 1, 2)
+    assert rate.score.false_alarms_per_10min < 1.0
+    bound = rate.score.false_alarm_bound(0.8)
+    assert bound > 1.0
+    assert rate.score.false_alarm_bound(0.5) == rate.score.false_alarms_per_10min
+    # sure to 80 %, the budget refuses 0.5: nothing under it flags f, so none is
+    # chosen that raises an alarm (0.9 raises none and flags nothing)
+    sure = choose_threshold(values, runs, ["collision"], thresholds=[0.5, 0.9], confidence=0.8)
+    assert (sure.threshold, sure.score.flagged, sure.score.false_alarms) == (0.9, 0, 0)
+    joint = choose_thresholds([values], runs, ["collision"], thresholds=[0.5, 0.9], confidence=0.8)
+    assert joint.thresholds == (0.9,)
+    for bad in (0.4, 1.0, float("nan")):
+        with pytest.raises(ConfigError, match="confidence"):
+            choose_threshold(values, runs, ["collision"], confidence=bad)
 
 
 def test_thresholds_chosen_together_equal_the_choice_from_every_score_run_by_run() -> None:
@@ -346,7 +414,7 @@ def test_thresholds_chosen_together_equal_the_choice_from_every_score_run_by_run
                     for r in runs
                 ]
                 table.append((combo, score_alarms(alarms, times, fail_at)))
-            combo, s, within = _pick(table, budget, share)
+            combo, s, within = _pick(table, budget, share, 0.5)
             choice = JointChoice(combo, s, within, hold)
             if best is None or _better(choice, best):
                 best = choice

@@ -2119,6 +2119,17 @@ def test_calibrate_chooses_a_hold_with_the_threshold_and_saves_it(
     meta["alarm_max_warning_share"] = None  # as hazards calibrated before session 22
     (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
     assert load_hazard(tmp_path / "h").alarm_max_warning_share_ is None
+    # how sure the budget had to be, the same way; absent (before session 32) is 0.5
+    assert meta["alarm_confidence"] == 0.5
+    for confidence in (0.4, 1.0, "0.9", True):
+        meta["alarm_confidence"] = confidence
+        (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
+        with pytest.raises(ModelFileError, match="alarm_confidence must be a probability"):
+            load_hazard(tmp_path / "h")
+    del meta["alarm_confidence"]
+    (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
+    assert load_hazard(tmp_path / "h").alarm_confidence_ == 0.5
+    assert load_hazard(_saved(hazard, tmp_path / "plain2")).alarm_confidence_ is None
 
 
 def _rising_edges(on: np.ndarray) -> int:
@@ -2254,6 +2265,29 @@ def test_cli_hazard_and_calibrate_choose_a_hold(
         assert _cli_monitor.cmd_hazard(args, ui) == 2
         assert "--max-warning-share must be a share in (0, 1]" in ui.buffer.getvalue()
         assert not (tmp_path / "h4").exists()
+    # --confidence: handed to the library and saved; out of [0.5, 1) one error line
+    ui = _Ui()
+    assert _cli_monitor.cmd_calibrate(parser.parse_args([*cal, "--confidence", "0.9"]), ui) == 0
+    sure = calibrate_hazards(
+        [copy.deepcopy(h) for h in per_label_one_spec],
+        model,
+        held_out,
+        3.0,
+        holds_s=(0.0, 5.0, 10.0),
+        confidence=0.9,
+    )
+    for name, threshold in zip(("collision", "stuck"), sure.thresholds, strict=True):
+        loaded = load_hazard(tmp_path / name)
+        assert (loaded.alarm_threshold_, loaded.alarm_confidence_) == (threshold, 0.9)
+    assert sure.score.false_alarm_bound(0.9) < 3.0 or not sure.within_budget
+    printed = " ".join(ui.out_buffer.getvalue().split())
+    assert f"± {sure.score.false_alarm_error:.2f} false alarms per 10 min" in printed
+    for bad in ("0.3", "1", "nan"):
+        ui = _Ui()
+        assert _cli_monitor.cmd_calibrate(parser.parse_args([*cal, "--confidence", bad]), ui) == 2
+        assert ui.buffer.getvalue().strip() == (
+            f"error: --confidence must be a probability in [0.5, 1); got {float(bad):g}"
+        )
 
 
 def test_cli_hazard_writes_the_same_bytes_on_one_or_two_blas_threads(

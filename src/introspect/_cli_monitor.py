@@ -279,8 +279,20 @@ def _add_hold_argument(p: argparse.ArgumentParser, chosen: str) -> None:
 
 
 def _add_share_argument(p: argparse.ArgumentParser) -> None:
-    """Add ``--max-warning-share``: the cap on the time the calibrated warning is on."""
+    """Add ``--max-warning-share``, the cap on the time the calibrated warning is on, and
+    ``--confidence``, how sure its false-alarm budget must be to hold on new runs."""
     from .alarms import CALIBRATION_MAX_WARNING_SHARE
+
+    p.add_argument(
+        "--confidence",
+        type=float,
+        default=0.5,
+        metavar="P",
+        help="how sure the false-alarm budget must be to hold on new runs, a probability in "
+        "[0.5, 1): a threshold is under it only when its rate plus that many standard "
+        "errors (from run to run) is (default 0.5: the rate itself, which the best of many "
+        "candidates overstates; docs/monitoring.md)",
+    )
 
     p.add_argument(
         "--max-warning-share",
@@ -382,6 +394,7 @@ def cmd_calibrate(args: argparse.Namespace, ui: _UiLike) -> int:
             max_false_alarms=budget,
             holds_s=holds,
             max_warning_share=args.max_warning_share,
+            confidence=args.confidence,
         )
         for hazard, folder in zip(hazards, args.hazard, strict=True):
             save_hazard(hazard, folder)
@@ -395,8 +408,8 @@ def cmd_calibrate(args: argparse.Namespace, ui: _UiLike) -> int:
     chosen += _hold_text(choice.hold_s, len(holds))
     summary = (
         f"{s.flagged} of {s.failures} marked failures flagged 2-10 s ahead, at "
-        f"{s.false_alarms_per_10min:.2f} false alarms per 10 min ({s.false_alarms} in "
-        f"{s.normal_minutes:.0f} min of normal running, the warning on "
+        f"{s.false_alarms_per_10min:.2f} ± {s.false_alarm_error:.2f} false alarms per 10 min "
+        f"({s.false_alarms} in {s.normal_minutes:.0f} min of normal running, the warning on "
         f"{s.warning_share:.1%} of it)"
     )
     if choice.within_budget:
@@ -510,6 +523,7 @@ def cmd_hazard(args: argparse.Namespace, ui: _UiLike) -> int:
                 max_false_alarms=args.max_false_alarms,
                 holds_s=holds,
                 max_warning_share=args.max_warning_share,
+                confidence=args.confidence,
             )
             _report_calibration(ui, choice, args, len(holds))
         save_hazard(hazard, args.out)
@@ -539,6 +553,8 @@ def _budgets_error(args: argparse.Namespace) -> str | None:
         return f"--max-false-alarms must be a positive number; got {budget:g}"
     if not (math.isfinite(share) and 0 < share <= 1):
         return f"--max-warning-share must be a share in (0, 1]; got {share:g}"
+    if not 0.5 <= args.confidence < 1:
+        return f"--confidence must be a probability in [0.5, 1); got {args.confidence:g}"
     return None
 
 
@@ -566,8 +582,8 @@ def _report_calibration(
         ui.info(
             f"calibrated on {source}: warn at hazard >= {choice.threshold:g}{held}: it flagged "
             f"{s.flagged} of {s.failures} marked failures 2-10 s ahead{lead}, at "
-            f"{s.false_alarms_per_10min:.2f} false alarms per 10 min "
-            f"({s.false_alarms} in {s.normal_minutes:.0f} min of normal running, the "
+            f"{s.false_alarms_per_10min:.2f} ± {s.false_alarm_error:.2f} false alarms per 10 "
+            f"min ({s.false_alarms} in {s.normal_minutes:.0f} min of normal running, the "
             f"warning on {s.warning_share:.1%} of it)"
         )
     else:

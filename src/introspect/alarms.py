@@ -32,6 +32,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -59,6 +60,7 @@ __all__ = [
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.int64]
 
 WARN_S = 10.0
 """Seconds before a failure within which a warning counts (docs/monitoring.md)."""
@@ -108,6 +110,10 @@ class AlarmScore:
     warning_minutes : float
         Minutes of normal running during which the alarm is on (each sample at which it
         is on counts its run's sampling interval).
+    false_alarm_error : float
+        The standard error of :attr:`false_alarms_per_10min` from run to run
+        (:func:`_rate_error`): false alarms cluster in runs, so this is wider than a
+        Poisson count's when a few runs hold many.
     """
 
     flagged: int
@@ -116,6 +122,7 @@ class AlarmScore:
     false_alarms: int
     normal_minutes: float
     warning_minutes: float = 0.0
+    false_alarm_error: float = 0.0
 
     @property
     def warning_share(self) -> float:
@@ -134,6 +141,17 @@ class AlarmScore:
         if self.normal_minutes > 0:
             return 10.0 * self.false_alarms / self.normal_minutes
         return float("inf") if self.false_alarms else 0.0
+
+    def false_alarm_bound(self, confidence: float) -> float:
+        """The false-alarm rate per 10 minutes that new runs like these stay under with
+        probability ``confidence`` (one-sided, normal approximation): the rate plus
+        ``z`` standard errors. At 0.5, the rate itself."""
+        _check_confidence(confidence)
+        if confidence == 0.5:
+            return self.false_alarms_per_10min
+        return (
+            self.false_alarms_per_10min + NormalDist().inv_cdf(confidence) * self.false_alarm_error
+        )
 
     def allowed_false_alarms(self, max_false_alarms: float) -> float:
         """False-alarm episodes a budget of ``max_false_alarms`` per 10 minutes allows over
@@ -261,6 +279,8 @@ def score_alarms(
     flagged = failures = false_alarms = 0
     leads: list[float] = []
     normal = warning = 0.0
+    run_false_alarms: list[int] = []
+    run_normal: list[float] = []
     for k, (alarm, t, t_f) in enumerate(zip(alarms, times, fail_at, strict=True)):
         a, ts = np.asarray(alarm, dtype=bool), np.asarray(t, dtype=np.float64)
         if a.shape != ts.shape or a.ndim != 1:
@@ -275,10 +295,13 @@ def score_alarms(
             normal += _duration(ts)
             warning += step * int(a.sum())
             false_alarms += len(episodes)
+            run_false_alarms.append(len(episodes))
+            run_normal.append(_duration(ts))
             continue
         failures += 1
         lo, hi = t_f - warn_s, t_f - lead_s
         normal += max(0.0, lo - float(ts[0]))
+        run_normal.append(max(0.0, lo - float(ts[0])))
         warning += step * int(np.count_nonzero(a & (ts < lo)))
         early = ts[a & (ts >= lo) & (ts <= hi)]
         if early.size:
@@ -286,8 +309,28 @@ def score_alarms(
             first = float(early[0])
             start = next(s for s, e in episodes if s <= first <= e)
             leads.append(t_f - start)
-        false_alarms += sum(1 for _, e in episodes if e < lo)
-    return AlarmScore(flagged, failures, tuple(leads), false_alarms, normal / 60.0, warning / 60.0)
+        run_false_alarms.append(sum(1 for _, e in episodes if e < lo))
+        false_alarms += run_false_alarms[-1]
+    error = _rate_error(np.array(run_false_alarms), np.array(run_normal))
+    return AlarmScore(
+        flagged, failures, tuple(leads), false_alarms, normal / 60.0, warning / 60.0, error
+    )
+
+
+def _rate_error(false_alarms: IntArray, normal_s: FloatArray) -> float:
+    """The standard error of the false-alarm rate per 10 minutes, runs as the units.
+
+    The rate is a ratio of sums over runs, ``A / M``; its error is the ratio estimator's,
+    ``sqrt(n / (n - 1) * sum((a_i - r m_i)^2)) / M`` with ``r = A / M``, so a rate carried
+    by a few runs full of false alarms is read as less certain than the same count spread
+    over many (0 with fewer than two runs or no normal running).
+    """
+    total = float(normal_s.sum())
+    n = false_alarms.size
+    if n < 2 or total <= 0.0:
+        return 0.0
+    residual = false_alarms - (float(false_alarms.sum()) / total) * normal_s
+    return float(600.0 * np.sqrt(n / (n - 1) * float(np.dot(residual, residual))) / total)
 
 
 def failure_times(runs: Trajectories, failure_labels: Sequence[str]) -> dict[str, float | None]:
@@ -321,6 +364,7 @@ def choose_threshold(
     max_warning_share: float = 1.0,
     thresholds: Sequence[float] | None = None,
     holds_s: Sequence[float] = (0.0,),
+    confidence: float = 0.5,
     warn_s: float = WARN_S,
     lead_s: float = LEAD_S,
     merge_s: float = MERGE_S,
@@ -344,6 +388,12 @@ def choose_threshold(
         The candidates; default 0.02, 0.04, ..., 0.98 and 0.99.
     holds_s : sequence of float
         The candidate holds, seconds (:func:`hold_alarms`); default none.
+    confidence : float
+        How sure the budget must be to hold on new runs like these: a candidate is under
+        it when :meth:`AlarmScore.false_alarm_bound` at this probability is. The default,
+        0.5, compares the rate itself; the best of many candidates on one set of runs is
+        the luckiest there, and its rate rises on new runs (docs/monitoring.md, "How far
+        a chosen false-alarm rate carries").
     warn_s, lead_s, merge_s : float
         The protocol's windows (module docstring).
 
@@ -361,6 +411,7 @@ def choose_threshold(
         are not one finite number per sample.
     """
     _check_budgets(max_false_alarms, max_warning_share)
+    _check_confidence(confidence)
     candidates = sorted(
         {*np.round(np.arange(0.02, 0.99, 0.02), 2).tolist(), 0.99}
         if thresholds is None
@@ -389,7 +440,7 @@ def choose_threshold(
             )
             for theta in candidates
         )
-        theta, s, within = _pick(table, max_false_alarms, max_warning_share)
+        theta, s, within = _pick(table, max_false_alarms, max_warning_share, confidence)
         choice = AlarmChoice(theta, s, within, table, hold)
         if best is None or _better(choice, best):
             best = choice
@@ -406,6 +457,7 @@ def choose_thresholds(
     max_warning_share: float = 1.0,
     thresholds: Sequence[float] = JOINT_THRESHOLDS,
     holds_s: Sequence[float] = (0.0,),
+    confidence: float = 0.5,
     warn_s: float = WARN_S,
     lead_s: float = LEAD_S,
     merge_s: float = MERGE_S,
@@ -422,7 +474,7 @@ def choose_thresholds(
     ----------
     values : sequence of mappings run id -> array
         One mapping per score (e.g. per hazard), each a value per sample of every run.
-    runs, failure_labels, max_false_alarms, max_warning_share, warn_s, lead_s, merge_s
+    runs, failure_labels, max_false_alarms, max_warning_share, confidence, warn_s, lead_s, merge_s
         As :func:`choose_threshold`; ``failure_labels`` are all the scores' labels
         together.
     thresholds : sequence of float
@@ -436,6 +488,7 @@ def choose_thresholds(
     JointChoice
     """
     _check_budgets(max_false_alarms, max_warning_share)
+    _check_confidence(confidence)
     candidates = sorted({float(x) for x in thresholds})
     if not values or not candidates:
         raise ConfigError("choose_thresholds needs at least one score and one candidate")
@@ -462,7 +515,7 @@ def choose_thresholds(
             (combination, laid.counts(warning(combination, hold), merge_s))
             for combination in itertools.product(candidates, repeat=len(values))
         ]
-        combination, _, within = _pick(scored, max_false_alarms, max_warning_share)
+        combination, _, within = _pick(scored, max_false_alarms, max_warning_share, confidence)
         alarms = np.split(warning(combination, hold), laid.starts[1:])
         s = score_alarms(alarms, times, failing, warn_s=warn_s, lead_s=lead_s, merge_s=merge_s)
         choice = JointChoice(combination, s, within, hold)
@@ -495,7 +548,7 @@ class _EndToEnd:
         self.t = np.concatenate(times)
         self.run_of = np.repeat(np.arange(len(times)), lengths)
         self.steps = [_step(np.asarray(t, dtype=np.float64)) for t in times]
-        window, early = [], []
+        window, early, normal_s = [], [], []
         for t, t_f in zip(times, fail_at, strict=True):
             if t_f is None:
                 window.append(np.zeros(len(t), dtype=bool))
@@ -503,7 +556,12 @@ class _EndToEnd:
             else:
                 window.append((t >= t_f - warn_s) & (t <= t_f - lead_s))
                 early.append(t < t_f - warn_s)
+            if len(t):  # as score_alarms counts each run's normal running
+                ts = np.asarray(t, dtype=np.float64)
+                normal_s.append(_duration(ts) if t_f is None else max(0.0, t_f - warn_s - ts[0]))
         self.window, self.early = np.concatenate(window), np.concatenate(early)
+        self.counted = lengths > 0
+        self.normal_s = np.array(normal_s, dtype=np.float64)
         none = score_alarms(
             [np.zeros(len(t), dtype=bool) for t in times], times, fail_at,
             warn_s=warn_s, lead_s=lead_s,
@@ -523,10 +581,12 @@ class _EndToEnd:
     def counts(self, alarm: BoolArray, merge_s: float) -> AlarmScore:
         """The warning's :class:`AlarmScore`, its leads left out."""
         at = np.flatnonzero(alarm)
+        by_run = np.zeros(len(self.steps), dtype=np.int64)
         if at.size:
             next_run = np.diff(self.run_of[at]) != 0
             ends = at[np.append(next_run | (np.diff(self.t[at]) > merge_s), True)]
-            false_alarms = int(np.count_nonzero(self.early[ends]))
+            by_run = np.bincount(self.run_of[ends[self.early[ends]]], minlength=len(self.steps))
+            false_alarms = int(by_run.sum())
             flagged = int(np.unique(self.run_of[alarm & self.window]).size)
         else:
             false_alarms = flagged = 0
@@ -534,19 +594,22 @@ class _EndToEnd:
         warning = 0.0
         for step, n in zip(self.steps, on.tolist(), strict=True):
             warning += step * n  # in score_alarms' order, so the sums are the same
+        error = _rate_error(by_run[self.counted], self.normal_s)
         return AlarmScore(
-            flagged, self.failures, (), false_alarms, self.normal_minutes, warning / 60.0
+            flagged, self.failures, (), false_alarms, self.normal_minutes, warning / 60.0, error
         )
 
 
 def _pick(
-    scored: Sequence[tuple[Any, AlarmScore]], budget: float, share: float
+    scored: Sequence[tuple[Any, AlarmScore]], budget: float, share: float, confidence: float
 ) -> tuple[Any, AlarmScore, bool]:
-    """The candidate that flags the most under the budget and within the warning share,
-    or failing that the fewest false alarms; among candidates still tied, the middle one
-    of their given order."""
+    """The candidate that flags the most under the budget (its false-alarm bound at
+    ``confidence``) and within the warning share, or failing that the fewest false
+    alarms; among candidates still tied, the middle one of their given order."""
     ok = [
-        (c, s) for c, s in scored if s.false_alarms_per_10min < budget and s.warning_share <= share
+        (c, s)
+        for c, s in scored
+        if s.false_alarm_bound(confidence) < budget and s.warning_share <= share
     ]
     if ok:
         best = max((s.flagged, -s.false_alarms) for _, s in ok)
@@ -569,6 +632,11 @@ def _better(a: AlarmChoice | JointChoice, b: AlarmChoice | JointChoice) -> bool:
             -b.score.flagged,
         )
     return (a.score.flagged, -a.score.false_alarms) > (b.score.flagged, -b.score.false_alarms)
+
+
+def _check_confidence(confidence: float) -> None:
+    if not (isinstance(confidence, int | float) and 0.5 <= confidence < 1.0):
+        raise ConfigError(f"confidence must be a probability in [0.5, 1); got {confidence!r}")
 
 
 def _check_budgets(max_false_alarms: float, max_warning_share: float) -> None:

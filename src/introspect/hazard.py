@@ -1504,6 +1504,9 @@ class FailureHazard:
         The budget it was chosen for, false alarms per 10 minutes.
     alarm_max_warning_share_ : float or None
         The largest share of normal running the warning could be on when it was chosen.
+    alarm_confidence_ : float or None
+        How sure the budget had to be to hold on new runs when it was chosen
+        (:meth:`~introspect.alarms.AlarmScore.false_alarm_bound`; 0.5, the rate itself).
     alarm_hold_s_ : float or None
         The hold chosen with the threshold, seconds the warning stays on after the hazard
         last reached it (:func:`~introspect.alarms.hold_alarms`; ``None`` until then).
@@ -2007,6 +2010,7 @@ class FailureHazard:
         self.alarm_threshold_: float | None = None
         self.alarm_max_false_alarms_: float | None = None
         self.alarm_max_warning_share_: float | None = None
+        self.alarm_confidence_: float | None = None
         self.alarm_hold_s_: float | None = None
         self._fold()
         return self
@@ -2059,6 +2063,7 @@ class FailureHazard:
         max_false_alarms: float = 1.0,
         holds_s: Sequence[float] = CALIBRATION_HOLDS_S,
         max_warning_share: float = CALIBRATION_MAX_WARNING_SHARE,
+        confidence: float = 0.5,
     ) -> AlarmChoice:
         """Choose the warning threshold on held-out labelled runs for a false-alarm budget.
 
@@ -2074,7 +2079,9 @@ class FailureHazard:
         ``max_warning_share`` of normal running there (default
         :data:`~introspect.alarms.CALIBRATION_MAX_WARNING_SHARE`, 5 %; 1 for no cap),
         since false alarms are counted as episodes and a long hold makes few long ones.
-        Runs the hazard
+        With ``confidence`` above 0.5 a threshold is under the budget only when its rate
+        plus that many standard errors is (:func:`~introspect.alarms.choose_threshold`),
+        so that the budget holds on new runs with about that probability. Runs the hazard
         was fitted on would make the choice optimistic: give others.
 
         Returns
@@ -2090,17 +2097,26 @@ class FailureHazard:
             max_false_alarms=max_false_alarms,
             max_warning_share=max_warning_share,
             holds_s=holds_s,
+            confidence=confidence,
         )
-        self._set_alarm(choice.threshold, max_false_alarms, max_warning_share, choice.hold_s)
+        self._set_alarm(
+            choice.threshold, max_false_alarms, max_warning_share, confidence, choice.hold_s
+        )
         return choice
 
     def _set_alarm(
-        self, threshold: float, max_false_alarms: float, max_warning_share: float, hold_s: float
+        self,
+        threshold: float,
+        max_false_alarms: float,
+        max_warning_share: float,
+        confidence: float,
+        hold_s: float,
     ) -> None:
         """Keep a calibration's choice and the budgets it was chosen under."""
         self.alarm_threshold_ = threshold
         self.alarm_max_false_alarms_ = float(max_false_alarms)
         self.alarm_max_warning_share_ = float(max_warning_share)
+        self.alarm_confidence_ = float(confidence)
         self.alarm_hold_s_ = hold_s
 
     def _per_sample(
@@ -2131,6 +2147,7 @@ def calibrate_hazards(
     max_false_alarms: float = 1.0,
     holds_s: Sequence[float] = CALIBRATION_HOLDS_S,
     max_warning_share: float = CALIBRATION_MAX_WARNING_SHARE,
+    confidence: float = 0.5,
 ) -> JointChoice:
     """Choose the warning thresholds of hazards that one monitor holds, together.
 
@@ -2168,9 +2185,10 @@ def calibrate_hazards(
         max_false_alarms=max_false_alarms,
         max_warning_share=max_warning_share,
         holds_s=holds_s,
+        confidence=confidence,
     )
     for hazard, threshold in zip(hazards, choice.thresholds, strict=True):
-        hazard._set_alarm(threshold, max_false_alarms, max_warning_share, choice.hold_s)
+        hazard._set_alarm(threshold, max_false_alarms, max_warning_share, confidence, choice.hold_s)
     return choice
 
 
@@ -2576,6 +2594,7 @@ def save_hazard(hazard: FailureHazard, folder: str | Path) -> Path:
         "alarm_threshold": getattr(hazard, "alarm_threshold_", None),
         "alarm_max_false_alarms": getattr(hazard, "alarm_max_false_alarms_", None),
         "alarm_max_warning_share": getattr(hazard, "alarm_max_warning_share_", None),
+        "alarm_confidence": getattr(hazard, "alarm_confidence_", None),
         "alarm_hold_s": getattr(hazard, "alarm_hold_s_", None),
     }
     with atomic_path(folder / NPZ_NAME) as tmp:
@@ -2724,6 +2743,15 @@ def _build_hazard(meta: Mapping[str, Any], arrays: Mapping[str, npt.NDArray[Any]
             f"{JSON_NAME}: alarm_max_warning_share must be a share in (0, 1] or null; got {share!r}"
         )
     hazard.alarm_max_warning_share_ = None if share is None else float(share)
+    confidence = meta.get("alarm_confidence")  # absent from files written before it
+    if confidence is not None and not (_is_number(confidence) and 0.5 <= confidence < 1):
+        raise ModelFileError(
+            f"{JSON_NAME}: alarm_confidence must be a probability in [0.5, 1) or null; "
+            f"got {confidence!r}"
+        )
+    if confidence is None and hazard.alarm_threshold_ is not None:
+        confidence = 0.5  # calibrated before the option: on the rate itself
+    hazard.alarm_confidence_ = None if confidence is None else float(confidence)
     hold = meta.get("alarm_hold_s")
     if hold is not None and not (_is_number(hold) and hold >= 0):
         raise ModelFileError(
