@@ -22,7 +22,12 @@ from rich.console import Console
 from sklearn.metrics import roc_auc_score
 
 from introspect import _cli_monitor, _hazard_kernels
-from introspect.alarms import CALIBRATION_MIN_ALLOWED_FALSE_ALARMS, hold_alarms, score_alarms
+from introspect.alarms import (
+    CALIBRATION_MIN_ALLOWED_FALSE_ALARMS,
+    JointChoice,
+    hold_alarms,
+    score_alarms,
+)
 from introspect.errors import (
     ConfigError,
     ConvergenceWarning,
@@ -2103,29 +2108,27 @@ def test_calibrate_chooses_a_hold_with_the_threshold_and_saves_it(
     assert load_hazard(tmp_path / "h").alarm_hold_s_ == choice.hold_s
     assert load_hazard(_saved(hazard, tmp_path / "plain")).alarm_hold_s_ is None
     meta = json.loads((tmp_path / "h" / "hazard.json").read_text())
-    for hold in (-1.0, "5", True, 10**400):
-        meta["alarm_hold_s"] = hold
-        (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
-        with pytest.raises(ModelFileError, match="alarm_hold_s must be a number of seconds"):
-            load_hazard(tmp_path / "h")
+
+    def refused(key: str, bad: tuple[object, ...], message: str) -> None:
+        """Each of ``bad`` as ``key`` in hazard.json is refused; then the saved value again."""
+        saved = meta[key]
+        for value in bad:
+            meta[key] = value
+            (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
+            with pytest.raises(ModelFileError, match=f"{key} must be {message}"):
+                load_hazard(tmp_path / "h")
+        meta[key] = saved
+
+    refused("alarm_hold_s", (-1.0, "5", True, 10**400), "a number of seconds")
     # the warning-share cap it was chosen under, saved and checked the same way
-    meta["alarm_hold_s"] = choice.hold_s
     assert meta["alarm_max_warning_share"] == 0.05
-    for share in (0.0, 1.5, "0.05", False):
-        meta["alarm_max_warning_share"] = share
-        (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
-        with pytest.raises(ModelFileError, match="alarm_max_warning_share must be a share"):
-            load_hazard(tmp_path / "h")
+    refused("alarm_max_warning_share", (0.0, 1.5, "0.05", False), "a share")
     meta["alarm_max_warning_share"] = None  # as hazards calibrated before session 22
     (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
     assert load_hazard(tmp_path / "h").alarm_max_warning_share_ is None
     # how sure the budget had to be, the same way; absent (before session 32) is 0.5
     assert meta["alarm_confidence"] == 0.5
-    for confidence in (0.4, 1.0, "0.9", True):
-        meta["alarm_confidence"] = confidence
-        (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
-        with pytest.raises(ModelFileError, match="alarm_confidence must be a probability"):
-            load_hazard(tmp_path / "h")
+    refused("alarm_confidence", (0.4, 1.0, "0.9", True), "a probability")
     del meta["alarm_confidence"]
     (tmp_path / "h" / "hazard.json").write_text(json.dumps(meta))
     assert load_hazard(tmp_path / "h").alarm_confidence_ == 0.5
@@ -2236,23 +2239,30 @@ def test_cli_hazard_and_calibrate_choose_a_hold(
     assert _cli_monitor.cmd_calibrate(parser.parse_args([*cal, "--hold", "nan"]), ui) == 2
     assert "--hold must be a number of seconds >= 0; got nan" in ui.buffer.getvalue()
     assert f"the warning on {joint.score.warning_share:.1%} of it" in printed
+
+    def saved_as_the_library_chooses(**options: float) -> JointChoice:
+        """The pair calibrated by the library with ``options``, checked against what the
+        command saved; returns the library's choice."""
+        choice = calibrate_hazards(
+            [copy.deepcopy(h) for h in per_label_one_spec],
+            model,
+            held_out,
+            3.0,
+            holds_s=(0.0, 5.0, 10.0),
+            **options,
+        )
+        for name, threshold in zip(("collision", "stuck"), choice.thresholds, strict=True):
+            loaded = load_hazard(tmp_path / name)
+            assert (loaded.alarm_threshold_, loaded.alarm_hold_s_) == (threshold, choice.hold_s)
+        return choice
+
     # --max-warning-share: the cap handed to the library and saved; a share out of (0, 1]
     # is one error line for both commands
     ui = _Ui()
     uncapped = [*cal, "--max-warning-share", "1"]
     assert _cli_monitor.cmd_calibrate(parser.parse_args(uncapped), ui) == 0
-    free = calibrate_hazards(
-        [copy.deepcopy(h) for h in per_label_one_spec],
-        model,
-        held_out,
-        3.0,
-        holds_s=(0.0, 5.0, 10.0),
-        max_warning_share=1.0,
-    )
-    for name, threshold in zip(("collision", "stuck"), free.thresholds, strict=True):
-        loaded = load_hazard(tmp_path / name)
-        assert (loaded.alarm_threshold_, loaded.alarm_hold_s_) == (threshold, free.hold_s)
-        assert loaded.alarm_max_warning_share_ == 1.0
+    saved_as_the_library_chooses(max_warning_share=1.0)
+    assert load_hazard(tmp_path / "stuck").alarm_max_warning_share_ == 1.0
     for bad in ("0", "1.5", "nan"):
         ui = _Ui()
         args = parser.parse_args([*cal, "--max-warning-share", bad])
@@ -2268,17 +2278,8 @@ def test_cli_hazard_and_calibrate_choose_a_hold(
     # --confidence: handed to the library and saved; out of [0.5, 1) one error line
     ui = _Ui()
     assert _cli_monitor.cmd_calibrate(parser.parse_args([*cal, "--confidence", "0.9"]), ui) == 0
-    sure = calibrate_hazards(
-        [copy.deepcopy(h) for h in per_label_one_spec],
-        model,
-        held_out,
-        3.0,
-        holds_s=(0.0, 5.0, 10.0),
-        confidence=0.9,
-    )
-    for name, threshold in zip(("collision", "stuck"), sure.thresholds, strict=True):
-        loaded = load_hazard(tmp_path / name)
-        assert (loaded.alarm_threshold_, loaded.alarm_confidence_) == (threshold, 0.9)
+    sure = saved_as_the_library_chooses(confidence=0.9)
+    assert load_hazard(tmp_path / "collision").alarm_confidence_ == 0.9
     assert sure.score.false_alarm_bound(0.9) < 3.0 or not sure.within_budget
     printed = " ".join(ui.out_buffer.getvalue().split())
     assert f"± {sure.score.false_alarm_error:.2f} false alarms per 10 min" in printed
