@@ -2157,8 +2157,8 @@ def calibrate_hazards(
     Each hazard's :attr:`~FailureHazard.alarm_threshold_` becomes its share of the choice,
     and its :attr:`~FailureHazard.alarm_hold_s_` the warning's hold chosen among
     ``holds_s`` with them (default :data:`~introspect.alarms.CALIBRATION_HOLDS_S`), the
-    OR'd warning on for at most ``max_warning_share`` of normal running (as
-    :meth:`FailureHazard.calibrate`).
+    OR'd warning on for at most ``max_warning_share`` of normal running, and the budget
+    held with ``confidence`` (both as :meth:`FailureHazard.calibrate`).
 
     Raises
     ------
