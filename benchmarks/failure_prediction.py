@@ -75,7 +75,9 @@ that returned nothing (``navigation_hazard_spec(no_return=True)``; session 31);
 sees ahead (``navigation_hazard_spec(goal_clearance=True)``; session 32);
 ``--fa-confidence P`` chooses the pair and its calibration under the limit with
 probability ``P`` by the run-to-run standard error of the false-alarm rate (session 32);
-``--stall-after`` adds a stall timer restarted at each search's end (session 30);
+``--stall-after`` adds a stall timer restarted at each search's end (session 30), and
+``--stall-settle K`` restarts it only at the K-th window in a row out of the search
+(``StallTimer(settle=K)``; session 32);
 ``--save-values NPZ`` writes the chosen pair's validation values for analyses;
 ``--faults sessions|issue|all`` picks the fault kinds drawn from (:data:`FAULT_SETS`);
 ``--warning-holds 0 5 10`` lets every hazard's warning stay on for one of those many
@@ -715,6 +717,15 @@ def main() -> None:
         "clock runs on through a search and restarts at its end (session 30: no gain)",
     )
     parser.add_argument(
+        "--stall-settle",
+        type=int,
+        default=1,
+        metavar="K",
+        help="with --stall-after, restart that timer only at the K-th window in a row out of "
+        "search (default 1: at the first), so that a belief that breaks a long search into "
+        "pieces does not restart it at every gap",
+    )
+    parser.add_argument(
         "--no-return",
         action="store_true",
         help="the chosen hazard also reads the laser's no-return share "
@@ -836,8 +847,12 @@ def main() -> None:
         no_return=args.no_return,
         goal_clearance=args.goal_clearance,
     )
+    if args.stall_settle != 1 and not args.stall_after:
+        parser.error("--stall-settle needs --stall-after")
+    if args.stall_settle < 1:
+        parser.error("--stall-settle must be a whole number of windows >= 1")
     if args.stall_after:
-        after = StallTimer("goal_dist", 0.3, "search", reset_after=True)
+        after = StallTimer("goal_dist", 0.3, "search", reset_after=True, settle=args.stall_settle)
         chosen_spec = HazardSpec(
             chosen_spec.fields, (*chosen_spec.stall, after), chosen_spec.counts,
             chosen_spec.deadlines,

@@ -137,10 +137,12 @@ def slide_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
 
 @pytest.fixture(scope="module")
 def after_hazard(model: BehaviourModel, train: Trajectories) -> FailureHazard:
-    # the navigation spec's timers and one restarted only once the belief leaves search
+    # the navigation spec's timers and two restarted only once the belief leaves search:
+    # at once, and after 15 windows (3 s) in a row out of it
     base = navigation_hazard_spec()
     after = StallTimer("goal_dist", 0.3, "search", reset_after=True)
-    spec = HazardSpec(base.fields, (*base.stall, after), base.counts, base.deadlines)
+    settled = StallTimer("goal_dist", 0.3, "search", reset_after=True, settle=15)
+    spec = HazardSpec(base.fields, (*base.stall, after, settled), base.counts, base.deadlines)
     return FailureHazard(spec=spec, C=0.03, random_state=0).fit(model, train)
 
 
@@ -1348,26 +1350,34 @@ def test_the_timer_restarted_after_a_search_runs_on_through_it(
     names = after_hazard.feature_names_
     during = names.index("stall[goal_dist,reset=search]")
     after = names.index("stall[goal_dist,reset_after=search]")
+    settled = names.index("stall[goal_dist,reset_after=search,settle=15]")
     c = model.features_.spec_.window
-    longer = 0
+    longer = held_on = 0
     for run, phi, search, goal in _runs_read_as_searching(after_hazard, model, held_out):
-        # the navigator's clock, as a plain loop: the best is forgotten at the first
-        # window after a search, before that window's distance is weighed
-        expected = np.empty(len(run))
-        best, t_best = math.inf, float(run.t[0])
-        for i in range(len(run)):
-            if i > 0 and search[i - 1] and not search[i]:
-                best = math.inf
-            if goal[i] < best - 0.3:
-                best, t_best = float(goal[i]), float(run.t[i])
-            expected[i] = run.t[i] - t_best
-        capped = np.minimum(expected[c - 1 :], after_hazard.timer_cap)
-        np.testing.assert_allclose(phi[:, after], capped, rtol=0, atol=1e-12)
+        for column, settle in ((after, 1), (settled, 15)):
+            # the navigator's clock, as a plain loop: the best is forgotten at the
+            # settle-th window in a row out of search after a search (the first window
+            # after it for 1), before that window's distance is weighed
+            expected = np.empty(len(run))
+            best, t_best, out_of = math.inf, float(run.t[0]), -1
+            for i in range(len(run)):
+                if i >= c - 1:  # the belief is read from the first full window on
+                    out_of = 0 if search[i] else (out_of + 1 if out_of >= 0 else -1)
+                if out_of == settle:
+                    best = math.inf
+                if goal[i] < best - 0.3:
+                    best, t_best = float(goal[i]), float(run.t[i])
+                expected[i] = run.t[i] - t_best
+            capped = np.minimum(expected[c - 1 :], after_hazard.timer_cap)
+            np.testing.assert_allclose(phi[:, column], capped, rtol=0, atol=1e-12)
         # through a search (after its first window) it runs on where the other reads 0
         inside = search[c - 1 :] & np.append(False, search[c - 1 : -1])
         assert np.all(phi[inside, during] == 0.0)
         longer += int(np.sum(phi[inside, after] > 1.0))
+        # the settled timer runs on through a short gap, where the other restarts
+        held_on += int(np.sum(phi[:, settled] > phi[:, after] + 1.0))
     assert longer > 0
+    assert held_on > 0
 
 
 def test_a_hazard_with_a_timer_restarted_after_a_label_saves_and_loads(
@@ -1397,6 +1407,24 @@ def test_reset_after_marks_each_runs_last_window_and_round_trips() -> None:
         StallTimer("goal_dist", 0.3, reset_after=True)
     with pytest.raises(ConfigError, match="reset_after"):
         StallTimer("goal_dist", 0.3, "search", reset_after="yes")  # type: ignore[arg-type]
+    # settled: the window before the 2nd (3rd) in a row out of the label after a run of it
+    labels = np.array([2, 0, 2, 2, 0, 0, 0, 2, 0, 0])
+    two = StallTimer("goal_dist", 0.3, "search", reset_after=True, settle=2)
+    three = StallTimer("goal_dist", 0.3, "search", reset_after=True, settle=3)
+    np.testing.assert_array_equal(np.flatnonzero(two.resets(labels, 2)), [4, 8])
+    np.testing.assert_array_equal(np.flatnonzero(three.resets(labels, 2)), [5])
+    np.testing.assert_array_equal(np.flatnonzero(after.resets(labels, 2)), [0, 3, 7])
+    assert three.key == "goal_dist,reset_after=search,settle=3"
+    spec = HazardSpec(stall=(after, three))
+    table = json.loads(json.dumps(spec.to_mapping()))
+    assert "settle" not in table["stall"][0]
+    assert table["stall"][1]["settle"] == 3
+    assert HazardSpec.from_mapping(table) == spec
+    for bad in (0, 2.0, True):
+        with pytest.raises(ConfigError, match="settle"):
+            StallTimer("goal_dist", 0.3, "search", reset_after=True, settle=bad)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="settle"):
+        StallTimer("goal_dist", 0.3, "search", settle=3)
 
 
 def test_the_command_fields_see_a_runaway_drive(

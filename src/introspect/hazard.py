@@ -941,13 +941,16 @@ class StallTimer:
     With ``reset_after`` too, it is forgotten only once the belief leaves the label: the
     timer runs on through the label and restarts at the first window after it, as the
     navigator's progress clock runs on through a search (and can give up in one) and
-    restarts when the search ends.
+    restarts when the search ends. With ``settle`` above 1 it restarts only at the
+    ``settle``-th window in a row out of the label, so that a belief that breaks one long
+    search into pieces (gaps of a few seconds) does not restart it at every gap.
     """
 
     column: str
     margin: float = 0.0
     reset_label: str | None = None
     reset_after: bool = False
+    settle: int = 1
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.margin) and self.margin >= 0):
@@ -969,6 +972,16 @@ class StallTimer:
                 f"stall timer {self.column!r}: reset_after must be true or false, and true "
                 f"only with a reset_label; got {self.reset_after!r}"
             )
+        if (
+            isinstance(self.settle, bool)
+            or not isinstance(self.settle, int)
+            or self.settle < 1
+            or (self.settle > 1 and not self.reset_after)
+        ):
+            raise ConfigError(
+                f"stall timer {self.column!r}: settle must be a whole number of windows >= 1, "
+                f"above 1 only with reset_after; got {self.settle!r}"
+            )
 
     @property
     def key(self) -> str:
@@ -976,19 +989,26 @@ class StallTimer:
         if self.reset_label is None:
             return self.column
         if self.reset_after:
-            return f"{self.column},reset_after={self.reset_label}"
+            settle = f",settle={self.settle}" if self.settle > 1 else ""
+            return f"{self.column},reset_after={self.reset_label}{settle}"
         return f"{self.column},reset={self.reset_label}"
 
     def resets(self, labels: IntArray, code: int) -> BoolArray:
         """The windows after which the minimum is forgotten, given each window's label.
 
         ``code`` is ``reset_label``'s index: every window of it, or with ``reset_after``
-        the last window of each run of it (the next window is then the first after it).
+        the window before the ``settle``-th in a row out of it after a run of it (with
+        ``settle`` 1, the last window of each run: the next is the first after it).
         """
         mark = labels == code
-        if self.reset_after:
-            return np.asarray(mark & ~np.append(mark[1:], mark[-1:]))
-        return np.asarray(mark)
+        if not self.reset_after:
+            return np.asarray(mark)
+        k = self.settle
+        seen = np.concatenate([[0], np.cumsum(mark)])  # seen[i]: label windows before i
+        restart = np.zeros(mark.shape[0], dtype=bool)  # the window the timer restarts at
+        w = np.arange(k, mark.shape[0])
+        restart[k:] = mark[w - k] & (seen[w + 1] == seen[w - k + 1])
+        return np.asarray(np.append(restart[1:], False))
 
 
 @dataclass(frozen=True)
@@ -1095,6 +1115,7 @@ class HazardSpec:
             "stall": [
                 {"column": s.column, "margin": s.margin, "reset_label": s.reset_label}
                 | ({"reset_after": True} if s.reset_after else {})
+                | ({"settle": s.settle} if s.settle > 1 else {})
                 for s in self.stall
             ],
             "counts": [
@@ -1126,6 +1147,7 @@ class HazardSpec:
                     float(s["margin"]),
                     None if s.get("reset_label") is None else str(s["reset_label"]),
                     s.get("reset_after", False),
+                    s.get("settle", 1),
                 )
                 for s in table.get("stall", ())
             )
@@ -2202,6 +2224,10 @@ class _TrackedWindow(NamedTuple):
     fields: FloatArray  # (n_ready, n_fields)
 
 
+_NEVER = 2**40
+"""A count of windows out of a label no settle reaches: the belief was never in it."""
+
+
 class HazardTracker:
     """The hazard's online state for a fleet of robots: O(1) work per robot and update.
 
@@ -2274,6 +2300,11 @@ class HazardTracker:
         ]
         self._after_timers = np.array([k for k, _ in self._resets_after], dtype=np.int64)
         self._after_codes = np.array([c for _, c in self._resets_after], dtype=np.int64)
+        self._after_settle = np.array(
+            [spec.stall[k].settle for k, _ in self._resets_after], dtype=np.int64
+        )
+        # windows in a row out of each reset_after label since a run of it (never: _NEVER)
+        self._out_of = np.full((r, len(self._resets_after)), _NEVER, dtype=np.int64)
         self._stall_value = np.zeros((r, len(spec.stall)))
         self._prev_label = np.full(r, -1, dtype=np.int64)
         counts = spec.counts
@@ -2304,6 +2335,7 @@ class HazardTracker:
         self._label_count[idx] = 0.0
         self._best[idx] = np.inf
         self._prev_label[idx] = -1
+        self._out_of[idx] = _NEVER
         self._ring[idx] = 0.0
         self._windows[idx] = 0
 
@@ -2313,8 +2345,10 @@ class HazardTracker:
         The fold has already weighed this sample against the old best; forgetting the
         best first would have made this sample the new best, so it is set so here.
         """
-        leaving = self._prev_label[rows][:, None] == self._after_codes[None, :]
-        leaving &= labels[:, None] != self._after_codes[None, :]
+        inside = labels[:, None] == self._after_codes[None, :]
+        out_of = np.where(inside, 0, np.minimum(self._out_of[rows] + 1, _NEVER))
+        self._out_of[rows] = out_of
+        leaving = out_of == self._after_settle[None, :]
         cols = self._after_timers
         best, t_best = self._best[rows], self._t_best[rows]
         best[:, cols] = np.where(leaving, self._stall_value[rows][:, cols], best[:, cols])
