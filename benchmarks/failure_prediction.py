@@ -112,7 +112,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import date
 from pathlib import Path
-from statistics import NormalDist
 
 import numpy as np
 from joblib import Parallel, delayed
@@ -445,7 +444,6 @@ def pair_search(runs: list[Run], fits, holds_s, confidence: float = 0.5):  # typ
         [r.t for r in runs], [r.t_fail if r.failed else None for r in runs], WARN, LEAD
     )
     in_run = np.arange(laid.t.size) - laid.starts[laid.run_of]
-    z = NormalDist().inv_cdf(confidence) if confidence > 0.5 else 0.0
 
     def persisted(alarm: np.ndarray, m: int) -> np.ndarray:
         out = alarm.copy()
@@ -460,7 +458,7 @@ def pair_search(runs: list[Run], fits, holds_s, confidence: float = 0.5):  # typ
         above_s = {theta: joined_s >= theta for theta in THETAS_H}
         for e, theta_c, theta_s, m in itertools.product(holds_s, THETAS_H, THETAS_H, PERSISTS):
             n = laid.counts(laid.held(persisted(above_c[theta_c] | above_s[theta_s], m), e), MERGE)
-            rate = 10.0 * n.false_alarms / max(n.normal_minutes, 1e-9) + z * n.false_alarm_error
+            rate = n.false_alarm_bound(confidence)
             key = (rate < FA_LIMIT, n.flagged / max(n.failures, 1), -rate)
             if best is None or key > best[0]:
                 best = (key, hc, hs, theta_c, theta_s, m, e)

@@ -292,16 +292,16 @@ def score_alarms(
         episodes = alarm_episodes(a, ts, merge_s)
         step = _step(ts)
         if t_f is None:
-            normal += _duration(ts)
-            warning += step * int(a.sum())
-            false_alarms += len(episodes)
-            run_false_alarms.append(len(episodes))
             run_normal.append(_duration(ts))
+            normal += run_normal[-1]
+            warning += step * int(a.sum())
+            run_false_alarms.append(len(episodes))
+            false_alarms += len(episodes)
             continue
         failures += 1
         lo, hi = t_f - warn_s, t_f - lead_s
-        normal += max(0.0, lo - float(ts[0]))
         run_normal.append(max(0.0, lo - float(ts[0])))
+        normal += run_normal[-1]
         warning += step * int(np.count_nonzero(a & (ts < lo)))
         early = ts[a & (ts >= lo) & (ts <= hi)]
         if early.size:
